@@ -15,6 +15,29 @@ from ka.config import Bottle, SqueezeProfile
 from ka.dataset import Exploration, Squeeze
 
 
+class CellFault(RuntimeError):
+    """A fault that ends a run: whoever catches it stops the arm, opens the fingers, saves
+    the record and reports ``str(fault)`` as the one-line reason. Raised by the hardware
+    adapters (``run/``) and by the simulated cell's fault injection alike."""
+
+
+class ProtectiveStop(CellFault):
+    """The arm's controller is in a protective or emergency stop (or not in normal mode)."""
+
+
+class ConnectionLost(CellFault):
+    """A device (arm, gripper, F/T sensor) stopped answering or closed its connection."""
+
+
+class SensorFault(CellFault):
+    """A sensor gave no data, NaN, a saturated reading, or a signal outside the plausible
+    range (e.g. a bottle slipping in the fingers during exploration)."""
+
+
+class GripperFault(CellFault):
+    """The gripper replied with an error or did not reach its target."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Motion:
     """A nozzle path on one clock, in the plate frame.
@@ -84,6 +107,10 @@ class Cell(Protocol):
         ``motion.gripper_mm`` (or the fixed profile, then a release); with
         ``dispense=False`` they stay open (a dry run). Returns the gripper, wrist-force and
         scale records on the squeeze clock (0 at the motion's start)."""
+
+    def travel(self, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray) -> None:
+        """Move the nozzle through these plate-frame points (mm, shape [P] each) without
+        dispensing, fingers released: the travel move between two squeeze cycles."""
 
     def read_scale_g(self) -> float:
         """The scale reading now, g."""

@@ -176,6 +176,11 @@ class SimCell:
         self._gripper_mm = float(out.gripper_mm[-1])
         return record
 
+    def travel(self, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray) -> None:
+        """Travel moves dispense nothing on the simulated cell (the fingers are released and
+        the drip after a release lands at the stroke's end, ``sim/squeeze.py``)."""
+        self._gripper_mm = float(self.squeeze_profile.gripper_mm[0] + self.squeeze_rig.release_open_mm)
+
     def read_scale_g(self) -> float:
         return float(np.round(self._scale_g + 0.03 * self._rng.standard_normal(), 1))
 
