@@ -3,6 +3,7 @@ leaves no partial file and an existing one untouched."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 from typing import Callable
 
@@ -36,3 +37,13 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> 
             os.remove(tmp)
         raise
     _fsync_path(folder, directory=True)
+
+
+def atomic_write_json(path: str | os.PathLike[str], doc: object, *, indent: int | None = None) -> None:
+    """Write ``doc`` as JSON to ``path`` atomically (see :func:`atomic_write`)."""
+    def write(tmp: str) -> None:
+        with open(tmp, "w") as fh:
+            json.dump(doc, fh, indent=indent)
+            fh.write("\n")
+
+    atomic_write(path, write)

@@ -20,6 +20,7 @@ from ka.dataset import Exploration, Squeeze
 from sim.deposit import BeadLiquid, DepositRig, Stroke, lay_stream, stroke_widths_mm
 from sim.explore import ExploreRig, LiquidState, simulate_exploration
 from sim.liquids import SauceRheology, sauce
+from sim.loop import Faults, PeriodicLoop
 from sim.squeeze import FlowLiquid, SqueezeRig, profile_command, simulate_squeeze
 
 G_M_S2 = 9.81
@@ -51,13 +52,22 @@ class SimCell:
       seed: fixes batches and noise.
       bottle, squeeze_profile: the cell's bottle and fixed squeeze.
       explore_rig, squeeze_rig, deposit_rig: mechanics and sensor details.
+      loop: the control loop every exploration and squeeze steps through (500 Hz; paced in
+        real time when ``loop.realtime``), as the real cell streams on the UR's clock.
+      faults: a fault to inject (``sim/loop.py``), or None.
+      ft_saturation_nm: the F/T range, N·m (a saturated reading is pegged there).
     """
 
     def __init__(self, seed: int = 0, bottle: Bottle = DEFAULT_BOTTLE,
                  squeeze_profile: SqueezeProfile = DEFAULT_SQUEEZE,
                  explore_rig: ExploreRig = ExploreRig(), squeeze_rig: SqueezeRig = SqueezeRig(),
-                 deposit_rig: DepositRig = DepositRig()) -> None:
+                 deposit_rig: DepositRig = DepositRig(), loop: PeriodicLoop | None = None,
+                 faults: Faults | None = None, ft_saturation_nm: float = 10.0) -> None:
         self.seed = seed
+        self.loop = loop if loop is not None else PeriodicLoop()
+        self.faults = faults
+        self.ft_saturation_nm = ft_saturation_nm
+        self._motions = 0           # squeeze cycles run so far (fault timing)
         self.bottle = bottle
         self.squeeze_profile = squeeze_profile
         self.explore_rig = explore_rig
@@ -65,12 +75,14 @@ class SimCell:
         self.deposit_rig = deposit_rig
         self._loads: dict[tuple[str, float], int] = {}
         self._state: BottleState | None = None
+        self._rack: dict[str, BottleState] = {}    # bottles taken out of the gripper
         self._rng = np.random.default_rng(seed)
         self._scale_g = 0.0
         self._gripper_mm = float(squeeze_profile.gripper_mm[0])
         self._last_stroke: tuple[Stroke, float] | None = None
         self.last_true_flow: tuple[np.ndarray, np.ndarray] | None = None   # (t_s, ml/s) of the last squeeze
         self.strokes: list[tuple[Stroke, float, BeadLiquid]] = []
+        self.stroke_liquids: list[str] = []       # the liquid of each entry of ``strokes``
 
     # -- batches ---------------------------------------------------------------------
     def batch_factors(self, liquid: str) -> tuple[float, float, float]:
@@ -94,7 +106,17 @@ class SimCell:
         return float(eta * 1000.0 * (1.0 + 0.05 * rng.standard_normal()))
 
     # -- Cell protocol -----------------------------------------------------------------
-    def load_bottle(self, liquid: str, fill_ml: float) -> None:
+    def load_bottle(self, liquid: str, fill_ml: float | None) -> None:
+        """Put a bottle of ``liquid`` with ``fill_ml`` ml into the gripper; ``fill_ml=None``
+        puts back the bottle of ``liquid`` used before (multi-sauce drawings swap bottles),
+        as it was when it was taken out."""
+        if self._state is not None:
+            self._rack[self._state.sauce.name] = self._state
+        if fill_ml is None:
+            if liquid not in self._rack:
+                raise ValueError(f"no bottle of {liquid} was loaded before; give its fill")
+            self._state = self._rack[liquid]
+            return
         s = sauce(liquid)
         capacity = self.bottle.capacity_ml
         if not 0.0 < fill_ml < capacity:
@@ -132,11 +154,49 @@ class SimCell:
                         consistency_pa_sn=st.consistency_pa_sn * rise, flow_index=st.sauce.flow_index),
             radius_m=self.bottle.inner_diameter_mm / 2000.0, length_m=self.bottle.height_mm / 1000.0,
             bottle_mass_kg=self.bottle.mass_empty_g / 1000.0, rng=self._rng, rig=self.explore_rig)
+        record = self._explore_through_loop(record)
         # 11 s at rest rebuild some structure.
         rebuilt = 1.0 - math.exp(-record.t_s[-1] / st.sauce.thixotropy_time_s)
         if st.sauce.thixotropy > 0:
             self._state = dataclasses.replace(st, structure=st.structure + (1.0 - st.structure) * rebuilt)
         return record
+
+    def _fault_time(self, motion: int, duration_s: float) -> float | None:
+        """Time at which the injected fault fires in this motion, s, or None."""
+        f = self.faults
+        if f is None or f.fired or f.motion != motion or f.at_s > duration_s:
+            return None
+        return f.at_s
+
+    def _step_loop(self, duration_s: float, stop_at_s: float | None) -> None:
+        """Step the control loop through ``duration_s`` (or up to ``stop_at_s``)."""
+        end = duration_s if stop_at_s is None else stop_at_s
+        self.loop.start()
+        for _ in range(int(end * self.loop.frequency_hz) + 1):
+            self.loop.tick()
+
+    def _explore_through_loop(self, record: Exploration) -> Exploration:
+        """Step the loop through the exploration and apply an injected sensor fault: the
+        F/T dropping out (raised), sending NaN or pegging at its range, or the bottle
+        slipping in the fingers (the liquid's moment arm jumps: a torque step)."""
+        at = self._fault_time(0, float(record.t_s[-1]))
+        kind = self.faults.kind if at is not None else None
+        self._step_loop(float(record.t_s[-1]), at if kind == "ft-dropout" else None)
+        if at is None:
+            return record
+        if kind == "ft-dropout":
+            self.faults.raise_now()
+        self.faults.fired = True
+        after = record.t_s >= at
+        torque = record.torque_nm.copy()
+        if kind == "ft-nan":
+            torque[after] = np.nan
+        elif kind == "ft-saturation":
+            torque[after] = self.ft_saturation_nm
+        elif kind == "slip":
+            # The bottle slides ~1 cm down the fingers: about 1.5 kg × g × 1 cm.
+            torque[after] += 0.15
+        return dataclasses.replace(record, torque_nm=torque)
 
     def _bead_liquid(self, st: BottleState) -> BeadLiquid:
         return BeadLiquid(density_g_ml=self.density_g_ml(st.sauce.name),
@@ -153,6 +213,20 @@ class SimCell:
             cmd_t, cmd_d = profile_command(self.squeeze_profile, self.squeeze_rig)
         if not dispense:
             cmd_d = np.full_like(cmd_d, cmd_d[0])
+        self._motions += 1
+        duration = float(motion.t_s[-1])
+        abort_s = self._fault_time(self._motions, duration)
+        self._step_loop(duration, abort_s)
+        if abort_s is not None:
+            # Cut short: the fingers let go where the loop stopped and the nozzle stays put;
+            # what flowed until then (and the drip) is on the plate before the fault is raised.
+            keep = cmd_t < abort_s
+            open_mm = self.squeeze_profile.gripper_mm[0] + self.squeeze_rig.release_open_mm
+            held = float(np.interp(abort_s, cmd_t, cmd_d))
+            cmd_t = np.concatenate([cmd_t[keep], [abort_s, abort_s + 0.3, max(duration, abort_s + 0.6)]])
+            cmd_d = np.concatenate([cmd_d[keep], [held, open_mm, open_mm]])
+            x, y, z = motion.position_at(np.minimum(motion.t_s, abort_s))
+            motion = Motion(motion.t_s, x, y, z, None)
         rho = self.density_g_ml(st.sauce.name)
         out = simulate_squeeze(
             FlowLiquid(fill_ml=st.fill_ml, density_g_ml=rho, yield_stress_pa=st.yield_stress_pa,
@@ -168,12 +242,15 @@ class SimCell:
         bead = self._bead_liquid(st)
         self._last_stroke = (stroke, float(out.t_s[-1]))
         self.strokes.append((stroke, float(out.t_s[-1]), bead))
+        self.stroke_liquids.append(st.sauce.name)
         self._state = dataclasses.replace(st, fill_ml=st.fill_ml - float(out.dispensed_ml[-1]),
                                           structure=out.structure)
         record = Squeeze(t_s=out.t_s, gripper_mm=out.gripper_mm, wrist_force_n=out.wrist_force_n,
                          scale_t_s=out.scale_t_s, scale_mass_g=out.scale_mass_g + self._scale_g)
         self._scale_g += float(out.dispensed_ml[-1] * rho)
         self._gripper_mm = float(out.gripper_mm[-1])
+        if abort_s is not None:
+            self.faults.raise_now()
         return record
 
     def travel(self, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray) -> None:
@@ -206,6 +283,7 @@ class SimCell:
 
     def clear_plate(self) -> None:
         self.strokes.clear()
+        self.stroke_liquids.clear()
         self._last_stroke = None
         self._scale_g = 0.0
 
