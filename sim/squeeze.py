@@ -263,7 +263,8 @@ def simulate_squeeze(liquid: FlowLiquid, bottle: Bottle, command_t_s: np.ndarray
     t = np.arange(int(round(t_end * rig.record_hz)) + 1) / rig.record_hz
     y0 = [0.0, rig.wall_fast_m3_pa * p0_gauge, rig.wall_slow_m3_pa * p0_gauge, 0.0,
           liquid.structure, 1.0, d_start]
-    sol = solve_ivp(rhs, (0.0, t_end), y0, method="LSODA", t_eval=t, rtol=1e-6,
+    # The record's last sample may round past t_end (a stroke ending at 4.4399999 s).
+    sol = solve_ivp(rhs, (0.0, max(t_end, float(t[-1]))), y0, method="LSODA", t_eval=t, rtol=1e-6,
                     atol=[1e-11, 1e-13, 1e-13, 1e-12, 1e-6, 1e-8, 1e-6], max_step=0.05)
     if not sol.success:
         raise RuntimeError(f"squeeze ODE failed: {sol.message}")
