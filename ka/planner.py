@@ -320,25 +320,36 @@ def cell_schedule(curves: SauceCurves, cell: CellConfig, width_mm: float, length
                             release_speed_mm_s=cell.gripper.speed_mm_s, sample_hz=sample_hz)
 
 
-def predicted_widths_mm(schedule: CycleSchedule, curves: SauceCurves) -> np.ndarray:
-    """Width the stream lays at each sample, mm: ``width_at`` of the laid volume per length
-    10·q/v. Samples where the nozzle stands still take the nearest moving sample's width;
-    widths are capped at :data:`PREDICTED_WIDTH_CAP` × the curve's widest. Shape [P]."""
-    v, q = schedule.speed_mm_s, schedule.flow_ml_s
-    moving = v > 0
+def predicted_widths_mm(schedule: CycleSchedule, curves: SauceCurves, target_width_mm: float) -> np.ndarray:
+    """Width the stream lays at each sample, mm.
+
+    A bead's width is set by the volume laid within about one width of path, so the laid
+    volume per length at a sample is read over the path window [s − w/2, s + w/2] (w the
+    target width, clipped to the path): 10 × (volume laid while the nozzle crossed the
+    window) / window length, ml/cm, turned into a width by :func:`ka.curves.width_at`
+    (linear outside the curve, capped at :data:`PREDICTED_WIDTH_CAP` × its widest width).
+    The volume is counted from the nozzle leaving the start to its stop: the start blob
+    (:data:`START_VOLUME_ML`) and the drip after the release are not part of the line.
+    Shape [P].
+    """
+    t, s, q = schedule.t_s, schedule.s_mm, schedule.flow_ml_s
+    dt = float(t[1] - t[0])
+    length = schedule.length_mm
     cap = PREDICTED_WIDTH_CAP * float(curves.widths_mm[-1])
-    if not moving.any():
-        return np.full(v.shape, cap)
-    lam = 10.0 * q[moving] / v[moving]
-    w = np.clip(width_at(np.maximum(lam, 1e-12), curves.widths_mm, curves.stacking_ml_cm, extrapolate=True),
-                0.0, cap)
-    idx = np.flatnonzero(moving)
-    nearest = idx[np.clip(np.searchsorted(idx, np.arange(v.size)), 0, idx.size - 1)]
-    before = idx[np.clip(np.searchsorted(idx, np.arange(v.size)) - 1, 0, idx.size - 1)]
-    pick = np.where(np.abs(before - np.arange(v.size)) <= np.abs(nearest - np.arange(v.size)), before, nearest)
-    full = np.empty(v.shape)
-    full[idx] = w
-    return full[pick]
+    if length <= _EPS_MM:
+        return np.full(t.shape, cap)
+    volume = _trapezoid_cumulative(q, dt)
+    during = (t >= schedule.t_start_s - 1e-9) & (t <= schedule.t_stop_s + 1e-9)
+    s_in, v_in = s[during], volume[during] - volume[during][0]
+    first = np.concatenate([[True], np.diff(s_in) > 0])     # the first sample at each new arc length
+    s_u, v_u = s_in[first], v_in[first]
+    v_u[-1] = v_in[-1]                                        # what flows while braking lands at the end
+    half = 0.5 * min(target_width_mm, length)
+    lo = np.clip(s - half, 0.0, length - 2 * half)
+    hi = lo + 2 * half
+    lam = 10.0 * (np.interp(hi, s_u, v_u) - np.interp(lo, s_u, v_u)) / (hi - lo)
+    w = width_at(np.maximum(lam, 1e-12), curves.widths_mm, curves.stacking_ml_cm, extrapolate=True)
+    return np.clip(w, 0.0, cap)
 
 
 def width_warnings(schedule: CycleSchedule, curves: SauceCurves, cell: CellConfig, target_mm: float,
@@ -405,6 +416,7 @@ class PlannedStroke:
       fill_before_ml: the (predicted) fill at the cycle's start, ml, None when untracked.
       dispensed_ml: predicted volume squeezed out until the stop, ml, None when unknown.
       t_start_s, t_stop_s: when the nozzle leaves the start and stops, s (None when unknown).
+      flow_ml_s: the predicted flow the schedule follows, ml/s, [P] (None when unknown).
     """
 
     sauce: str
@@ -423,6 +435,7 @@ class PlannedStroke:
     dispensed_ml: float | None = None
     t_start_s: float | None = None
     t_stop_s: float | None = None
+    flow_ml_s: np.ndarray | None = None
 
     def motion(self) -> Motion:
         """What ``Cell.squeeze`` executes: path and finger separation on the plan clock."""
@@ -439,6 +452,8 @@ class PlannedStroke:
             doc[key] = _round(getattr(self, key))
         if np.all(np.isfinite(self.predicted_width_mm)):
             doc["predicted_width_mm"] = _round(self.predicted_width_mm)
+        if self.flow_ml_s is not None:
+            doc["flow_ml_s"] = _round(self.flow_ml_s)
         doc["warnings"] = list(self.warnings)
         doc["source_stroke"] = int(self.source_stroke)
         doc["part"] = int(self.part)
@@ -469,6 +484,7 @@ class PlannedStroke:
         arrays["z_mm"] = _array(doc, "z_mm", where, t.size)
         arrays["predicted_width_mm"] = (_array(doc, "predicted_width_mm", where, t.size)
                                         if "predicted_width_mm" in doc else np.full(t.size, np.nan))
+        arrays["flow_ml_s"] = _array(doc, "flow_ml_s", where, t.size) if "flow_ml_s" in doc else None
         warnings = doc.get("warnings", [])
         if not isinstance(warnings, list) or not all(isinstance(w, str) for w in warnings):
             raise PlanError(f"{where}: 'warnings' must be a list of strings")
@@ -626,17 +642,19 @@ def turning_deg(xy_mm: np.ndarray) -> np.ndarray:
 def choose_break_mm(xy_mm: np.ndarray, s_vertex_mm: np.ndarray, s0_mm: float, reach_mm: float) -> float:
     """Where to end a cycle that starts at arc length ``s0_mm`` and can cover ``reach_mm``.
 
-    The rest of the path needs n = ceil(rest / reach) cycles; the break lies in
-    [s0 + reach_balanced / 2, s0 + reach] (reach_balanced = rest / n, so that no tiny last
-    cycle is left). Inside it: the sharpest corner (turn >= CORNER_MIN_DEG) if there is
-    one, else the point of least curvature change (read on a 1 mm resampling), ties going
-    to the point nearest s0 + reach_balanced. Returns the break's arc length, mm.
+    The rest of the path needs at least n = ceil(rest / reach) cycles; the break keeps
+    that number (what is left after it must fit n - 1 cycles of the same reach) and
+    leaves no cycle shorter than half the balanced rest / n: it lies in
+    [max(total - (n - 1)·reach, s0 + rest / 2n), s0 + reach]. Inside that window: the
+    sharpest corner (turn >= CORNER_MIN_DEG) if there is one, else the point of least
+    curvature change (read on a 1 mm resampling), ties going to the point nearest
+    s0 + rest / n. Returns the break's arc length, mm.
     """
     total = float(s_vertex_mm[-1])
     rest = total - s0_mm
     n = math.ceil(rest / reach_mm - 1e-9)
     balanced = rest / n
-    lo, hi = s0_mm + 0.5 * balanced, s0_mm + reach_mm
+    lo, hi = max(total - (n - 1) * reach_mm, s0_mm + 0.5 * balanced), s0_mm + reach_mm
     turn = turning_deg(xy_mm)
     corners = np.flatnonzero((turn >= CORNER_MIN_DEG) & (s_vertex_mm >= lo) & (s_vertex_mm <= hi))
     if corners.size:
@@ -719,7 +737,7 @@ def _plan_path(xy_mm: np.ndarray, sauce: str, width_mm: float, state: _SauceStat
         schedule = cell_schedule(curves, cell, width_mm, s1 - s0, sample_hz)
         piece = sub_path(xy, s_vertex, s0, s1)
         pos = point_at(piece, arc_length_mm(piece), schedule.s_mm)
-        widths = predicted_widths_mm(schedule, curves)
+        widths = predicted_widths_mm(schedule, curves, width_mm)
         notes = width_warnings(schedule, curves, cell, width_mm, widths)
         if reach < LOW_FLOW_CYCLE_MM:
             notes.append(f"flow too low: one squeeze covers only {reach:.0f} mm at {width_mm:g} mm{fill_note}, "
@@ -729,7 +747,8 @@ def _plan_path(xy_mm: np.ndarray, sauce: str, width_mm: float, state: _SauceStat
             z_mm=np.full(schedule.t_s.size, cell.nozzle_height_mm), speed_mm_s=schedule.speed_mm_s,
             gripper_mm=schedule.gripper_mm, predicted_width_mm=widths, warnings=tuple(notes),
             source_stroke=source, part=len(out), fill_before_ml=state.fill_ml,
-            dispensed_ml=schedule.dispensed_ml, t_start_s=schedule.t_start_s, t_stop_s=schedule.t_stop_s)
+            dispensed_ml=schedule.dispensed_ml, t_start_s=schedule.t_start_s, t_stop_s=schedule.t_stop_s,
+            flow_ml_s=schedule.flow_ml_s)
         _check_inside(stroke, cell, source)
         out.append(stroke)
         state.after(schedule.dispensed_ml, sauce)

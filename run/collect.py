@@ -21,8 +21,11 @@ import numpy as np
 from tqdm import tqdm
 
 from ka.cell import Cell, Motion
+from ka.cellconfig import Gripper
+from ka.config import SqueezeProfile
 from ka.curves import measured_flow_curve
 from ka.dataset import DatasetError, Liquid, Stacking, Trial, TrialJournal
+from ka.planner import squeeze_schedule
 
 # The paper's protocol (PAPER.md, paper.tex §IV-A).
 TRAIN_FILLS_ML = np.linspace(130.0, 500.0, 21)
@@ -87,38 +90,36 @@ def collect_trial(cell: Cell, task: TrialTask) -> Trial:
                  explore=exploration, squeeze=squeeze)
 
 
+# A stacking stream may reach full speed within one calibration step, as the protocol's
+# streams always have: ramping the fast thin streams at the default cell's 2000 mm/s²
+# lays extra volume before the labelled middle and worsened the labels (measured on the
+# simulated cell, 19 liquids x 4 seeds: label scatter 0.63 mm against 0.59 mm).
+STREAM_ACCEL_MM_S2 = MAX_DRAW_SPEED_MM_S / CALIBRATION_DT_S
+
+
 def stream_motion(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, volume_per_length_ml_cm: float,
                   open_mm: float, profile_t_s: Sequence[float], profile_mm: Sequence[float],
                   length_mm: float = STREAM_LENGTH_MM) -> tuple[Motion, float, float]:
     """A straight stream along +x drawn at v(t) = q(t)/lambda from the calibrated flow.
 
-    The nozzle waits until 0.05 ml has flowed (a stroke never starts before the flow),
-    moves until ``length_mm`` (or the end of the cycle), and the fingers open there.
+    The planner's squeeze-cycle schedule (:func:`ka.planner.squeeze_schedule`, the one
+    place of this timing): the nozzle waits until 0.05 ml has flowed (a stroke never starts
+    before the flow), moves at q/lambda clipped to ``MAX_DRAW_SPEED_MM_S`` (reaching it
+    within one calibration step, ``STREAM_ACCEL_MM_S2``) until ``length_mm`` (or the end of
+    the cycle), and the fingers open there at the default gripper speed while the nozzle
+    dwells for the drip.
 
     Returns:
       (motion, t_start_s, t_stop_s).
     """
-    dt = CALIBRATION_DT_S
-    t = np.arange(0.0, profile_t_s[-1] + dt / 2, dt)
-    q = np.maximum(np.interp(t, flow_t_s, flow_ml_s), 0.0)
-    speed = np.minimum(q / volume_per_length_ml_cm * 10.0, MAX_DRAW_SPEED_MM_S)   # ml/s / ml/cm -> mm/s
-    volume = np.concatenate([[0.0], np.cumsum(0.5 * (q[1:] + q[:-1]) * dt)])
-    started = volume >= 0.05
-    speed = np.where(started, speed, 0.0)
-    x = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * dt)])
-    t_start = float(t[np.argmax(started)]) if started.any() else float(t[-1])
-    done = x >= length_mm
-    t_stop = float(t[np.argmax(done)]) if done.any() else float(t[-1])
-    x = np.minimum(x, length_mm)
-    gripper = np.interp(t, profile_t_s, profile_mm)
-    release = t > t_stop
-    gripper = np.where(release, np.minimum(gripper + (t - t_stop) / 0.3 * (open_mm - gripper), open_mm), gripper)
-    # Fingers fully open a little after the stop, then the record runs on for the drip.
-    t_end = min(t_stop + 0.5, t[-1])
-    keep = t <= t_end
-    motion = Motion(t[keep], x[keep], np.zeros(keep.sum()), np.full(keep.sum(), NOZZLE_HEIGHT_MM),
-                    gripper_mm=np.where(t[keep] >= t_end, open_mm, gripper[keep]))
-    return motion, t_start, t_stop
+    sched = squeeze_schedule(flow_t_s, flow_ml_s, volume_per_length_ml_cm, length_mm,
+                             SqueezeProfile(tuple(profile_t_s), tuple(profile_mm)),
+                             speed_max_mm_s=MAX_DRAW_SPEED_MM_S, accel_max_mm_s2=STREAM_ACCEL_MM_S2,
+                             open_mm=open_mm, release_speed_mm_s=Gripper().speed_mm_s,
+                             sample_hz=1.0 / CALIBRATION_DT_S)
+    n = sched.t_s.size
+    motion = Motion(sched.t_s, sched.s_mm, np.zeros(n), np.full(n, NOZZLE_HEIGHT_MM), gripper_mm=sched.gripper_mm)
+    return motion, sched.t_start_s, sched.t_stop_s
 
 
 def collect_stacking(cell: Cell, task: StackingTask, density_g_ml: float) -> Stacking | None:

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from ka.cellconfig import CellConfig, Limits
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at, width_at
-from ka.planner import (START_VOLUME_ML, Plan, PlanError, SauceCurves, choose_break_mm, plan_line,
+from ka.planner import (START_VOLUME_ML, WIDTH_TOLERANCE_MM, Plan, PlanError, SauceCurves, choose_break_mm, plan_drawing, plan_line,
                         read_plan, squeeze_schedule, write_plan)
 
 CELL = CellConfig()
@@ -102,9 +102,12 @@ def test_reachable_width_gives_no_warning_and_predicts_the_target():
     plan = plan_line(curves(), CELL, length_mm=100.0, width_mm=10.0, sauce="s")
     s = plan.strokes[0]
     assert plan.warnings == []
-    moving = s.speed_mm_s > 0
-    # Everywhere but the few braking samples at the stop the laid width is the target.
-    assert np.mean(np.abs(s.predicted_width_mm[moving] - 10.0) < 1e-6) > 0.95
+    along = s.x_mm + 50.0                  # the line runs along x from -50 to 50 mm
+    # More than one width (10 mm) from the ends the laid volume per length is exactly λ(w);
+    # nearer, the start from rest and the braking move it, but within the 0.5 mm tolerance.
+    inner = (along > 10.0) & (along < 90.0)
+    np.testing.assert_allclose(s.predicted_width_mm[inner], 10.0, atol=1e-6)
+    assert np.max(np.abs(s.predicted_width_mm - 10.0)) < WIDTH_TOLERANCE_MM
 
 
 # -- splitting ----------------------------------------------------------------------------
@@ -274,3 +277,104 @@ def test_every_line_sample_is_inside_plate_and_workspace(length, width, angle, p
     for m in plan.travel:
         assert np.all(CELL.limits.inside(m.x_mm, m.y_mm, m.z_mm))
     assert sum(s.length_mm for s in plan.strokes) == pytest.approx(length, abs=1e-6)
+
+
+# -- drawings -----------------------------------------------------------------------------
+
+def _square(side_mm: float, centre=(0.0, 0.0), sauce: str | None = None, width: float | None = None):
+    from ka.drawing import DrawingStroke
+
+    h = side_mm / 2
+    xy = np.array([[-h, -h], [h, -h], [h, h], [-h, h], [-h, -h]]) + centre
+    return DrawingStroke(xy, sauce=sauce, width_mm=width)
+
+
+def test_plan_drawing_two_sauces_with_separate_fills():
+    from ka.drawing import Drawing
+
+    d = Drawing((_square(120.0, sauce="ketchup", width=10.0), _square(40.0, (30, 30), sauce="mustard", width=8.0)))
+    # 0.3 ml/s covers ~140 mm per squeeze at 10 mm: more than a side, less than two.
+    c = {"ketchup": curves(0.3, fill_ml=300.0), "mustard": curves(1.0, fill_ml=200.0)}
+    plan = plan_drawing(d, c, CELL)
+    first = [s for s in plan.strokes if s.source_stroke == 0]
+    second = [s for s in plan.strokes if s.source_stroke == 1]
+    assert {s.sauce for s in first} == {"ketchup"} and {s.sauce for s in second} == {"mustard"}
+    assert len(first) == 4 and len(second) == 1           # the fewest cycles: ceil(480 / ~140)
+    assert second[0].fill_before_ml == 200.0          # its own bottle, untouched by the ketchup
+    # The 480 mm square splits at its corners (x or y = ±60 mm at every break).
+    for s in first[1:]:
+        assert np.isclose(abs(s.x_mm[0]), 60.0) and np.isclose(abs(s.y_mm[0]), 60.0)
+    assert sum(s.length_mm for s in first) == pytest.approx(480.0, abs=1e-6)
+    assert len(plan.travel) == len(plan.strokes) - 1
+
+
+def test_plan_drawing_errors():
+    from ka.drawing import Drawing
+
+    c = {"ketchup": curves(), "mustard": curves()}
+    with pytest.raises(PlanError) as exc:
+        plan_drawing(Drawing((_square(50.0, sauce="ketchup", width=25.0),)), c, CELL)
+    assert str(exc.value) == ("drawing stroke 0: width 25 mm is outside the model's range 5–20 mm for ketchup; "
+                              "pass --allow-extrapolation or choose a width inside it")
+    with pytest.raises(PlanError, match="drawing stroke 0 uses sauce 'mayo' but there are curves only for "
+                                        "ketchup, mustard"):
+        plan_drawing(Drawing((_square(50.0, sauce="mayo", width=10.0),)), c, CELL)
+    with pytest.raises(PlanError, match="drawing stroke 0 has no width; pass --width-mm"):
+        plan_drawing(Drawing((_square(50.0, sauce="ketchup"),)), c, CELL)
+    with pytest.raises(PlanError, match="drawing stroke 0 has no sauce and 2 sauces are given"):
+        plan_drawing(Drawing((_square(50.0, width=10.0),)), c, CELL)
+    with pytest.raises(PlanError, match="drawing stroke 0 does not fit the plate's drawable area"):
+        plan_drawing(Drawing((_square(250.0, sauce="ketchup"),)), c, CELL, width_mm=10.0)
+    # One sauce: strokes without one take it; --width-mm sets every width.
+    plan = plan_drawing(Drawing((_square(50.0),)), {"ketchup": curves()}, CELL, width_mm=12.0)
+    assert plan.strokes[0].sauce == "ketchup" and plan.strokes[0].target_width_mm == 12.0
+
+
+@st.composite
+def drawings(draw):
+    from ka.drawing import Drawing, DrawingStroke
+
+    strokes = []
+    for _ in range(draw(st.integers(1, 4))):
+        n = draw(st.integers(2, 8))
+        r = draw(st.lists(st.floats(0.0, 118.0), min_size=n, max_size=n))
+        a = draw(st.lists(st.floats(-np.pi, np.pi), min_size=n, max_size=n))
+        xy = np.stack([np.array(r) * np.cos(a), np.array(r) * np.sin(a)], -1)
+        if np.sum(np.hypot(*np.diff(xy, axis=0).T)) < 1.0:
+            xy = np.array([[0.0, 0.0], [10.0, 0.0]])
+        strokes.append(DrawingStroke(xy, width_mm=draw(st.floats(5.0, 20.0))))
+    return Drawing(tuple(strokes))
+
+
+@settings(max_examples=20, deadline=None)
+@given(d=drawings(), peak=st.floats(0.2, 4.0))
+def test_every_drawing_sample_is_inside_and_every_cycle_within_its_squeeze(d, peak):
+    plan = plan_drawing(d, {"s": curves(peak, fill_ml=None)}, CELL)
+    duration = CELL.squeeze_profile.duration_s
+    for s in plan.strokes:
+        assert np.all(CELL.plate.contains(s.x_mm, s.y_mm))
+        assert np.all(CELL.limits.inside(s.x_mm, s.y_mm, s.z_mm))
+        assert s.t_stop_s <= duration + 1e-9
+        assert np.max(np.abs(np.diff(s.speed_mm_s))) <= CELL.limits.accel_mm_s2 * DT_S + 1e-6
+    for m in plan.travel:
+        assert np.all(CELL.limits.inside(m.x_mm, m.y_mm, m.z_mm))
+    for i, stroke in enumerate(d.strokes):
+        parts = [s for s in plan.strokes if s.source_stroke == i]
+        # Every sample lies on the drawn polyline; the cycles run from its start to its end,
+        # each taking up where the last stopped. (Chords between samples cut a corner by
+        # up to speed·dt / 2, so their summed length is not compared with the path's.)
+        pts = np.concatenate([np.stack([s.x_mm, s.y_mm], -1) for s in parts])
+        assert np.max(_distance_to_polyline(pts, stroke.xy_mm)) < 1e-6
+        np.testing.assert_allclose(pts[0], stroke.xy_mm[0], atol=1e-9)
+        np.testing.assert_allclose(pts[-1], stroke.xy_mm[-1], atol=1e-6)
+        for a, b in zip(parts, parts[1:]):
+            np.testing.assert_allclose([a.x_mm[-1], a.y_mm[-1]], [b.x_mm[0], b.y_mm[0]], atol=1e-9)
+
+
+def _distance_to_polyline(pts: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Distance of each point [Q, 2] to the nearest segment of a polyline [P, 2], mm. [Q]."""
+    a, b = xy[:-1], xy[1:]
+    d = b - a
+    t = np.clip(np.einsum("qsk,sk->qs", pts[:, None] - a, d) / np.maximum(np.sum(d * d, -1), 1e-300), 0, 1)
+    closest = a + t[..., None] * d
+    return np.min(np.hypot(*(pts[:, None] - closest).transpose(2, 0, 1)), axis=1)

@@ -1,0 +1,69 @@
+"""Planning time of a 20-stroke drawing (issue 5 target: <= 1 s after the model is loaded).
+
+Builds a drawing of 20 strokes (the two-sauce example's four, plus 16 wavy lines and
+arcs), places and orders it, and plans it with synthetic sauce curves of the shape the
+grey-box model predicts (a flow rising over ~2 s then easing, a convex stacking curve).
+Prints the median and the worst of repeated runs of each stage.
+
+    python bench/plan_bench.py [--repeat 5]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ka.cellconfig import CellConfig
+from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
+from ka.drawing import Drawing, DrawingStroke, load_drawing, order_strokes, place_on_plate
+from ka.planner import SauceCurves, plan_drawing
+
+DRAWINGS = Path(__file__).resolve().parent.parent / "data" / "drawings"
+
+
+def bench_curves(peak_ml_s: float, fill_ml: float) -> SauceCurves:
+    """Squeeze-like flow and a convex stacking curve (0.09–0.8 ml/cm over 5–20 mm)."""
+    q = peak_ml_s * (1.0 - np.exp(-FLOW_T_S / 0.8)) * np.exp(-FLOW_T_S / 30.0)
+    w = STACKING_WIDTHS_MM
+    return SauceCurves(FLOW_T_S, q, w, 0.0015 * w**2 + 0.01 * w, fill_ml=fill_ml)
+
+
+def twenty_strokes() -> Drawing:
+    base = load_drawing(DRAWINGS / "two_sauce.svg", colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"})
+    rng = np.random.default_rng(0)
+    extra = []
+    for i in range(16):               # wavy lines inside the ring (centre (100, -100) mm, radius 85)
+        x = np.linspace(-55, 55, 111)
+        y = 3 * np.sin(x / 110 * 2 * np.pi * rng.uniform(0.5, 2)) + 7.5 * (i - 7.5)
+        extra.append(DrawingStroke(np.stack([x + 100, y - 100], -1), sauce=("ketchup", "chocolate_syrup")[i % 2]))
+    return Drawing(base.strokes + tuple(extra))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeat", type=int, default=5)
+    args = p.parse_args()
+    cell = CellConfig()
+    curves = {"ketchup": bench_curves(0.5, 450.0), "chocolate_syrup": bench_curves(0.3, 450.0)}
+    fff = {name: (lambda fill, c=c: c.flow_ml_s * fill / 450.0) for name, c in curves.items()}
+    raw = twenty_strokes()
+    times = {"place+order": [], "plan": []}
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        drawing = order_strokes(place_on_plate(raw, cell.plate))
+        t1 = time.perf_counter()
+        plan = plan_drawing(drawing, curves, cell, width_mm=10.0, flow_for_fill=fff)
+        t2 = time.perf_counter()
+        times["place+order"].append(t1 - t0)
+        times["plan"].append(t2 - t1)
+    print(f"{len(raw.strokes)} drawing strokes ({sum(s.length_mm for s in drawing.strokes):.0f} mm) -> "
+          f"{len(plan.strokes)} squeeze cycles, {len(plan.warnings)} warnings")
+    for name, t in times.items():
+        print(f"{name}: median {statistics.median(t):.3f} s, worst {max(t):.3f} s over {args.repeat} runs")
+
+
+if __name__ == "__main__":
+    main()
