@@ -473,11 +473,12 @@ def merge_branches(branches: list[Branch]) -> list[np.ndarray]:
 
 def _image_strokes(path: Path, tol_mm: float) -> list[tuple[np.ndarray, None, float]]:
     """(polyline [P, 2] in px with y up, None, line thickness px) per traced branch."""
+    import imageio.v3 as iio          # scikit-image's own reader; Pillow decodes PNG and JPEG
     from scipy import ndimage
-    from skimage import color, filters, io, measure, morphology
+    from skimage import color, filters, measure, morphology
 
     try:
-        img = np.asarray(io.imread(str(path)), float)
+        img = np.asarray(iio.imread(str(path), plugin="pillow"), float)
     except Exception as exc:  # imageio / PIL raise many types on a bad file
         raise DrawingError(f"{path}: not a readable image ({type(exc).__name__}); give a PNG or JPEG") from None
     if img.ndim == 3 and img.shape[-1] == 4:                 # transparent background reads as white

@@ -872,3 +872,20 @@ def plan_drawing(drawing: "Drawing", curves: Mapping[str, SauceCurves], cell: Ce
     for xy, sauce, width, i in jobs:
         planned.extend(_plan_path(xy, sauce, width, states[sauce], cell, i, sample_hz))
     return _assemble(planned, cell, sample_hz)
+
+
+def plan_drawing_file(path: str | os.PathLike[str], curves: Mapping[str, SauceCurves], cell: CellConfig, *,
+                      colour_to_sauce: Mapping[str, str] | None = None, default_sauce: str | None = None,
+                      width_mm: float | None = None, scale: float | None = None,
+                      offset_mm: tuple[float, float] | None = None, allow_extrapolation: bool = False,
+                      flow_for_fill: Mapping[str, FlowForFill] | None = None,
+                      sample_hz: float = DEFAULT_SAMPLE_HZ) -> Plan:
+    """Load, place on the plate, order (from the plate centre) and plan a drawing file: the
+    whole ``--drawing FILE --plan-only`` pipeline. Raises ``ka.drawing.DrawingError`` for
+    the file and placement, :class:`PlanError` for the plan (both ValueErrors)."""
+    from ka.drawing import load_drawing, order_strokes, place_on_plate
+
+    drawing = load_drawing(path, colour_to_sauce=colour_to_sauce, default_sauce=default_sauce, width_mm=width_mm)
+    placed = order_strokes(place_on_plate(drawing, cell.plate, scale=scale, offset_mm=offset_mm))
+    return plan_drawing(placed, curves, cell, allow_extrapolation=allow_extrapolation,
+                        flow_for_fill=flow_for_fill, sample_hz=sample_hz)

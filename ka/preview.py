@@ -2,12 +2,14 @@
 predicted width (one colour per sauce), travel moves dashed, squeeze-cycle breaks marked
 and the plan's warnings listed; and a speed/flow-against-time plot per stroke.
 
-Rendered with matplotlib's Agg backend (no display needed), written atomically.
+Rendered with matplotlib's Agg backend (no display needed), written atomically by
+``ka.plots.save_figure_atomic`` (a missing folder is created).
 """
 from __future__ import annotations
 
 import os
 import textwrap
+from pathlib import Path
 
 import matplotlib
 
@@ -20,14 +22,17 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ka.cellconfig import CellConfig  # noqa: E402
-from ka.files import atomic_write  # noqa: E402
+from ka.plots import save_figure_atomic  # noqa: E402  (the one atomic figure writer)
 from ka.planner import Plan  # noqa: E402
 
 # Figure geometry: a square plate panel of PLATE_IN inches, warnings below it.
 PLATE_IN = 7.0
 DPI = 120
-# Warnings listed in the figure; the rest are counted (all are in the plan file).
-MAX_WARNING_LINES = 12
+SPEED_DPI = 100
+# Warnings listed in the figure; the rest are counted (all are in the plan file). A 7 pt
+# monospace character is ~4.2 pt wide: 110 of them fill the 7 in width.
+MAX_WARNINGS = 8
+WARNING_CHARS = 110
 # Speed plots: panels per row, and the most strokes plotted (a note counts the rest).
 SPEED_COLUMNS = 4
 MAX_SPEED_PANELS = 48
@@ -67,9 +72,9 @@ def _width_lines(x: np.ndarray, y: np.ndarray, width_mm: np.ndarray, points_per_
 def render_plate(plan: Plan, cell: CellConfig):
     """The plate figure (a matplotlib Figure) of :func:`write_preview`."""
     warnings = plan.warnings
-    shown = [textwrap.shorten(w, 150) for w in warnings[:MAX_WARNING_LINES]]
-    if len(warnings) > MAX_WARNING_LINES:
-        shown.append(f"… and {len(warnings) - MAX_WARNING_LINES} more (see the plan's 'warnings')")
+    shown = [line for w in warnings[:MAX_WARNINGS] for line in textwrap.wrap(w, WARNING_CHARS, subsequent_indent="  ")]
+    if len(warnings) > MAX_WARNINGS:
+        shown.append(f"… and {len(warnings) - MAX_WARNINGS} more (see the plan's 'warnings')")
     text_in = 0.35 + 0.18 * max(len(shown), 1)
     fig = plt.figure(figsize=(PLATE_IN, PLATE_IN + text_in), dpi=DPI)
     ax = fig.add_axes((0.0, text_in / (PLATE_IN + text_in), 1.0, PLATE_IN / (PLATE_IN + text_in)))
@@ -113,7 +118,7 @@ def render_speed(plan: Plan):
     strokes = plan.strokes[:MAX_SPEED_PANELS]
     cols = min(SPEED_COLUMNS, len(strokes))
     rows = -(-len(strokes) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.3 * rows), dpi=100, squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.3 * rows), dpi=SPEED_DPI, squeeze=False)
     for ax, (i, s) in zip(axes.ravel(), enumerate(strokes)):
         ax.plot(s.t_s, s.speed_mm_s, color="tab:blue", lw=1.2)
         ax.set_ylabel("speed, mm/s", color="tab:blue", fontsize=7)
@@ -137,17 +142,10 @@ def render_speed(plan: Plan):
     return fig
 
 
-def _save(fig, path: str | os.PathLike[str]) -> None:
-    try:
-        atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
-    finally:
-        plt.close(fig)
-
-
 def write_preview(plan: Plan, cell: CellConfig, path: str | os.PathLike[str], *,
                   speed_plot_path: str | os.PathLike[str] | None = None) -> None:
     """Write the plate preview PNG to ``path`` (and the speed/flow plot to ``speed_plot_path``),
     atomically: a failure leaves no partial file."""
-    _save(render_plate(plan, cell), path)
+    save_figure_atomic(render_plate(plan, cell), Path(path), dpi=DPI)
     if speed_plot_path is not None:
-        _save(render_speed(plan), speed_plot_path)
+        save_figure_atomic(render_speed(plan), Path(speed_plot_path), dpi=SPEED_DPI)

@@ -378,3 +378,23 @@ def _distance_to_polyline(pts: np.ndarray, xy: np.ndarray) -> np.ndarray:
     t = np.clip(np.einsum("qsk,sk->qs", pts[:, None] - a, d) / np.maximum(np.sum(d * d, -1), 1e-300), 0, 1)
     closest = a + t[..., None] * d
     return np.min(np.hypot(*(pts[:, None] - closest).transpose(2, 0, 1)), axis=1)
+
+
+def test_drawing_file_pipeline_plans_the_examples(tmp_path):
+    from pathlib import Path
+
+    from ka.planner import plan_drawing_file
+
+    drawings = Path(__file__).resolve().parents[2] / "data" / "drawings"
+    c = {"ketchup": curves(1.0), "chocolate_syrup": curves(0.6)}
+    plan = plan_drawing_file(drawings / "two_sauce.svg", c, CELL,
+                             colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"})
+    assert [s.sauce for s in plan.strokes] == sorted((s.sauce for s in plan.strokes), key=["ketchup",
+                                                     "chocolate_syrup"].index)      # one bottle change
+    write_plan(plan, tmp_path / "p.json")
+    assert len(read_plan(tmp_path / "p.json").strokes) == len(plan.strokes)
+    # Too large a scale: the placement error, and nothing written.
+    from ka.drawing import DrawingError
+
+    with pytest.raises(DrawingError, match="does not fit the plate at scale 5"):
+        plan_drawing_file(drawings / "heart.svg", {"ketchup": curves()}, CELL, scale=5.0)

@@ -46,6 +46,7 @@ def test_preview_lists_warnings_and_writes_the_speed_plot(tmp_path):
 
 def test_failed_preview_writes_nothing(tmp_path):
     plan = plan_line(curves(), CELL, length_mm=50.0, width_mm=10.0, sauce="s")
-    with pytest.raises(FileNotFoundError):
-        write_preview(plan, CELL, tmp_path / "missing_dir" / "p.png")
-    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "p.png").mkdir()                 # the target cannot be replaced
+    with pytest.raises(OSError):
+        write_preview(plan, CELL, tmp_path / "p.png")
+    assert [p.name for p in tmp_path.iterdir()] == ["p.png"] and not any((tmp_path / "p.png").iterdir())
