@@ -1,14 +1,17 @@
-"""A fitted grey-box model on disk (MODEL_DIR) and its Python API.
+"""Fitted models on disk (MODEL_DIR), the one protocol they share, and the loader.
 
-MODEL_DIR holds everything a prediction needs, nothing from the training machine:
-- ``config.json``: format ``ka.model/1``, method, package version, seed, the bottle and
-  squeeze profile the model is tied to, the feature normaliser, grids, hold-out liquids;
+Every method (``greybox``, ``paper-mlp``, ``pp``, ``simple``, ``wf``; DATA_FORMAT.md §5)
+writes a self-contained MODEL_DIR with at least ``config.json``: format ``ka.model/1``,
+``method``, package version, seed, the bottle and squeeze profile the model is tied to,
+and whatever the method needs (normalisers, fitted constants). The grey-box model adds
 - ``params.msgpack``: the learned parameters (flax serialisation);
 - ``training_log.json``: the loss terms of every stage;
-- ``sysid.json`` and ``sysid.md``: the identified physical parameters of the train liquids.
+- ``sysid.json`` and ``sysid.md``: the identified physical parameters of the train liquids;
+the paper's MLPs (``paper-mlp``, ``pp``) add ``params.msgpack`` with both networks.
 
-``load_model(path).predict(trial)`` gives the flow curve, the stacking curve and the
-interpretable estimates of one trial; the planner and the runner use it.
+``load_model(path)`` dispatches on ``method`` and returns an object of the
+:class:`Model` protocol; ``.predict(trial)`` gives the flow curve, the stacking curve and
+the interpretable estimates of one trial; the planner and the runner use it.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ import shutil
 import tempfile
 from importlib import metadata
 from pathlib import Path
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp
@@ -28,13 +32,19 @@ from flax import serialization
 from fit.data import EXPLORE_DT_S, Normaliser
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
-from ka.dataset import Trial
+from ka.dataset import Liquid as DatasetLiquid, Trial
 from ka.features import liquid_feature
 from physics import greybox, nozzle
 from physics.params import geometry_of
 
 MODEL_FORMAT = "ka.model/1"
-_FILES = ("config.json", "params.msgpack")
+METHODS = ("greybox", "paper-mlp", "pp", "simple", "wf")
+# Files each method's MODEL_DIR must hold (config.json always).
+# ka.predictions/1 property keys (DATA_FORMAT.md §2), in that order.
+PROPERTY_KEYS = ("viscosity_cp_at_10_per_s", "yield_stress_pa", "consistency_pa_sn", "flow_index",
+                 "fill_ml", "density_g_ml")
+_FILES = {"greybox": ("params.msgpack",), "paper-mlp": ("params.msgpack",), "pp": ("params.msgpack",),
+          "simple": (), "wf": ()}
 
 
 class ModelError(ValueError):
@@ -65,6 +75,63 @@ class Prediction:
     properties: dict[str, float | None]
 
 
+class Model(Protocol):
+    """What every loaded model offers (the planner, the runner and ``fit.predict`` use only
+    this).
+
+    Attributes:
+      method: one of :data:`METHODS`.
+      config: the MODEL_DIR's config.json.
+      bottle, squeeze_profile: the cell the model is tied to; ``squeeze_profile`` is the
+        finger motion the planner must command for the curves to hold.
+      from_exploration: True when an exploration and the total mass suffice to predict
+        (``predict(trial)`` without a liquid, and ``predict_features``); False for methods
+        that need more (PP: the viscometer reading and the true fill; WF: the squeeze's
+        wrist force and the true density), which a runner cannot plan with.
+      description: one line for ``ka.predictions/1``'s ``model`` field.
+    """
+
+    method: str
+    config: dict
+    bottle: Bottle
+    squeeze_profile: SqueezeProfile
+    from_exploration: bool
+
+    @property
+    def description(self) -> str: ...
+
+    def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
+        """Raise :class:`ModelError` when ``bottle`` or ``profile`` differs from the model's cell."""
+
+    def predict(self, trial: Trial, liquid: DatasetLiquid | None = None) -> Prediction:
+        """Prediction for one recorded trial; ``liquid`` is its dataset record (needed by
+        the methods with ``from_exploration = False`` and by the +GT stacking curves)."""
+
+    def predict_features(self, features: np.ndarray) -> list[Prediction]:
+        """Predictions for 33-D features [n, 33]; methods that need more raise ModelError."""
+
+
+def check_cell_matches(own_bottle: Bottle, own_profile: SqueezeProfile, bottle: Bottle,
+                       profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
+    """Refuse a dataset or cell whose bottle or squeeze profile differs from the model's
+    (DESIGN.md: a model is tied to both)."""
+    problems = []
+    if bottle != own_bottle:
+        problems.append(f"bottle {bottle} differs from the model's {own_bottle}")
+    if (tuple(profile.t_s), tuple(profile.gripper_mm)) != (tuple(own_profile.t_s), tuple(own_profile.gripper_mm)):
+        problems.append("squeeze profile differs from the model's")
+    if problems and not allow_mismatch:
+        raise ModelError("; ".join(problems) + "; fit a model on data from this cell, or pass "
+                         "--allow-mismatch to predict anyway")
+
+
+def needs_more_than_features(method: str, what: str) -> ModelError:
+    """The error of ``predict_features`` for a method that needs more than the feature."""
+    return ModelError(f"method {method} needs {what}, not only the exploration feature; call "
+                      f"model.predict(trial, liquid) with the trial's dataset records, or use a model "
+                      f"fitted with --method greybox or paper-mlp")
+
+
 def _predictions(q: jax.Array, lam: jax.Array, props: dict[str, jax.Array]) -> list[Prediction]:
     """One :class:`Prediction` per row of batched curves [n, 18], [n, 10] and properties [n]."""
     q, lam = np.asarray(q, dtype=float), np.asarray(lam, dtype=float)
@@ -74,7 +141,10 @@ def _predictions(q: jax.Array, lam: jax.Array, props: dict[str, jax.Array]) -> l
 
 
 class GreyBoxModel:
-    """A loaded grey-box model."""
+    """A loaded grey-box model (the :class:`Model` protocol, plus test-time refinement)."""
+
+    method = "greybox"
+    from_exploration = True
 
     def __init__(self, params: greybox.GreyBoxParams, config: dict) -> None:
         self.params = params
@@ -122,8 +192,13 @@ class GreyBoxModel:
         q, lam = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(self.params, x, q, lam)
         return _predictions(q, lam, greybox.properties(liquid))
 
-    def predict(self, trial: Trial) -> Prediction:
-        """Prediction for one recorded trial (its exploration and total mass)."""
+    @property
+    def description(self) -> str:
+        return f"greybox (kitchen-artist {self.config.get('version')}, encoder only)"
+
+    def predict(self, trial: Trial, liquid: DatasetLiquid | None = None) -> Prediction:
+        """Prediction for one recorded trial (its exploration and total mass; ``liquid``
+        is not used)."""
         try:
             x = liquid_feature(trial.explore.t_s, trial.explore.torque_nm, trial.total_mass_g)
         except ValueError as exc:
@@ -133,38 +208,48 @@ class GreyBoxModel:
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
         """Refuse a dataset or cell whose bottle or squeeze profile differs from the
         model's (DESIGN.md: a model is tied to both)."""
-        problems = []
-        if bottle != self.bottle:
-            problems.append(f"bottle {bottle} differs from the model's {self.bottle}")
-        if (tuple(profile.t_s), tuple(profile.gripper_mm)) != (tuple(self.squeeze_profile.t_s),
-                                                              tuple(self.squeeze_profile.gripper_mm)):
-            problems.append("squeeze profile differs from the model's")
-        if problems and not allow_mismatch:
-            raise ModelError("; ".join(problems) + "; fit a model on data from this cell, or pass "
-                             "--allow-mismatch to predict anyway")
+        check_cell_matches(self.bottle, self.squeeze_profile, bottle, profile, allow_mismatch)
 
 
-def save_model(out_dir: Path, params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict,
-               *, overwrite: bool = False) -> None:
-    """Write MODEL_DIR atomically: everything goes to a temporary folder beside it, which
-    then replaces it."""
+def write_model_dir(out_dir: Path, files: dict[str, bytes | str], *, overwrite: bool = False) -> None:
+    """Write MODEL_DIR atomically: every file (name -> content) goes to a temporary folder
+    beside it, which then replaces it; a failure leaves no partial directory."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
         raise ModelError(f"{out_dir} exists; pass --overwrite to replace it or choose another --out")
+    if "config.json" not in files:
+        raise ModelError("a model directory needs a config.json")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
-        (tmp / "params.msgpack").write_bytes(serialization.to_bytes(params))
-        (tmp / "config.json").write_text(json.dumps(config, indent=1) + "\n")
-        (tmp / "training_log.json").write_text(json.dumps(log) + "\n")
-        (tmp / "sysid.json").write_text(json.dumps(sysid, indent=1) + "\n")
-        (tmp / "sysid.md").write_text(sysid_table(sysid))
+        for name, content in files.items():
+            if isinstance(content, bytes):
+                (tmp / name).write_bytes(content)
+            else:
+                (tmp / name).write_text(content)
         if out_dir.exists():
             shutil.rmtree(out_dir)
         os.replace(tmp, out_dir)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+
+
+def config_json(config: dict) -> str:
+    return json.dumps(config, indent=1) + "\n"
+
+
+def greybox_files(params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict) -> dict[str, bytes | str]:
+    """The files of a grey-box MODEL_DIR."""
+    return {"params.msgpack": serialization.to_bytes(params), "config.json": config_json(config),
+            "training_log.json": json.dumps(log) + "\n", "sysid.json": json.dumps(sysid, indent=1) + "\n",
+            "sysid.md": sysid_table(sysid)}
+
+
+def save_model(out_dir: Path, params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict,
+               *, overwrite: bool = False) -> None:
+    """Write a grey-box MODEL_DIR atomically (:func:`write_model_dir`)."""
+    write_model_dir(out_dir, greybox_files(params, config, log, sysid), overwrite=overwrite)
 
 
 def sysid_table(sysid: dict) -> str:
@@ -176,39 +261,99 @@ def sysid_table(sysid: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def load_model(path: str | os.PathLike[str]) -> GreyBoxModel:
-    """Load MODEL_DIR; a missing, incomplete or corrupt one raises :class:`ModelError`."""
-    path = Path(path)
+def read_config(path: Path) -> dict:
+    """The config.json of MODEL_DIR ``path`` (format and method checked), or ModelError."""
     if not path.is_dir():
         raise ModelError(f"{path}: no such model directory; train one with "
                          f"python -m fit.train --data TRAIN.h5 --out {path}")
-    for name in _FILES:
-        if not (path / name).is_file():
-            raise ModelError(f"{path}: missing {name}; the model directory is incomplete, train it again")
+    if not (path / "config.json").is_file():
+        raise ModelError(f"{path}: missing config.json; the model directory is incomplete, train it again")
     try:
         config = json.loads((path / "config.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ModelError(f"{path}/config.json: unreadable ({exc}); train the model again") from None
     if not isinstance(config, dict) or config.get("format") != MODEL_FORMAT:
         raise ModelError(f"{path}/config.json: not a {MODEL_FORMAT} model")
-    if config.get("method") != "greybox":
-        raise ModelError(f"{path}: method {config.get('method')!r} is not loadable by this version "
-                         f"(only 'greybox')")
+    method = config.get("method")
+    if method not in METHODS:
+        raise ModelError(f"{path}: unknown method {method!r} (known: {', '.join(METHODS)}); "
+                         f"train the model again with this version")
+    for name in _FILES[method]:
+        if not (path / name).is_file():
+            raise ModelError(f"{path}: missing {name}; the model directory is incomplete, train it again")
+    return config
+
+
+def _load_greybox(path: Path, config: dict) -> GreyBoxModel:
     try:
         template = greybox.init_params(jax.random.PRNGKey(0), len(config["normaliser"]["mean"]))
         params = serialization.from_bytes(template, (path / "params.msgpack").read_bytes())
         Bottle.from_dict(config["bottle"]), SqueezeProfile.from_dict(config["squeeze_profile"])
     except Exception as exc:  # noqa: BLE001 — msgpack/flax raise many types on a damaged file
         raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
-    leaves = jax.tree_util.tree_leaves(params)
-    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
-        raise ModelError(f"{path}/params.msgpack: non-finite parameters; train the model again")
+    check_finite(path, params)
     return GreyBoxModel(params, config)
 
 
-def base_config(bottle: Bottle, profile: SqueezeProfile, normaliser: Normaliser, seed: int, **extra) -> dict:
-    """The config.json of a new model."""
-    return {"format": MODEL_FORMAT, "method": "greybox", "version": package_version(), "seed": seed,
+def check_finite(path: Path, params) -> None:
+    """Refuse parameters with NaN or infinite leaves."""
+    leaves = jax.tree_util.tree_leaves(params)
+    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
+        raise ModelError(f"{path}/params.msgpack: non-finite parameters; train the model again")
+
+
+def load_model(path: str | os.PathLike[str], method: str | None = None) -> Model:
+    """Load MODEL_DIR of any method (dispatching on config.json's ``method``); a missing,
+    incomplete or corrupt one raises :class:`ModelError`, and so does one of another
+    method than ``method`` when that is given."""
+    path = Path(path)
+    config = read_config(path)
+    if method is not None and config["method"] != method:
+        raise ModelError(f"{path} is a {config['method']} model, not {method}; pass a {method} "
+                         f"MODEL_DIR or train one with python -m fit.train --method {method}")
+    if config["method"] == "greybox":
+        return _load_greybox(path, config)
+    if config["method"] in ("paper-mlp", "pp"):
+        from fit.baselines.paper_mlp import load_mlp_model
+        return load_mlp_model(path, config)
+    if config["method"] == "simple":
+        from fit.baselines.simple import SimpleModel
+        return SimpleModel.from_config(path, config)
+    from fit.baselines.wf import WeightFeedbackModel
+    return WeightFeedbackModel.from_config(path, config)
+
+
+def common_config(method: str, bottle: Bottle, profile: SqueezeProfile, seed: int, **extra) -> dict:
+    """The part of config.json every method writes."""
+    return {"format": MODEL_FORMAT, "method": method, "version": package_version(), "seed": seed,
             "bottle": json.loads(bottle.to_json()), "squeeze_profile": json.loads(profile.to_json()),
-            "normaliser": normaliser.to_json(), "flow_t_s": FLOW_T_S.tolist(),
-            "widths_mm": STACKING_WIDTHS_MM.tolist(), "explore_dt_s": EXPLORE_DT_S, **extra}
+            "flow_t_s": FLOW_T_S.tolist(), "widths_mm": STACKING_WIDTHS_MM.tolist(), **extra}
+
+
+def base_config(bottle: Bottle, profile: SqueezeProfile, normaliser: Normaliser, seed: int, **extra) -> dict:
+    """The config.json of a new grey-box model."""
+    return common_config("greybox", bottle, profile, seed, normaliser=normaliser.to_json(),
+                         explore_dt_s=EXPLORE_DT_S, **extra)
+
+
+def config_bottle_profile(path: Path, config: dict) -> tuple[Bottle, SqueezeProfile]:
+    """The bottle and squeeze profile of a config, or ModelError for a damaged one."""
+    try:
+        return Bottle.from_dict(config["bottle"]), SqueezeProfile.from_dict(config["squeeze_profile"])
+    except Exception as exc:  # noqa: BLE001 — a damaged config can fail in many ways
+        raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
+
+
+def stacking_or_nan(liquid: DatasetLiquid | None) -> np.ndarray:
+    """The measured (ground-truth) stacking curve of a dataset liquid at the 10 widths, ml/cm,
+    NaN where the liquid has none (watery liquids) or none is given: the "+GT" curves of
+    the methods without a stacking model."""
+    from fit.data import stacking_curve_of
+
+    curve = stacking_curve_of(liquid) if liquid is not None else None
+    return curve if curve is not None else np.full(STACKING_WIDTHS_MM.size, np.nan)
+
+
+def no_properties() -> dict[str, float | None]:
+    """The interpretable estimates of a method that gives none (all null)."""
+    return {k: None for k in PROPERTY_KEYS}

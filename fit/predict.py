@@ -10,15 +10,13 @@ from typing import Sequence
 
 import numpy as np
 
-from fit.model import ModelError, load_model
+from fit.model import PROPERTY_KEYS, ModelError, load_model
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import DatasetError, load_dataset
 from ka.files import atomic_write
 from ka.features import features_of
 
 PREDICTIONS_FORMAT = "ka.predictions/1"
-PROPERTY_KEYS = ("viscosity_cp_at_10_per_s", "yield_stress_pa", "consistency_pa_sn", "flow_index",
-                 "fill_ml", "density_g_ml")
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -35,14 +33,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def predictions_document(model_name: str, trial_ids: list[str], predictions) -> dict:
-    """The ``ka.predictions/1`` document; a property the model cannot estimate is null."""
+    """The ``ka.predictions/1`` document; a property the model cannot estimate is null.
+
+    A curve value that is not finite is written as null too: the +GT stacking entries of
+    ``simple`` and ``wf`` for a liquid without stacking measurements (JSON has no NaN)."""
     def number(v):
         return None if v is None or not np.isfinite(v) else float(v)
 
     return {"format": PREDICTIONS_FORMAT, "model": model_name, "flow_t_s": FLOW_T_S.tolist(),
             "stacking_thickness_mm": [round(float(w), 6) for w in STACKING_WIDTHS_MM],
-            "trials": {tid: {"flow_ml_s": [float(v) for v in p.flow_ml_s],
-                             "stacking_volume_per_length_ml_cm": [float(v) for v in p.stacking_ml_cm],
+            "trials": {tid: {"flow_ml_s": [number(v) for v in p.flow_ml_s],
+                             "stacking_volume_per_length_ml_cm": [number(v) for v in p.stacking_ml_cm],
                              "properties": {k: number(p.properties.get(k)) for k in PROPERTY_KEYS}}
                        for tid, p in zip(trial_ids, predictions)}}
 
@@ -56,6 +57,16 @@ def write_json_atomic(path: Path, doc: dict) -> None:
     atomic_write(path, write)
 
 
+def predict_trials(model, ds, trials, *, refine: bool = False) -> list:
+    """Predictions for ``trials`` of ``ds``: batched from the features for the methods that
+    need only the exploration, otherwise one trial at a time with its liquid's record."""
+    if refine:
+        return model.predict_refined(trials)
+    if model.from_exploration:
+        return model.predict_features(features_of(trials))
+    return [model.predict(t, ds.liquids[t.liquid]) for t in trials]
+
+
 def main(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.overwrite:
         print(f"error: {args.out} exists; pass --overwrite to replace it or choose another --out", file=sys.stderr)
@@ -67,12 +78,15 @@ def main(args: argparse.Namespace) -> int:
         trials = list(ds.trials.values())
         if not trials:
             raise DatasetError(f"{args.data}: no trials to predict")
-        predictions = model.predict_refined(trials) if args.refine else model.predict_features(features_of(trials))
+        if args.refine and model.method != "greybox":
+            raise ModelError(f"--refine needs a greybox model, {args.model} is {model.method}; drop --refine")
+        predictions = predict_trials(model, ds, trials, refine=args.refine)
     except (ModelError, DatasetError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    how = "encoder + test-time refinement on the exploration" if args.refine else "encoder only"
-    name = f"greybox ({args.model.name}, kitchen-artist {model.config.get('version')}, {how})"
+    name = f"{model.description} [{args.model.name}]"
+    if args.refine:
+        name = name.replace("encoder only", "encoder + test-time refinement on the exploration")
     write_json_atomic(args.out, predictions_document(name, [t.id for t in trials], predictions))
     print(f"wrote {args.out}: predictions for {len(trials)} trials")
     return 0

@@ -1,6 +1,7 @@
-"""``python -m fit.train --data TRAIN.h5 --out MODEL_DIR [--method greybox]``: fit a model on
+"""``python -m fit.train --data TRAIN.h5 --out MODEL_DIR [--method METHOD]``: fit a model on
 the liquids with ``split = "train"`` of any ``ka.dataset/1`` file and write a
-self-contained MODEL_DIR (``fit/model.py``)."""
+self-contained MODEL_DIR (``fit/model.py``). METHOD: ``greybox`` (default), the paper's
+``paper-mlp``, or its baselines ``pp``, ``simple``, ``wf`` (DATA_FORMAT.md §5)."""
 from __future__ import annotations
 
 import argparse
@@ -12,12 +13,12 @@ from typing import Sequence
 
 import numpy as np
 
-from fit.data import FitDataError, trial_arrays
-from fit.model import ModelError, base_config, save_model
-from ka.dataset import DatasetError, load_dataset
-from physics.params import geometry_of
+from fit.data import FitDataError, TrialArrays, trial_arrays
+from fit.model import METHODS, Model, ModelError, base_config, greybox_files, write_model_dir
+from ka.dataset import Dataset, DatasetError, load_dataset
 
-METHODS = ("greybox", "paper-mlp", "pp", "simple", "wf")
+# Fewer optimisation steps / epochs for --fast (tests, demos); the defaults are the real fits.
+FAST_MLP_EPOCHS = 60
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -46,41 +47,72 @@ def subsample(arrays, fraction: float, seed: int):
     return arrays.subset(keep)
 
 
+def greybox_config(fast: bool, seed: int):
+    """The grey-box fit configuration (``--fast``: the reduced one of the tests)."""
+    from fit.greybox_fit import FitConfig
+
+    cfg = FitConfig(seed=seed)
+    if fast:
+        cfg = dataclasses.replace(cfg, sysid_steps=80, encoder_steps=300, finetune_steps=60, eval_every=10)
+    return cfg
+
+
+def fit_model(method: str, ds: Dataset, arrays: TrialArrays, *, seed: int = 0, fast: bool = False,
+              greybox_cfg=None, mlp_epochs: int | None = None, **extra) -> tuple[Model, dict[str, bytes | str]]:
+    """Fit ``method`` on the train trials ``arrays`` of ``ds``: the model (ready to predict)
+    and its MODEL_DIR files. ``extra`` goes into config.json."""
+    if method not in METHODS:
+        raise ModelError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    bottle, profile = ds.bottle, ds.squeeze_profile
+    if method == "greybox":
+        from fit.greybox_fit import fit_greybox
+        from fit.model import GreyBoxModel
+        from physics.params import geometry_of
+
+        cfg = greybox_cfg or greybox_config(fast, seed)
+        t0 = time.perf_counter()
+        result = fit_greybox(arrays, geometry_of(bottle, profile), cfg)
+        config = base_config(bottle, profile, result["normaliser"], seed, fit=dataclasses.asdict(cfg),
+                             holdout_liquids=result["holdout"],
+                             fit_seconds=round(time.perf_counter() - t0, 2), **extra)
+        return GreyBoxModel(result["params"], config), greybox_files(result["params"], config, result["log"],
+                                                                     result["sysid"])
+    if method in ("paper-mlp", "pp"):
+        from fit.baselines.paper_mlp import EPOCHS, fit_mlp_method
+
+        epochs = mlp_epochs or (FAST_MLP_EPOCHS if fast else EPOCHS)
+        return fit_mlp_method(method, arrays, bottle, profile, seed, epochs, **extra)
+    if method == "simple":
+        from fit.baselines.simple import fit_simple
+
+        return fit_simple(arrays, bottle, profile, seed, **extra)
+    from fit.baselines.wf import fit_wf
+
+    return fit_wf(ds, arrays.ids, arrays.flow_ml_s, seed, **extra)
+
+
 def main(args: argparse.Namespace) -> int:
-    if args.method != "greybox":
-        print(f"error: --method {args.method} (the paper's baselines) is not built yet (issue 4); "
-              f"use --method greybox", file=sys.stderr)
-        return 2
     if args.out.exists() and not args.overwrite:
         print(f"error: {args.out} exists; pass --overwrite to replace it or choose another --out", file=sys.stderr)
         return 2
-    from fit.greybox_fit import FitConfig, fit_greybox   # JAX start-up only when fitting
-
     try:
         ds = load_dataset(args.data)
         arrays = subsample(trial_arrays(ds, "train"), args.fraction, args.seed)
-    except (DatasetError, FitDataError) as exc:
+        t0 = time.perf_counter()
+        model, files = fit_model(args.method, ds, arrays, seed=args.seed, fast=args.fast,
+                                 train_data={"path": str(args.data), "source": ds.source,
+                                             "trials": len(arrays.ids), "liquids": arrays.liquids})
+        seconds = time.perf_counter() - t0
+        write_model_dir(args.out, files, overwrite=args.overwrite)
+    except (DatasetError, FitDataError, ModelError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    cfg = FitConfig(seed=args.seed)
-    if args.fast:
-        cfg = dataclasses.replace(cfg, sysid_steps=80, encoder_steps=300, finetune_steps=60, eval_every=10)
-    geom = geometry_of(ds.bottle, ds.squeeze_profile)
-    t0 = time.perf_counter()
-    result = fit_greybox(arrays, geom, cfg)
-    seconds = time.perf_counter() - t0
-    config = base_config(ds.bottle, ds.squeeze_profile, result["normaliser"], args.seed,
-                         fit=dataclasses.asdict(cfg), holdout_liquids=result["holdout"],
-                         train_data={"path": str(args.data), "source": ds.source, "trials": len(arrays.ids),
-                                     "liquids": arrays.liquids},
-                         fit_seconds=round(seconds, 2))
-    try:
-        save_model(args.out, result["params"], config, result["log"], result["sysid"], overwrite=args.overwrite)
-    except ModelError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote {args.out}: grey-box model fitted on {len(arrays.ids)} trials of {len(arrays.liquids)} "
-          f"liquids in {seconds:.1f} s (hold-out for early stopping: {', '.join(result['holdout']) or 'none'})")
+    extra = ""
+    if args.method == "greybox":
+        holdout = model.config.get("holdout_liquids") or []
+        extra = f" (hold-out for early stopping: {', '.join(holdout) or 'none'})"
+    print(f"wrote {args.out}: {args.method} model fitted on {len(arrays.ids)} trials of "
+          f"{len(arrays.liquids)} liquids in {seconds:.1f} s{extra}")
     return 0
 
 

@@ -168,8 +168,10 @@ def test_train_cli_errors_write_nothing(tmp_path, capsys):
     assert main(parse_args(["--data", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "m")])) == 2
     assert "file not found" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
-    assert main(parse_args(["--data", "x.h5", "--out", str(tmp_path / "m"), "--method", "wf"])) == 2
-    assert "not built yet (issue 4)" in capsys.readouterr().err
+    assert main(parse_args(["--data", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "m"),
+                            "--method", "wf"])) == 2
+    assert "file not found" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()
 
 
 @pytest.mark.slow
