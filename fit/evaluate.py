@@ -1,0 +1,293 @@
+"""The evaluation protocol of the paper (Tables II and III), run on the simulated cell.
+
+For a ``ka.dataset/1`` file collected on the simulated cell (its ``source`` says
+"simulated cell seed N"): fit every method on the train liquids (timed), predict every
+test trial (timed), and score
+- curve errors (``fit.metrics``) against the measured curves of the test trials; Simple
+  commands its own constant-speed squeeze, so its flow is scored against the flow
+  measured (scale, same processing) when that squeeze runs on the same bottle;
+- stroke width: every test trial × target width: a 10 cm straight line planned with the
+  method's curves (``ka.planner.plan_line``) and drawn on a copy of the simulated cell in
+  the trial's own state — a fresh ``SimCell`` with the dataset's seed, the bottle loaded
+  at the trial's fill, weighed and explored exactly as when the trial was recorded (the
+  exploration is checked against the file), so every method and the oracle draw from the
+  same bottle; widths are read along the line (``SimCell.measure_widths_mm``) and scored
+  on its interior (``fit.metrics.LINE_END_TRIM``);
+- the oracle: the same lines planned with the cell's true curves (``sim/oracle.py``);
+- viscosity and fill estimates of the methods that give them;
+- data efficiency: grey-box vs paper MLP on a fraction of the train trials.
+
+This module imports ``sim`` (the simulated cell is the measuring instrument here); the
+models themselves never do.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import re
+import time
+from typing import Callable
+
+import numpy as np
+
+from fit.data import TrialArrays, trial_arrays
+from fit.metrics import (WidthScore, flow_curve_errors, log10_errors, mean_scores, relative_errors_pct,
+                         stacking_curve_errors, width_score)
+from fit.model import METHODS, ModelError, Prediction
+from fit.predict import predict_trials
+from fit.train import fit_model, subsample
+from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve
+from ka.dataset import Dataset
+
+TARGET_WIDTHS_MM = (5.0, 10.0, 15.0, 20.0)
+LINE_LENGTH_MM = 100.0
+FRACTIONS = (0.1, 0.25, 0.5, 1.0)
+ORACLE = "oracle"
+# Exploration of the re-created cell vs the file: the same seeded draws give the same
+# numbers up to float round-off of the HDF5 round trip.
+_EXPLORE_MATCH_NM = 1e-9
+# Smallest step between stacking knots after the monotone fix, ml/cm (the planner inverts
+# the curve and needs it strictly increasing).
+_MONOTONE_STEP_ML_CM = 1e-6
+
+
+class EvaluationError(ValueError):
+    """A dataset the evaluation cannot score (not from the simulated cell, no test trials)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """What to run. ``quick``: reduced fits (``fit.train --fast``) for tests and demos."""
+
+    seed: int = 0
+    methods: tuple[str, ...] = METHODS
+    widths_mm: tuple[float, ...] = TARGET_WIDTHS_MM
+    fractions: tuple[float, ...] = FRACTIONS
+    quick: bool = False
+    mlp_epochs: int | None = None
+    efficiency_refit: tuple[str, ...] = ("greybox", "paper-mlp")   # others: the 100 % row only
+
+
+def cell_seed(ds: Dataset) -> int:
+    """The simulated cell's seed from the dataset's ``source`` ("simulated cell seed N")."""
+    m = re.search(r"simulated cell seed (-?\d+)", ds.source)
+    if m is None:
+        raise EvaluationError(f"source {ds.source!r} is not the simulated cell; stroke widths can only be "
+                              f"measured on a dataset from python -m run.collect --sim")
+    return int(m.group(1))
+
+
+def monotone_stacking(lam_ml_cm: np.ndarray) -> tuple[np.ndarray, bool]:
+    """A strictly increasing version of a predicted stacking curve [10] (isotonic
+    regression, then a tiny step between equal knots) and whether it had to change."""
+    from scipy.optimize import isotonic_regression
+
+    lam = np.asarray(lam_ml_cm, float)
+    if np.all(np.diff(lam) > 0) and lam[0] > 0:
+        return lam, False
+    fixed = isotonic_regression(lam, increasing=True).x
+    fixed = np.maximum(fixed, _MONOTONE_STEP_ML_CM) + _MONOTONE_STEP_ML_CM * np.arange(lam.size)
+    return fixed, True
+
+
+# -- the simulated cell ----------------------------------------------------------------
+
+def explored_cell(ds: Dataset, seed: int, trial_id: str):
+    """A fresh simulated cell in the state of ``trial_id`` just after its exploration."""
+    from sim.cell import SimCell
+
+    t = ds.trials[trial_id]
+    cell = SimCell(seed=seed, bottle=ds.bottle, squeeze_profile=ds.squeeze_profile)
+    cell.home()
+    cell.clear_plate()
+    cell.load_bottle(t.liquid, t.fill_ml)
+    cell.weigh_bottle_g()
+    record = cell.explore()
+    if record.torque_nm.shape != t.explore.torque_nm.shape or \
+            np.max(np.abs(record.torque_nm - t.explore.torque_nm)) > _EXPLORE_MATCH_NM:
+        raise EvaluationError(f"trial {trial_id}: the simulated cell (seed {seed}) does not reproduce the "
+                              f"recorded exploration; was the file made by another version of sim/?")
+    return cell
+
+
+def measured_flow_under(cell, profile, density_g_ml: float) -> np.ndarray:
+    """The flow measured over the scale (as in the dataset) when ``profile`` runs on a copy of
+    ``cell``, ml/s at FLOW_T_S."""
+    from ka.cell import Motion
+    from sim.squeeze import profile_command
+
+    c = copy.deepcopy(cell)
+    t, d = profile_command(profile, c.squeeze_rig)
+    motion = Motion(t, np.full(t.size, -150.0), np.zeros(t.size), np.full(t.size, 15.0), gripper_mm=d)
+    rec = c.squeeze(motion)
+    return measured_flow_curve(rec.scale_t_s, rec.scale_mass_g, density_g_ml)
+
+
+@dataclasses.dataclass
+class StrokeResult:
+    """One drawn line: its score, the cycles it took and the true deposit (for figures)."""
+
+    score: WidthScore | None
+    cycles: int
+    warnings: list[str]
+    error: str | None
+    deposit: list[tuple[np.ndarray, np.ndarray, np.ndarray]]   # per cycle: x_mm, y_mm, true width_mm
+
+
+def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> StrokeResult:
+    """Plan a 10 cm line with ``curves`` and draw it on a copy of ``cell``."""
+    from ka.planner import PlanError, plan_line
+    from sim.cell import LABEL_DELAY_S
+    from sim.deposit import stroke_widths_mm
+
+    try:
+        plan = plan_line(curves, planner_cell, length_mm=LINE_LENGTH_MM, width_mm=width_mm, sauce=sauce)
+    except PlanError as exc:
+        return StrokeResult(None, 0, [], str(exc), [])
+    c = copy.deepcopy(cell)
+    c.clear_plate()
+    widths, deposit, warnings = [], [], []
+    for stroke in plan.strokes:
+        motion = stroke.motion()
+        c.squeeze(motion)
+        widths.append(c.measure_widths_mm(motion))
+        warnings.extend(stroke.warnings)
+        st, end_s, bead = c.strokes[-1]
+        deposit.append((st.x_mm, st.y_mm, stroke_widths_mm(st, end_s + LABEL_DELAY_S, bead, c.deposit_rig)))
+        c.travel(np.array([stroke.x_mm[-1]]), np.array([stroke.y_mm[-1]]), np.array([40.0]))
+    return StrokeResult(width_score(np.concatenate(widths), width_mm), len(plan.strokes), warnings, None, deposit)
+
+
+# -- fitting and predicting ------------------------------------------------------------
+
+def _curves_of(preds: list[Prediction]) -> tuple[np.ndarray, np.ndarray]:
+    return (np.array([p.flow_ml_s for p in preds], float), np.array([p.stacking_ml_cm for p in preds], float))
+
+
+def fit_and_predict(method: str, ds: Dataset, train: TrialArrays, test_ids: list[str], cfg: EvalConfig) -> dict:
+    """Fit ``method`` (timed) and predict the test trials (timed): the model, predictions
+    and the wall times."""
+    t0 = time.perf_counter()
+    gcfg = None
+    if cfg.quick and method == "greybox":
+        from fit.train import greybox_config
+
+        gcfg = dataclasses.replace(greybox_config(True, cfg.seed), sysid_steps=30, encoder_steps=100,
+                                   finetune_steps=20, eval_every=5)
+    model, _ = fit_model(method, ds, train, seed=cfg.seed, fast=cfg.quick, mlp_epochs=cfg.mlp_epochs,
+                         greybox_cfg=gcfg)
+    fit_s = time.perf_counter() - t0
+    trials = [ds.trials[i] for i in test_ids]
+    preds = predict_trials(model, ds, trials)                          # also compiles
+    reps = 3
+    t1 = time.perf_counter()
+    for _ in range(reps):
+        for t in trials:
+            model.predict(t, ds.liquids[t.liquid])
+    predict_ms = (time.perf_counter() - t1) / (reps * len(trials)) * 1000.0
+    return {"model": model, "predictions": preds, "fit_s": fit_s, "predict_ms": predict_ms}
+
+
+def curve_table(method: str, preds: list[Prediction], flow_true: np.ndarray, test: TrialArrays) -> dict:
+    """Per-trial curve errors of one method; Simple and WF copy the true stacking curve, so
+    their stacking error is not reported (the paper's N/A)."""
+    q, lam = _curves_of(preds)
+    flow_err = flow_curve_errors(q, flow_true)
+    stack_err = (np.full(len(preds), np.nan) if method in ("simple", "wf")
+                 else stacking_curve_errors(lam, test.stacking_ml_cm))
+    visc = np.array([np.nan if p.properties.get("viscosity_cp_at_10_per_s") is None
+                     else p.properties["viscosity_cp_at_10_per_s"] for p in preds], float)
+    fill = np.array([np.nan if p.properties.get("fill_ml") is None else p.properties["fill_ml"] for p in preds], float)
+    return {"flow_error_ml_s": flow_err, "stacking_error_ml_cm": stack_err,
+            "viscosity_log10_error": log10_errors(visc, test.viscosity_cp),
+            "fill_error_pct": relative_errors_pct(fill, test.fill_ml), "viscosity_cp": visc, "fill_ml": fill,
+            "flow_ml_s": q, "stacking_ml_cm": lam}
+
+
+def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[str], None] = print) -> dict:
+    """Run the whole protocol; returns plain numbers and arrays (``fit.report`` renders them)."""
+    from ka.cellconfig import SIM_CELL
+    from ka.planner import SauceCurves
+    from sim.oracle import true_flow_ml_s, true_stacking_ml_cm
+
+    seed = cell_seed(ds)
+    train = trial_arrays(ds, "train")
+    test = trial_arrays(ds, "test")
+    planner_cell = dataclasses.replace(SIM_CELL, bottle=ds.bottle, squeeze_profile=ds.squeeze_profile)
+    progress(f"re-creating {len(test.ids)} test bottles on the simulated cell (seed {seed})")
+    cells = {tid: explored_cell(ds, seed, tid) for tid in test.ids}
+
+    runs = {}
+    for method in cfg.methods:
+        progress(f"fitting {method}")
+        runs[method] = fit_and_predict(method, ds, train, test.ids, cfg)
+
+    # Ground truth for the curve errors: the measured curves; for Simple, measured under its profile.
+    flow_truth = {m: test.flow_ml_s for m in cfg.methods}
+    if "simple" in runs:
+        prof = runs["simple"]["model"].squeeze_profile
+        flow_truth["simple"] = np.array([measured_flow_under(cells[t], prof, test.density_g_ml[i])
+                                         for i, t in enumerate(test.ids)])
+    curves = {m: curve_table(m, runs[m]["predictions"], flow_truth[m], test) for m in cfg.methods}
+
+    oracle = {tid: SauceCurves(FLOW_T_S, true_flow_ml_s(c), STACKING_WIDTHS_MM, true_stacking_ml_cm(c))
+              for tid, c in cells.items()}
+    curves[ORACLE] = {"flow_error_ml_s": flow_curve_errors(np.array([oracle[t].flow_ml_s for t in test.ids]),
+                                                           test.flow_ml_s),
+                      "stacking_error_ml_cm": stacking_curve_errors(
+                          np.array([oracle[t].stacking_ml_cm for t in test.ids]), test.stacking_ml_cm),
+                      "flow_ml_s": np.array([oracle[t].flow_ml_s for t in test.ids]),
+                      "stacking_ml_cm": np.array([oracle[t].stacking_ml_cm for t in test.ids])}
+
+    def line_curves(method: str, i: int):
+        if method == ORACLE:
+            return oracle[test.ids[i]], planner_cell, False
+        p = runs[method]["predictions"][i]
+        lam, fixed = monotone_stacking(p.stacking_ml_cm)
+        cell_cfg = planner_cell
+        if method == "simple":
+            cell_cfg = dataclasses.replace(planner_cell, squeeze_profile=runs[method]["model"].squeeze_profile)
+        return SauceCurves(FLOW_T_S, p.flow_ml_s, STACKING_WIDTHS_MM, lam), cell_cfg, fixed
+
+    strokes = {}
+    for method in (*cfg.methods, ORACLE):
+        progress(f"drawing {len(test.ids) * len(cfg.widths_mm)} lines with {method}")
+        rows = []
+        for i, tid in enumerate(test.ids):
+            try:
+                sc, cell_cfg, fixed = line_curves(method, i)
+            except ValueError as exc:      # PlanError from SauceCurves: NaN or unusable curves
+                rows.extend({"trial": tid, "liquid": test.liquid_names[i], "fill_ml": float(test.fill_ml[i]),
+                             "width_mm": w, "result": StrokeResult(None, 0, [], str(exc), []), "monotone_fix": False}
+                            for w in cfg.widths_mm)
+                continue
+            for w in cfg.widths_mm:
+                rows.append({"trial": tid, "liquid": test.liquid_names[i], "fill_ml": float(test.fill_ml[i]),
+                             "width_mm": w, "result": draw_line(cells[tid], sc, cell_cfg, w, f"{test.liquid_names[i]}"),
+                             "monotone_fix": fixed})
+        strokes[method] = rows
+
+    efficiency = []
+    for method in [m for m in ("greybox", "paper-mlp") if m in cfg.methods]:
+        for frac in (cfg.fractions if method in cfg.efficiency_refit else (1.0,)):
+            if frac == 1.0:
+                run, rows = runs[method], strokes[method]
+            else:
+                progress(f"data efficiency: {method} on {frac:.0%} of the train trials")
+                run = fit_and_predict(method, ds, subsample(train, frac, cfg.seed), test.ids, cfg)
+                rows = []
+                for i, tid in enumerate(test.ids):
+                    lam, _ = monotone_stacking(run["predictions"][i].stacking_ml_cm)
+                    sc = SauceCurves(FLOW_T_S, run["predictions"][i].flow_ml_s, STACKING_WIDTHS_MM, lam)
+                    rows.extend({"result": draw_line(cells[tid], sc, planner_cell, w, test.liquid_names[i])}
+                                for w in cfg.widths_mm)
+            q, _ = _curves_of(run["predictions"])
+            scores = [r["result"].score for r in rows if r["result"].score is not None]
+            efficiency.append({"method": method, "fraction": frac,
+                               "train_trials": len(subsample(train, frac, cfg.seed).ids),
+                               "flow_error_ml_s": float(flow_curve_errors(q, test.flow_ml_s).mean()),
+                               "fit_s": run["fit_s"], "lines": len(rows), "drawn": len(scores), **mean_scores(scores)})
+
+    return {"source": ds.source, "seed": seed, "config": dataclasses.asdict(cfg), "test": test,
+            "train_trials": len(train.ids), "train_liquids": train.liquids, "runs": runs, "curves": curves,
+            "strokes": strokes, "efficiency": efficiency, "oracle": oracle}
