@@ -159,6 +159,7 @@ def test_connect_acknowledges_fast_stop_sets_the_force_limit_and_closes_safely(f
     with _client(fake) as g:
         g.move(50.0, 100.0)
         assert g.position_mm() == pytest.approx(50.0, abs=0.01)
+    fake.thread.join(timeout=2.0)          # the fake has read everything once the socket closed
     assert fake.received[:2] == ["FSACK()", "FORCELIMIT=60.0"]
     # finally: the fingers open, then BYE.
     assert fake.received[-2:] == ["MOVE(68.000, 200.000)", "BYE()"]
