@@ -1,0 +1,362 @@
+"""The explore-then-draw procedure over any ``ka.cell.Cell`` (real or simulated).
+
+connect (the caller) → check the cell → for each sauce: load the bottle, explore, check the
+signal, predict → plan the whole drawing → safety checks on the whole plan → preview and
+summary → confirmation → draw cycle by cycle → retract → outcome. Every step is written to
+the run record (``run/record.py``) as it happens. Any :class:`ka.cell.CellFault`, a refused
+check or Ctrl-C ends the run the same way: arm stopped, fingers open, record saved, a
+one-line reason, a non-zero exit status.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from ka.cell import Cell, CellFault, Motion, SensorFault
+from ka.cellconfig import CellConfig
+from ka.dataset import Dataset, Exploration, Liquid, Trial, save_dataset
+from ka.features import liquid_feature
+from ka.planner import Plan, PlanError, SauceCurves, plan_drawing, plan_line
+from run.record import RunRecord
+from run.safety import Reachable, SafetyError, require_safe
+
+# Exit statuses of python -m run.draw.
+EXIT_OK, EXIT_BAD_INPUT, EXIT_ABORTED, EXIT_REFUSED = 0, 2, 3, 4
+
+# Feature distance (RMS z-score of the 33-D feature under the model's normaliser) above which
+# a sauce counts as far outside the training data. Measured on the simulated benchmark
+# (python -m run.draw docs, README): train trials reach 3.5 (water), test sauces 0.9–1.3.
+UNSEEN_DISTANCE = 4.0
+# Exploration plausibility (a slipping bottle, a loose gripper): the 90° turn must arrive
+# within 5°, and during the pause the torque (10 ms means) may not step by more than this —
+# sloshing at ≤ 2.5 Hz and 0.1 N·m changes it by < 0.02 N·m in 10 ms.
+ANGLE_TOLERANCE_RAD = math.radians(5.0)
+SLIP_STEP_NM = 0.06
+
+
+class RunRefused(RuntimeError):
+    """The run stops before any drawing motion: a check failed or nobody confirmed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DrawRequest:
+    """What to draw.
+
+    Attributes:
+      sauces: sauce names in exploration order (one bottle each).
+      drawing: the drawing, loaded, placed on the plate and ordered (``ka.drawing``), or
+        None for a straight line.
+      line_mm, width_mm: the straight line's length and the target width, mm (the width
+        also overrides a drawing's own widths when given).
+      fill_ml: the nominal fill of each bottle, ml (the simulated cell loads this much).
+      dry_run: run every motion with the fingers open.
+      allow_unseen, allow_extrapolation: accept a sauce far from the training data, a width
+        outside the stacking curve.
+      calibrate: squeeze once over the scale after exploring (a full ka.dataset/1 trial).
+    """
+
+    sauces: tuple[str, ...]
+    drawing: object | None = None          # ka.drawing.Drawing
+    line_mm: float | None = None
+    width_mm: float | None = None
+    fill_ml: float = 400.0
+    dry_run: bool = False
+    allow_unseen: bool = False
+    allow_extrapolation: bool = False
+    calibrate: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploredSauce:
+    """One sauce after exploration and prediction."""
+
+    name: str
+    explore: Exploration
+    total_mass_g: float
+    feature: np.ndarray           # [33]
+    distance: float               # RMS z-score against the training data
+    prediction: object            # fit.model.Prediction
+    curves: SauceCurves
+
+
+# -- exploration --------------------------------------------------------------------------
+
+def check_exploration(explore: Exploration, cfg: CellConfig) -> None:
+    """Raise :class:`SensorFault` when the exploration record cannot be a real one: NaN or
+    saturated torque, a turn that did not reach the commanded angle, or a torque step during
+    the pause (the bottle slipping in the fingers)."""
+    t, angle, torque = explore.t_s, explore.angle_rad, explore.torque_nm
+    if not (np.all(np.isfinite(torque)) and np.all(np.isfinite(angle))):
+        raise SensorFault("exploration: the F/T sensor sent NaN; check its cable and restart the run")
+    if np.any(np.abs(torque) >= 0.99 * cfg.ft.saturation_nm):
+        raise SensorFault(f"exploration: torque saturated at {cfg.ft.saturation_nm} N·m; check the F/T "
+                          f"range and the payload, then restart")
+    target = math.radians(cfg.robot.explore_angle_deg)
+    end_angle = float(np.mean(angle[t >= cfg.robot.explore_rotation_s + 0.5]))
+    if abs(abs(end_angle - angle[0]) - target) > ANGLE_TOLERANCE_RAD:
+        raise SensorFault(f"exploration: the wrist turned {math.degrees(abs(end_angle - angle[0])):.1f}°, "
+                          f"not {cfg.robot.explore_angle_deg:.0f}°; check the arm and restart")
+    pause = t >= cfg.robot.explore_rotation_s + 0.3
+    edges = np.arange(t[pause][0], t[-1], 0.01)
+    bins = np.digitize(t[pause], edges)
+    means = np.bincount(bins, weights=torque[pause]) / np.maximum(np.bincount(bins), 1)
+    means = means[np.bincount(bins) > 0]
+    steps = np.abs(np.diff(means))
+    if steps.size and steps.max() > SLIP_STEP_NM:
+        raise SensorFault(f"exploration: the torque stepped by {steps.max():.2f} N·m during the pause — the "
+                          f"bottle slipped in the fingers; re-seat it and restart")
+
+
+def feature_distance(model, feature: np.ndarray) -> float:
+    """RMS z-score of ``feature`` [33] under the model's feature normaliser."""
+    z = model.normaliser(np.asarray(feature, float)[None])[0]
+    return float(np.sqrt(np.mean(np.square(z))))
+
+
+def flow_for_fill(model, feature: np.ndarray, density_g_ml: float | None) -> Callable[[float], np.ndarray] | None:
+    """Re-predict the flow curve at another fill: the same exploration feature with the
+    total mass of that fill (the model reads the fill from the mass). None when the model
+    gives no density to convert volume to mass."""
+    if density_g_ml is None or not np.isfinite(density_g_ml):
+        return None
+    empty_g = model.bottle.mass_empty_g
+
+    def flow(fill_ml: float) -> np.ndarray:
+        x = np.array(feature, float)
+        x[-1] = empty_g + max(fill_ml, 0.0) * density_g_ml
+        return np.asarray(model.predict_features(x[None])[0].flow_ml_s, float)
+
+    return flow
+
+
+def explore_sauce(cell: Cell, model, cfg: CellConfig, sauce: str, record: RunRecord, *,
+                  allow_unseen: bool) -> ExploredSauce:
+    """Explore the bottle in the gripper, check the signal, predict its curves."""
+    total_mass_g = cell.weigh_bottle_g()
+    record.log(f"{sauce}: bottle weighs {total_mass_g:.1f} g; exploring")
+    explore = cell.explore()
+    record.write_exploration(sauce, explore, total_mass_g)
+    check_exploration(explore, cfg)
+    feature = liquid_feature(explore.t_s, explore.torque_nm, total_mass_g)
+    distance = feature_distance(model, feature)
+    if distance > UNSEEN_DISTANCE:
+        message = (f"{sauce}: the exploration is far outside the training data (feature distance "
+                   f"{distance:.1f} > {UNSEEN_DISTANCE}); predictions would be guesses")
+        record.log("warning: " + message)
+        if not allow_unseen:
+            raise RunRefused(message + "; pass --allow-unseen to draw anyway")
+    prediction = model.predict_features(feature[None])[0]
+    record.log(f"{sauce}: predicted viscosity {prediction.properties.get('viscosity_cp_at_10_per_s')} cP at 10 1/s, "
+               f"fill {prediction.properties.get('fill_ml')} ml, feature distance {distance:.2f}")
+    return ExploredSauce(sauce, explore, total_mass_g, feature, distance, prediction,
+                         SauceCurves.from_prediction(prediction))
+
+
+def calibration_trial(cell: Cell, cfg: CellConfig, sauce: ExploredSauce, density_g_ml: float,
+                      fill_ml: float) -> Trial:
+    """Squeeze the fixed profile once over the scale: with the exploration, a complete
+    ``ka.dataset/1`` trial."""
+    cell.clear_plate()
+    squeeze = cell.squeeze(Motion.hold(*cfg.scale_xy_mm, cfg.nozzle_height_mm, cfg.squeeze_profile.duration_s))
+    return Trial(id="t00000", liquid=sauce.name, fill_ml=fill_ml, total_mass_g=sauce.total_mass_g,
+                 explore=sauce.explore, squeeze=squeeze)
+
+
+def save_calibration(record: RunRecord, cfg: CellConfig, trial: Trial, density_g_ml: float) -> Path:
+    """The calibration trial as ``trial_<sauce>.h5`` (``ka.dataset/1``, split "train"). The
+    density is the model's estimate unless the operator knows better; the viscometer
+    reading is unknown (NaN)."""
+    path = record.path / f"trial_{trial.liquid}.h5"
+    ds = Dataset(bottle=cfg.bottle, squeeze_profile=cfg.squeeze_profile, source=f"run.draw {record.path.name}",
+                 liquids={trial.liquid: Liquid(trial.liquid, "train", density_g_ml, float("nan"))},
+                 trials={trial.id: trial})
+    save_dataset(ds, path)
+    return path
+
+
+# -- planning -------------------------------------------------------------------------------
+
+def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg: CellConfig,
+               model) -> Plan:
+    """The whole plan for the request, with fill tracking through the model."""
+    refill = {name: flow_for_fill(model, s.feature, s.prediction.properties.get("density_g_ml"))
+              for name, s in explored.items()}
+    refill = {k: v for k, v in refill.items() if v is not None}
+    if request.drawing is None:
+        sauce = request.sauces[0]
+        return plan_line(explored[sauce].curves, cfg, length_mm=float(request.line_mm),
+                         width_mm=float(request.width_mm), sauce=sauce, flow_for_fill=refill.get(sauce))
+    unknown = sorted({str(s.sauce) for s in request.drawing.strokes} - set(explored))
+    if unknown:
+        raise RunRefused(f"the drawing uses sauce(s) {', '.join(unknown)} that were not explored; "
+                         f"list them in --sauces")
+    return plan_drawing(request.drawing, {k: s.curves for k, s in explored.items()}, cfg,
+                        width_mm=request.width_mm, flow_for_fill=refill,
+                        allow_extrapolation=request.allow_extrapolation)
+
+
+def summary_lines(explored: Mapping[str, ExploredSauce], plan: Plan) -> list[str]:
+    """What a person reads before confirming: the sauce estimates, the time, the warnings."""
+    lines = []
+    for s in explored.values():
+        p = s.prediction.properties
+
+        def fmt(key: str, unit: str, spec: str = ".3g") -> str:
+            v = p.get(key)
+            return "?" if v is None else f"{v:{spec}} {unit}"
+
+        lines.append(f"{s.name}: viscosity ≈ {fmt('viscosity_cp_at_10_per_s', 'cP')} at 10 1/s, yield stress "
+                     f"{fmt('yield_stress_pa', 'Pa')}, fill ≈ {fmt('fill_ml', 'ml', '.0f')}, "
+                     f"feature distance {s.distance:.2f}")
+    cycles = len(plan.strokes)
+    draw_s = sum(float(st.t_s[-1]) for st in plan.strokes)
+    lines.append(f"plan: {cycles} squeeze cycle(s), {draw_s:.0f} s of drawing, "
+                 f"{len(plan.warnings)} warning(s)")
+    lines += [f"warning: {w}" for w in plan.warnings]
+    return lines
+
+
+# -- drawing -------------------------------------------------------------------------------
+
+def draw_cycles(cell: Cell, plan: Plan, record: RunRecord, *, dry_run: bool, done: Sequence[int] = (),
+                current_sauce: str | None = None) -> None:
+    """Draw every cycle not in ``done``, in order: travel to the start, squeeze while moving,
+    mark the cycle done. Swaps the bottle (an operator step) when the sauce changes."""
+    travel_after = {tr.after_stroke: tr for tr in plan.travel}
+    todo = [i for i in range(len(plan.strokes)) if i not in set(done)]
+    for i in tqdm(todo, desc="drawing", unit="cycle"):
+        stroke = plan.strokes[i]
+        if stroke.sauce != current_sauce:
+            record.log(f"cycle {i}: load the bottle of {stroke.sauce}")
+            cell.load_bottle(stroke.sauce, None)
+            current_sauce = stroke.sauce
+        if (i - 1) in travel_after:
+            tr = travel_after[i - 1]
+            cell.travel(np.asarray(tr.x_mm), np.asarray(tr.y_mm), np.asarray(tr.z_mm))
+        motion = stroke.motion()
+        record.log(f"cycle {i}: {stroke.sauce}, {stroke.target_width_mm:.1f} mm, {motion.t_s[-1]:.1f} s"
+                   + (" (dry run)" if dry_run else ""))
+        squeeze = cell.squeeze(motion, dispense=not dry_run)
+        record.write_cycle(i, motion, squeeze)
+        record.mark_cycle_done(i)
+
+
+def safe_stop(cell: Cell, record: RunRecord, reason: str) -> None:
+    """Stop the arm and open the fingers (never raises), and log why."""
+    try:
+        cell.stop()
+    except Exception as exc:  # noqa: BLE001 — the stop must not hide the original fault
+        record.log(f"stop raised {type(exc).__name__}: {exc}")
+    record.log(f"stopped: {reason}")
+
+
+# -- the whole procedure ----------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Hooks:
+    """What differs between the simulated and the real cell, outside the Cell protocol.
+
+    Attributes:
+      confirm: asks a person to go ahead with the summary shown; True to draw.
+      reachable: the arm's IK check on plate-frame positions (safety), or None.
+      after_drawing: called with the record when the drawing is finished or aborted
+        (the simulated cell renders the plate).
+      loop_stats: the control loop's period statistics, for the outcome.
+      true_density_g_ml: the sauce's known density for a calibration trial (sim), or None
+        to use the model's estimate.
+    """
+
+    confirm: Callable[[list[str]], bool]
+    reachable: Reachable | None = None
+    after_drawing: Callable[[RunRecord], None] | None = None
+    loop_stats: Callable[[], dict] | None = None
+    true_density_g_ml: Callable[[str], float] | None = None
+
+
+def _predictions_doc(model, explored: Mapping[str, ExploredSauce]) -> dict:
+    from fit.predict import predictions_document
+
+    name = f"{model.config.get('method', '?')} model, kitchen-artist {model.config.get('version', '?')}"
+    return predictions_document(name, list(explored), [s.prediction for s in explored.values()])
+
+
+def prepare(cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: RunRecord,
+            hooks: Hooks) -> tuple[dict[str, ExploredSauce], Plan]:
+    """Everything before the first drawing motion: explore each sauce, predict, plan, check,
+    preview. Raises RunRefused, SafetyError, CellFault or a planning error."""
+    from ka.preview import write_preview
+
+    cell.home()
+    cell.clear_plate()
+    explored: dict[str, ExploredSauce] = {}
+    for sauce in request.sauces:
+        record.log(f"load the bottle of {sauce} ({request.fill_ml:.0f} ml)")
+        cell.load_bottle(sauce, request.fill_ml)
+        explored[sauce] = s = explore_sauce(cell, model, cfg, sauce, record, allow_unseen=request.allow_unseen)
+        if request.calibrate:
+            rho = (hooks.true_density_g_ml(sauce) if hooks.true_density_g_ml
+                   else s.prediction.properties.get("density_g_ml"))
+            trial = calibration_trial(cell, cfg, s, rho, request.fill_ml)
+            record.log(f"{sauce}: calibration squeeze saved to {save_calibration(record, cfg, trial, rho).name}")
+            explored[sauce] = s = explore_sauce(cell, model, cfg, sauce, record, allow_unseen=request.allow_unseen)
+        cell.clear_plate()
+    record.write_json("predictions.json", _predictions_doc(model, explored))
+    plan = build_plan(request, explored, cfg, model)
+    record.write_json("plan.json", plan.to_json())
+    write_preview(plan, cfg, record.path / "preview.png", speed_plot_path=record.path / "preview_speed.png")
+    require_safe(plan, cfg, hooks.reachable)
+    record.log(f"plan passed the safety checks: {len(plan.strokes)} cycle(s)")
+    return explored, plan
+
+
+def execute(cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: RunRecord, hooks: Hooks,
+            *, resume_plan: Plan | None = None, say: Callable[[str], None] = print) -> int:
+    """The whole run on a connected cell; returns the exit status. Never raises for a
+    fault, a refusal or Ctrl-C: each ends with the cell stopped and ``outcome.json``."""
+    status, reason, code = "completed", "drawing finished", EXIT_OK
+    try:
+        if resume_plan is None:
+            explored, plan = prepare(cell, cfg, model, request, record, hooks)
+            lines = summary_lines(explored, plan)
+            done: list[int] = []
+            current = request.sauces[-1]
+        else:
+            plan, done, current = resume_plan, record.cycles_done(), None
+            require_safe(plan, cfg, hooks.reachable)
+            lines = [f"resume {record.path}: {len(plan.strokes) - len(done)} of {len(plan.strokes)} cycle(s) left"]
+        for line in lines:
+            say(line)
+            record.log(line)
+        say(f"preview: {record.path / 'preview.png'}")
+        if not hooks.confirm(lines):
+            raise RunRefused("not confirmed; nothing was drawn (pass --yes to skip the question)")
+        record.log("confirmed")
+        draw_cycles(cell, plan, record, dry_run=request.dry_run, done=done, current_sauce=current)
+        cell.home()
+    except (RunRefused, SafetyError, PlanError) as exc:
+        status, reason, code = "refused", str(exc), EXIT_REFUSED
+    except CellFault as exc:
+        status, reason, code = "aborted", f"{type(exc).__name__}: {exc}", EXIT_ABORTED
+    except KeyboardInterrupt:
+        status, reason, code = "aborted", "interrupted by the operator (Ctrl-C)", EXIT_ABORTED
+    except BaseException as exc:
+        # A bug or an unexpected error: still stop safely and keep the record, then let it show.
+        safe_stop(cell, record, f"unexpected {type(exc).__name__}: {exc}")
+        record.write_outcome("error", f"{type(exc).__name__}: {exc}", cycles_done=record.cycles_done())
+        raise
+    if code != EXIT_OK:
+        safe_stop(cell, record, reason)
+    extra = {"cycles_done": record.cycles_done()}
+    if hooks.loop_stats is not None:
+        extra["loop"] = hooks.loop_stats()
+    if hooks.after_drawing is not None:
+        hooks.after_drawing(record)
+    record.write_outcome(status, reason, **extra)
+    record.log(f"outcome: {status}: {reason}")
+    say(f"{status}: {reason} (record: {record.path})")
+    return code

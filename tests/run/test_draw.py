@@ -1,0 +1,196 @@
+"""``python -m run.draw`` and the explore-then-draw procedure on the simulated cell.
+
+These run the shipped model (data/models/greybox-sim) and the simulated cell with the loop
+unpaced (``--fast``): the same procedure as in real time, without the waiting.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ka.cellconfig import SIM_CELL
+from ka.dataset import Dataset, Liquid, load_dataset, save_dataset
+from ka.planner import read_plan
+from run import runner
+from run.collect import TrialTask, collect_trial
+from run.draw import DEFAULT_MODEL, main, parse_args
+from run.record import RunRecord
+from sim.cell import SimCell
+from sim.loop import Faults
+
+
+@pytest.fixture(scope="module")
+def model():
+    from fit.model import load_model
+
+    return load_model(DEFAULT_MODEL)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A one-trial dataset of a test sauce the model has never seen."""
+    cell = SimCell(seed=5)
+    trial = collect_trial(cell, TrialTask("t00001", "maple_syrup", "test", 350.0))
+    ds = Dataset(SIM_CELL.bottle, SIM_CELL.squeeze_profile, "test", {
+        "maple_syrup": Liquid("maple_syrup", "test", cell.density_g_ml("maple_syrup"), float("nan"))},
+        {trial.id: trial})
+    path = tmp_path_factory.mktemp("data") / "one.h5"
+    save_dataset(ds, path)
+    return path
+
+
+def _draw(argv):
+    return main(parse_args(argv))
+
+
+# -- plan only ------------------------------------------------------------------------------
+
+def test_plan_only_writes_a_checked_plan_and_its_preview(recorded, tmp_path):
+    out = tmp_path / "plan.json"
+    rc = _draw(["--explore-from", f"{recorded}:t00001", "--line-mm", "100", "--width-mm", "10",
+                "--plan-only", "--out", str(out)])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "ka.plan/1" and doc["strokes"][0]["sauce"] == "maple_syrup"
+    plan = read_plan(out)
+    # One straight 100 mm line in total, laid at v = q/λ: its length adds up over the cycles.
+    assert sum(s.length_mm for s in plan.strokes) == pytest.approx(100.0, abs=0.5)
+    assert (tmp_path / "plan.png").stat().st_size > 10_000 and (tmp_path / "plan_speed.png").is_file()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--explore-from", "{data}:t99999"], "no trial 't99999'"),
+    (["--explore-from", "{data}"], "write DATA.h5:TRIAL_ID"),
+    (["--explore-from", "{data}:t00001", "--width-mm", "-3"], "give a positive width in mm"),
+    (["--explore-from", "{data}:t00001", "--width-mm", "60", "--sauces", "maple_syrup"], "width"),
+])
+def test_plan_only_bad_input_writes_nothing(recorded, tmp_path, capsys, argv, message):
+    out = tmp_path / "plan.json"
+    argv = [a.replace("{data}", str(recorded)) for a in argv]
+    if "--width-mm" not in argv:
+        argv += ["--width-mm", "10"]
+    rc = _draw(["--plan-only", "--out", str(out), "--line-mm", "100", *argv])
+    err = capsys.readouterr().err
+    assert rc == runner.EXIT_BAD_INPUT and message in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_plan_only_never_overwrites(recorded, tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    out.write_text("keep me")
+    rc = _draw(["--explore-from", f"{recorded}:t00001", "--line-mm", "100", "--width-mm", "10",
+                "--plan-only", "--out", str(out)])
+    assert rc == runner.EXIT_BAD_INPUT and "pass --overwrite" in capsys.readouterr().err
+    assert out.read_text() == "keep me"
+
+
+# -- on the simulated cell ----------------------------------------------------------------------
+
+def _execute(model, tmp_path, cell, request, *, confirm=True):
+    record = RunRecord.create(tmp_path / "runs")
+    hooks = runner.Hooks(confirm=lambda lines: confirm, loop_stats=cell.loop.stats)
+    rc = runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None)
+    return rc, record, json.loads((record.path / "outcome.json").read_text())
+
+
+def test_sim_run_draws_a_line_of_the_wanted_width(model, tmp_path):
+    cell = SimCell(seed=11)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0, fill_ml=350.0)
+    rc, record, outcome = _execute(model, tmp_path, cell, request)
+    assert rc == 0 and outcome["status"] == "completed"
+    plan = read_plan(record.path / "plan.json")
+    assert outcome["cycles_done"] == list(range(len(plan.strokes)))
+    widths = cell.measure_widths_mm(plan.strokes[-1].motion())
+    centre = widths[len(widths) // 5: -len(widths) // 5]
+    # A train sauce: the width should come within 30 % of the target (the grey-box model's
+    # stroke-width error on the benchmark is far below that; a broken planner is far above).
+    assert abs(np.mean(centre) - 10.0) < 3.0
+    for name in ("events.log", "predictions.json", "preview.png", "exploration_ketchup.npz",
+                 "cycles/cycle_000.npz", "progress.json"):
+        assert (record.path / name).is_file(), name
+
+
+def test_not_confirmed_moves_nothing(model, tmp_path):
+    cell = SimCell(seed=11)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
+    rc, record, outcome = _execute(model, tmp_path, cell, request, confirm=False)
+    assert rc == runner.EXIT_REFUSED and outcome["status"] == "refused" and "not confirmed" in outcome["reason"]
+    assert cell.strokes == [] and outcome["cycles_done"] == []
+
+
+@pytest.mark.parametrize("fault, error", [
+    ("protective-stop", "ProtectiveStop"), ("arm-lost", "ConnectionLost"), ("gripper-lost", "ConnectionLost"),
+    ("gripper-error", "GripperFault"), ("interrupt", "Ctrl-C"),
+    ("ft-dropout", "SensorFault"), ("ft-nan", "NaN"), ("ft-saturation", "saturated"), ("slip", "slipped"),
+])
+def test_faults_stop_the_cell_and_keep_the_record(model, tmp_path, fault, error):
+    cell = SimCell(seed=11, faults=Faults(fault, motion=1, at_s=5.0))
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
+    rc, record, outcome = _execute(model, tmp_path, cell, request)
+    assert rc == runner.EXIT_ABORTED and outcome["status"] == "aborted" and error in outcome["reason"]
+    assert outcome["cycles_done"] == []
+    # Stopped: fingers open.
+    assert cell.read_gripper_mm() > max(SIM_CELL.squeeze_profile.gripper_mm)
+    log = (record.path / "events.log").read_text()
+    assert "stopped:" in log and "outcome: aborted" in log
+    # What came back before the fault is kept (a dropout returns no exploration at all).
+    assert (record.path / "exploration_ketchup.npz").is_file() == (fault != "ft-dropout")
+
+
+def test_unseen_sauce_is_refused_unless_allowed(model, tmp_path, monkeypatch):
+    monkeypatch.setattr(runner, "UNSEEN_DISTANCE", 0.1)
+    cell = SimCell(seed=11)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
+    rc, _, outcome = _execute(model, tmp_path, cell, request)
+    assert rc == runner.EXIT_REFUSED and "far outside the training data" in outcome["reason"]
+    assert "--allow-unseen" in outcome["reason"] and cell.strokes == []
+
+
+def test_unsafe_plan_never_moves(model, tmp_path):
+    import dataclasses
+
+    small = dataclasses.replace(SIM_CELL, limits=dataclasses.replace(SIM_CELL.limits, workspace_max_mm=(20.0, 200.0, 150.0)))
+    cell = SimCell(seed=11)
+    record = RunRecord.create(tmp_path / "runs")
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
+    rc = runner.execute(cell, small, model, request, record, runner.Hooks(confirm=lambda lines: True),
+                        say=lambda line: None)
+    outcome = json.loads((record.path / "outcome.json").read_text())
+    assert rc == runner.EXIT_REFUSED and "workspace box" in outcome["reason"]
+    assert cell.strokes == []
+
+
+def test_resume_finishes_an_aborted_run(model, tmp_path):
+    runs = tmp_path / "runs"
+    argv = ["--sim", "--fast", "--yes", "--line-mm", "220", "--width-mm", "20", "--sauces", "ketchup",
+            "--runs-dir", str(runs)]
+    assert _draw(argv + ["--inject-fault", "protective-stop@2:3"]) == runner.EXIT_ABORTED
+    (run_dir,) = runs.iterdir()
+    plan = read_plan(run_dir / "plan.json")
+    assert len(plan.strokes) >= 2                  # 220 mm of 20 mm ketchup needs two squeezes
+    assert RunRecord.open(run_dir).cycles_done() == [0]
+    assert _draw(["--sim", "--fast", "--yes", "--resume", str(run_dir)]) == 0
+    assert RunRecord.open(run_dir).cycles_done() == list(range(len(plan.strokes)))
+    assert json.loads((run_dir / "outcome.json").read_text())["status"] == "completed"
+
+
+def test_calibration_makes_a_training_trial(model, tmp_path):
+    cell = SimCell(seed=11)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=10.0, calibrate=True)
+    record = RunRecord.create(tmp_path / "runs")
+    hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
+    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
+    ds = load_dataset(record.path / "trial_ketchup.h5")
+    (trial,) = ds.trials.values()
+    assert ds.liquids["ketchup"].split == "train" and trial.squeeze.scale_mass_g[-1] > 5.0
+
+
+def test_usage_errors_exit_2_before_anything(capsys, tmp_path):
+    assert _draw(["--sim", "--fast", "--runs-dir", str(tmp_path)]) == runner.EXIT_BAD_INPUT
+    assert "say what to draw" in capsys.readouterr().err
+    assert _draw(["--line-mm", "100", "--width-mm", "10"]) == runner.EXIT_BAD_INPUT
+    assert "choose where to run" in capsys.readouterr().err
+    assert _draw(["--sim", "--drawing", str(tmp_path / "none.svg"), "--runs-dir", str(tmp_path)]) == 2
+    assert list(tmp_path.iterdir()) == []
