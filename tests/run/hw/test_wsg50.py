@@ -191,12 +191,12 @@ def test_streaming_a_profile_sends_the_planned_commands_and_logs_the_fingers(fak
             log.append((t, g.update(t)))
             time.sleep(0.002)
         streamed = [ln for ln in fake.received if ln.startswith("MOVE")][1:]   # without the pre-position
+        final_mm = g.position_mm()
     expected = [f"MOVE({c.target_mm:.3f}, {c.speed_mm_s:.3f})" for c in profile_commands(t_s, mm, MIN_SPEED)]
     assert streamed == expected
     t_log, pos_log = np.array(log).T
-    late = t_log > 0.9
-    assert np.isfinite(pos_log[late]).all()
-    assert pos_log[late][-1] == pytest.approx(59.0, abs=0.05)
+    assert np.isfinite(pos_log[t_log > 0.5]).all()
+    assert final_mm == pytest.approx(59.0, abs=0.05)
     # Positions arrived at ~POSITION_POLL_HZ: many distinct readings along the way.
     assert len(np.unique(pos_log[np.isfinite(pos_log)])) >= 10
 
