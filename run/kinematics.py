@@ -155,7 +155,7 @@ def inverse_kinematics_all(T_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray
       reproduce the pose within ``IK_TOL_M``.
     """
     T = np.asarray(T_flange, dtype=float)
-    d1, d4, d5, d6 = D_M[0], D_M[3], D_M[4], D_M[5]
+    d4, d6 = D_M[3], D_M[5]
     a2, a3 = A_M[1], A_M[2]
     shape = T.shape[:-2]
     R, p = T[..., :3, :3], T[..., :3, 3]

@@ -2,13 +2,13 @@
 collect_trial, a squeeze along a path, and the fault paths."""
 from __future__ import annotations
 
-import contextlib
 
 import numpy as np
 import pytest
 
 from ka.cell import ConnectionLost, Motion, ProtectiveStop, SensorFault
 from ka.cellconfig import SIM_CELL
+from ka.config import ConfigError
 from run import kinematics as kin
 from run.collect import TrialTask, collect_trial
 from run.hw.ur5e import ArmState
@@ -285,6 +285,6 @@ def test_connect_robot_cell_stops_and_closes_everything_whatever_happens():
             assert cell.check_tcp() < 1e-6
             raise RuntimeError("boom")
     assert arm.stopped and gripper.opened == 1 and arm.closed and gripper.closed
-    with pytest.raises(Exception, match="host"):
+    with pytest.raises(ConfigError, match="host"):
         with connect_robot_cell(SIM_CELL):
             pass

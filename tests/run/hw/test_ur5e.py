@@ -13,7 +13,6 @@ import multiprocessing
 import re
 import socket
 import struct
-import threading
 import time
 
 import numpy as np
