@@ -110,7 +110,7 @@ class Robot:
     tcp_offset_m_rad: tuple[float, ...] = (0.0, 0.0, 0.21, 0.0, 0.0, 0.0)
     payload_kg: float = 1.4
     payload_cog_m: tuple[float, float, float] = (0.0, 0.0, 0.09)
-    home_joints_rad: tuple[float, ...] = (0.0, -1.571, 1.571, -1.571, -1.571, 0.0)
+    home_joints_rad: tuple[float, ...] = (2.681, -2.010, 2.480, -2.041, -1.571, 2.681)
     explore_joint: int = 5
     explore_angle_deg: float = 90.0
     explore_rotation_s: float = 1.0

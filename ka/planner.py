@@ -78,6 +78,13 @@ CURVATURE_TIE_RAD = 0.01
 PREDICTED_WIDTH_CAP = 2.0
 # Bisection steps of the braking ramp's slope: 2^-50 of accel·dt, far below float noise in mm.
 _STOP_BISECTION_STEPS = 50
+# Corners: the planner aims the cornering acceleration at this fraction of the cell's limit
+# (headroom for re-timing), and re-times a cycle at most this often.
+CORNER_ACCEL_FRACTION = 0.9
+CORNER_BRAKE_FRACTION = 0.6
+CORNER_ITERATIONS = 12
+CORNER_SPREAD_SAMPLES = 2
+CORNER_GRID_MM = 0.1
 # Numerical slack on lengths, mm.
 _EPS_MM = 1e-6
 # Decimals kept in plan JSON: 1 µm, 1 µs, 0.001 mm/s are far below any cell's resolution.
@@ -240,7 +247,9 @@ def _stop_at(speed: np.ndarray, s_mm: np.ndarray, length_mm: float, accel: float
 def squeeze_schedule(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, vpl_ml_cm: float, length_mm: float,
                      profile: SqueezeProfile, *, speed_max_mm_s: float, accel_max_mm_s2: float,
                      open_mm: float, release_speed_mm_s: float, sample_hz: float = DEFAULT_SAMPLE_HZ,
-                     start_volume_ml: float = START_VOLUME_ML, dwell_s: float = DRIP_DWELL_S) -> CycleSchedule:
+                     start_volume_ml: float = START_VOLUME_ML, dwell_s: float = DRIP_DWELL_S,
+                     speed_cap_mm_s: np.ndarray | None = None,
+                     path_cap: "PathSpeedCap | None" = None) -> CycleSchedule:
     """Time one squeeze cycle along a path of ``length_mm`` (``math.inf``: as far as it goes).
 
     Wait until ``start_volume_ml`` has flowed, then v = min(10·q/λ, speed max), limited to
@@ -255,6 +264,9 @@ def squeeze_schedule(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, vpl_ml_cm: flo
       length_mm: path length, mm, > 0, or inf for the cycle's coverage.
       profile: the fixed squeeze profile (starts at t = 0).
       sample_hz: the plan clock, Hz.
+      speed_cap_mm_s: a further speed cap per sample of the profile's clock, mm/s, shape
+        [floor(duration·hz) + 1], or None.
+      path_cap: a speed cap along the path (corners, :class:`PathSpeedCap`), or None.
     Returns:
       the :class:`CycleSchedule`.
     """
@@ -272,8 +284,14 @@ def squeeze_schedule(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, vpl_ml_cm: flo
     started[1:] = volume[:-1] >= start_volume_ml
     wanted = np.where(started, 10.0 * q / vpl_ml_cm, 0.0)       # ml/s / ml/cm = cm/s -> mm/s
     cap = np.minimum(wanted, speed_max_mm_s)
+    if speed_cap_mm_s is not None:
+        cap = np.minimum(cap, speed_cap_mm_s)
     cap[-1] = 0.0                                                # at rest when the squeeze ends
     speed = _accel_limited(cap, t, accel_max_mm_s2)
+    if path_cap is not None:
+        # The corner caps follow the position; braking for them again in time keeps every
+        # sample-to-sample change within the limit (the forward pass alone can overshoot).
+        speed = _accel_limited(path_cap.follow(speed, dt, accel_max_mm_s2), t, accel_max_mm_s2)
     s = _trapezoid_cumulative(speed, dt)
     complete = bool(s[-1] >= length_mm - _EPS_MM)
     if complete:
@@ -309,7 +327,8 @@ def squeeze_schedule(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, vpl_ml_cm: flo
 
 
 def cell_schedule(curves: SauceCurves, cell: CellConfig, width_mm: float, length_mm: float,
-                  sample_hz: float = DEFAULT_SAMPLE_HZ) -> CycleSchedule:
+                  sample_hz: float = DEFAULT_SAMPLE_HZ, speed_cap_mm_s: np.ndarray | None = None,
+                  path_cap: "PathSpeedCap | None" = None) -> CycleSchedule:
     """:func:`squeeze_schedule` with a cell's profile, limits and gripper and a target width."""
     if curves.flow_t_s[-1] < cell.squeeze_profile.duration_s - 1e-9:
         raise PlanError(f"the flow curve covers 0–{curves.flow_t_s[-1]:g} s but the squeeze lasts "
@@ -317,7 +336,8 @@ def cell_schedule(curves: SauceCurves, cell: CellConfig, width_mm: float, length
     return squeeze_schedule(curves.flow_t_s, curves.flow_ml_s, curves.vpl_for_width(width_mm), length_mm,
                             cell.squeeze_profile, speed_max_mm_s=cell.limits.speed_mm_s,
                             accel_max_mm_s2=cell.limits.accel_mm_s2, open_mm=cell.gripper.open_mm,
-                            release_speed_mm_s=cell.gripper.speed_mm_s, sample_hz=sample_hz)
+                            release_speed_mm_s=cell.gripper.speed_mm_s, sample_hz=sample_hz,
+                            speed_cap_mm_s=speed_cap_mm_s, path_cap=path_cap)
 
 
 def predicted_widths_mm(schedule: CycleSchedule, curves: SauceCurves, target_width_mm: float) -> np.ndarray:
@@ -734,9 +754,8 @@ def _plan_path(xy_mm: np.ndarray, sauce: str, width_mm: float, state: _SauceStat
                             f"{width_mm:g} mm: nothing useful can be drawn; refill the bottle, choose a wider "
                             f"width or a thinner sauce")
         s1 = total if reach >= total - s0 - _EPS_MM else choose_break_mm(xy, s_vertex, s0, reach)
-        schedule = cell_schedule(curves, cell, width_mm, s1 - s0, sample_hz)
-        piece = sub_path(xy, s_vertex, s0, s1)
-        pos = point_at(piece, arc_length_mm(piece), schedule.s_mm)
+        schedule, pos = corner_limited_schedule(curves, cell, width_mm, sub_path(xy, s_vertex, s0, s1), sample_hz)
+        s1 = s0 + schedule.length_mm      # corners may slow a cycle short of its break
         widths = predicted_widths_mm(schedule, curves, width_mm)
         notes = width_warnings(schedule, curves, cell, width_mm, widths)
         if reach < LOW_FLOW_CYCLE_MM:
@@ -754,6 +773,123 @@ def _plan_path(xy_mm: np.ndarray, sauce: str, width_mm: float, state: _SauceStat
         state.after(schedule.dispensed_ml, sauce)
         s0 = s1
     return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PathSpeedCap:
+    """The fastest the nozzle may pass each point of a path: at a vertex turning by θ the
+    direction changes within one plan sample, an acceleration of 2·v·sin(θ/2)/dt, so
+    v ≤ a·dt / (2 sin(θ/2)) there; between vertices the cap rises as sqrt(v_c² + 2·a·|Δs|),
+    the speed from which the nozzle can brake to v_c at ``a``.
+
+    Attributes:
+      s_mm: grid of arc length, mm, CORNER_GRID_MM apart. Shape [G].
+      v_mm_s: the cap on the grid, mm/s (inf on a straight path). Shape [G].
+    """
+
+    s_mm: np.ndarray
+    v_mm_s: np.ndarray
+
+    @classmethod
+    def of_path(cls, xy_mm: np.ndarray, accel_mm_s2: float, dt_s: float, v_max_mm_s: float,
+                brake_mm_s2: float | None = None) -> "PathSpeedCap":
+        """The cap for polyline ``xy_mm`` [P, 2]: corners at ``accel_mm_s2``, braking towards
+        them at ``brake_mm_s2`` (default the same; lower leaves headroom for the discrete
+        forward pass of :meth:`follow`); corners that allow ``v_max_mm_s`` are ignored."""
+        brake = accel_mm_s2 if brake_mm_s2 is None else brake_mm_s2
+        arc = arc_length_mm(xy_mm)
+        turn = np.radians(turning_deg(xy_mm))
+        # Only corners that limit the speed below v_max: 2 sin(θ/2) > a·dt / v_max.
+        corners = np.flatnonzero(2.0 * np.sin(turn / 2.0) > accel_mm_s2 * dt_s / v_max_mm_s)
+        grid = np.arange(0.0, arc[-1] + CORNER_GRID_MM, CORNER_GRID_MM)
+        if corners.size == 0:
+            return cls(grid, np.full(grid.size, np.inf))
+        v_c = accel_mm_s2 * dt_s / (2.0 * np.sin(turn[corners] / 2.0))
+        cap = np.full(grid.size, np.inf)
+        # Running minimum over the corners (a [grid × corners] matrix can be 10⁸ on a spiral).
+        for s_c, v in zip(arc[corners], v_c):
+            reach = (v_max_mm_s ** 2 - v ** 2) / (2.0 * brake)     # beyond it the cap is above v_max
+            lo, hi = np.searchsorted(grid, [s_c - reach, s_c + reach])
+            cap[lo:hi] = np.minimum(cap[lo:hi], np.sqrt(v ** 2 + 2.0 * brake * np.abs(grid[lo:hi] - s_c)))
+            # The grid cells either side of the corner hold the corner's own speed exactly.
+            k = min(int(s_c / CORNER_GRID_MM), grid.size - 1)
+            cap[k:k + 2] = np.minimum(cap[k:k + 2], v)
+        return cls(grid, cap)
+
+    def follow(self, speed_mm_s: np.ndarray, dt_s: float, accel_mm_s2: float) -> np.ndarray:
+        """``speed_mm_s`` [P] (already within ``accel`` in time) lowered to the cap at the
+        position each sample reaches — a forward pass in time, since where the nozzle is
+        depends on how fast it went."""
+        out = np.array(speed_mm_s, float)
+        if not np.isfinite(self.v_mm_s).any():
+            return out
+        s, grid, cap, step = 0.0, self.s_mm, self.v_mm_s, CORNER_GRID_MM
+        last = grid.size - 1
+        for i in range(1, out.size):
+            ahead = s + out[i - 1] * dt_s            # where this sample will be, about
+            j = min(int(ahead / step), last)
+            out[i] = min(out[i], float(cap[j]), out[i - 1] + accel_mm_s2 * dt_s)
+            s += 0.5 * (out[i] + out[i - 1]) * dt_s
+        return out
+
+
+def sampled_acceleration_mm_s2(t_s: np.ndarray, pos_mm: np.ndarray) -> np.ndarray:
+    """Magnitude of the nozzle's acceleration from sampled positions (second differences,
+    the same reading as ``run.safety``), mm/s², at each sample; 0 at both ends. Shapes:
+    t_s [P], pos_mm [P, 2] -> [P]."""
+    out = np.zeros(t_s.size)
+    if t_s.size > 2:
+        v = np.diff(pos_mm, axis=0) / np.diff(t_s)[:, None]
+        mid = 0.5 * (t_s[1:] + t_s[:-1])
+        out[1:-1] = np.linalg.norm(np.diff(v, axis=0) / np.diff(mid)[:, None], axis=1)
+    return out
+
+
+def corner_limited_schedule(curves: SauceCurves, cell: CellConfig, width_mm: float, piece_xy_mm: np.ndarray,
+                            sample_hz: float) -> tuple[CycleSchedule, np.ndarray]:
+    """One cycle along ``piece_xy_mm`` [P, 2] whose nozzle acceleration — along the path and
+    across it, where the path turns — stays within the cell's limit.
+
+    The schedule limits the speed's change along the path; at a corner the direction turns
+    within one sample, an acceleration of about 2·v·sin(θ/2)/dt. Where the sampled
+    positions exceed CORNER_ACCEL_FRACTION of the limit, the speed cap there (and on the
+    samples either side) is lowered in proportion and the cycle re-timed, until none does
+    (the caps only fall, so it settles; a cycle that corners slow down ends where it got).
+    Returns (schedule, positions [P', 2]).
+    """
+    arc = arc_length_mm(piece_xy_mm)
+    limit = CORNER_ACCEL_FRACTION * cell.limits.accel_mm_s2
+    path_cap = PathSpeedCap.of_path(piece_xy_mm, limit, 1.0 / sample_hz, cell.limits.speed_mm_s,
+                                    brake_mm_s2=CORNER_BRAKE_FRACTION * cell.limits.accel_mm_s2)
+    cap = None
+    for _ in range(CORNER_ITERATIONS):
+        schedule = cell_schedule(curves, cell, width_mm, float(arc[-1]), sample_hz, speed_cap_mm_s=cap,
+                                 path_cap=path_cap)
+        pos = point_at(piece_xy_mm, arc, schedule.s_mm)
+        accel = sampled_acceleration_mm_s2(schedule.t_s, pos)
+        over = accel > cell.limits.accel_mm_s2 * (1.0 + 1e-6)
+        if not over.any():
+            return schedule, pos
+        n = int(math.floor(cell.squeeze_profile.duration_s * sample_hz + 1e-9)) + 1
+        factor = np.ones(schedule.t_s.size)
+        # The turn is read over three samples, and re-timing moves it by a sample or two.
+        for shift in range(-CORNER_SPREAD_SAMPLES, CORNER_SPREAD_SAMPLES + 1):
+            factor = np.minimum(factor, np.roll(np.where(over, limit / np.maximum(accel, 1e-9), 1.0), shift))
+        lowered = np.full(n, np.inf)
+        m = min(n, factor.size)
+        lowered[:m] = np.where(factor[:m] < 1.0, schedule.speed_mm_s[:m] * factor[:m], np.inf)
+        cap = lowered if cap is None else np.minimum(cap, lowered)
+    # Not settled (sharp reversals a few mm apart): the whole cycle at its slowest corner's
+    # speed — the widths then come out wider, and the warnings say so.
+    slowest = float(np.min(path_cap.v_mm_s))
+    n = int(math.floor(cell.squeeze_profile.duration_s * sample_hz + 1e-9)) + 1
+    schedule = cell_schedule(curves, cell, width_mm, float(arc[-1]), sample_hz, speed_cap_mm_s=np.full(n, slowest),
+                             path_cap=path_cap)
+    pos = point_at(piece_xy_mm, arc, schedule.s_mm)
+    if sampled_acceleration_mm_s2(schedule.t_s, pos).max() > cell.limits.accel_mm_s2 * (1.0 + 1e-6):
+        raise PlanError(f"a stroke cannot keep the cell's {cell.limits.accel_mm_s2:g} mm/s² acceleration limit at "
+                        f"its corners; smooth the drawing's sharp corners or raise [limits] accel_mm_s2")
+    return schedule, pos
 
 
 def travel_between(a: PlannedStroke, b: PlannedStroke, after: int, cell: CellConfig) -> Travel:

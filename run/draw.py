@@ -200,7 +200,8 @@ def plan_only(args: argparse.Namespace, cfg: CellConfig) -> int:
 # -- on a cell -------------------------------------------------------------------------------------
 
 @contextlib.contextmanager
-def sim_cell(args: argparse.Namespace, cfg: CellConfig) -> Iterator[tuple[object, runner.Hooks]]:
+def sim_cell(args: argparse.Namespace, cfg: CellConfig,
+             colours: dict[str, str] | None = None) -> Iterator[tuple[object, runner.Hooks]]:
     from sim.cell import SimCell
     from sim.loop import Faults, PeriodicLoop
     from sim.render import write_plate_image
@@ -214,7 +215,7 @@ def sim_cell(args: argparse.Namespace, cfg: CellConfig) -> Iterator[tuple[object
                    faults=faults, ft_saturation_nm=cfg.ft.saturation_nm)
 
     def after(record: RunRecord) -> None:
-        write_plate_image(cell, cfg, record.path / "plate.png")
+        write_plate_image(cell, cfg, record.path / "plate.png", colours=colours)
 
     yield cell, runner.Hooks(confirm=ask, reachable=arm_reachable(cfg), after_drawing=after,
                              loop_stats=loop.stats, true_density_g_ml=cell.density_g_ml)
@@ -222,9 +223,9 @@ def sim_cell(args: argparse.Namespace, cfg: CellConfig) -> Iterator[tuple[object
 
 @contextlib.contextmanager
 def robot_cell(args: argparse.Namespace, cfg: CellConfig) -> Iterator[tuple[object, runner.Hooks]]:
-    from run.robot_cell import connect_robot_cell
+    from run.robot_cell import ConsoleOperator, connect_robot_cell
 
-    with connect_robot_cell(cfg) as cell:
+    with connect_robot_cell(cfg, operator=ConsoleOperator()) as cell:
         yield cell, runner.Hooks(confirm=ask, reachable=arm_reachable(cfg))
 
 
@@ -260,7 +261,7 @@ def on_cell(args: argparse.Namespace, cfg: CellConfig) -> int:
         request = make_request(args, cfg, DEFAULT_SIM_SAUCE if args.sim else None)
         record = RunRecord.create(args.runs_dir)
         record.write_json("request.json", {"argv": sys.argv[1:], "cell": dataclasses.asdict(cfg)})
-    opened = sim_cell(args, cfg) if args.sim else robot_cell(args, cfg)
+    opened = sim_cell(args, cfg, sauce_colours(request.drawing)) if args.sim else robot_cell(args, cfg)
     with opened as (cell, hooks):
         if args.yes:
             hooks.confirm = lambda lines: True
@@ -268,6 +269,13 @@ def on_cell(args: argparse.Namespace, cfg: CellConfig) -> int:
             for sauce in request.sauces:     # a fresh simulated cell: put the bottles back
                 cell.load_bottle(sauce, _resume_fill(resume_plan, record, sauce, args.fill_ml))
         return runner.execute(cell, cfg, model, request, record, hooks, resume_plan=resume_plan)
+
+
+def sauce_colours(drawing) -> dict[str, str]:
+    """Each sauce's stroke colour in the drawing (SVG), for the plate picture."""
+    if drawing is None:
+        return {}
+    return {s.sauce: s.colour for s in drawing.strokes if s.sauce is not None and s.colour is not None}
 
 
 def _resume_fill(plan, record: RunRecord, sauce: str, default_ml: float) -> float:

@@ -27,9 +27,11 @@ def ribbon_xy(x_mm: np.ndarray, y_mm: np.ndarray, width_mm: np.ndarray) -> np.nd
     return np.concatenate([left, right[::-1]])
 
 
-def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "") -> Figure:
+def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "",
+                 colours: dict[str, str] | None = None) -> Figure:
     """The plate (plate frame, mm) with every stroke the cell has laid since the last
-    ``clear_plate``."""
+    ``clear_plate``; ``colours`` (liquid → colour, e.g. the drawing's stroke colours) for the
+    liquids it names, the palette for the others."""
     fig = Figure(figsize=(6, 6), dpi=110)
     ax = fig.add_subplot()
     plate = cfg.plate
@@ -40,9 +42,10 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "") -> Figure:
         ax.add_patch(Rectangle((-plate.width_mm / 2, -plate.height_mm / 2), plate.width_mm, plate.height_mm,
                                fc="#f4f1ea", ec="#999"))
         half = (plate.width_mm / 2, plate.height_mm / 2)
-    colours: dict[str, str] = {}
+    colours = dict(colours or {})
+    palette = [c for c in SAUCE_COLOURS if c not in colours.values()]
     for (stroke, end_s, bead), liquid in zip(cell.strokes, cell.stroke_liquids):
-        colour = colours.setdefault(liquid, SAUCE_COLOURS[len(colours) % len(SAUCE_COLOURS)])
+        colour = colours.setdefault(liquid, palette[len(colours) % len(palette)])
         width = stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead, cell.deposit_rig)
         wet = width > 0
         if wet.sum() < 2:
@@ -50,6 +53,8 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "") -> Figure:
         ax.add_patch(Polygon(ribbon_xy(stroke.x_mm[wet], stroke.y_mm[wet], width[wet]), closed=True,
                              fc=colour, ec="none", alpha=0.9))
     for liquid, colour in colours.items():
+        if liquid not in cell.stroke_liquids:
+            continue
         ax.plot([], [], color=colour, lw=6, label=liquid.replace("_", " "))
     if colours:
         ax.legend(loc="upper right", fontsize=8, frameon=False)
@@ -62,6 +67,7 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "") -> Figure:
     return fig
 
 
-def write_plate_image(cell: SimCell, cfg: CellConfig, path, title: str = "") -> None:
+def write_plate_image(cell: SimCell, cfg: CellConfig, path, title: str = "",
+                      colours: dict[str, str] | None = None) -> None:
     """Render :func:`plate_figure` to a PNG at ``path``, atomically."""
-    save_figure_atomic(plate_figure(cell, cfg, title), path)
+    save_figure_atomic(plate_figure(cell, cfg, title, colours), path)

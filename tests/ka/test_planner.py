@@ -336,7 +336,7 @@ def drawings(draw):
 
     strokes = []
     for _ in range(draw(st.integers(1, 4))):
-        n = draw(st.integers(2, 8))
+        n = draw(st.integers(2, 12))
         r = draw(st.lists(st.floats(0.0, 118.0), min_size=n, max_size=n))
         a = draw(st.lists(st.floats(-np.pi, np.pi), min_size=n, max_size=n))
         xy = np.stack([np.array(r) * np.cos(a), np.array(r) * np.sin(a)], -1)
@@ -356,6 +356,11 @@ def test_every_drawing_sample_is_inside_and_every_cycle_within_its_squeeze(d, pe
         assert np.all(CELL.limits.inside(s.x_mm, s.y_mm, s.z_mm))
         assert s.t_stop_s <= duration + 1e-9
         assert np.max(np.abs(np.diff(s.speed_mm_s))) <= CELL.limits.accel_mm_s2 * DT_S + 1e-6
+        # Corners too: the acceleration the arm sees from the sampled positions (second
+        # differences, as the runner's safety check reads it) stays within the limit.
+        pos = np.stack([s.x_mm, s.y_mm], -1)
+        accel = np.linalg.norm(np.diff(pos, 2, axis=0), axis=1) / DT_S**2
+        assert accel.max() <= CELL.limits.accel_mm_s2 * (1.0 + 1e-6)
     for m in plan.travel:
         assert np.all(CELL.limits.inside(m.x_mm, m.y_mm, m.z_mm))
     for i, stroke in enumerate(d.strokes):

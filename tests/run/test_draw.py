@@ -126,7 +126,7 @@ def test_not_confirmed_moves_nothing(model, tmp_path):
     ("ft-dropout", "SensorFault"), ("ft-nan", "NaN"), ("ft-saturation", "saturated"), ("slip", "slipped"),
 ])
 def test_faults_stop_the_cell_and_keep_the_record(model, tmp_path, fault, error):
-    cell = SimCell(seed=11, faults=Faults(fault, motion=1, at_s=5.0))
+    cell = SimCell(seed=11, faults=Faults(fault, motion=1, at_s=2.0))
     request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
     rc, record, outcome = _execute(model, tmp_path, cell, request)
     assert rc == runner.EXIT_ABORTED and outcome["status"] == "aborted" and error in outcome["reason"]

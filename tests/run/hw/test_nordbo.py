@@ -79,8 +79,14 @@ def test_streams_the_served_wrench_and_stops_on_close(fake):
         offset = ft.tare(duration_s=0.05)
         np.testing.assert_allclose(offset, WRENCH, rtol=1e-12)   # the mean of identical frames
         np.testing.assert_allclose(ft.wrench(), 0.0, atol=1e-12)
-        time.sleep(0.05)
+        # A loaded CI machine may be slow to serve: poll (up to 2 s) rather than sleep.
+        deadline = time.monotonic() + 2.0
+        while ft.frames_received <= 20 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert ft.frames_received > 20
+    deadline = time.monotonic() + 2.0
+    while not fake.received.endswith(b"STOP\n") and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert fake.received.startswith(b"RATE 1000\n" + b"START\n")
     assert fake.received.endswith(b"STOP\n")
 
