@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -13,7 +12,7 @@ import numpy as np
 from fit.model import PROPERTY_KEYS, ModelError, load_model
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import DatasetError, load_dataset
-from ka.files import atomic_write
+from ka.files import atomic_write_json
 from ka.features import features_of
 
 PREDICTIONS_FORMAT = "ka.predictions/1"
@@ -48,15 +47,6 @@ def predictions_document(model_name: str, trial_ids: list[str], predictions) -> 
                        for tid, p in zip(trial_ids, predictions)}}
 
 
-def write_json_atomic(path: Path, doc: dict) -> None:
-    def write(tmp: str) -> None:
-        with open(tmp, "w") as fh:
-            json.dump(doc, fh)
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, write)
-
-
 def predict_trials(model, ds, trials, *, refine: bool = False) -> list:
     """Predictions for ``trials`` of ``ds``: batched from the features for the methods that
     need only the exploration, otherwise one trial at a time with its liquid's record."""
@@ -87,7 +77,8 @@ def main(args: argparse.Namespace) -> int:
     name = f"{model.description} [{args.model.name}]"
     if args.refine:
         name = name.replace("encoder only", "encoder + test-time refinement on the exploration")
-    write_json_atomic(args.out, predictions_document(name, [t.id for t in trials], predictions))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(args.out, predictions_document(name, [t.id for t in trials], predictions))
     print(f"wrote {args.out}: predictions for {len(trials)} trials")
     return 0
 

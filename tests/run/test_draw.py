@@ -194,3 +194,15 @@ def test_usage_errors_exit_2_before_anything(capsys, tmp_path):
     assert "choose where to run" in capsys.readouterr().err
     assert _draw(["--sim", "--drawing", str(tmp_path / "none.svg"), "--runs-dir", str(tmp_path)]) == 2
     assert list(tmp_path.iterdir()) == []
+
+
+def test_dry_run_moves_without_squeezing(model, tmp_path):
+    cell = SimCell(seed=11)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0, fill_ml=350.0, dry_run=True)
+    rc, record, outcome = _execute(model, tmp_path, cell, request)
+    assert rc == 0 and outcome["status"] == "completed"
+    # The whole path was travelled with the fingers open: nothing left the bottle.
+    assert cell.fill_ml == pytest.approx(350.0, abs=0.5)
+    log = np.load(record.path / "cycles" / "cycle_000.npz")
+    assert log["command_x_mm"].max() - log["command_x_mm"].min() == pytest.approx(100.0, abs=0.5)
+    assert log["gripper_mm"].min() > max(SIM_CELL.squeeze_profile.gripper_mm) - 0.5
