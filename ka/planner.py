@@ -499,9 +499,9 @@ class PlannedStroke:
         if np.max(np.abs(np.diff(t) - 1.0 / sample_hz)) > 1e-4 / sample_hz + 1e-6:
             raise PlanError(f"{where}: 't_s' is not on the plan clock of {sample_hz:g} Hz")
         arrays = {k: _array(doc, k, where, t.size) for k in ("x_mm", "y_mm", "speed_mm_s", "gripper_mm")}
-        if "z_mm" not in doc:
-            raise PlanError(f"{where}: no 'z_mm'; this planner needs the nozzle height of every sample")
-        arrays["z_mm"] = _array(doc, "z_mm", where, t.size)
+        # z_mm is optional in ka.plan/1: a plan without it reads with unknown (NaN) heights,
+        # which previews fine and which run.safety refuses to execute.
+        arrays["z_mm"] = _array(doc, "z_mm", where, t.size) if "z_mm" in doc else np.full(t.size, np.nan)
         arrays["predicted_width_mm"] = (_array(doc, "predicted_width_mm", where, t.size)
                                         if "predicted_width_mm" in doc else np.full(t.size, np.nan))
         arrays["flow_ml_s"] = _array(doc, "flow_ml_s", where, t.size) if "flow_ml_s" in doc else None

@@ -55,3 +55,18 @@ def test_unreachable_poses_and_force_limit(plan):
     strong = dataclasses.replace(SIM_CELL, limits=dataclasses.replace(SIM_CELL.limits, gripper_force_n=120.0))
     with pytest.raises(SafetyError, match="grip force limit 120 N exceeds the WSG50's 80 N"):
         require_safe(plan, strong)
+
+
+def test_a_plan_without_heights_reads_but_is_refused(plan, tmp_path):
+    import json
+
+    from ka.planner import read_plan
+
+    doc = plan.to_json()
+    for stroke in doc["strokes"]:
+        del stroke["z_mm"]                   # optional in ka.plan/1
+    path = tmp_path / "third_party.json"
+    path.write_text(json.dumps(doc))
+    read = read_plan(path)
+    assert np.isnan(read.strokes[0].z_mm).all()
+    assert any("non-finite positions" in p for p in check_plan(read, SIM_CELL))
