@@ -94,15 +94,19 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--full-only", action="store_true", help="skip the 10 %% data-efficiency run")
     p.add_argument("--feature-weight", type=float, default=FitConfig.feature_weight)
+    p.add_argument("--stacking-extrapolated-weight", type=float, default=FitConfig.stacking_extrapolated_weight,
+                   help="weight of stacking-curve points outside the labelled streams' range")
+    p.add_argument("--no-paper-mlp", action="store_true", help="skip the paper-MLP reference runs")
     args = p.parse_args()
     ds = load_dataset(args.data)
     train, test = trial_arrays(ds, "train"), trial_arrays(ds, "test")
-    cfg = FitConfig(seed=args.seed, feature_weight=args.feature_weight)
+    cfg = FitConfig(seed=args.seed, feature_weight=args.feature_weight,
+                    stacking_extrapolated_weight=args.stacking_extrapolated_weight)
     runs = [fit_and_score(ds, train, test, cfg, "all train trials")]
     if not args.full_only:
         runs.append(fit_and_score(ds, subsample(train, 0.1, args.seed), test, cfg, "10 % of train trials"))
-    reference = [paper_mlp_run(train, test, args.seed, "paper MLP, all train trials")]
-    if not args.full_only:
+    reference = [] if args.no_paper_mlp else [paper_mlp_run(train, test, args.seed, "paper MLP, all train trials")]
+    if not args.full_only and not args.no_paper_mlp:
         reference.append(paper_mlp_run(subsample(train, 0.1, args.seed), test, args.seed, "paper MLP, 10 % of train trials"))
     doc = {"data": str(args.data), "source": ds.source, "machine": f"{platform.machine()}, "
            f"{platform.processor() or 'cpu'}, {__import__('os').cpu_count()} cores, Python {platform.python_version()}",

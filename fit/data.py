@@ -37,6 +37,9 @@ class TrialArrays:
       has_stacking: whether the trial's liquid has a stacking curve. [n]
       angle_rad, torque_nm: exploration resampled to ``EXPLORE_DT_S``. [n, T]
       fill_ml, density_g_ml, viscosity_cp: truth from the file (scoring only). [n]
+      stacking_labelled: whether each width of ``STACKING_WIDTHS_MM`` lies within the
+        thickness range of the liquid's labelled streams (outside it the measured curve is
+        a straight-line guess, ``ka.curves.measured_stacking_curve``); None: all widths. [n, 10]
     """
 
     ids: list[str]
@@ -53,6 +56,7 @@ class TrialArrays:
     fill_ml: np.ndarray
     density_g_ml: np.ndarray
     viscosity_cp: np.ndarray
+    stacking_labelled: np.ndarray | None = None
 
     def subset(self, mask: np.ndarray) -> "TrialArrays":
         """The trials where ``mask`` is true (liquids re-indexed)."""
@@ -83,6 +87,15 @@ def stacking_curve_of(liquid: Liquid) -> np.ndarray | None:
     if st is None or st.thickness_mm.size < 3:
         return None
     return measured_stacking_curve(st.volume_per_length_ml_cm, st.thickness_mm)
+
+
+def labelled_widths(liquid: Liquid, widths_mm: np.ndarray = STACKING_WIDTHS_MM) -> np.ndarray:
+    """Whether each of ``widths_mm`` lies within the thickness range of the liquid's
+    labelled streams (all False without stacking). [W] bool"""
+    st = liquid.stacking
+    if st is None or st.thickness_mm.size == 0:
+        return np.zeros(widths_mm.size, bool)
+    return (widths_mm >= st.thickness_mm.min()) & (widths_mm <= st.thickness_mm.max())
 
 
 def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -> TrialArrays:
@@ -120,7 +133,8 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
         angle_rad=np.array(rows["angle"]), torque_nm=np.array(rows["torque"]),
         fill_ml=np.array([t.fill_ml for t in trials]),
         density_g_ml=np.array([ds.liquids[n].density_g_ml for n in names]),
-        viscosity_cp=np.array([ds.liquids[n].viscosity_cp for n in names]))
+        viscosity_cp=np.array([ds.liquids[n].viscosity_cp for n in names]),
+        stacking_labelled=np.array([labelled_widths(ds.liquids[n]) for n in names]).reshape(len(names), -1))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -55,6 +55,9 @@ class FitConfig:
     eval_every: int = 25
     batch_size: int = 64          # trials per step of stages 1 and 3 (the physics is the cost)
     feature_weight: float = 0.3   # weight of the exploration-feature reconstruction (scaled L1)
+    # Weight of stacking-curve points outside the labelled streams' thickness range (there
+    # the measured curve is a straight-line extension, not a measurement).
+    stacking_extrapolated_weight: float = 0.0
 
 
 @struct.dataclass
@@ -67,6 +70,7 @@ class Batch:
     flow: jax.Array
     stack: jax.Array
     stack_mask: jax.Array
+    stack_weight: jax.Array
     angle: jax.Array
     feature: jax.Array
     liquid_index: jax.Array
@@ -80,12 +84,16 @@ class Batch:
         return jax.tree_util.tree_map(lambda a: a[idx], self)
 
     @classmethod
-    def of(cls, arrays: TrialArrays, norm: Normaliser) -> "Batch":
+    def of(cls, arrays: TrialArrays, norm: Normaliser, extrapolated_weight: float = 1.0) -> "Batch":
+        labelled = (np.ones(arrays.stacking_ml_cm.shape, bool) if arrays.stacking_labelled is None
+                    else arrays.stacking_labelled)
+        weight = np.where(labelled, 1.0, extrapolated_weight)
         return cls(x=jnp.asarray(model_inputs(arrays, norm)),
                    mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
                    flow=jnp.asarray(arrays.flow_ml_s, jnp.float32),
                    stack=jnp.asarray(np.nan_to_num(arrays.stacking_ml_cm), jnp.float32),
                    stack_mask=jnp.asarray(arrays.has_stacking, jnp.float32),
+                   stack_weight=jnp.asarray(weight, jnp.float32),
                    angle=jnp.asarray(arrays.angle_rad, jnp.float32),
                    feature=jnp.asarray(arrays.feature, jnp.float32),
                    liquid_index=jnp.asarray(arrays.liquid_index))
@@ -109,10 +117,11 @@ class Physics:
         return slosh.feature_jax(self.ops, torque, total_mass_g)
 
 
-def _curve_losses(q: jax.Array, lam: jax.Array, b_flow: jax.Array, b_stack: jax.Array, mask: jax.Array
-                  ) -> tuple[jax.Array, jax.Array]:
+def _curve_losses(q: jax.Array, lam: jax.Array, b_flow: jax.Array, b_stack: jax.Array, mask: jax.Array,
+                  weight: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Scaled L1 of one trial's curves; the stacking points weighted by ``weight``."""
     flow = jnp.mean(jnp.abs(q - b_flow)) / FLOW_SCALE_ML_S
-    stack = mask * jnp.mean(jnp.abs(lam - b_stack)) / STACKING_SCALE_ML_CM
+    stack = mask * jnp.sum(weight * jnp.abs(lam - b_stack)) / jnp.maximum(jnp.sum(weight), 1e-6) / STACKING_SCALE_ML_CM
     return flow, stack
 
 
@@ -166,7 +175,7 @@ def system_identification(physics: Physics, full: Batch, n_liquids: int, params:
         b = data.take(idx)
         liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw[b.liquid_index], b.mass_g, physics.geom)
         q, lam = jax.vmap(physics.curves, (None, 0))(model, liquid)
-        flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.stack, b.stack_mask)
+        flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.stack, b.stack_mask, b.stack_weight)
         feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
         recon = jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
@@ -216,7 +225,7 @@ def end_to_end(physics: Physics, full: Batch, anchor_raw: jax.Array, params: gre
         liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, batch.mass_g, physics.geom)
         q_phys, lam_phys = jax.vmap(physics.curves, (None, 0))(p, liquid)
         q, lam = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(p, batch.x, q_phys, lam_phys)
-        flow, stack = jax.vmap(_curve_losses)(q, lam, batch.flow, batch.stack, batch.stack_mask)
+        flow, stack = jax.vmap(_curve_losses)(q, lam, batch.flow, batch.stack, batch.stack_mask, batch.stack_weight)
         feat = jax.vmap(physics.feature, (None, 0, 0, 0))(p, liquid, batch.angle, batch.feature[:, -1])
         recon = jnp.mean(jnp.abs(feat - batch.feature) / physics.feature_std)
         anchored = jnp.mean((raw - anchor) ** 2)
@@ -249,27 +258,27 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1])
 
-    full = Batch.of(arrays, norm)
+    full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight)
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
     raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg)
     train = arrays.subset(~is_held)
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
-    batch = Batch.of(train, norm)
+    batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight)
     params, log_enc = fit_encoder(batch, train_raw, params, cfg)
 
     if held:
         held_arrays = arrays.subset(is_held)
-        held_batch = Batch.of(held_arrays, norm)
+        held_batch = Batch.of(held_arrays, norm, cfg.stacking_extrapolated_weight)
 
         @jax.jit
         def evaluate(p):
             q, lam, _ = jax.vmap(lambda x, m: greybox.predict_one(p, x, m, geom, physics.command, FLOW_T_S,
                                                                    STACKING_WIDTHS_MM))(held_batch.x, held_batch.mass_g)
             flow_err = jnp.mean(jnp.abs(q - held_batch.flow))
-            stack_err = jnp.sum(held_batch.stack_mask[:, None] * jnp.abs(lam - held_batch.stack)) / jnp.maximum(
-                held_batch.stack_mask.sum() * lam.shape[1], 1.0)
+            w = held_batch.stack_mask[:, None] * held_batch.stack_weight
+            stack_err = jnp.sum(w * jnp.abs(lam - held_batch.stack)) / jnp.maximum(jnp.sum(w), 1.0)
             return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
     else:
         evaluate = None

@@ -9,9 +9,14 @@ be w wide is the largest of the areas each mechanism needs, A(w) = max_i A_i(w):
 - yield-stress arrest (Liu & Mei 1989, JFM 207:505; Balmforth et al. 2006, JFM 565):
   the arrested profile h = sqrt(2 l_y (L - |x|)), l_y = tau_y / (rho g), holds
   A = (4 sqrt(2 l_y) / 3) (w/2)^(3/2);
-- capillary puddle (de Gennes, Brochard-Wyart & Quéré, "Capillarity and Wetting
-  Phenomena", §1.2): a partially wetting bead wider than the capillary length stops at
-  the puddle height h_c = 2 l_c sin(theta/2), A = h_c w;
+- capillary equilibrium (de Gennes, Brochard-Wyart & Quéré, "Capillarity and Wetting
+  Phenomena", §1.2; PHYSICS_NOTES §3): a partially wetting bead wider than the capillary
+  length l_c = sqrt(sigma / (rho g)) stops at the puddle height h_c = 2 l_c sin(theta/2),
+  A = h_c w; a narrower one is a circular cap of contact angle theta,
+  A = w² (theta - sin theta cos theta) / (4 sin² theta); the bead takes the wider of the
+  two shapes, i.e. the smaller area (a smooth min). theta follows from h_c and l_c; the
+  surface tension is not identifiable from the curves, so l_c uses a typical food-liquid
+  value, :data:`SURFACE_TENSION_N_M`, with the liquid's own density;
 - viscous gravity spreading until the width is read, read_time_s after laying (Huppert
   1982, JFM 121:43, planar current x = 1.411 (rho g (A/2)^3 t / (3 mu))^(1/5); the
   power-law generalisation of PHYSICS_NOTES §3):
@@ -63,6 +68,16 @@ DEFAULT_READ_TIME_S = 30.0
 # either; the crossover is then about a factor 2 wide in area (a factor 2 apart, the
 # smaller regime adds (1 + 2^-4)^(1/4) - 1 = 1.5 %).
 DEFAULT_SMOOTHNESS = 4.0
+# Surface tension behind the capillary length of the cap regime: a typical food liquid
+# (emulsion sauces 30–50 mN/m, syrups and water-based sauces 60–72 mN/m; PHYSICS_NOTES §1,
+# a guess [G] in between). l_c goes as its square root, so a factor 1.5 off moves l_c 22 %.
+SURFACE_TENSION_N_M = 0.05
+# Largest contact angle the cap regime uses (sin(theta/2) is clipped): beyond 90° the
+# contact line is no longer the widest point of the cap.
+_MAX_CAP_ANGLE_RAD = 0.5 * math.pi
+# ... and the smallest (sin(theta/2) >= 0.05, theta >= 5.7°): theta - sin theta cos theta
+# ~ 2 theta³ / 3 cancels in float32 below that.
+_MIN_SIN_HALF_ANGLE = 0.05
 # Halvings of the log-width bracket in width_mm_for: ln(400) / 2^60 ~ 5e-18, below float64
 # resolution.
 _BISECTION_STEPS = 60
@@ -151,9 +166,18 @@ def _log_area_m2(cell: BeadCell, liquid: Liquid, log_width_m: Array) -> Array:
     has_yield, tau_y = _positive(liquid.yield_stress_pa)
     log_a_yield = jnp.where(has_yield, math.log(4.0 / 3.0) + 0.5 * (jnp.log(2.0 * tau_y) - jnp.log(rho_g))
                             + 1.5 * log_half_w, _LOG_NO_AREA)
-    # Capillary puddle: A_c = h_c w.
+    # Capillary equilibrium: the smaller of the puddle, A = h_c w, and the circular cap,
+    # A = k(theta) w², with sin(theta/2) = h_c / (2 l_c).
     has_puddle, h_c_mm = _positive(liquid.wetting_height_mm)
-    log_a_capillary = jnp.where(has_puddle, jnp.log(h_c_mm * 1e-3) + log_width_m, _LOG_NO_AREA)
+    l_c_m = jnp.sqrt(SURFACE_TENSION_N_M / rho_g)
+    sin_half = jnp.clip(h_c_mm * 1e-3 / (2.0 * l_c_m), _MIN_SIN_HALF_ANGLE, math.sin(0.5 * _MAX_CAP_ANGLE_RAD))
+    theta = 2.0 * jnp.arcsin(sin_half)
+    log_k_cap = jnp.log(theta - jnp.sin(theta) * jnp.cos(theta)) - jnp.log(4.0 * jnp.sin(theta) ** 2)
+    log_puddle = jnp.log(h_c_mm * 1e-3) + log_width_m
+    log_cap = log_k_cap + 2.0 * log_width_m
+    log_a_capillary = jnp.where(
+        has_puddle, -jax.nn.logsumexp(-p * jnp.stack(jnp.broadcast_arrays(log_puddle, log_cap)), axis=0) / p,
+        _LOG_NO_AREA)
     # Viscous gravity spreading for read_time_s, Huppert's law solved for A:
     # A_v = 2 ((w/2) / c)^((2n+3)/(n+2)) (K / (rho g))^(1/(n+2)) t^(-n/(n+2)).
     has_viscosity, k = _positive(liquid.consistency_pa_sn)

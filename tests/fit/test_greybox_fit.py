@@ -83,13 +83,14 @@ def test_system_identification_recovers_a_known_liquid():
     norm = Normaliser.fit(arrays.feature)
     physics = gf.Physics(GEOM, norm)
     params = greybox.init_params(jax.random.PRNGKey(1), FEATURE_DIM)
-    cfg = dataclasses.replace(FAST, sysid_steps=300, sysid_lr=0.05)
+    cfg = dataclasses.replace(FAST, sysid_steps=500, sysid_lr=0.05)
     raw, _, log = gf.system_identification(physics, gf.Batch.of(arrays, norm), 2, params, cfg, fit_cells=False)
     assert log[-1]["loss"] < 0.1 * log[0]["loss"]
     found = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, jnp.asarray([300.0, 300.0]), GEOM)
     for i, liq in enumerate(truth):
         # The curves fix the apparent viscosity over the nozzle's shear rates (4Q/(pi R³)
-        # ~ 30–300 1/s): 20 % after 300 steps on noise-free data. The density (and so the
+        # ~ 30–300 1/s): 20 % after 500 steps on noise-free data (4 % seen; after 300
+        # steps, with the circular-cap regime of the stacking law, up to 22 %). The density (and so the
         # fill = mass / density) shows only through the lever of the liquid's centre of
         # mass, which a runny liquid loses once it has re-levelled: 8 % (the issue asks
         # the fill within 10 %).
@@ -233,3 +234,20 @@ def test_fits_a_dataset_from_another_source(mini_dataset, tmp_path):
     assert predict_main(predict_args(["--model", str(out), "--data", str(mini_dataset),
                                       "--out", str(tmp_path / "refused.json")])) == 2
     assert not (tmp_path / "refused.json").exists()
+
+
+def test_stacking_loss_ignores_extrapolated_widths():
+    from fit.data import labelled_widths
+    from ka.curves import STACKING_WIDTHS_MM
+    from ka.dataset import Liquid as DatasetLiquid, Stacking
+
+    # Streams labelled 7–14 mm: 5 mm and the widths past 14 mm are the curve's straight-line guess.
+    st = Stacking(volume_per_length_ml_cm=np.array([0.1, 0.2, 0.3, 0.4]), thickness_mm=np.array([7.0, 9.0, 12.0, 14.0]))
+    liquid = DatasetLiquid(name="x", split="train", density_g_ml=1.0, viscosity_cp=100.0, stacking=st)
+    inside = labelled_widths(liquid)
+    np.testing.assert_array_equal(inside, (STACKING_WIDTHS_MM >= 7.0) & (STACKING_WIDTHS_MM <= 14.0))
+    lam = jnp.zeros(10)
+    target = jnp.where(jnp.asarray(inside), 0.02, 5.0)       # wildly off outside the labels
+    _, stack = gf._curve_losses(jnp.zeros(18), lam, jnp.zeros(18), target, jnp.asarray(1.0),
+                                jnp.asarray(inside, jnp.float32))
+    assert float(stack) == pytest.approx(0.02 / gf.STACKING_SCALE_ML_CM)

@@ -17,6 +17,7 @@ from physics.bead import (
     READ_TIME_S,
     SMOOTHNESS,
     SPREAD_PREFACTOR,
+    SURFACE_TENSION_N_M,
     BeadCell,
     area_for_width_mm2,
     bead_constants,
@@ -129,24 +130,41 @@ def test_pure_yield_limit_is_balmforth():
     assert np.all(area < a_y)
 
 
-def test_pure_capillary_limit_is_linear_through_zero():
-    # tau_y = 1e-6 Pa (A_y ~ 0.02 mm² at 20 mm) and K = 1e-9 (A_v ~ 3e-3 mm²): the puddle.
-    h_c_mm = 1.0
-    liquid = _liquid(yield_stress_pa=1e-6, consistency_pa_sn=1e-9, wetting_height_mm=h_c_mm)
-    w = _widths()
-    lam = np.asarray(volume_per_length_ml_cm(_cell(), liquid, w))
-    # The round-thread cap: 4 h_c / (pi w) = 0.25 at 5 mm, (1 + 0.25^4)^(-1/4) - 1 = -0.11 %;
-    # the other regimes' excess (1 + 1e-3^4)^(1/4) - 1 is negligible.
-    round_cap_deficit = 0.0015
-    np.testing.assert_allclose(lam, h_c_mm * np.asarray(w) / 100.0, rtol=round_cap_deficit)
-    slope, intercept = np.polyfit(np.asarray(w), lam, 1)
-    np.testing.assert_allclose(slope, h_c_mm / 100.0, rtol=round_cap_deficit)
-    assert abs(intercept) < round_cap_deficit * h_c_mm * 20.0 / 100.0
+def _circular_cap_mm2(width_mm, theta_rad):
+    """A circular segment standing on a chord ``width_mm`` with contact angle theta:
+    radius R = w / (2 sin theta), area R² (theta - sin theta cos theta), mm²."""
+    r = np.asarray(width_mm) / (2.0 * np.sin(theta_rad))
+    return r**2 * (theta_rad - np.sin(theta_rad) * np.cos(theta_rad))
+
+
+def _smooth_min(*areas, p=DEFAULT_SMOOTHNESS):
+    return sum(np.asarray(a) ** -p for a in areas) ** (-1.0 / p)
+
+
+def test_pure_capillary_limit_is_cap_then_puddle():
+    # tau_y = 1e-6 Pa (A_y ~ 0.02 mm² at 20 mm) and K = 1e-9 (A_v ~ 3e-3 mm²): capillarity.
+    h_c_mm, rho = 1.0, 1.1
+    liquid = _liquid(yield_stress_pa=1e-6, consistency_pa_sn=1e-9, density_g_ml=rho, wetting_height_mm=h_c_mm)
+    # The contact angle behind the puddle height: h_c = 2 l_c sin(theta/2).
+    l_c_mm = math.sqrt(SURFACE_TENSION_N_M / (rho * 1000.0 * G_M_S2)) * 1e3
+    theta = 2.0 * math.asin(h_c_mm / (2.0 * l_c_mm))
+    w = jnp.asarray(np.geomspace(0.5, 150.0, 25))
+    area = np.asarray(area_for_width_mm2(_cell(), liquid, w))
+    # The other regimes' smooth-max excess is < 1e-12 relative: the capillary shapes and
+    # the round-thread cap, exactly.
+    expected = _smooth_min(h_c_mm * np.asarray(w), _circular_cap_mm2(w, theta), math.pi * np.asarray(w) ** 2 / 4.0)
+    np.testing.assert_allclose(area, expected, rtol=1e-9)
+    # Narrow: the circular cap (A ~ w², 2 % of the smooth min left at 0.5 mm, where the
+    # puddle needs 12x the cap's area and the round thread 9.6x); wide: the puddle, linear
+    # through zero (the cap needs 12x the puddle's area at 150 mm).
+    np.testing.assert_allclose(area[0], _circular_cap_mm2(0.5, theta), rtol=0.02)
+    np.testing.assert_allclose(area[-1], h_c_mm * 150.0, rtol=1e-3)
+    slope = np.diff(np.log(area)) / np.diff(np.log(np.asarray(w)))
+    assert 1.0 <= slope.min() and slope.max() <= 2.0 and slope[0] > 1.95 and slope[-1] < 1.01
     # Exactly no yield stress and no viscosity (outside the raw ranges; the double where):
-    # the puddle alone, to the same cap deficit.
-    bare = _liquid(yield_stress_pa=0.0, consistency_pa_sn=0.0, wetting_height_mm=h_c_mm)
-    np.testing.assert_allclose(volume_per_length_ml_cm(_cell(), bare, w),
-                               h_c_mm * np.asarray(w) / 100.0, rtol=round_cap_deficit)
+    # the same capillary area.
+    bare = _liquid(yield_stress_pa=0.0, consistency_pa_sn=0.0, density_g_ml=rho, wetting_height_mm=h_c_mm)
+    np.testing.assert_allclose(area_for_width_mm2(_cell(), bare, w), expected, rtol=1e-9)
 
 
 @pytest.mark.parametrize("flow_index", [0.35, 0.6, 1.0])
