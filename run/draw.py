@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 from typing import Iterator, Sequence
 
+from ka.cell import CellFault
 from ka.cellconfig import CellConfig, load_cell_config
 from ka.config import ConfigError
 from ka.dataset import DatasetError, load_dataset
@@ -262,6 +263,18 @@ def on_cell(args: argparse.Namespace, cfg: CellConfig) -> int:
         record = RunRecord.create(args.runs_dir)
         record.write_json("request.json", {"argv": sys.argv[1:], "cell": dataclasses.asdict(cfg)})
     opened = sim_cell(args, cfg, sauce_colours(request.drawing)) if args.sim else robot_cell(args, cfg)
+    try:
+        return _run_on(opened, args, cfg, model, request, record, resume_plan)
+    except CellFault as exc:
+        # Connecting (or shutting down) failed: nothing ran; say so in the record too.
+        record.log(f"connection failed: {exc}")
+        record.write_outcome("aborted", f"{type(exc).__name__}: {exc}", cycles_done=record.cycles_done())
+        print(f"error: {exc}", file=sys.stderr)
+        return runner.EXIT_ABORTED
+
+
+def _run_on(opened, args: argparse.Namespace, cfg: CellConfig, model, request: runner.DrawRequest,
+            record: RunRecord, resume_plan) -> int:
     with opened as (cell, hooks):
         if args.yes:
             hooks.confirm = lambda lines: True

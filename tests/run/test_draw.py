@@ -206,3 +206,13 @@ def test_dry_run_moves_without_squeezing(model, tmp_path):
     log = np.load(record.path / "cycles" / "cycle_000.npz")
     assert log["command_x_mm"].max() - log["command_x_mm"].min() == pytest.approx(100.0, abs=0.5)
     assert log["gripper_mm"].min() > max(SIM_CELL.squeeze_profile.gripper_mm) - 0.5
+
+
+def test_robot_that_does_not_answer_is_a_clean_abort(tmp_path, capfd):
+    # Nothing listens on the loopback RTDE port: the arm adapter cannot connect.
+    rc = _draw(["--robot", "127.0.0.1", "--line-mm", "100", "--width-mm", "10", "--sauces", "ketchup",
+                "--runs-dir", str(tmp_path)])
+    assert rc == runner.EXIT_ABORTED
+    assert "error: arm: cannot connect to the UR5e at 127.0.0.1" in capfd.readouterr().err
+    (run_dir,) = tmp_path.iterdir()
+    assert json.loads((run_dir / "outcome.json").read_text())["status"] == "aborted"
