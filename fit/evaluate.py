@@ -33,11 +33,12 @@ import numpy as np
 from fit.data import TrialArrays, trial_arrays
 from fit.metrics import (WidthScore, flow_curve_errors, log10_errors, mean_scores, relative_errors_pct,
                          stacking_curve_errors, width_score)
-from fit.model import METHODS, ModelError, Prediction
+from fit.model import METHODS, PLAN_FLOW_T_S, Prediction
 from fit.predict import predict_trials
 from fit.train import fit_model, subsample
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve
 from ka.dataset import Dataset
+from ka.features import features_of
 
 TARGET_WIDTHS_MM = (5.0, 10.0, 15.0, 20.0)
 LINE_LENGTH_MM = 100.0
@@ -185,7 +186,19 @@ def fit_and_predict(method: str, ds: Dataset, train: TrialArrays, test_ids: list
         for t in trials:
             model.predict(t, ds.liquids[t.liquid])
     predict_ms = (time.perf_counter() - t1) / (reps * len(trials)) * 1000.0
-    return {"model": model, "predictions": preds, "fit_s": fit_s, "predict_ms": predict_ms}
+    return {"model": model, "predictions": preds, "fit_s": fit_s, "predict_ms": predict_ms,
+            "plan_flows": planning_flows(model, preds, trials)}
+
+
+def planning_flows(model, preds: list[Prediction], trials: list) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The flow curve each line is planned with, as ``run.draw`` plans: on the fine
+    :data:`fit.model.PLAN_FLOW_T_S` where the model computes it (grey-box: its physics), else
+    its 1 s knots (the planner joins them with PCHIP). [(t_s, ml/s)] per trial."""
+    if model.method != "greybox":
+        return [(p.flow_t_s, p.flow_ml_s) for p in preds]
+    feats = features_of(trials)
+    fine = model.predict_features(feats, flow_t_s=PLAN_FLOW_T_S)
+    return [(p.flow_t_s, p.flow_ml_s) for p in fine]
 
 
 def curve_table(method: str, preds: list[Prediction], flow_true: np.ndarray, test: TrialArrays) -> dict:
@@ -232,6 +245,9 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
 
     oracle = {tid: SauceCurves(FLOW_T_S, true_flow_ml_s(c), STACKING_WIDTHS_MM, true_stacking_ml_cm(c))
               for tid, c in cells.items()}
+    # The oracle plans with the true flow on the planner's fine grid too.
+    oracle_plan = {tid: SauceCurves(PLAN_FLOW_T_S, true_flow_ml_s(c, t_s=PLAN_FLOW_T_S), STACKING_WIDTHS_MM,
+                                    oracle[tid].stacking_ml_cm) for tid, c in cells.items()}
     curves[ORACLE] = {"flow_error_ml_s": flow_curve_errors(np.array([oracle[t].flow_ml_s for t in test.ids]),
                                                            test.flow_ml_s),
                       "stacking_error_ml_cm": stacking_curve_errors(
@@ -241,13 +257,14 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
 
     def line_curves(method: str, i: int):
         if method == ORACLE:
-            return oracle[test.ids[i]], planner_cell, False
+            return oracle_plan[test.ids[i]], planner_cell, False
         p = runs[method]["predictions"][i]
         lam, fixed = monotone_stacking(p.stacking_ml_cm)
         cell_cfg = planner_cell
         if method == "simple":
             cell_cfg = dataclasses.replace(planner_cell, squeeze_profile=runs[method]["model"].squeeze_profile)
-        return SauceCurves(FLOW_T_S, p.flow_ml_s, STACKING_WIDTHS_MM, lam), cell_cfg, fixed
+        t_s, q = runs[method]["plan_flows"][i]
+        return SauceCurves(t_s, q, STACKING_WIDTHS_MM, lam), cell_cfg, fixed
 
     strokes = {}
     for method in (*cfg.methods, ORACLE):
@@ -278,7 +295,7 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
                 rows = []
                 for i, tid in enumerate(test.ids):
                     lam, _ = monotone_stacking(run["predictions"][i].stacking_ml_cm)
-                    sc = SauceCurves(FLOW_T_S, run["predictions"][i].flow_ml_s, STACKING_WIDTHS_MM, lam)
+                    sc = SauceCurves(*run["plan_flows"][i], STACKING_WIDTHS_MM, lam)
                     rows.extend({"result": draw_line(cells[tid], sc, planner_cell, w, test.liquid_names[i])}
                                 for w in cfg.widths_mm)
             q, _ = _curves_of(run["predictions"])

@@ -31,7 +31,7 @@ from flax import serialization
 
 from fit.data import EXPLORE_DT_S, Normaliser
 from ka.config import Bottle, SqueezeProfile
-from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
+from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at
 from ka.dataset import Liquid as DatasetLiquid, Trial
 from ka.features import liquid_feature
 from physics import greybox, nozzle
@@ -45,6 +45,12 @@ PROPERTY_KEYS = ("viscosity_cp_at_10_per_s", "yield_stress_pa", "consistency_pa_
                  "fill_ml", "density_g_ml")
 _FILES = {"greybox": ("params.msgpack",), "paper-mlp": ("params.msgpack",), "pp": ("params.msgpack",),
           "simple": (), "wf": ()}
+
+
+# The flow grid the planner asks for: the contract's curve has 1 s knots, too coarse for the
+# flow's onset in the first 2 s (measured: planning with the true flow on 1 s knots leaves an
+# 11.5 % mean width error on the simulated cell, on 0.05 s knots 4.2 %).
+PLAN_FLOW_T_S = np.round(np.arange(0.0, 17.0 + 1e-9, 0.05), 6)
 
 
 class ModelError(ValueError):
@@ -107,8 +113,10 @@ class Model(Protocol):
         """Prediction for one recorded trial; ``liquid`` is its dataset record (needed by
         the methods with ``from_exploration = False`` and by the +GT stacking curves)."""
 
-    def predict_features(self, features: np.ndarray) -> list[Prediction]:
-        """Predictions for 33-D features [n, 33]; methods that need more raise ModelError."""
+    def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
+        """Predictions for 33-D features [n, 33]; methods that need more raise ModelError.
+        ``flow_t_s``: the times of the flow curve, s (the contract's 0..17 s by default; the
+        planner asks for a finer grid, :data:`PLAN_FLOW_T_S`)."""
 
 
 def check_cell_matches(own_bottle: Bottle, own_profile: SqueezeProfile, bottle: Bottle,
@@ -132,12 +140,22 @@ def needs_more_than_features(method: str, what: str) -> ModelError:
                       f"fitted with --method greybox or paper-mlp")
 
 
-def _predictions(q: jax.Array, lam: jax.Array, props: dict[str, jax.Array]) -> list[Prediction]:
-    """One :class:`Prediction` per row of batched curves [n, 18], [n, 10] and properties [n]."""
+def _predictions(q: jax.Array, lam: jax.Array, props: dict[str, jax.Array],
+                 flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
+    """One :class:`Prediction` per row of batched curves [n, T], [n, 10] and properties [n]."""
     q, lam = np.asarray(q, dtype=float), np.asarray(lam, dtype=float)
     props = {k: np.asarray(v, dtype=float) for k, v in props.items()}
-    return [Prediction(FLOW_T_S.copy(), q[i], STACKING_WIDTHS_MM.copy(), lam[i],
+    return [Prediction(np.array(flow_t_s, dtype=float), q[i], STACKING_WIDTHS_MM.copy(), lam[i],
                        {k: float(v[i]) for k, v in props.items()}) for i in range(q.shape[0])]
+
+
+def on_flow_grid(prediction: Prediction, flow_t_s: np.ndarray) -> Prediction:
+    """``prediction`` with its flow curve read at ``flow_t_s`` (PCHIP between its knots, as
+    the planner joins them) — for models whose flow exists only at the contract's knots."""
+    if np.array_equal(prediction.flow_t_s, flow_t_s):
+        return prediction
+    q = flow_at(np.asarray(flow_t_s, float), prediction.flow_t_s, prediction.flow_ml_s, extrapolate=True)
+    return dataclasses.replace(prediction, flow_t_s=np.array(flow_t_s, dtype=float), flow_ml_s=q)
 
 
 class GreyBoxModel:
@@ -160,15 +178,34 @@ class GreyBoxModel:
             q, lam, liquid = greybox.predict_one(params, x, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
             return q, lam, greybox.properties(liquid)
 
-        self._predict_batch = jax.jit(jax.vmap(one))
+        def fine(x, mass_g, flow_t_s):
+            # The physics on the fine grid; the residual, learned on the contract's knots,
+            # interpolated between them (it is smooth and bounded; the physics carries the
+            # fast onset of the flow that 1 s knots cannot show).
+            q, lam, liquid = greybox.predict_one(params, x, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
+            q_phys, _ = greybox.physics_curves(params, liquid, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
+            q_fine, _ = greybox.physics_curves(params, liquid, geom, command, flow_t_s, STACKING_WIDTHS_MM)
+            return q_fine + jnp.interp(jnp.asarray(flow_t_s), jnp.asarray(FLOW_T_S), q - q_phys), lam, \
+                greybox.properties(liquid)
 
-    def predict_features(self, features: np.ndarray) -> list[Prediction]:
-        """Predictions for features [n, 33] (their last column is the total mass, g)."""
+        self._predict_batch = jax.jit(jax.vmap(one))
+        self._fine_batch: dict[tuple, object] = {}
+        self._fine = fine
+
+    def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
+        """Predictions for features [n, 33] (their last column is the total mass, g), the
+        flow curve at ``flow_t_s`` (s; default the contract's 0..17 s)."""
         features = np.atleast_2d(np.asarray(features, dtype=float))
-        x = self.normaliser(features).astype(np.float32)
-        mass = (features[:, -1] - self.bottle.mass_empty_g).astype(np.float32)
-        q, lam, props = self._predict_batch(jnp.asarray(x), jnp.asarray(mass))
-        return _predictions(q, lam, props)
+        x = jnp.asarray(self.normaliser(features).astype(np.float32))
+        mass = jnp.asarray((features[:, -1] - self.bottle.mass_empty_g).astype(np.float32))
+        grid = np.asarray(flow_t_s, dtype=float)
+        if np.array_equal(grid, FLOW_T_S):
+            return _predictions(*self._predict_batch(x, mass))
+        key = tuple(np.round(grid, 9))
+        if key not in self._fine_batch:
+            fine, t = self._fine, np.asarray(grid, np.float32)
+            self._fine_batch[key] = jax.jit(jax.vmap(lambda xi, mi: fine(xi, mi, t)))
+        return _predictions(*self._fine_batch[key](x, mass), flow_t_s=grid)
 
     def predict_refined(self, trials: list[Trial], steps: int = 100) -> list[Prediction]:
         """Predictions after test-time refinement: each trial's liquid parameters are

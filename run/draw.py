@@ -29,7 +29,7 @@ from ka.config import ConfigError
 from ka.dataset import DatasetError, load_dataset
 from ka.features import liquid_feature
 from ka.drawing import DrawingError, load_drawing, order_strokes, place_on_plate
-from ka.planner import PlanError, SauceCurves, read_plan, write_plan
+from ka.planner import PlanError, read_plan, write_plan
 from run import runner
 from run.record import RUNS_DIR, RecordError, RunRecord
 from run.safety import SafetyError, require_safe
@@ -180,10 +180,10 @@ def plan_only(args: argparse.Namespace, cfg: CellConfig) -> int:
     model.check_cell(ds.bottle, ds.squeeze_profile, args.allow_mismatch)
     request = make_request(args, cfg, trial.liquid)
     feature = liquid_feature(trial.explore.t_s, trial.explore.torque_nm, trial.total_mass_g)
-    prediction = model.predict_features(feature[None])[0]
+    prediction, curves = runner.predict_for_planning(model, feature)
     explored = {request.sauces[0]: runner.ExploredSauce(
         request.sauces[0], trial.explore, trial.total_mass_g, feature, runner.feature_distance(model, feature),
-        prediction, SauceCurves.from_prediction(prediction))}
+        prediction, curves)}
     plan = runner.build_plan(request, explored, cfg, model)
     require_safe(plan, cfg, arm_reachable(cfg))
     from ka.preview import write_preview

@@ -20,6 +20,7 @@ from tqdm import tqdm
 from ka.cell import Cell, CellFault, Motion, SensorFault
 from ka.cellconfig import CellConfig
 from ka.dataset import Dataset, Exploration, Liquid, Trial, save_dataset
+from fit.model import PLAN_FLOW_T_S
 from ka.features import liquid_feature
 from ka.planner import Plan, PlanError, SauceCurves, plan_drawing, plan_line
 from run.record import RunRecord
@@ -129,7 +130,7 @@ def flow_for_fill(model, feature: np.ndarray, density_g_ml: float | None) -> Cal
     def flow(fill_ml: float) -> np.ndarray:
         x = np.array(feature, float)
         x[-1] = empty_g + max(fill_ml, 0.0) * density_g_ml
-        return np.asarray(model.predict_features(x[None])[0].flow_ml_s, float)
+        return np.asarray(model.predict_features(x[None], flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s, float)
 
     return flow
 
@@ -150,11 +151,19 @@ def explore_sauce(cell: Cell, model, cfg: CellConfig, sauce: str, record: RunRec
         record.log("warning: " + message)
         if not allow_unseen:
             raise RunRefused(message + "; pass --allow-unseen to draw anyway")
-    prediction = model.predict_features(feature[None])[0]
+    prediction, curves = predict_for_planning(model, feature)
     record.log(f"{sauce}: predicted viscosity {prediction.properties.get('viscosity_cp_at_10_per_s')} cP at 10 1/s, "
                f"fill {prediction.properties.get('fill_ml')} ml, feature distance {distance:.2f}")
-    return ExploredSauce(sauce, explore, total_mass_g, feature, distance, prediction,
-                         SauceCurves.from_prediction(prediction))
+    return ExploredSauce(sauce, explore, total_mass_g, feature, distance, prediction, curves)
+
+
+def predict_for_planning(model, feature: np.ndarray) -> tuple[object, SauceCurves]:
+    """The contract's prediction (1 s flow knots, for the record) and the curves the planner
+    uses (the flow on the finer :data:`fit.model.PLAN_FLOW_T_S`: the onset of the flow in
+    the first 2 s is what a thin, fast line is drawn in)."""
+    prediction = model.predict_features(feature[None])[0]
+    fine = model.predict_features(feature[None], flow_t_s=PLAN_FLOW_T_S)[0]
+    return prediction, SauceCurves.from_prediction(fine)
 
 
 def calibration_trial(cell: Cell, cfg: CellConfig, sauce: ExploredSauce, density_g_ml: float,

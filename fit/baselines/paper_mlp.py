@@ -24,7 +24,8 @@ from flax import serialization
 
 from fit.data import Normaliser, TrialArrays
 from fit.model import (ModelError, Prediction, check_cell_matches, check_finite, common_config,
-                       config_bottle_profile, config_json, needs_more_than_features, no_properties)
+                       config_bottle_profile, config_json, needs_more_than_features, no_properties,
+                       on_flow_grid)
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import Liquid, Trial
@@ -179,10 +180,10 @@ class MLPModel:
         return [Prediction(FLOW_T_S.copy(), q[i], STACKING_WIDTHS_MM.copy(), lam[i], no_properties())
                 for i in range(q.shape[0])]
 
-    def predict_features(self, features: np.ndarray) -> list[Prediction]:
+    def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         if self.method != "paper-mlp":
             raise needs_more_than_features(self.method, "the liquid's viscometer reading and the true fill")
-        return self._predict_inputs(features)
+        return [on_flow_grid(p, flow_t_s) for p in self._predict_inputs(features)]
 
     def predict(self, trial: Trial, liquid: Liquid | None = None) -> Prediction:
         if self.method == "paper-mlp":

@@ -95,21 +95,55 @@ def _execute(model, tmp_path, cell, request, *, confirm=True):
     return rc, record, json.loads((record.path / "outcome.json").read_text())
 
 
-def test_sim_run_draws_a_line_of_the_wanted_width(model, tmp_path):
-    cell = SimCell(seed=11)
-    request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0, fill_ml=350.0)
-    rc, record, outcome = _execute(model, tmp_path, cell, request)
+class TrueCurves:
+    """A stand-in model that 'predicts' the simulated cell's true curves for the bottle in it
+    (``sim/oracle.py``): what the runner and planner achieve when prediction is perfect."""
+
+    def __init__(self, cell, model):
+        self.cell, self.bottle, self.normaliser, self.config = cell, model.bottle, model.normaliser, model.config
+
+    def predict_features(self, features, flow_t_s=None):
+        from fit.model import Prediction
+        from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
+        from sim.oracle import true_flow_ml_s, true_stacking_ml_cm
+
+        t = FLOW_T_S if flow_t_s is None else flow_t_s
+        return [Prediction(t, true_flow_ml_s(self.cell, t_s=t), STACKING_WIDTHS_MM, true_stacking_ml_cm(self.cell), {})
+                for _ in range(len(features))]
+
+
+def _line_width_mm(model_for, tmp_path, sauce, width_mm=10.0, seed=11):
+    cell = SimCell(seed=seed)
+    request = runner.DrawRequest(sauces=(sauce,), line_mm=100.0, width_mm=width_mm, fill_ml=350.0)
+    rc, record, outcome = _execute(model_for(cell), tmp_path, cell, request)
     assert rc == 0 and outcome["status"] == "completed"
     plan = read_plan(record.path / "plan.json")
     assert outcome["cycles_done"] == list(range(len(plan.strokes)))
     widths = cell.measure_widths_mm(plan.strokes[-1].motion())
-    centre = widths[len(widths) // 5: -len(widths) // 5]
-    # A train sauce: the width should come within 30 % of the target (the grey-box model's
-    # stroke-width error on the benchmark is far below that; a broken planner is far above).
-    assert abs(np.mean(centre) - 10.0) < 3.0
-    for name in ("events.log", "predictions.json", "preview.png", "exploration_ketchup.npz",
+    return float(np.mean(widths[len(widths) // 5: -len(widths) // 5])), record
+
+
+@pytest.mark.parametrize("sauce", ["ketchup", "honey_bbq", "chocolate_syrup"])
+def test_with_true_curves_the_run_draws_the_wanted_width(model, tmp_path, sauce):
+    # With perfect prediction the whole chain (fine flow grid, schedule, execution, reading)
+    # must land within 15 % of 10 mm (measured over 7 sauces x 4 widths: mean 4.2 %, worst 12 %).
+    width, _ = _line_width_mm(lambda cell: TrueCurves(cell, model), tmp_path, sauce)
+    assert abs(width - 10.0) < 1.5
+
+
+def test_sim_run_with_the_shipped_model(model, tmp_path):
+    widths = []
+    for sauce in ("ketchup", "honey_bbq", "chocolate_syrup"):
+        width, record = _line_width_mm(lambda cell: model, tmp_path, sauce)
+        widths.append(width)
+    # The model's own error is larger (the report: ~40 % on unseen sauces over all widths);
+    # a broken planner or unit error is off by a factor of several.
+    assert np.mean(np.abs(np.array(widths) - 10.0)) < 3.0
+    for name in ("events.log", "predictions.json", "preview.png", "exploration_chocolate_syrup.npz",
                  "cycles/cycle_000.npz", "progress.json"):
         assert (record.path / name).is_file(), name
+    doc = json.loads((record.path / "predictions.json").read_text())
+    assert len(doc["trials"]["chocolate_syrup"]["flow_ml_s"]) == 18      # the contract's knots
 
 
 def test_not_confirmed_moves_nothing(model, tmp_path):
