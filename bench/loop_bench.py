@@ -1,5 +1,6 @@
 """The simulated cell's 500 Hz loop in real time: period p50/p99/max and overruns over a
-whole explore-then-draw run (``python -m run.draw --sim``, paced like the real cell).
+whole explore-then-draw run (``python -m run.draw --sim --realtime``, paced like the
+real cell).
 
     python bench/loop_bench.py [--drawing data/drawings/heart.svg] [--runs-dir /tmp/loop_runs]
 
@@ -20,7 +21,7 @@ from run.draw import main, parse_args
 def run(drawing: str | None, runs_dir: Path) -> dict:
     what = ["--drawing", drawing] if drawing else ["--line-mm", "100", "--width-mm", "10"]
     t0 = time.perf_counter()
-    rc = main(parse_args(["--sim", "--yes", *what, "--runs-dir", str(runs_dir)]))
+    rc = main(parse_args(["--sim", "--realtime", "--yes", *what, "--runs-dir", str(runs_dir)]))
     wall = time.perf_counter() - t0
     (run_dir,) = sorted(runs_dir.iterdir())[-1:]
     outcome = json.loads((run_dir / "outcome.json").read_text())

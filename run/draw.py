@@ -82,8 +82,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     sim = p.add_argument_group("simulated cell")
     sim.add_argument("--fill-ml", type=float, default=400.0, help="fill of each bottle, ml (default 400)")
     sim.add_argument("--seed", type=int, default=0, help="simulated cell seed")
-    sim.add_argument("--fast", action="store_true", help="step the 500 Hz loop as fast as possible "
-                     "instead of in real time")
+    sim.add_argument("--realtime", action="store_true", help="pace the 500 Hz loop in real time, like the "
+                     "robot's (default: step it as fast as the CPU allows)")
     sim.add_argument("--inject-fault", metavar="KIND[@CYCLE:SECONDS]", help="inject a fault (protective-stop, "
                      "arm-lost, gripper-lost, gripper-error, ft-dropout, ft-nan, ft-saturation, slip, interrupt)")
     return p.parse_args(argv)
@@ -211,7 +211,7 @@ def sim_cell(args: argparse.Namespace, cfg: CellConfig,
         faults = Faults.parse(args.inject_fault) if args.inject_fault else None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    loop = PeriodicLoop(cfg.robot.frequency_hz, realtime=not args.fast)
+    loop = PeriodicLoop(cfg.robot.frequency_hz, realtime=args.realtime)
     cell = SimCell(seed=args.seed, bottle=cfg.bottle, squeeze_profile=cfg.squeeze_profile, loop=loop,
                    faults=faults, ft_saturation_nm=cfg.ft.saturation_nm)
 

@@ -1,7 +1,7 @@
 """``python -m run.draw`` and the explore-then-draw procedure on the simulated cell.
 
-These run the shipped model (data/models/greybox-sim) and the simulated cell with the loop
-unpaced (``--fast``): the same procedure as in real time, without the waiting.
+These run the shipped model (data/models/greybox-sim) and the simulated cell with its loop
+unpaced (the default; ``--realtime`` paces it): the same procedure, without the waiting.
 """
 from __future__ import annotations
 
@@ -198,14 +198,14 @@ def test_unsafe_plan_never_moves(model, tmp_path):
 
 def test_resume_finishes_an_aborted_run(model, tmp_path):
     runs = tmp_path / "runs"
-    argv = ["--sim", "--fast", "--yes", "--line-mm", "220", "--width-mm", "20", "--sauces", "ketchup",
+    argv = ["--sim", "--yes", "--line-mm", "220", "--width-mm", "20", "--sauces", "ketchup",
             "--runs-dir", str(runs)]
     assert _draw(argv + ["--inject-fault", "protective-stop@2:3"]) == runner.EXIT_ABORTED
     (run_dir,) = runs.iterdir()
     plan = read_plan(run_dir / "plan.json")
     assert len(plan.strokes) >= 2                  # 220 mm of 20 mm ketchup needs two squeezes
     assert RunRecord.open(run_dir).cycles_done() == [0]
-    assert _draw(["--sim", "--fast", "--yes", "--resume", str(run_dir)]) == 0
+    assert _draw(["--sim", "--yes", "--resume", str(run_dir)]) == 0
     assert RunRecord.open(run_dir).cycles_done() == list(range(len(plan.strokes)))
     assert json.loads((run_dir / "outcome.json").read_text())["status"] == "completed"
 
@@ -222,7 +222,7 @@ def test_calibration_makes_a_training_trial(model, tmp_path):
 
 
 def test_usage_errors_exit_2_before_anything(capsys, tmp_path):
-    assert _draw(["--sim", "--fast", "--runs-dir", str(tmp_path)]) == runner.EXIT_BAD_INPUT
+    assert _draw(["--sim", "--runs-dir", str(tmp_path)]) == runner.EXIT_BAD_INPUT
     assert "say what to draw" in capsys.readouterr().err
     assert _draw(["--line-mm", "100", "--width-mm", "10"]) == runner.EXIT_BAD_INPUT
     assert "choose where to run" in capsys.readouterr().err
