@@ -132,7 +132,7 @@ def render_speed(plan: Plan):
             if t is not None:
                 ax.axvline(t, color="#666", ls=style, lw=0.8)
         flag = " ⚠" if s.warnings else ""
-        ax.set_title(f"{i}: {s.sauce}, {s.target_width_mm:g} mm (stroke {s.source_stroke}.{s.part}){flag}", fontsize=7)
+        ax.set_title(f"{i}: {s.sauce}, {s.target_width_mm:.1f} mm (drawing stroke {s.source_stroke}, cycle {s.part}){flag}", fontsize=7)
         ax.set_xlabel("t, s", fontsize=7)
     for ax in axes.ravel()[len(strokes):]:
         ax.axis("off")
