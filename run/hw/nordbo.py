@@ -31,6 +31,7 @@ from types import TracebackType
 import numpy as np
 
 from ka.cell import ConnectionLost, SensorFault
+from run.hw.tcp import close_tcp, connect_tcp, start_reader
 
 LOG = logging.getLogger("ka.hw.nordbo")
 
@@ -112,16 +113,11 @@ class NordboFT:
         self.close()
 
     def connect(self) -> None:
-        try:
-            self._sock = socket.create_connection((self.host, self.port), timeout=CONNECT_TIMEOUT_S)
-        except OSError as exc:
-            raise ConnectionLost(f"F/T sensor: cannot connect to the Nordbo sensor at {self.host}:{self.port} "
-                                 f"({exc}); check its power, cable and IP address") from None
-        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._sock.settimeout(None)
+        self._sock = connect_tcp(self.host, self.port, CONNECT_TIMEOUT_S, "F/T sensor (Nordbo)",
+                                 "check its power, cable and IP address")
         self._stopping = False
-        self._reader = threading.Thread(target=self._read_loop, name="nordbo-reader", daemon=True)
-        self._reader.start()
+        self._buffer = b""
+        self._reader = start_reader(self._sock, "nordbo-reader", self._on_data, self._on_closed)
         self._send(self.protocol.rate(self.rate_hz))
         self._send(self.protocol.start)
         LOG.info("streaming from the Nordbo sensor at %s:%d, %d Hz", self.host, self.port, self.rate_hz)
@@ -137,13 +133,7 @@ class NordboFT:
         except ConnectionLost as exc:
             LOG.error("could not stop the stream: %s", exc)
         sock, self._sock = self._sock, None
-        try:
-            sock.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass
-        sock.close()
-        if self._reader is not None:
-            self._reader.join(timeout=1.0)
+        close_tcp(sock, self._reader)
 
     def _send(self, data: bytes) -> None:
         if self._sock is None or self._closed_reason is not None:
@@ -153,26 +143,17 @@ class NordboFT:
         except OSError as exc:
             raise ConnectionLost(f"F/T sensor: send failed ({exc})") from None
 
-    def _read_loop(self) -> None:
-        buf = b""
-        sock = self._sock
-        while True:
-            try:
-                chunk = sock.recv(65536) if sock is not None else b""
-            except OSError as exc:
-                chunk, reason = b"", f"socket error ({exc})"
-            else:
-                reason = "the sensor closed the connection"
-            if not chunk:
-                if not self._stopping:
-                    self._closed_reason = reason
-                return
-            frames, buf = decode_frames(buf + chunk)
-            if len(frames):
-                with self._lock:
-                    self._latest = frames[-1]
-                    self._latest_host_s = time.monotonic()
-                    self._frames += len(frames)
+    def _on_closed(self, reason: str) -> None:
+        if not self._stopping:
+            self._closed_reason = reason
+
+    def _on_data(self, chunk: bytes) -> None:
+        frames, self._buffer = decode_frames(self._buffer + chunk)
+        if len(frames):
+            with self._lock:
+                self._latest = frames[-1]
+                self._latest_host_s = time.monotonic()
+                self._frames += len(frames)
 
     @property
     def frames_received(self) -> int:

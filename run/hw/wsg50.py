@@ -40,6 +40,7 @@ from types import TracebackType
 import numpy as np
 
 from ka.cell import ConnectionLost, GripperFault
+from run.hw.tcp import close_tcp, connect_tcp, start_reader
 
 LOG = logging.getLogger("ka.hw.wsg50")
 
@@ -151,16 +152,11 @@ class WSG50:
 
     def connect(self) -> None:
         """Open the socket, start the reader, FSACK, set the force limit (and HOME)."""
-        try:
-            self._sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
-        except OSError as exc:
-            raise ConnectionLost(f"gripper: cannot connect to WSG50 at {self.host}:{self.port} ({exc}); "
-                                 f"check the gripper's power, cable and IP address") from None
-        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._sock.settimeout(None)
+        self._sock = connect_tcp(self.host, self.port, self.timeout_s, "gripper (WSG50)",
+                                 "check the gripper's power, cable and IP address")
         self._closed_reason = None
-        self._reader = threading.Thread(target=self._read_loop, name="wsg50-reader", daemon=True)
-        self._reader.start()
+        self._buffer = b""
+        self._reader = start_reader(self._sock, "wsg50-reader", self._on_data, self._on_closed, 4096)
         LOG.info("connected to WSG50 at %s:%d", self.host, self.port)
         self.command("FSACK()", done="ACK")
         self.set_force_limit(self.force_limit_n)
@@ -185,36 +181,21 @@ class WSG50:
         except Exception as exc:
             LOG.error("could not say BYE: %s", exc)
         sock, self._sock = self._sock, None
-        try:
-            sock.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass
-        sock.close()
-        if self._reader is not None:
-            self._reader.join(timeout=1.0)
+        close_tcp(sock, self._reader)
 
     # -- wire ----------------------------------------------------------------------------
-    def _read_loop(self) -> None:
-        buf = b""
-        sock = self._sock
-        while True:
-            try:
-                chunk = sock.recv(4096) if sock is not None else b""
-            except OSError as exc:
-                chunk, reason = b"", f"socket error ({exc})"
-            else:
-                reason = "the gripper closed the connection"
-            if not chunk:
-                with self._cond:
-                    self._closed_reason = self._closed_reason or reason
-                    self._cond.notify_all()
-                return
-            buf += chunk
-            while b"\n" in buf:
-                raw, buf = buf.split(b"\n", 1)
-                line = raw.decode("ascii", errors="replace").strip()
-                if line:
-                    self._on_line(line)
+    def _on_closed(self, reason: str) -> None:
+        with self._cond:
+            self._closed_reason = self._closed_reason or reason
+            self._cond.notify_all()
+
+    def _on_data(self, chunk: bytes) -> None:
+        self._buffer += chunk
+        while b"\n" in self._buffer:
+            raw, self._buffer = self._buffer.split(b"\n", 1)
+            line = raw.decode("ascii", errors="replace").strip()
+            if line:
+                self._on_line(line)
 
     def _on_line(self, line: str) -> None:
         with self._cond:
