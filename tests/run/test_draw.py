@@ -250,3 +250,25 @@ def test_robot_that_does_not_answer_is_a_clean_abort(tmp_path, capfd):
     assert "error: arm: cannot connect to the UR5e at 127.0.0.1" in capfd.readouterr().err
     (run_dir,) = tmp_path.iterdir()
     assert json.loads((run_dir / "outcome.json").read_text())["status"] == "aborted"
+
+
+def test_two_sauce_drawing_explores_both_bottles_and_draws_each(model, tmp_path):
+    from ka.drawing import load_drawing, order_strokes, place_on_plate
+
+    drawing = order_strokes(place_on_plate(load_drawing(
+        "data/drawings/two_sauce.svg", colour_to_sauce={"#d62828": "sriracha", "#5c3317": "chocolate_syrup"}),
+        SIM_CELL.plate))
+    cell = SimCell(seed=4)
+    request = runner.DrawRequest(sauces=("sriracha", "chocolate_syrup"), drawing=drawing)
+    rc, record, outcome = _execute(model, tmp_path, cell, request)
+    assert rc == 0 and outcome["status"] == "completed"
+    plan = read_plan(record.path / "plan.json")
+    # Strokes are grouped by sauce (one bottle at a time) and each sauce lands on the plate.
+    sauces = [s.sauce for s in plan.strokes]
+    assert sauces == sorted(sauces, key=sauces.index) and set(sauces) == {"sriracha", "chocolate_syrup"}
+    assert set(cell.stroke_liquids) == {"sriracha", "chocolate_syrup"}
+    assert len(json.loads((record.path / "predictions.json").read_text())["trials"]) == 2
+    # Fill tracking: each bottle's estimated fill falls from one of its cycles to the next.
+    for sauce in ("sriracha", "chocolate_syrup"):
+        fills = [s.fill_before_ml for s in plan.strokes if s.sauce == sauce]
+        assert all(a > b for a, b in zip(fills, fills[1:]))
