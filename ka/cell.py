@@ -91,9 +91,10 @@ class Cell(Protocol):
     bottle: Bottle
     squeeze_profile: SqueezeProfile
 
-    def load_bottle(self, liquid: str, fill_ml: float) -> None:
+    def load_bottle(self, liquid: str, fill_ml: float | None) -> None:
         """Put a bottle of ``liquid`` filled with ``fill_ml`` ml into the gripper (an operator
-        step on the real cell)."""
+        step on the real cell); ``fill_ml=None`` puts back the bottle of ``liquid`` used
+        before (multi-sauce drawings swap bottles; a resumed run puts them back)."""
 
     def weigh_bottle_g(self) -> float:
         """Total mass of bottle and liquid, g, measured before a trial."""

@@ -248,17 +248,21 @@ class RobotCell:
             self.arm.move_j(q)
 
     # -- Cell protocol -----------------------------------------------------------------------
-    def load_bottle(self, liquid: str, fill_ml: float) -> None:
-        if not 0.0 < fill_ml < self.bottle.capacity_ml:
+    def load_bottle(self, liquid: str, fill_ml: float | None) -> None:
+        """The operator puts a bottle of ``liquid`` with ``fill_ml`` ml in the holder, or with
+        ``fill_ml=None`` puts back the bottle of ``liquid`` used before (a multi-sauce drawing
+        or a resumed run); the F/T is tared with the fingers empty first."""
+        if fill_ml is not None and not 0.0 < fill_ml < self.bottle.capacity_ml:
             raise ValueError(f"fill {fill_ml} ml is outside 0..{self.bottle.capacity_ml} ml of the bottle")
         operator = self._need_operator("loading a bottle")
         self.home()
         self._hold(SETTLE_S)
         self._tare()
-        operator.confirm(f"Put the bottle of {liquid} filled with {fill_ml:.0f} ml in the holder")
+        operator.confirm(f"Put back the bottle of {liquid} used before in the holder" if fill_ml is None
+                         else f"Put the bottle of {liquid} filled with {fill_ml:.0f} ml in the holder")
         profile = self.squeeze_profile
         self.gripper.move(profile.gripper_mm[0], self.gripper.open_speed_mm_s, wait=True)
-        self._loaded = (liquid, float(fill_ml))
+        self._loaded = (liquid, float("nan") if fill_ml is None else float(fill_ml))
 
     def weigh_bottle_g(self) -> float:
         if self._loaded is None:

@@ -288,3 +288,13 @@ def test_connect_robot_cell_stops_and_closes_everything_whatever_happens():
     with pytest.raises(ConfigError, match="host"):
         with connect_robot_cell(SIM_CELL):
             pass
+
+
+def test_putting_a_bottle_back_asks_for_that_bottle():
+    # Multi-sauce drawings and resumed runs call load_bottle(liquid, None).
+    cell, arm, gripper = _cell()
+    cell.load_bottle("ketchup", 300.0)
+    cell.load_bottle("mayo", 200.0)
+    cell.load_bottle("ketchup", None)
+    assert cell.operator.prompts[-1] == "Put back the bottle of ketchup used before in the holder"
+    assert cell.weigh_bottle_g() > 0.0
