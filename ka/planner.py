@@ -834,9 +834,9 @@ class PathSpeedCap:
 
 
 def sampled_acceleration_mm_s2(t_s: np.ndarray, pos_mm: np.ndarray) -> np.ndarray:
-    """Magnitude of the nozzle's acceleration from sampled positions (second differences,
-    the same reading as ``run.safety``), mm/s², at each sample; 0 at both ends. Shapes:
-    t_s [P], pos_mm [P, 2] -> [P]."""
+    """Magnitude of the nozzle's acceleration from sampled positions (second differences;
+    ``run.safety`` reads plans with it too), mm/s², at each sample; 0 at both ends. Shapes:
+    t_s [P], pos_mm [P, D] (D = 2 or 3) -> [P]."""
     out = np.zeros(t_s.size)
     if t_s.size > 2:
         v = np.diff(pos_mm, axis=0) / np.diff(t_s)[:, None]
@@ -859,6 +859,7 @@ def corner_limited_schedule(curves: SauceCurves, cell: CellConfig, width_mm: flo
     """
     arc = arc_length_mm(piece_xy_mm)
     limit = CORNER_ACCEL_FRACTION * cell.limits.accel_mm_s2
+    n = int(math.floor(cell.squeeze_profile.duration_s * sample_hz + 1e-9)) + 1    # the profile's samples
     path_cap = PathSpeedCap.of_path(piece_xy_mm, limit, 1.0 / sample_hz, cell.limits.speed_mm_s,
                                     brake_mm_s2=CORNER_BRAKE_FRACTION * cell.limits.accel_mm_s2)
     cap = None
@@ -870,7 +871,6 @@ def corner_limited_schedule(curves: SauceCurves, cell: CellConfig, width_mm: flo
         over = accel > cell.limits.accel_mm_s2 * (1.0 + 1e-6)
         if not over.any():
             return schedule, pos
-        n = int(math.floor(cell.squeeze_profile.duration_s * sample_hz + 1e-9)) + 1
         factor = np.ones(schedule.t_s.size)
         # The turn is read over three samples, and re-timing moves it by a sample or two.
         for shift in range(-CORNER_SPREAD_SAMPLES, CORNER_SPREAD_SAMPLES + 1):
@@ -882,7 +882,6 @@ def corner_limited_schedule(curves: SauceCurves, cell: CellConfig, width_mm: flo
     # Not settled (sharp reversals a few mm apart): the whole cycle at its slowest corner's
     # speed — the widths then come out wider, and the warnings say so.
     slowest = float(np.min(path_cap.v_mm_s))
-    n = int(math.floor(cell.squeeze_profile.duration_s * sample_hz + 1e-9)) + 1
     schedule = cell_schedule(curves, cell, width_mm, float(arc[-1]), sample_hz, speed_cap_mm_s=np.full(n, slowest),
                              path_cap=path_cap)
     pos = point_at(piece_xy_mm, arc, schedule.s_mm)

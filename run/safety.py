@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 
 from ka.cellconfig import CellConfig
-from ka.planner import Plan
+from ka.planner import Plan, sampled_acceleration_mm_s2
 
 # Weiss WSG50 datasheet: grip force 5–80 N.
 WSG50_MAX_FORCE_N = 80.0
@@ -59,21 +59,19 @@ def _kinematic_limits(name: str, t: np.ndarray, x: np.ndarray, y: np.ndarray, z:
     speed column, which could disagree with the path)."""
     if np.any(np.diff(t) <= 0):
         return [f"{name}: t_s does not increase strictly"]
-    dt = np.diff(t)
-    v = np.stack([np.diff(x), np.diff(y), np.diff(z)]) / dt
-    speed = np.linalg.norm(v, axis=0)
+    pos = np.stack([x, y, z], axis=1)
+    speed = np.linalg.norm(np.diff(pos, axis=0), axis=1) / np.diff(t)
     problems = []
     vmax = cfg.limits.speed_mm_s * LIMIT_SLACK
     if np.any(speed > vmax):
         problems.append(f"{name}: nozzle speed {speed.max():.0f} mm/s exceeds the cell's limit "
                         f"{cfg.limits.speed_mm_s:.0f} mm/s")
-    if t.size > 2:
-        mid = 0.5 * (t[1:] + t[:-1])
-        accel = np.linalg.norm(np.diff(v, axis=1) / np.diff(mid), axis=0)
-        # A 100 Hz plan differentiated twice: allow one sample's rounding at the corners.
-        if np.any(accel > cfg.limits.accel_mm_s2 * 1.05):
-            problems.append(f"{name}: nozzle acceleration {accel.max():.0f} mm/s² exceeds the cell's limit "
-                            f"{cfg.limits.accel_mm_s2:.0f} mm/s²")
+    # The same reading of the sampled positions as the planner's corner limit; a 100 Hz plan
+    # differentiated twice: allow one sample's rounding at the corners.
+    accel = sampled_acceleration_mm_s2(t, pos)
+    if np.any(accel > cfg.limits.accel_mm_s2 * 1.05):
+        problems.append(f"{name}: nozzle acceleration {accel.max():.0f} mm/s² exceeds the cell's limit "
+                        f"{cfg.limits.accel_mm_s2:.0f} mm/s²")
     return problems
 
 
