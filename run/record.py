@@ -5,7 +5,8 @@ written atomically the moment it exists, so an abort keeps everything up to the 
 
 - ``request.json``: the command line and the cell config (as JSON);
 - ``events.log``: one line per step, flushed as written;
-- ``exploration_<sauce>.npz``: each exploration (t_s, angle_rad, torque_nm, total_mass_g);
+- ``exploration_<sauce>.npz``: each exploration (t_s, angle_rad, torque_nm, total_mass_g;
+  with ``--calibrate`` also ``exploration_<sauce>_after_calibration.npz``);
   ``trial_<sauce>.h5`` when the run squeezed once over the scale (``--calibrate``): a
   complete ``ka.dataset/1`` trial that can be appended to a training set;
 - ``predictions.json``: ``ka.predictions/1`` for every explored sauce;
@@ -98,8 +99,12 @@ class RunRecord:
         atomic_write(path, write)
         return path
 
-    def write_exploration(self, sauce: str, explore: Exploration, total_mass_g: float) -> Path:
-        return self._write_npz(f"exploration_{sauce}.npz", t_s=explore.t_s, angle_rad=explore.angle_rad,
+    def write_exploration(self, name: str, explore: Exploration, total_mass_g: float) -> Path:
+        """``exploration_<name>.npz``; a name already recorded is refused (never overwritten)."""
+        if (self.path / f"exploration_{name}.npz").exists():
+            raise RecordError(f"{self.path}: exploration_{name}.npz is already recorded; explorations are never "
+                              f"overwritten")
+        return self._write_npz(f"exploration_{name}.npz", t_s=explore.t_s, angle_rad=explore.angle_rad,
                                torque_nm=explore.torque_nm, total_mass_g=np.float64(total_mass_g))
 
     def write_cycle(self, index: int, motion: Motion, squeeze: Squeeze | None) -> Path:

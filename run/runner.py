@@ -136,12 +136,13 @@ def flow_for_fill(model, feature: np.ndarray, density_g_ml: float | None) -> Cal
 
 
 def explore_sauce(cell: Cell, model, cfg: CellConfig, sauce: str, record: RunRecord, *,
-                  allow_unseen: bool) -> ExploredSauce:
-    """Explore the bottle in the gripper, check the signal, predict its curves."""
+                  allow_unseen: bool, record_name: str | None = None) -> ExploredSauce:
+    """Explore the bottle in the gripper, check the signal, predict its curves; the record
+    keeps the exploration as ``exploration_<record_name or sauce>.npz``."""
     total_mass_g = cell.weigh_bottle_g()
     record.log(f"{sauce}: bottle weighs {total_mass_g:.1f} g; exploring")
     explore = cell.explore()
-    record.write_exploration(sauce, explore, total_mass_g)
+    record.write_exploration(record_name or sauce, explore, total_mass_g)
     check_exploration(explore, cfg)
     feature = liquid_feature(explore.t_s, explore.torque_nm, total_mass_g)
     distance = feature_distance(model, feature)
@@ -222,9 +223,7 @@ def summary_lines(explored: Mapping[str, ExploredSauce], plan: Plan) -> list[str
         lines.append(f"{s.name}: viscosity ≈ {fmt('viscosity_cp_at_10_per_s', 'cP')} at 10 1/s, yield stress "
                      f"{fmt('yield_stress_pa', 'Pa')}, fill ≈ {fmt('fill_ml', 'ml', '.0f')}, "
                      f"feature distance {s.distance:.2f}")
-    cycles = len(plan.strokes)
-    draw_s = sum(float(st.t_s[-1]) for st in plan.strokes)
-    lines.append(f"plan: {cycles} squeeze cycle(s), {draw_s:.0f} s of drawing, "
+    lines.append(f"plan: {len(plan.strokes)} squeeze cycle(s), {plan.duration_s:.0f} s of drawing, "
                  f"{len(plan.warnings)} warning(s)")
     lines += [f"warning: {w}" for w in plan.warnings]
     return lines
@@ -312,7 +311,9 @@ def prepare(cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: Ru
                    else s.prediction.properties.get("density_g_ml"))
             trial = calibration_trial(cell, cfg, s, rho, request.fill_ml)
             record.log(f"{sauce}: calibration squeeze saved to {save_calibration(record, cfg, trial, rho).name}")
-            explored[sauce] = s = explore_sauce(cell, model, cfg, sauce, record, allow_unseen=request.allow_unseen)
+            # Explored again at the fill the calibration left (kept beside the first, never over it).
+            explored[sauce] = s = explore_sauce(cell, model, cfg, sauce, record, allow_unseen=request.allow_unseen,
+                                                record_name=f"{sauce}_after_calibration")
         cell.clear_plate()
     record.write_json("predictions.json", _predictions_doc(model, explored))
     plan = build_plan(request, explored, cfg, model)

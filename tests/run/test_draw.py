@@ -219,6 +219,10 @@ def test_calibration_makes_a_training_trial(model, tmp_path):
     ds = load_dataset(record.path / "trial_ketchup.h5")
     (trial,) = ds.trials.values()
     assert ds.liquids["ketchup"].split == "train" and trial.squeeze.scale_mass_g[-1] > 5.0
+    # The trial's exploration is kept; the one after the calibration lies beside it.
+    first = np.load(record.path / "exploration_ketchup.npz")
+    np.testing.assert_array_equal(first["torque_nm"], trial.explore.torque_nm)
+    assert (record.path / "exploration_ketchup_after_calibration.npz").is_file()
 
 
 def test_usage_errors_exit_2_before_anything(capsys, tmp_path):
