@@ -27,7 +27,6 @@ from ka.cell import CellFault
 from ka.cellconfig import CellConfig, load_cell_config
 from ka.config import ConfigError
 from ka.dataset import DatasetError, load_dataset
-from ka.features import liquid_feature
 from ka.drawing import DrawingError, load_drawing, order_strokes, place_on_plate
 from ka.planner import PlanError, read_plan, write_plan
 from run import runner
@@ -155,7 +154,7 @@ def load_checked_model(args: argparse.Namespace, cfg: CellConfig):
 
     model = load_model(args.model)
     model.check_cell(cfg.bottle, cfg.squeeze_profile, args.allow_mismatch)
-    if not getattr(model, "from_exploration", True):
+    if not model.from_exploration:
         raise UsageError(f"{args.model}: a {model.config.get('method')} model cannot predict from an "
                          f"exploration alone; use a greybox or paper-mlp model")
     return model
@@ -179,11 +178,8 @@ def plan_only(args: argparse.Namespace, cfg: CellConfig) -> int:
     model = load_checked_model(args, cfg)
     model.check_cell(ds.bottle, ds.squeeze_profile, args.allow_mismatch)
     request = make_request(args, cfg, trial.liquid)
-    feature = liquid_feature(trial.explore.t_s, trial.explore.torque_nm, trial.total_mass_g)
-    prediction, curves = runner.predict_for_planning(model, feature)
-    explored = {request.sauces[0]: runner.ExploredSauce(
-        request.sauces[0], trial.explore, trial.total_mass_g, feature, runner.feature_distance(model, feature),
-        prediction, curves)}
+    sauce = request.sauces[0]
+    explored = {sauce: runner.predicted_sauce(model, sauce, trial.explore, trial.total_mass_g)}
     plan = runner.build_plan(request, explored, cfg, model)
     require_safe(plan, cfg, arm_reachable(cfg))
     from ka.preview import write_preview

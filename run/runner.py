@@ -152,10 +152,19 @@ def explore_sauce(cell: Cell, model, cfg: CellConfig, sauce: str, record: RunRec
         record.log("warning: " + message)
         if not allow_unseen:
             raise RunRefused(message + "; pass --allow-unseen to draw anyway")
+    explored = predicted_sauce(model, sauce, explore, total_mass_g)
+    props = explored.prediction.properties
+    record.log(f"{sauce}: predicted viscosity {props.get('viscosity_cp_at_10_per_s')} cP at 10 1/s, "
+               f"fill {props.get('fill_ml')} ml, feature distance {distance:.2f}")
+    return explored
+
+
+def predicted_sauce(model, sauce: str, explore: Exploration, total_mass_g: float) -> ExploredSauce:
+    """One exploration (live or recorded) with its feature, its distance from the training
+    data and the model's prediction."""
+    feature = liquid_feature(explore.t_s, explore.torque_nm, total_mass_g)
     prediction, curves = predict_for_planning(model, feature)
-    record.log(f"{sauce}: predicted viscosity {prediction.properties.get('viscosity_cp_at_10_per_s')} cP at 10 1/s, "
-               f"fill {prediction.properties.get('fill_ml')} ml, feature distance {distance:.2f}")
-    return ExploredSauce(sauce, explore, total_mass_g, feature, distance, prediction, curves)
+    return ExploredSauce(sauce, explore, total_mass_g, feature, feature_distance(model, feature), prediction, curves)
 
 
 def predict_for_planning(model, feature: np.ndarray) -> tuple[object, SauceCurves]:
