@@ -113,8 +113,7 @@ class Physics:
         return greybox.physics_curves(params, liquid, self.geom, self.command, FLOW_T_S, STACKING_WIDTHS_MM)
 
     def feature(self, params: greybox.GreyBoxParams, liquid, angle: jax.Array, total_mass_g: jax.Array) -> jax.Array:
-        torque = slosh.torque_nm(params.slosh, liquid, self.geom, angle, EXPLORE_DT_S)
-        return slosh.feature_jax(self.ops, torque, total_mass_g)
+        return slosh.torque_feature(params.slosh, liquid, self.geom, angle, EXPLORE_DT_S, self.ops, total_mass_g)
 
 
 def _curve_losses(q: jax.Array, lam: jax.Array, b_flow: jax.Array, b_stack: jax.Array, mask: jax.Array,
@@ -166,25 +165,74 @@ def _optimise(loss_fn: Callable, params, data, steps: int, lr: float, desc: str,
 def system_identification(physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams,
                           cfg: FitConfig, fit_cells: bool = True) -> tuple[jax.Array, greybox.GreyBoxParams, list]:
     """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
-    cells, physics only."""
-    raw0 = jnp.asarray(np.tile(_initial_raw(), (n_liquids, 1)), jnp.float32)
+    cells, physics only, from the best start of :func:`initial_raw_per_liquid`."""
+    raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
 
     def loss_fn(p, data, idx):
         raw, model = p
         model = model if fit_cells else jax.lax.stop_gradient(model)
         b = data.take(idx)
-        liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw[b.liquid_index], b.mass_g, physics.geom)
-        q, lam = jax.vmap(physics.curves, (None, 0))(model, liquid)
-        flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.stack, b.stack_mask, b.stack_weight)
-        feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
-        recon = jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std)
+        flow, stack, recon = _physics_losses(physics, model, raw[b.liquid_index], b)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
-        total = flow.mean() + stack_mean + cfg.feature_weight * recon
-        return total, {"flow": flow.mean(), "stack": stack_mean, "feature": recon}
+        total = flow.mean() + stack_mean + cfg.feature_weight * recon.mean()
+        return total, {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean()}
 
     (raw, params), log = _optimise(loss_fn, (raw0, params), full, cfg.sysid_steps, cfg.sysid_lr, "system id",
                                    full.size, cfg.batch_size, cfg.seed)
     return raw, params, log
+
+
+def _physics_losses(physics: Physics, model: greybox.GreyBoxParams, raw: jax.Array, b: Batch
+                    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Per-trial scaled losses [n] of the physics alone (flow, stacking, feature
+    reconstruction) for raw liquid parameters [n, 5], one row per trial of ``b``."""
+    liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, physics.geom)
+    q, lam = jax.vmap(physics.curves, (None, 0))(model, liquid)
+    flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.stack, b.stack_mask, b.stack_weight)
+    feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
+    recon = jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std, axis=-1)
+    return flow, stack, recon
+
+
+# Starts of system identification: every combination of these (physical units). Water
+# to pastes (PHYSICS_NOTES §1); gradients cannot carry a liquid across the whole range —
+# an overdamped slosh has no gradient towards the sloshing it should show — so each
+# liquid starts from the candidate that explains its trials best.
+START_YIELD_STRESS_PA = (0.01, 1.0, 30.0)
+START_CONSISTENCY_PA_SN = (0.002, 0.05, 1.0, 10.0)
+START_FLOW_INDEX = (0.6,)
+START_TRIALS_PER_LIQUID = 3
+
+
+def start_candidates() -> np.ndarray:
+    """Raw parameters [C, 5] of the start grid (density 1.1 g/ml, puddle 2 mm)."""
+    from physics.params import (CONSISTENCY_PA_SN, DENSITY_G_ML, FLOW_INDEX, WETTING_HEIGHT_MM,
+                                YIELD_STRESS_PA, log_unbounded, unbounded)
+
+    return np.array([[log_unbounded(ty, *YIELD_STRESS_PA), log_unbounded(k, *CONSISTENCY_PA_SN),
+                      unbounded(n, *FLOW_INDEX), unbounded(1.1, *DENSITY_G_ML), log_unbounded(2.0, *WETTING_HEIGHT_MM)]
+                     for ty in START_YIELD_STRESS_PA for k in START_CONSISTENCY_PA_SN for n in START_FLOW_INDEX],
+                    dtype=float)
+
+
+def initial_raw_per_liquid(physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams,
+                           feature_weight: float) -> jax.Array:
+    """Raw start [L, 5] of each liquid: the candidate of :func:`start_candidates` with the
+    lowest physics loss over (up to) its first ``START_TRIALS_PER_LIQUID`` trials, with the
+    cells as they are."""
+    index = np.asarray(full.liquid_index)
+    picked = np.concatenate([np.flatnonzero(index == i)[:START_TRIALS_PER_LIQUID] for i in range(n_liquids)])
+    b = full.take(jnp.asarray(picked))
+    candidates = jnp.asarray(start_candidates(), jnp.float32)
+
+    @jax.jit
+    def per_candidate(c):
+        flow, stack, recon = _physics_losses(physics, params, jnp.broadcast_to(c, (b.size, c.shape[0])), b)
+        return flow + stack + feature_weight * recon
+
+    losses = np.stack([np.asarray(per_candidate(c)) for c in candidates])        # [C, n]
+    by_liquid = np.stack([losses[:, index[picked] == i].mean(axis=1) for i in range(n_liquids)])   # [L, C]
+    return candidates[jnp.asarray(np.argmin(by_liquid, axis=1))]
 
 
 def _initial_raw() -> np.ndarray:

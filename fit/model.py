@@ -327,6 +327,10 @@ def _load_greybox(path: Path, config: dict) -> GreyBoxModel:
         params = serialization.from_bytes(template, (path / "params.msgpack").read_bytes())
         Bottle.from_dict(config["bottle"]), SqueezeProfile.from_dict(config["squeeze_profile"])
     except Exception as exc:  # noqa: BLE001 — msgpack/flax raise many types on a damaged file
+        written_by = config.get("version")
+        if written_by is not None and written_by != package_version():
+            raise ModelError(f"{path}: trained with kitchen-artist {written_by}, whose grey-box parameters "
+                             f"differ from this version's ({package_version()}); train it again") from None
         raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
     check_finite(path, params)
     return GreyBoxModel(params, config)

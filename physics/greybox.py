@@ -8,7 +8,8 @@ the three physics blocks, and small bounded residual MLPs on the blocks' outputs
 
 The fill is not a free output: the bottle's total mass minus the empty bottle's mass is
 the liquid mass, so fill = m / rho exactly, and the encoder only has to tell the density.
-Residuals are ``phys + bound * tanh(mlp)`` with zero-initialised last layers, so training
+Residuals are ``phys + bound * tanh(mlp)`` (the stacking one on the curve's level and its
+log-increments, so it stays increasing) with zero-initialised last layers, so training
 starts from the physics and the regulariser keeps the residuals small.
 """
 from __future__ import annotations
@@ -26,7 +27,7 @@ from physics.params import Geometry, Liquid, LiquidRaw, liquid_from_raw
 
 Array = jax.Array
 FLOW_RESIDUAL_ML_S = 0.25        # the flow residual can move a point by at most this
-STACKING_RESIDUAL_LOG = 0.25     # ... and the stacking curve by at most a factor e^0.25
+STACKING_RESIDUAL_LOG = 0.25     # ... the stacking curve's level and each log-increment by e^±0.25
 N_LIQUID_RAW = 5                 # yield stress, consistency, flow index, density, wetting height
 
 
@@ -92,9 +93,15 @@ def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, la
     """Apply the bounded residual corrections to one trial's physics curves."""
     q_in = jnp.concatenate([feature_norm, q_phys])
     q = q_phys + FLOW_RESIDUAL_ML_S * jnp.tanh(FLOW_RESIDUAL.apply(params.flow_residual, q_in))
-    lam_in = jnp.concatenate([feature_norm, jnp.log(jnp.maximum(lam_phys, 1e-4))])
-    lam = lam_phys * jnp.exp(STACKING_RESIDUAL_LOG * jnp.tanh(STACKING_RESIDUAL.apply(params.stacking_residual, lam_in)))
-    return q, lam
+    log_phys = jnp.log(jnp.maximum(lam_phys, 1e-4))
+    lam_in = jnp.concatenate([feature_norm, log_phys])
+    r = STACKING_RESIDUAL_LOG * jnp.tanh(STACKING_RESIDUAL.apply(params.stacking_residual, lam_in))
+    # The residual moves the curve's level (r[0]) and scales each of its log-increments
+    # (r[1:]) by a positive factor, so the corrected curve increases wherever the bead
+    # law does: the planner inverts it (wider lines need more sauce).
+    steps = jnp.diff(log_phys) * jnp.exp(r[1:])
+    log_lam = log_phys[0] + r[0] + jnp.concatenate([jnp.zeros(1, log_phys.dtype), jnp.cumsum(steps)])
+    return q, jnp.exp(log_lam)
 
 
 def predict_one(params: GreyBoxParams, feature_norm: Array, liquid_mass_g: Array, geom: Geometry,

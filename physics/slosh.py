@@ -38,10 +38,17 @@ Model, as implemented (g = 9.81 m/s²)::
   layer (Stephens et al. 1962, NASA TN D-1367; C = 0.83, depth factor
   D = 1 + 0.318/sinh(1.84h/R)·(1 + (1−h/R)/cosh(1.84h/R))) plus lubrication creep of a
   thin layer (rate ρ g h³k²/(3μ) equals ω/(2ζ) of the overdamped mode), with
-  ν = K γ̇^(n−1)/ρ at the learned representative shear rate γ̇; h_m = mean depth
-  (area / free-surface width).
+  ν = K γ̇^(n−1)/ρ at the slosh's own shear rate γ̇ = γ̇_0 + c_γ|ξ_c'|/h_m (γ̇_0, c_γ
+  learned; taken at the previous step's speed), so a shear-thinning liquid runs thin while
+  it moves and its creep slows as it stiffens near rest; h_m = mean depth (area /
+  free-surface width).
+- Sensor: the feature's pause spectrum of the model adds a learned noise floor in
+  quadrature, √(A² + a_n²) (:func:`with_sensor_noise`): a measured spectrum never falls
+  below the sensor's noise, and a model without it would be fitted to noise in the empty
+  bins.
 - Yield: the surface keeps a slope τ_y/(ρ g h_m) (PHYSICS_NOTES §4), i.e. a residual CoM
-  offset Δ_y = τ_y L²/(12 ρ g h_m²) (linear depth profile), held by a friction
+  offset Δ_y = s_y τ_y L²/(12 ρ g h_m²) (linear depth profile; s_y a learned factor),
+  held by a friction
   F_y = ω²Δ_y with the regularised sign tanh(v/v_ε), v_ε = 0.3 mm/s.
 
 Integration (:func:`liquid_com_rollout`): per step, the velocity is advanced with the
@@ -70,6 +77,7 @@ Public API::
     torque_nm(cell, liquid, geom, angle_rad, dt_s, initial_offset_m=0.) -> Array[N]
     resample_uniform(t_s, values, dt_s, duration_s=11.) -> (t_grid, values_grid)   (numpy)
     FeatureOpsJax, feature_ops_jax(ops), feature_jax(ops, torque_nm, total_mass_g) -> Array[33]
+    with_sensor_noise(cell, feature) -> Array[33]
     torque_feature(cell, liquid, geom, angle_grid, dt_s, ops, total_mass_g) -> Array[33]
 """
 from __future__ import annotations
@@ -107,6 +115,9 @@ INERTIA_KG_M2 = (1e-4, 0.05)
 DAMPING_SCALE = (0.2, 5.0)
 SHEAR_RATE_1_S = (0.05, 50.0)
 BASE_DAMPING = (1e-4, 0.1)
+CREEP_SHEAR = (0.1, 100.0)
+SENSOR_NOISE_NM = (1e-7, 1e-2)
+YIELD_SCALE = (0.2, 20.0)
 
 # Numerical guards (not physics): the geometry is evaluated at a fill fraction kept in
 # [1e-4, 1 − 1e-4] (an empty or brim-full cylinder has no free surface), the free-surface
@@ -139,6 +150,9 @@ class SloshCell:
     damping_scale: Array
     shear_rate: Array
     base_damping: Array
+    creep_shear: Array
+    noise: Array
+    yield_scale: Array
 
 
 @struct.dataclass
@@ -155,8 +169,16 @@ class SloshCellPhysical:
         in (−0.03, 0.03).
       inertia_kg_m2: gripper + holder + bottle about the wrist axis, kg·m², (1e-4, 0.05).
       damping_scale: factor on the viscous damping law, -, (0.2, 5).
-      shear_rate_1_s: representative shear rate of the slosh, 1/s, (0.05, 50).
+      shear_rate_1_s: shear rate of the liquid at rest (the floor of the slosh's shear
+        rate: creep, thermal and contact-line motion), 1/s, (0.05, 50).
       base_damping: damping ratio with no viscosity (rig, contact line), -, (1e-4, 0.1).
+      creep_shear: shear rate per |ξ_c'|/h_m, the shear of the moving layer for a given
+        speed of its centre of mass, -, (0.1, 100).
+      noise_nm: amplitude floor of the sensor noise in the pause spectrum, N·m,
+        (1e-7, 1e-2).
+      yield_scale: factor on the yield offset Δ_y, -, (0.2, 20): the linear depth profile
+        and a stress on the bottom alone are estimates (PHYSICS_NOTES §4); a slumping
+        layer's profile and the stress on the side walls hold more.
     """
 
     torque_bias_nm: Array = 0.0
@@ -166,8 +188,11 @@ class SloshCellPhysical:
     lateral_offset_m: Array = -0.005
     inertia_kg_m2: Array = 0.004
     damping_scale: Array = 1.0
-    shear_rate_1_s: Array = 2.0
+    shear_rate_1_s: Array = 0.5
     base_damping: Array = 0.003
+    creep_shear: Array = 5.0
+    noise_nm: Array = 5e-5
+    yield_scale: Array = 1.0
 
 
 # Default physical values (SloshCellPhysical defaults; [G] = engineering guess, as in
@@ -177,8 +202,11 @@ class SloshCellPhysical:
 # a_c = g·1.25·0.0065 ≈ 0.08 N·m and a_s ≈ −g·1.25·0.016 ≈ −0.2 N·m; with the bottle and
 # 130–500 ml of liquid the torque then starts near +0.1 N·m and settles at −0.3 to
 # −0.5 N·m, as in the paper (PAPER.md). Inertia: 1.25 kg at ≈ 55 mm radius of gyration
-# [G]. γ̇ ≈ 2 1/s: a slosh velocity ~ 4 cm/s across a 2 cm layer [G]. ζ_0 ≈ 0.003:
-# contact-line and rig damping, a few 1e-3 [G].
+# [G]. Shear rate γ̇ = γ̇_0 + c_γ|ξ_c'|/h_m: at rest γ̇_0 ≈ 0.5 1/s [G]; a slosh whose
+# centre of mass moves at 1 cm/s shears a 2 cm layer at ≈ 2.5 1/s, c_γ ≈ 5 (the mean
+# axial velocity of a tilting layer is a few times its centre of mass's) [G]. ζ_0 ≈ 0.003:
+# contact-line and rig damping, a few 1e-3 [G]. Sensor noise floor 5e-5 N·m: the
+# spectrum of a 1 mN·m rms noise over 10 s at 100–500 Hz [G].
 
 
 def slosh_cell_physical(cell: SloshCell) -> SloshCellPhysical:
@@ -193,6 +221,9 @@ def slosh_cell_physical(cell: SloshCell) -> SloshCellPhysical:
         damping_scale=log_bounded(cell.damping_scale, *DAMPING_SCALE),
         shear_rate_1_s=log_bounded(cell.shear_rate, *SHEAR_RATE_1_S),
         base_damping=log_bounded(cell.base_damping, *BASE_DAMPING),
+        creep_shear=log_bounded(cell.creep_shear, *CREEP_SHEAR),
+        noise_nm=log_bounded(cell.noise, *SENSOR_NOISE_NM),
+        yield_scale=log_bounded(cell.yield_scale, *YIELD_SCALE),
     )
 
 
@@ -212,6 +243,9 @@ def slosh_cell_from_physical(physical: SloshCellPhysical) -> SloshCell:
         damping_scale=jnp.asarray(log_unbounded(p.damping_scale, *DAMPING_SCALE)),
         shear_rate=jnp.asarray(log_unbounded(p.shear_rate_1_s, *SHEAR_RATE_1_S)),
         base_damping=jnp.asarray(log_unbounded(p.base_damping, *BASE_DAMPING)),
+        creep_shear=jnp.asarray(log_unbounded(p.creep_shear, *CREEP_SHEAR)),
+        noise=jnp.asarray(log_unbounded(p.noise_nm, *SENSOR_NOISE_NM)),
+        yield_scale=jnp.asarray(log_unbounded(p.yield_scale, *YIELD_SCALE)),
     )
 
 
@@ -340,9 +374,12 @@ class SloshModes:
       depth_m: h, liquid depth with the bottle lying down.
       mean_depth_m: h_m, area / free-surface width lying down.
       omega_up_rad_s, omega_hor_rad_s: first-mode angular frequencies upright / lying.
-      kinematic_viscosity_m2_s: ν at the cell's representative shear rate.
-      zeta_viscous_0: ζ_0 + s_ζ·(boundary layer), the ω-independent part of ζ.
-      zeta_per_omega_s: s_ζ·3ν/(2 g h_m³ k²), so that ζ(ω) = zeta_viscous_0 + ω·this.
+      kinematic_viscosity_m2_s: ν at rest (shear rate γ̇_0), m²/s.
+      consistency_m2_s: K/ρ, m²/s·s^(n−1); flow_index: n, -.
+      shear_rest_1_s: γ̇_0, 1/s; shear_per_speed_1_m: c_γ/h_m, so γ̇ = γ̇_0 + this·|ξ_c'|.
+      base_damping: ζ_0, -.
+      zeta_per_sqrt_nu: s_ζ·C·D/(g R³)^¼ (boundary layer, ζ = this·√ν), s^½/m.
+      zeta_per_nu_omega: s_ζ·3/(2 g h_m³ k²) (creep, ζ = this·ν·ω), s²/m².
       yield_offset_m: Δ_y, residual CoM offset held by the yield stress.
     """
 
@@ -354,17 +391,31 @@ class SloshModes:
     omega_up_rad_s: Array
     omega_hor_rad_s: Array
     kinematic_viscosity_m2_s: Array
-    zeta_viscous_0: Array
-    zeta_per_omega_s: Array
+    consistency_m2_s: Array
+    flow_index: Array
+    shear_rest_1_s: Array
+    shear_per_speed_1_m: Array
+    base_damping: Array
+    zeta_per_sqrt_nu: Array
+    zeta_per_nu_omega: Array
     yield_offset_m: Array
 
-    def zeta(self, omega_rad_s: Array) -> Array:
-        """Damping ratio at angular frequency ω, -."""
-        return self.zeta_viscous_0 + self.zeta_per_omega_s * omega_rad_s
+    def viscosity_m2_s(self, speed_m_s: Array | float = 0.0) -> Array:
+        """Kinematic viscosity K γ̇^(n−1)/ρ at the shear rate of a slosh whose centre
+        of mass moves at ``speed_m_s`` (≥ 0), m²/s: shear-thinning liquids run thinner
+        while they move and stiffen as the creep slows."""
+        gamma = self.shear_rest_1_s + self.shear_per_speed_1_m * speed_m_s
+        return self.consistency_m2_s * jnp.exp((self.flow_index - 1.0) * jnp.log(gamma))
+
+    def zeta(self, omega_rad_s: Array, speed_m_s: Array | float = 0.0) -> Array:
+        """Damping ratio at angular frequency ω and centre-of-mass speed, -."""
+        nu = self.viscosity_m2_s(speed_m_s)
+        return (self.base_damping + self.zeta_per_sqrt_nu * _safe_sqrt(nu)
+                + self.zeta_per_nu_omega * nu * omega_rad_s)
 
     @property
     def zeta_hor(self) -> Array:
-        """Damping ratio lying down (the pause), -."""
+        """Damping ratio lying down (the pause) at rest, -."""
         return self.zeta(self.omega_hor_rad_s)
 
 
@@ -384,23 +435,25 @@ def slosh_modes(cell: SloshCell, liquid: Liquid, geom: Geometry) -> SloshModes:
     mean_depth = f * math.pi * radius**2 / surface_width
     k = math.pi / length
     omega_hor2 = G_M_S2 * k * jnp.tanh(k * depth)
-    # Power-law part of the apparent viscosity at γ̇ (> 0, so the power is smooth); the
-    # yield part acts as friction below.
-    gamma = phys.shear_rate_1_s
-    nu = jnp.asarray(liquid.consistency_pa_sn) * jnp.exp(
-        (jnp.asarray(liquid.flow_index) - 1.0) * jnp.log(gamma)) / rho
+    # Power-law part of the apparent viscosity at the slosh's shear rate (> 0, so the
+    # power is smooth; SloshModes.viscosity_m2_s); the yield part acts as friction below.
+    consistency = jnp.asarray(liquid.consistency_pa_sn) / rho
+    n = jnp.asarray(liquid.flow_index)
+    nu_rest = consistency * jnp.exp((n - 1.0) * jnp.log(phys.shear_rate_1_s))
     h_r = depth / radius
     depth_factor = 1.0 + 0.318 / jnp.sinh(1.84 * h_r) * (1.0 + (1.0 - h_r) / jnp.cosh(1.84 * h_r))
-    boundary = BOUNDARY_LAYER_C * _safe_sqrt(nu / math.sqrt(G_M_S2 * radius**3)) * depth_factor
-    creep = 3.0 * nu / (2.0 * G_M_S2 * mean_depth**3 * k**2)
-    yield_offset = (jnp.asarray(liquid.yield_stress_pa) * length**2
+    boundary = BOUNDARY_LAYER_C * depth_factor / (G_M_S2 * radius**3) ** 0.25
+    creep = 3.0 / (2.0 * G_M_S2 * mean_depth**3 * k**2)
+    yield_offset = (phys.yield_scale * jnp.asarray(liquid.yield_stress_pa) * length**2
                     / (12.0 * rho * G_M_S2 * mean_depth**2))
     return SloshModes(
         fill_fraction=f, liquid_mass_kg=mass, upright_height_m=h_up, depth_m=depth,
         mean_depth_m=mean_depth, omega_up_rad_s=jnp.sqrt(omega_up2),
-        omega_hor_rad_s=jnp.sqrt(omega_hor2), kinematic_viscosity_m2_s=nu,
-        zeta_viscous_0=phys.base_damping + phys.damping_scale * boundary,
-        zeta_per_omega_s=phys.damping_scale * creep, yield_offset_m=yield_offset)
+        omega_hor_rad_s=jnp.sqrt(omega_hor2), kinematic_viscosity_m2_s=nu_rest,
+        consistency_m2_s=consistency, flow_index=n, shear_rest_1_s=phys.shear_rate_1_s,
+        shear_per_speed_1_m=phys.creep_shear / mean_depth, base_damping=phys.base_damping,
+        zeta_per_sqrt_nu=phys.damping_scale * boundary,
+        zeta_per_nu_omega=phys.damping_scale * creep, yield_offset_m=yield_offset)
 
 
 # ---------------------------------------------------------------------------- rollout
@@ -414,7 +467,8 @@ class SloshTrajectory:
       xi_m: axial CoM ξ_c, m. velocity_m_s: ξ_c', m/s (ξ_c⁺ = ξ_c + dt·v⁺, so
       velocity[k] is the mean over (t_{k−1}, t_k]; 0 at k = 0).
       xi_eq_m, u_eq_m: static equilibrium at θ(t), m.
-      omega_rad_s, zeta: mode frequency and damping ratio at θ(t).
+      omega_rad_s: mode frequency at θ(t).
+      zeta: damping ratio of the step from t_k (at the speed then; the last repeated).
     """
 
     xi_m: Array
@@ -490,36 +544,39 @@ def _rollout(phys: SloshCellPhysical, modes: SloshModes, geom: Geometry, angle: 
     cos2 = jnp.cos(angle) ** 2
     omega2 = cos2 * modes.omega_up_rad_s**2 + (1.0 - cos2) * modes.omega_hor_rad_s**2
     omega = jnp.sqrt(omega2)
-    zeta = modes.zeta(omega)
-    cdt = 2.0 * zeta * omega * dt_s
-    # Exponential Euler factors: e^{−c dt} and φ = (1 − e^{−c dt})/c (→ dt as c → 0).
-    decay = jnp.exp(-cdt)
-    small = cdt < 1e-6
-    phi = dt_s * jnp.where(small, 1.0 - 0.5 * cdt, -jnp.expm1(-cdt) / jnp.where(small, 1.0, cdt))
     friction = omega2 * modes.yield_offset_m
     # Forcing per step that does not depend on the state: centrifugal θ'², Euler −θ''(e+u).
     xi_g = phys.grip_xi_m
     euler = -ddtheta * (phys.lateral_offset_m + u_eq)
-    xs = (omega2, xi_eq, dtheta**2, euler, decay, phi, friction)
+    xs = (omega2, omega, xi_eq, dtheta**2, euler, friction)
     dtype = jnp.result_type(*xs, xi_g, initial_offset_m)
     xs = tuple(jnp.broadcast_to(a, angle.shape)[:-1].astype(dtype) for a in xs)
     v_eps = FRICTION_VELOCITY_M_S
 
     def step(carry: tuple[Array, Array], k: tuple[Array, ...]
-             ) -> tuple[tuple[Array, Array], tuple[Array, Array]]:
+             ) -> tuple[tuple[Array, Array], tuple[Array, Array, Array]]:
         x, v = carry
-        om2, x_eq, cf, eu, e, p, fy = k
+        om2, om, x_eq, cf, eu, fy = k
+        # The damping follows the shear rate of the step before (explicit in ζ: the
+        # exponential factors stay in (0, 1], so the step is stable for any ζ).
+        speed = _safe_sqrt(v**2 + v_eps**2) - v_eps
+        zeta = modes.zeta(om, speed)
+        cdt = 2.0 * zeta * om * dt_s
+        # Exponential Euler factors: e^{−c dt} and φ = (1 − e^{−c dt})/c (→ dt as c → 0).
+        small = cdt < 1e-6
+        phi = dt_s * jnp.where(small, 1.0 - 0.5 * cdt, -jnp.expm1(-cdt) / jnp.where(small, 1.0, cdt))
         force = -om2 * (x - x_eq) + cf * (x - xi_g) + eu
-        v_new = v_eps * _solve_friction((e * v + p * force) / v_eps, p * fy / v_eps)
+        v_new = v_eps * _solve_friction((jnp.exp(-cdt) * v + phi * force) / v_eps, phi * fy / v_eps)
         x_new = x + dt_s * v_new
-        return (x_new, v_new), (x_new, v_new)
+        return (x_new, v_new), (x_new, v_new, zeta)
 
     x0 = (xi_eq[0] + initial_offset_m).astype(dtype)
     v0 = jnp.zeros_like(x0)
-    _, (x_path, v_path) = jax.lax.scan(step, (x0, v0), xs)
+    _, (x_path, v_path, zeta_path) = jax.lax.scan(step, (x0, v0), xs)
     return SloshTrajectory(
         xi_m=jnp.concatenate([x0[None], x_path]), velocity_m_s=jnp.concatenate([v0[None], v_path]),
-        xi_eq_m=xi_eq, u_eq_m=u_eq, omega_rad_s=omega, zeta=zeta)
+        xi_eq_m=xi_eq, u_eq_m=u_eq, omega_rad_s=omega,
+        zeta=jnp.concatenate([zeta_path, zeta_path[-1:]]))
 
 
 def torque_nm(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_rad: Array, dt_s: float,
@@ -644,7 +701,17 @@ def feature_jax(ops: FeatureOperators | FeatureOpsJax, torque_nm: Array, total_m
     return jnp.concatenate([ops.rotation @ tau, spectrum, mass])
 
 
+def with_sensor_noise(cell: SloshCell, feature: Array) -> Array:
+    """A model feature [33] with the cell's sensor-noise floor added in quadrature to its
+    21 spectrum amplitudes (N·m): what a noisy sensor would read for that torque."""
+    noise = slosh_cell_physical(cell).noise_nm
+    spectrum = jnp.sqrt(feature[11:32] ** 2 + noise**2)
+    return jnp.concatenate([feature[:11], spectrum, feature[32:]])
+
+
 def torque_feature(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_grid: Array, dt_s: float,
                    ops: FeatureOperators | FeatureOpsJax, total_mass_g: float | Array) -> Array:
-    """:func:`feature_jax` of :func:`torque_nm`: the model's 33-D feature. Shape [33]."""
-    return feature_jax(ops, torque_nm(cell, liquid, geom, angle_grid, dt_s), total_mass_g)
+    """The model's 33-D feature of an exploration: :func:`feature_jax` of :func:`torque_nm`
+    with the sensor's noise floor (:func:`with_sensor_noise`). Shape [33]."""
+    return with_sensor_noise(cell, feature_jax(ops, torque_nm(cell, liquid, geom, angle_grid, dt_s),
+                                               total_mass_g))

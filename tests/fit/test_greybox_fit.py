@@ -108,7 +108,12 @@ def test_reduced_fit_learns_and_round_trips(mini_dataset, tmp_path):
     assert main(parse_args(["--data", str(mini_dataset), "--out", str(out), "--fast"])) == 0
     log = json.loads((out / "training_log.json").read_text())
     sysid = log["system_identification"]
-    assert sysid[-1]["loss"] < 0.5 * sysid[0]["loss"]
+    # System identification starts from the best candidate of the start grid, so it
+    # starts lower than from one fixed guess; it still has to nearly halve its loss, and
+    # the end-to-end stage has to cut its flow loss well below where it started.
+    assert sysid[-1]["loss"] < 0.6 * sysid[0]["loss"]
+    e2e = log["end_to_end"]
+    assert e2e[-1]["flow"] < 0.5 * e2e[0]["flow"]
     model = load_model(out)
     ds = load_dataset(mini_dataset)
     trial = next(iter(ds.trials.values()))
@@ -160,6 +165,11 @@ def test_missing_or_corrupt_model_dir(tmp_path):
                                                "bottle": json.loads(DEFAULT_BOTTLE.to_json()),
                                                "squeeze_profile": json.loads(DEFAULT_SQUEEZE.to_json())}))
     with pytest.raises(ModelError, match="corrupt model"):
+        load_model(d)
+    # A model of an older version whose parameters no longer fit says so.
+    config = json.loads((d / "config.json").read_text())
+    (d / "config.json").write_text(json.dumps({**config, "version": "0.0.1"}))
+    with pytest.raises(ModelError, match=r"trained with kitchen-artist 0\.0\.1.*train it again"):
         load_model(d)
 
 
@@ -251,3 +261,22 @@ def test_stacking_loss_ignores_extrapolated_widths():
     _, stack = gf._curve_losses(jnp.zeros(18), lam, jnp.zeros(18), target, jnp.asarray(1.0),
                                 jnp.asarray(inside, jnp.float32))
     assert float(stack) == pytest.approx(0.02 / gf.STACKING_SCALE_ML_CM)
+
+
+def test_each_liquid_starts_from_the_candidate_that_explains_it():
+    """A water-like liquid starts runny and a paste thick: from one middling start the
+    gradient cannot reach a sloshing liquid (an overdamped slosh has no gradient towards
+    the peak it should show)."""
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    truth = [Liquid(f(1e-2), f(2e-3), f(0.6), f(1.0), f(0.0), f(2.0)),       # water-like
+             Liquid(f(30.0), f(10.0), f(0.6), f(1.1), f(0.0), f(2.0))]       # a paste
+    arrays = _synthetic_arrays(truth)
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    raw = gf.initial_raw_per_liquid(physics, gf.Batch.of(arrays, norm), 2, params, feature_weight=0.3)
+    start = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, jnp.asarray([300.0, 300.0]), GEOM)
+    consistency = np.asarray(start.consistency_pa_sn)
+    assert consistency[0] == pytest.approx(2e-3, rel=1e-3)
+    assert consistency[1] == pytest.approx(10.0, rel=1e-3)
+    assert float(start.yield_stress_pa[1]) == pytest.approx(30.0, rel=1e-3)

@@ -456,7 +456,8 @@ def test_cell_defaults_round_trip_and_bounds():
                   gripper_sin_nm=slosh.GRIPPER_MOMENT_NM, grip_xi_m=slosh.GRIP_XI_M,
                   lateral_offset_m=slosh.LATERAL_OFFSET_M, inertia_kg_m2=slosh.INERTIA_KG_M2,
                   damping_scale=slosh.DAMPING_SCALE, shear_rate_1_s=slosh.SHEAR_RATE_1_S,
-                  base_damping=slosh.BASE_DAMPING)
+                  base_damping=slosh.BASE_DAMPING, creep_shear=slosh.CREEP_SHEAR,
+                  noise_nm=slosh.SENSOR_NOISE_NM, yield_scale=slosh.YIELD_SCALE)
     for raw in (-60.0, 60.0):      # far into the saturation of every transform
         extreme = slosh.slosh_cell_physical(
             jax.tree.map(lambda a: jnp.full_like(a, raw), slosh.init_slosh_cell()))
@@ -550,4 +551,40 @@ def test_torque_feature_composes(x64):
     feature = jax.jit(lambda c, lq, a: slosh.torque_feature(c, lq, GEOM, a, dt, ops, 374.0))(
         cell, liquid, angle)
     tau = np.asarray(torque(cell, liquid, GEOM, angle, dt_s=dt))
-    np.testing.assert_allclose(feature, liquid_feature(grid, tau, 374.0), rtol=FEATURE_REL_TOL, atol=1e-12)
+    expected = liquid_feature(grid, tau, 374.0)
+    noise = float(slosh.slosh_cell_physical(cell).noise_nm)
+    expected[11:32] = np.sqrt(expected[11:32] ** 2 + noise**2)      # the sensor's noise floor
+    np.testing.assert_allclose(feature, expected, rtol=FEATURE_REL_TOL, atol=1e-12)
+
+
+def test_sensor_noise_floor_fills_empty_bins_only(x64):
+    """A still torque reads the noise floor in every spectrum bin; a strong line is not
+    changed by it; rotation torques and mass pass through."""
+    cell = slosh.init_slosh_cell(noise_nm=1e-4)
+    feature = jnp.concatenate([jnp.full(11, -0.3), jnp.zeros(21).at[8].set(1e-2), jnp.array([400.0])])
+    noisy = np.asarray(slosh.with_sensor_noise(cell, feature))
+    np.testing.assert_allclose(np.delete(noisy[11:32], 8), 1e-4, rtol=1e-6)
+    assert noisy[19] == pytest.approx(1e-2, rel=1e-4)
+    np.testing.assert_array_equal(noisy[:11], np.asarray(feature[:11]))
+    assert noisy[32] == 400.0
+
+
+def test_shear_thinning_liquid_runs_thin_while_it_moves():
+    """ζ falls with the centre of mass's speed for n < 1 and does not depend on it for a
+    Newtonian liquid; so a shear-thinning liquid's creep slows down as it comes to rest,
+    more than an exponential (a Newtonian liquid of the same rest viscosity) would."""
+    cell = slosh.init_slosh_cell()
+    thinning = water(consistency_pa_sn=20.0, flow_index=0.4, density_g_ml=1.1)    # overdamped
+    newtonian = water(consistency_pa_sn=1.0, density_g_ml=1.1)
+    m_thin, m_newt = slosh.slosh_modes(cell, thinning, GEOM), slosh.slosh_modes(cell, newtonian, GEOM)
+    omega = float(m_thin.omega_hor_rad_s)
+    assert float(m_thin.zeta(omega, 0.01)) < 0.5 * float(m_thin.zeta(omega, 0.0))
+    assert float(m_newt.zeta(omega, 0.01)) == pytest.approx(float(m_newt.zeta(omega, 0.0)), rel=1e-6)
+    dt = 0.01
+    _, x = deviation_m(cell, thinning, dt, 10.0, 0.02)
+    assert np.all(x > 0.0) and np.all(np.diff(x) <= 0.0)        # creeps back, no overshoot
+    # Decay rate of the offset early (0.2–1 s) and late (6–9 s): slower late.
+    t = np.arange(x.size) * dt
+    early, late = ((t > 0.2) & (t < 1.0)), ((t > 6.0) & (t < 9.0))
+    rate = lambda w: -np.polyfit(t[w], np.log(x[w]), 1)[0]  # noqa: E731
+    assert rate(late) < 0.6 * rate(early)
