@@ -237,7 +237,8 @@ def initial_raw_per_liquid(physics: Physics, full: Batch, n_liquids: int, params
 
 def _initial_raw() -> np.ndarray:
     """Raw parameters of a middling sauce (tau_y 1 Pa, K 1 Pa·s^n, n 0.6, rho 1.1,
-    puddle 2 mm): the start of system identification."""
+    puddle 2 mm): an uninformed guess, one of the start grid's candidates
+    (:func:`start_candidates`; system identification picks per liquid among them)."""
     from physics.params import (DENSITY_G_ML, FLOW_INDEX, WETTING_HEIGHT_MM, YIELD_STRESS_PA,
                                 CONSISTENCY_PA_SN, log_unbounded, unbounded)
 
