@@ -26,12 +26,11 @@ import socket
 import struct
 import threading
 import time
-from types import TracebackType
 
 import numpy as np
 
 from ka.cell import ConnectionLost, SensorFault
-from run.hw.tcp import close_tcp, connect_tcp, start_reader
+from run.hw.tcp import Connection, close_tcp, connect_tcp, start_reader
 
 LOG = logging.getLogger("ka.hw.nordbo")
 
@@ -74,7 +73,7 @@ def check_wrench(wrench: np.ndarray, saturation_nm: float, source: str = "F/T se
                           f"saturation limit {saturation_nm} N·m; the reading is not trustworthy")
 
 
-class NordboFT:
+class NordboFT(Connection):
     """Streaming reader for a Nordbo NRS-6050. A context manager: connects, sets the rate,
     starts streaming; on exit stops the stream and closes the socket.
 
@@ -103,14 +102,6 @@ class NordboFT:
         self._offset = np.zeros(6)
         self._closed_reason: str | None = None
         self._stopping = False
-
-    def __enter__(self) -> "NordboFT":
-        self.connect()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
     def connect(self) -> None:
         self._sock = connect_tcp(self.host, self.port, CONNECT_TIMEOUT_S, "F/T sensor (Nordbo)",

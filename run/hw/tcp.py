@@ -5,9 +5,29 @@ from __future__ import annotations
 
 import socket
 import threading
+from types import TracebackType
 from typing import Callable
 
 from ka.cell import ConnectionLost
+
+
+class Connection:
+    """A device adapter used as a context manager: ``with Device(...) as d`` connects on
+    entry and closes on exit, exception or not. Subclasses define ``connect`` and ``close``."""
+
+    def connect(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
 
 
 def connect_tcp(host: str, port: int, timeout_s: float, what: str, fix: str) -> socket.socket:

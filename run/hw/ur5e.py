@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from types import TracebackType
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from ka.cell import ConnectionLost, ProtectiveStop
+from run.hw.tcp import Connection
 
 LOG = logging.getLogger("ka.hw.ur5e")
 
@@ -115,7 +115,7 @@ def wrench_in_tool_frame(wrench_base: np.ndarray, R_tool_base: np.ndarray) -> np
     return np.concatenate([(Rt @ w[..., :3, None])[..., 0], (Rt @ w[..., 3:, None])[..., 0]], -1)
 
 
-class UR5e:
+class UR5e(Connection):
     """A UR5e through ur_rtde. Use as a context manager.
 
     Args:
@@ -149,14 +149,6 @@ class UR5e:
         self._stale = 0
 
     # -- connection ----------------------------------------------------------------------
-    def __enter__(self) -> "UR5e":
-        self.connect()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
-
     def connect(self) -> None:
         """Open receive then control, set the watchdog, TCP and payload."""
         control_factory, receive_factory = self._control_factory, self._receive_factory

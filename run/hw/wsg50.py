@@ -35,12 +35,11 @@ import logging
 import socket
 import threading
 import time
-from types import TracebackType
 
 import numpy as np
 
 from ka.cell import ConnectionLost, GripperFault
-from run.hw.tcp import close_tcp, connect_tcp, start_reader
+from run.hw.tcp import Connection, close_tcp, connect_tcp, start_reader
 
 LOG = logging.getLogger("ka.hw.wsg50")
 
@@ -104,7 +103,7 @@ def profile_commands(t_s: np.ndarray, gripper_mm: np.ndarray, min_speed_mm_s: fl
     return commands
 
 
-class WSG50:
+class WSG50(Connection):
     """A WSG50 on GCL. Use as a context manager: it connects, acknowledges a pending fast
     stop and sets the grip force limit; on exit (whatever happened) it opens the fingers
     and says ``BYE()``.
@@ -142,14 +141,6 @@ class WSG50:
         self._poll_pending_since: float | None = None
 
     # -- connection ----------------------------------------------------------------------
-    def __enter__(self) -> "WSG50":
-        self.connect()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
-
     def connect(self) -> None:
         """Open the socket, start the reader, FSACK, set the force limit (and HOME)."""
         self._sock = connect_tcp(self.host, self.port, self.timeout_s, "gripper (WSG50)",
