@@ -35,15 +35,29 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def subsample(arrays, fraction: float, seed: int):
-    """A random ``fraction`` of the trials, at least one per liquid where possible."""
+    """A random ``fraction`` of the trials, spread evenly over the liquids: each liquid
+    keeps ``floor(fraction · n / n_liquids)`` trials (all of them if it has fewer), and
+    the rest of the quota goes to randomly chosen liquids, one more trial each. Uniform
+    sampling would drop whole liquids (10 % of the benchmark's 420 lost 1–3 of its 20),
+    and a liquid with no trial is one the encoder never sees."""
     if not 0.0 < fraction <= 1.0:
         raise FitDataError(f"--fraction {fraction} must be in (0, 1]")
     if fraction == 1.0:
         return arrays
     rng = np.random.default_rng(seed)
-    n = len(arrays.ids)
-    keep = np.zeros(n, dtype=bool)
-    keep[rng.choice(n, size=max(1, int(round(fraction * n))), replace=False)] = True
+    names = np.asarray(arrays.liquid_names)
+    # Each liquid's trials in a random order; take from the front.
+    order = {name: rng.permutation(np.flatnonzero(names == name)) for name in arrays.liquids}
+    quota = max(1, int(round(fraction * len(names))))
+    share = quota // len(order)
+    taken = {name: min(share, len(idx)) for name, idx in order.items()}
+    while sum(taken.values()) < quota:
+        open_ = [name for name, idx in order.items() if taken[name] < len(idx)]
+        for name in rng.permutation(open_)[:quota - sum(taken.values())]:
+            taken[name] += 1
+    keep = np.zeros(len(names), dtype=bool)
+    for name, idx in order.items():
+        keep[idx[:taken[name]]] = True
     return arrays.subset(keep)
 
 
