@@ -14,6 +14,7 @@ trials):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Callable
 
@@ -342,29 +343,48 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
             "fit_seconds": time.perf_counter() - t0}
 
 
-def refine_liquids(params: greybox.GreyBoxParams, physics: Physics, x: jax.Array, mass_g: jax.Array,
-                   angle: jax.Array, feature: jax.Array, steps: int = 100, lr: float = 0.05,
-                   prior_weight: float = 1.0) -> jax.Array:
-    """Test-time refinement: start from the encoder's raw parameters of each trial and fit
-    the torque model to its own exploration (feature reconstruction), with a quadratic
-    prior that keeps them near the encoder's estimate. Returns refined raw [n, 5]."""
-    raw0 = jax.vmap(lambda xi: greybox.encode(params, xi))(x)
+# Test-time refinement's settings, chosen on the held-out train liquids of six fits of the
+# simulated benchmark (fit seeds 0-2, all and 10 % of the trials; README): of 100/300
+# steps and priors 0, 0.03, 0.1, 1, these gave the lowest held-out flow error in five of
+# the six and within 0.002 ml/s of it in the sixth. Without a prior the torque alone
+# leaves the liquid under-determined (held-out flow worse than the encoder's in the
+# three fits on all trials).
+REFINE_STEPS = 300
+REFINE_PRIOR_WEIGHT = 0.03
 
-    def loss(raw, raw_enc, m, a, f):
+
+def refine_liquids(params: greybox.GreyBoxParams, physics: Physics, x: jax.Array, mass_g: jax.Array,
+                   angle: jax.Array, feature: jax.Array, steps: int = REFINE_STEPS, lr: float = 0.05,
+                   prior_weight: float = REFINE_PRIOR_WEIGHT) -> jax.Array:
+    """Test-time refinement: start from the encoder's raw parameters of each trial and fit
+    the torque model to its own exploration (feature reconstruction, scaled L1), with a
+    quadratic prior on the raw parameters (weight ``prior_weight``) that keeps them near
+    the encoder's estimate; ``steps`` of Adam at ``lr``. Inputs as :class:`Batch`'s
+    ``x``, ``mass_g``, ``angle``, ``feature`` [n, ...]. Returns refined raw [n, 5]."""
+    return _refiner(physics, steps, lr, prior_weight)(params, x, mass_g, angle, feature)
+
+
+@functools.lru_cache(maxsize=8)
+def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float) -> Callable:
+    """The jitted refinement for one cell and setting, built once: every later call with
+    the same shapes runs without compiling again."""
+    opt = optax.adam(lr)
+
+    def loss(raw, raw_enc, params, m, a, f):
         liquid = greybox.raw_to_liquid(raw, m, physics.geom)
         feat = physics.feature(params, liquid, a, f[-1])
         return jnp.mean(jnp.abs(feat - f) / physics.feature_std) + prior_weight * jnp.mean((raw - raw_enc) ** 2)
 
-    opt = optax.adam(lr)
+    def one(params, x, m, a, f):
+        raw_enc = greybox.encode(params, x)
 
-    def one(raw_enc, m, a, f):
         def step(carry, _):
             raw, s = carry
-            g = jax.grad(loss)(raw, raw_enc, m, a, f)
+            g = jax.grad(loss)(raw, raw_enc, params, m, a, f)
             u, s = opt.update(g, s, raw)
             return (optax.apply_updates(raw, u), s), None
 
         (raw, _), _ = jax.lax.scan(step, (raw_enc, opt.init(raw_enc)), None, length=steps)
         return raw
 
-    return jax.jit(jax.vmap(one))(raw0, mass_g, angle, feature)
+    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0)))

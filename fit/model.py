@@ -190,6 +190,7 @@ class GreyBoxModel:
 
         self._predict_batch = jax.jit(jax.vmap(one))
         self._fine_batch: dict[tuple, object] = {}
+        self._physics = None
         self._fine = fine
 
     def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
@@ -207,19 +208,25 @@ class GreyBoxModel:
             self._fine_batch[key] = jax.jit(jax.vmap(lambda xi, mi: fine(xi, mi, t)))
         return _predictions(*self._fine_batch[key](x, mass), flow_t_s=grid)
 
-    def predict_refined(self, trials: list[Trial], steps: int = 100) -> list[Prediction]:
+    def predict_refined(self, trials: list[Trial], steps: int | None = None) -> list[Prediction]:
         """Predictions after test-time refinement: each trial's liquid parameters are
         fitted to its own exploration through the torque model, starting from (and held
-        near) the encoder's estimate (``fit.greybox_fit.refine_liquids``). Measured on the
-        simulated benchmark it sharpens the fill but not the curves (README)."""
+        near) the encoder's estimate (``fit.greybox_fit.refine_liquids``; ``steps``
+        default ``REFINE_STEPS``). Measured on the simulated benchmark it halves the fill
+        error and lowers the flow error on held-out liquids, but not reliably on the test
+        sauces (README)."""
         from fit.data import explore_grid
-        from fit.greybox_fit import Physics, refine_liquids
+        from fit.greybox_fit import REFINE_STEPS, Physics, refine_liquids
+
+        steps = REFINE_STEPS if steps is None else steps
 
         try:
             features = np.array([liquid_feature(t.explore.t_s, t.explore.torque_nm, t.total_mass_g) for t in trials])
         except ValueError as exc:
             raise ModelError(str(exc)) from None
-        physics = Physics(self.geom, self.normaliser)
+        if self._physics is None:      # one per model, so the jitted refinement is reused
+            self._physics = Physics(self.geom, self.normaliser)
+        physics = self._physics
         x = jnp.asarray(self.normaliser(features), jnp.float32)
         mass = jnp.asarray(features[:, -1] - self.bottle.mass_empty_g, jnp.float32)
         angle = jnp.asarray(np.array([explore_grid(t.explore.t_s, t.explore.angle_rad) for t in trials]), jnp.float32)
