@@ -346,9 +346,9 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
 # Test-time refinement's settings, chosen on the held-out train liquids of six fits of the
 # simulated benchmark (fit seeds 0-2, all and 10 % of the trials; README): of 100/300
 # steps and priors 0, 0.03, 0.1, 1, these gave the lowest held-out flow error in five of
-# the six and within 0.002 ml/s of it in the sixth. Without a prior the torque alone
-# leaves the liquid under-determined (held-out flow worse than the encoder's in the
-# three fits on all trials).
+# the six and within 0.003 ml/s of it in the sixth (``bench/refine_bench.py``). Without
+# a prior the torque alone leaves the liquid under-determined (held-out flow worse than
+# the encoder's in the three fits on all trials).
 REFINE_STEPS = 300
 REFINE_PRIOR_WEIGHT = 0.03
 

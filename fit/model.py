@@ -212,9 +212,9 @@ class GreyBoxModel:
         """Predictions after test-time refinement: each trial's liquid parameters are
         fitted to its own exploration through the torque model, starting from (and held
         near) the encoder's estimate (``fit.greybox_fit.refine_liquids``; ``steps``
-        default ``REFINE_STEPS``). Measured on the simulated benchmark it halves the fill
-        error and lowers the flow error on held-out liquids, but not reliably on the test
-        sauces (README)."""
+        default ``REFINE_STEPS``). Measured on the simulated benchmark it lowers the fill
+        error, and the flow error on held-out liquids, but not reliably on the test sauces
+        (README)."""
         from fit.data import explore_grid
         from fit.greybox_fit import REFINE_STEPS, Physics, refine_liquids
 

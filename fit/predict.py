@@ -26,7 +26,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--allow-mismatch", action="store_true",
                    help="predict although the dataset's bottle or squeeze profile differs from the model's")
     p.add_argument("--refine", action="store_true",
-                   help="refine each sauce's parameters by fitting the torque model to its exploration")
+                   help="refine each sauce's parameters by fitting the torque model to its exploration "
+                        "(about 0.5 s per trial in a batch on 2 CPU cores; see the README)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     return p.parse_args(argv)
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fit.data import trial_arrays
-from fit.metrics import flow_curve_errors, stacking_curve_errors
+from fit.metrics import flow_curve_errors
 from fit.model import ModelError, load_model
 from fit.train import fit_model
 from ka.dataset import load_dataset
