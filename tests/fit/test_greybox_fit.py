@@ -205,6 +205,13 @@ def test_refinement_fits_the_exploration_better_than_the_encoder():
     before = recon(jax.vmap(lambda x: greybox.encode(params, x))(b.x))
     after = recon(gf.refine_liquids(params, physics, b.x, b.mass_g, b.angle, b.feature, steps=150, prior_weight=0.01))
     assert after < 0.5 * before
+    # A second call with the same cell, setting and shapes (new parameter values) reuses
+    # the compiled refinement instead of tracing it again.
+    refiner = gf._refiner(physics, 150, 0.05, 0.01)
+    compiled = refiner._cache_size()
+    moved = params.replace(encoder_bias=params.encoder_bias + 0.1)
+    gf.refine_liquids(moved, physics, b.x, b.mass_g, b.angle, b.feature, steps=150, prior_weight=0.01)
+    assert refiner._cache_size() == compiled == 1
 
 
 @pytest.mark.slow
