@@ -27,7 +27,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="predict although the dataset's bottle or squeeze profile differs from the model's")
     p.add_argument("--refine", action="store_true",
                    help="refine each sauce's parameters by fitting the torque model to its exploration "
-                        "(about 0.5 s per trial in a batch on 2 CPU cores; see the README)")
+                        "(about 25 s for 440 trials on 2 CPU cores; see the README)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     return p.parse_args(argv)
 
@@ -85,4 +85,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
+    from ka.jax_cache import enable_compilation_cache
+
+    enable_compilation_cache()    # the second run on this machine skips compilation
     sys.exit(main(parse_args()))

@@ -131,4 +131,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
+    from ka.jax_cache import enable_compilation_cache
+
+    enable_compilation_cache()    # the second run on this machine skips compilation
     sys.exit(main(parse_args()))
