@@ -28,7 +28,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--method", default="greybox", choices=METHODS)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fraction", type=float, default=1.0,
-                   help="use this fraction of the training trials (data-efficiency studies)")
+                   help="use this fraction of the training trials, spread evenly over the liquids "
+                        "(data-efficiency studies)")
     p.add_argument("--fast", action="store_true", help="fewer optimisation steps (tests, demos)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     return p.parse_args(argv)
