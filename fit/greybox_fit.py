@@ -205,15 +205,22 @@ START_FLOW_INDEX = (0.6,)
 START_TRIALS_PER_LIQUID = 3
 
 
-def start_candidates() -> np.ndarray:
-    """Raw parameters [C, 5] of the start grid (density 1.1 g/ml, puddle 2 mm)."""
+def sauce_raw(yield_stress_pa: float, consistency_pa_sn: float, flow_index: float,
+              density_g_ml: float = 1.1, puddle_mm: float = 2.0) -> np.ndarray:
+    """Raw parameters [5] of a sauce given in physical units (Pa, Pa·s^n, -, g/ml, mm)."""
     from physics.params import (CONSISTENCY_PA_SN, DENSITY_G_ML, FLOW_INDEX, WETTING_HEIGHT_MM,
                                 YIELD_STRESS_PA, log_unbounded, unbounded)
 
-    return np.array([[log_unbounded(ty, *YIELD_STRESS_PA), log_unbounded(k, *CONSISTENCY_PA_SN),
-                      unbounded(n, *FLOW_INDEX), unbounded(1.1, *DENSITY_G_ML), log_unbounded(2.0, *WETTING_HEIGHT_MM)]
-                     for ty in START_YIELD_STRESS_PA for k in START_CONSISTENCY_PA_SN for n in START_FLOW_INDEX],
+    return np.array([log_unbounded(yield_stress_pa, *YIELD_STRESS_PA),
+                     log_unbounded(consistency_pa_sn, *CONSISTENCY_PA_SN), unbounded(flow_index, *FLOW_INDEX),
+                     unbounded(density_g_ml, *DENSITY_G_ML), log_unbounded(puddle_mm, *WETTING_HEIGHT_MM)],
                     dtype=float)
+
+
+def start_candidates() -> np.ndarray:
+    """Raw parameters [C, 5] of the start grid (density 1.1 g/ml, puddle 2 mm)."""
+    return np.array([sauce_raw(ty, k, n) for ty in START_YIELD_STRESS_PA for k in START_CONSISTENCY_PA_SN
+                     for n in START_FLOW_INDEX])
 
 
 def initial_raw_per_liquid(physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams,
@@ -240,12 +247,7 @@ def _initial_raw() -> np.ndarray:
     """Raw parameters of a middling sauce (tau_y 1 Pa, K 1 Pa·s^n, n 0.6, rho 1.1,
     puddle 2 mm): an uninformed guess, one of the start grid's candidates
     (:func:`start_candidates`; system identification picks per liquid among them)."""
-    from physics.params import (DENSITY_G_ML, FLOW_INDEX, WETTING_HEIGHT_MM, YIELD_STRESS_PA,
-                                CONSISTENCY_PA_SN, log_unbounded, unbounded)
-
-    return np.array([log_unbounded(1.0, *YIELD_STRESS_PA), log_unbounded(1.0, *CONSISTENCY_PA_SN),
-                     unbounded(0.6, *FLOW_INDEX), unbounded(1.1, *DENSITY_G_ML),
-                     log_unbounded(2.0, *WETTING_HEIGHT_MM)], dtype=float)
+    return sauce_raw(1.0, 1.0, 0.6)
 
 
 def fit_encoder(batch: Batch, target_raw: jax.Array, params: greybox.GreyBoxParams, cfg: FitConfig
