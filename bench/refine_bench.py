@@ -39,9 +39,8 @@ def scores(model, physics: Physics, arrays, steps: int, prior_weight: float) -> 
     else:
         raw = refine_liquids(model.params, physics, x, mass, jnp.asarray(arrays.angle_rad, jnp.float32),
                              jnp.asarray(arrays.feature, jnp.float32), steps=steps, prior_weight=prior_weight)
-    liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, mass, model.geom)
-    q, lam = jax.vmap(physics.curves, (None, 0))(model.params, liquid)
-    q, lam = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(model.params, x, q, lam)
+    q, lam, liquid = jax.vmap(lambda xi, ri, mi: greybox.predict_from_raw(
+        model.params, xi, ri, mi, model.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM))(x, raw, mass)
     q, lam, has = np.asarray(q), np.asarray(lam), arrays.has_stacking
     flow = curve_error(q, arrays.flow_ml_s, FLOW_T_S).mean()
     stack = curve_error(lam[has], arrays.stacking_ml_cm[has], STACKING_WIDTHS_MM).mean() if has.any() else np.nan

@@ -231,9 +231,8 @@ class GreyBoxModel:
         mass = jnp.asarray(features[:, -1] - self.bottle.mass_empty_g, jnp.float32)
         angle = jnp.asarray(np.array([explore_grid(t.explore.t_s, t.explore.angle_rad) for t in trials]), jnp.float32)
         raw = refine_liquids(self.params, physics, x, mass, angle, jnp.asarray(features, jnp.float32), steps=steps)
-        liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, mass, self.geom)
-        q, lam = jax.vmap(physics.curves, (None, 0))(self.params, liquid)
-        q, lam = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(self.params, x, q, lam)
+        q, lam, liquid = jax.vmap(lambda xi, ri, mi: greybox.predict_from_raw(
+            self.params, xi, ri, mi, self.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM))(x, raw, mass)
         return _predictions(q, lam, greybox.properties(liquid))
 
     @property

@@ -108,7 +108,16 @@ def predict_one(params: GreyBoxParams, feature_norm: Array, liquid_mass_g: Array
                 command_mm: Array, flow_t_s: np.ndarray, widths_mm: np.ndarray,
                 use_residuals: bool = True) -> tuple[Array, Array, Liquid]:
     """Flow curve, stacking curve and liquid parameters of one trial."""
-    liquid = raw_to_liquid(encode(params, feature_norm), liquid_mass_g, geom)
+    return predict_from_raw(params, feature_norm, encode(params, feature_norm), liquid_mass_g, geom, command_mm,
+                            flow_t_s, widths_mm, use_residuals)
+
+
+def predict_from_raw(params: GreyBoxParams, feature_norm: Array, raw5: Array, liquid_mass_g: Array,
+                     geom: Geometry, command_mm: Array, flow_t_s: np.ndarray, widths_mm: np.ndarray,
+                     use_residuals: bool = True) -> tuple[Array, Array, Liquid]:
+    """:func:`predict_one` for given raw liquid parameters [5] (e.g. refined ones) instead
+    of the encoder's: flow curve, stacking curve and liquid parameters of one trial."""
+    liquid = raw_to_liquid(raw5, liquid_mass_g, geom)
     q, lam = physics_curves(params, liquid, geom, command_mm, flow_t_s, widths_mm)
     if use_residuals:
         q, lam = with_residuals(params, feature_norm, q, lam)
