@@ -89,7 +89,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from ka.features import FeatureOperators
+from ka.features import ROTATION_SAMPLE_T_S, SPECTRUM_FREQ_HZ, FeatureOperators
 from physics.params import Geometry, Liquid, bounded, log_bounded, log_unbounded, unbounded
 
 Array = jax.Array
@@ -705,8 +705,10 @@ def with_sensor_noise(cell: SloshCell, feature: Array) -> Array:
     """A model feature [33] with the cell's sensor-noise floor added in quadrature to its
     21 spectrum amplitudes (N·m): what a noisy sensor would read for that torque."""
     noise = slosh_cell_physical(cell).noise_nm
-    spectrum = jnp.sqrt(feature[11:32] ** 2 + noise**2)
-    return jnp.concatenate([feature[:11], spectrum, feature[32:]])
+    start = ROTATION_SAMPLE_T_S.size                  # the spectrum follows the rotation samples
+    stop = start + SPECTRUM_FREQ_HZ.size
+    spectrum = jnp.sqrt(feature[start:stop] ** 2 + noise**2)
+    return jnp.concatenate([feature[:start], spectrum, feature[stop:]])
 
 
 def torque_feature(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_grid: Array, dt_s: float,
