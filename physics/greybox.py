@@ -14,6 +14,7 @@ starts from the physics and the regulariser keeps the residuals small.
 """
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import flax.linen as nn
@@ -124,17 +125,26 @@ def predict_from_raw(params: GreyBoxParams, feature_norm: Array, raw5: Array, li
     return q, lam, liquid
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _init_mlps(key: Array, feature_dim: int) -> tuple[dict, dict, dict]:
+    """Encoder, flow-residual and stacking-residual weights from ``key``. Jitted: flax's
+    init run op by op compiles each of its small operations (3 s of a fit; 0.5 s so)."""
+    k_enc, k_q, k_l = jax.random.split(key, 3)
+    return (ENCODER.init(k_enc, jnp.zeros(feature_dim)), FLOW_RESIDUAL.init(k_q, jnp.zeros(feature_dim + 18)),
+            STACKING_RESIDUAL.init(k_l, jnp.zeros(feature_dim + 10)))
+
+
 def init_params(key: Array, feature_dim: int, encoder_bias: Array | None = None) -> GreyBoxParams:
     """Fresh parameters: encoder and residuals from ``key``, cells at their defaults."""
-    k_enc, k_q, k_l = jax.random.split(key, 3)
+    encoder, flow_residual, stacking_residual = _init_mlps(key, feature_dim)
     return GreyBoxParams(
-        encoder=ENCODER.init(k_enc, jnp.zeros(feature_dim)),
+        encoder=encoder,
         encoder_bias=jnp.zeros(N_LIQUID_RAW) if encoder_bias is None else jnp.asarray(encoder_bias),
         nozzle=nozzle.init_nozzle_cell(),
         slosh=slosh.init_slosh_cell(),
         bead=bead.init_bead_cell(),
-        flow_residual=FLOW_RESIDUAL.init(k_q, jnp.zeros(feature_dim + 18)),
-        stacking_residual=STACKING_RESIDUAL.init(k_l, jnp.zeros(feature_dim + 10)),
+        flow_residual=flow_residual,
+        stacking_residual=stacking_residual,
     )
 
 

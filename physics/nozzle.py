@@ -204,7 +204,11 @@ def simulate_flow(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: 
                      "dispensed_ml": dispensed * 1e6, "pressure_pa": p_new, "air_ml": v_air * 1e6}
 
     init = SqueezeState(p0, jnp.zeros_like(p0), jnp.asarray(d0, dtype=p0.dtype), jnp.zeros_like(p0))
-    _, out = jax.lax.scan(step, init, command_mm[1:])
+    # jax.checkpoint: the gradient recomputes each step instead of stacking its ~30
+    # intermediates over the 850 steps; on the CPU the backward loop's cost is per-op
+    # overhead, so this halves the training step (bench/step_bench.py: 35 -> 17 ms, with
+    # the slosh scan done the same way).
+    _, out = jax.lax.scan(jax.checkpoint(step), init, command_mm[1:])
     first = {"flow_ml_s": jnp.zeros_like(p0), "measured_flow_ml_s": jnp.zeros_like(p0),
              "dispensed_ml": jnp.zeros_like(p0), "pressure_pa": p0, "air_ml": v_air0 * 1e6}
     return {k: jnp.concatenate([first[k][None], v]) for k, v in out.items()}

@@ -572,7 +572,9 @@ def _rollout(phys: SloshCellPhysical, modes: SloshModes, geom: Geometry, angle: 
 
     x0 = (xi_eq[0] + initial_offset_m).astype(dtype)
     v0 = jnp.zeros_like(x0)
-    _, (x_path, v_path, zeta_path) = jax.lax.scan(step, (x0, v0), xs)
+    # Rematerialised for the gradient, as the squeeze's scan (physics/nozzle.py): fewer
+    # stacked intermediates, a cheaper backward loop on the CPU.
+    _, (x_path, v_path, zeta_path) = jax.lax.scan(jax.checkpoint(step), (x0, v0), xs)
     return SloshTrajectory(
         xi_m=jnp.concatenate([x0[None], x_path]), velocity_m_s=jnp.concatenate([v0[None], v_path]),
         xi_eq_m=xi_eq, u_eq_m=u_eq, omega_rad_s=omega,

@@ -1,0 +1,65 @@
+"""Time of one training step's physics: loss and gradient of the squeeze, stacking and
+torque models on a minibatch of trials (what system identification and the end-to-end
+stage repeat 300 times each).
+
+    python bench/step_bench.py --data data/bench.h5 [--batch 64] [--repeats 30]
+
+Prints the compilation (with the first call) and the min / median step time over
+``repeats`` random minibatches of the dataset's train trials.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fit.data import Normaliser, trial_arrays
+from fit.greybox_fit import Batch, FitConfig, Physics, _initial_raw, _physics_losses
+from ka.dataset import load_dataset
+from physics import greybox
+from physics.params import geometry_of
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--batch", type=int, default=FitConfig.batch_size)
+    ap.add_argument("--repeats", type=int, default=30)
+    args = ap.parse_args()
+
+    ds = load_dataset(args.data)
+    arrays = trial_arrays(ds, "train")
+    norm = Normaliser.fit(arrays.feature)
+    physics = Physics(geometry_of(ds.bottle, ds.squeeze_profile), norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), arrays.feature.shape[1])
+    full = Batch.of(arrays, norm)
+    rng = np.random.default_rng(0)
+    # Liquids spread around the middling start, so the batch mixes flowing and held sauces.
+    raw = jnp.asarray(_initial_raw() + 0.5 * rng.normal(size=(len(arrays.liquids), 5)), jnp.float32)
+
+    def loss(p, idx):
+        raw_l, model = p
+        b = full.take(idx)
+        flow, stack, recon = _physics_losses(physics, model, raw_l[b.liquid_index], b)
+        return flow.mean() + stack.mean() + FitConfig.feature_weight * recon.mean()
+
+    step = jax.jit(jax.value_and_grad(loss))
+    size = min(args.batch, full.size)
+    t0 = time.perf_counter()
+    jax.block_until_ready(step((raw, params), jnp.arange(size)))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(args.repeats):
+        idx = jnp.asarray(rng.choice(full.size, size, replace=False))
+        t0 = time.perf_counter()
+        jax.block_until_ready(step((raw, params), idx))
+        times.append(time.perf_counter() - t0)
+    print(f"batch {size}: compile + first call {compile_s:.2f} s; step min {min(times) * 1e3:.1f} ms, "
+          f"median {np.median(times) * 1e3:.1f} ms over {args.repeats}")
+
+
+if __name__ == "__main__":
+    main()
