@@ -1,6 +1,6 @@
-"""Time of one training step's physics: loss and gradient of the squeeze, stacking and
-torque models on a minibatch of trials (what system identification and the end-to-end
-stage repeat 300 times each).
+"""Time of one training step: loss, gradient and Adam update of the squeeze, stacking
+and torque models on a minibatch of trials (the step system identification and the
+end-to-end stage repeat, 300 times each).
 
     python bench/step_bench.py --data data/bench.h5 [--batch 64] [--repeats 30]
 
@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fit.data import Normaliser, trial_arrays
-from fit.greybox_fit import Batch, FitConfig, Physics, _initial_raw, _physics_losses
+from fit.greybox_fit import Batch, FitConfig, Physics, Stage, _initial_raw, stage_loss, train_step
 from ka.dataset import load_dataset
 from physics import greybox
 from physics.params import geometry_of
@@ -40,22 +40,23 @@ def main() -> None:
     # Liquids spread around the middling start, so the batch mixes flowing and held sauces.
     raw = jnp.asarray(_initial_raw() + 0.5 * rng.normal(size=(len(arrays.liquids), 5)), jnp.float32)
 
-    def loss(p, idx):
-        raw_l, model = p
-        b = full.take(idx)
-        flow, stack, recon = _physics_losses(physics, model, raw_l[b.liquid_index], b)
-        return flow.mean() + stack.mean() + FitConfig.feature_weight * recon.mean()
+    opt, step = train_step(stage_loss(physics, FitConfig.feature_weight))
+    state = opt.init((raw, params))
+    stage = Stage.for_system_identification()
+    lr = np.float32(FitConfig.sysid_lr)
 
-    step = jax.jit(jax.value_and_grad(loss))
+    def run(idx):
+        return jax.block_until_ready(step((raw, params), state, full, idx, lr, stage))
+
     size = min(args.batch, full.size)
     t0 = time.perf_counter()
-    jax.block_until_ready(step((raw, params), jnp.arange(size)))
+    run(jnp.arange(size))
     compile_s = time.perf_counter() - t0
     times = []
     for _ in range(args.repeats):
         idx = jnp.asarray(rng.choice(full.size, size, replace=False))
         t0 = time.perf_counter()
-        jax.block_until_ready(step((raw, params), idx))
+        run(idx)
         times.append(time.perf_counter() - t0)
     print(f"batch {size}: compile + first call {compile_s:.2f} s; step min {min(times) * 1e3:.1f} ms, "
           f"median {np.median(times) * 1e3:.1f} ms over {args.repeats}")

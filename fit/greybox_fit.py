@@ -125,29 +125,45 @@ def _curve_losses(q: jax.Array, lam: jax.Array, b_flow: jax.Array, b_stack: jax.
     return flow, stack
 
 
-def _optimise(loss_fn: Callable, params, data, steps: int, lr: float, desc: str, n_items: int, batch_size: int,
-              seed: int, evaluate: Callable | None = None, eval_every: int = 25, patience: int = 6,
-              weight_decay: float = 0.0):
-    """One jitted step (loss, grad, update) on a random minibatch of ``batch_size`` of the
-    ``n_items`` trials, repeated; ``loss_fn(params, data, idx)``. Returns the best
-    parameters by ``evaluate`` (or the last) and a log of the loss terms."""
-    schedule = optax.cosine_decay_schedule(lr, steps, 0.05)
-    opt = optax.chain(optax.clip_by_global_norm(10.0), optax.adamw(schedule, weight_decay=weight_decay))
-    state = opt.init(params)
-    rng = np.random.default_rng(seed)
-    size = min(batch_size, n_items)
+def train_step(loss_fn: Callable, weight_decay: float = 0.0) -> tuple[optax.GradientTransformation, Callable]:
+    """AdamW without its learning rate, and one jitted step
+    ``(params, state, data, idx, lr, *args) -> (params, state, loss, parts)`` of
+    ``loss_fn(params, data, idx, *args)``. The learning rate is an argument, not a schedule
+    inside the step, so that stages with other rates and lengths run the same compiled
+    step (system identification and the end-to-end stage: one compilation of 7-9 s
+    instead of two)."""
+    opt = optax.chain(optax.clip_by_global_norm(10.0), optax.scale_by_adam(), optax.add_decayed_weights(weight_decay))
 
     @jax.jit
-    def step(p, s, data, idx):
-        (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, data, idx)
+    def step(p, s, data, idx, lr, *args):
+        (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, data, idx, *args)
         updates, s = opt.update(grads, s, p)
+        updates = jax.tree_util.tree_map(lambda u: -lr * u, updates)
         return optax.apply_updates(p, updates), s, loss, parts
+
+    return opt, step
+
+
+def _optimise(trainer: tuple[optax.GradientTransformation, Callable], params, data, steps: int, lr: float,
+              desc: str, items: int | np.ndarray, batch_size: int, seed: int, evaluate: Callable | None = None,
+              eval_every: int = 25, patience: int = 6, args: tuple = ()):
+    """``steps`` of ``trainer`` (:func:`train_step`) from a fresh optimiser state, each on a
+    random minibatch of ``batch_size`` of the trials ``items`` (indices into ``data``, or
+    a count: the first ``items``), at a cosine-decaying learning rate from ``lr``; ``args``
+    go to the loss. Returns the best parameters by ``evaluate`` (or the last) and a log
+    of the loss terms."""
+    opt, step = trainer
+    schedule = np.asarray(optax.cosine_decay_schedule(lr, steps, 0.05)(np.arange(steps)), np.float32)
+    state = opt.init(params)
+    rng = np.random.default_rng(seed)
+    pool = np.arange(items) if np.ndim(items) == 0 else np.asarray(items)
+    size = min(batch_size, pool.size)
 
     log, best, best_score, stale = [], params, np.inf, 0
     bar = tqdm(range(steps), desc=desc, unit="step", leave=False, mininterval=1.0)
     for i in bar:
-        idx = jnp.asarray(rng.choice(n_items, size=size, replace=False))
-        params, state, loss, parts = step(params, state, data, idx)
+        idx = jnp.asarray(pool[rng.choice(pool.size, size=size, replace=False)])
+        params, state, loss, parts = step(params, state, data, idx, schedule[i], *args)
         if i % 10 == 0 or i == steps - 1:
             entry = {"step": i, "loss": float(loss), **{k: float(v) for k, v in parts.items()}}
             if evaluate is not None and (i % eval_every == 0 or i == steps - 1):
@@ -163,36 +179,77 @@ def _optimise(loss_fn: Callable, params, data, steps: int, lr: float, desc: str,
     return (best if evaluate is not None else params), log
 
 
-def system_identification(physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams,
-                          cfg: FitConfig, fit_cells: bool = True) -> tuple[jax.Array, greybox.GreyBoxParams, list]:
-    """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
-    cells, physics only, from the best start of :func:`initial_raw_per_liquid`."""
-    raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
+@struct.dataclass
+class Stage:
+    """What a stage of :func:`stage_loss` trains, as traced values, so that system
+    identification and the end-to-end stage share one compiled step."""
 
-    def loss_fn(p, data, idx):
-        raw, model = p
+    use_encoder: jax.Array       # bool: raw parameters from the encoder, else from the per-liquid table
+    use_residuals: jax.Array     # bool: the residual MLPs correct the physics curves
+    anchor_weight: jax.Array     # pull of the encoder's raw parameters to the table's
+    residual_weight: jax.Array   # regulariser of the residuals' size
+
+    @classmethod
+    def for_system_identification(cls) -> "Stage":
+        return cls(jnp.asarray(False), jnp.asarray(False), jnp.asarray(0.0), jnp.asarray(0.0))
+
+    @classmethod
+    def for_end_to_end(cls, cfg: FitConfig) -> "Stage":
+        return cls(jnp.asarray(True), jnp.asarray(True), jnp.asarray(cfg.anchor_weight),
+                   jnp.asarray(cfg.residual_weight))
+
+
+def stage_loss(physics: Physics, feature_weight: float, fit_cells: bool = True) -> Callable:
+    """``loss_fn((table, model), data, idx, stage)`` of stages 1 and 3 on the trials ``idx``
+    of the :class:`Batch` ``data``: scaled flow and stacking losses, the feature
+    reconstruction (weight ``feature_weight``) and, as ``stage`` says, the anchor of the
+    encoder to the per-liquid raw parameters ``table`` [L, 5] and the residuals' size.
+    With ``fit_cells`` False the cells get no gradient."""
+    def loss_fn(p, data, idx, stage: Stage):
+        table, model = p
         model = model if fit_cells else jax.lax.stop_gradient(model)
         b = data.take(idx)
-        flow, stack, recon = _physics_losses(physics, model, raw[b.liquid_index], b)
+        table_raw = table[b.liquid_index]
+        raw = jnp.where(stage.use_encoder, jax.vmap(lambda x: greybox.encode(model, x))(b.x), table_raw)
+        flow, stack, recon, residual = _trial_losses(physics, model, raw, b, stage.use_residuals)
+        anchored = jnp.mean((raw - jax.lax.stop_gradient(table_raw)) ** 2)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
-        total = flow.mean() + stack_mean + cfg.feature_weight * recon.mean()
-        return total, {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean()}
+        total = (flow.mean() + stack_mean + feature_weight * recon.mean() + stage.anchor_weight * anchored
+                 + stage.residual_weight * residual.mean())
+        return total, {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean(), "anchor": anchored}
 
-    (raw, params), log = _optimise(loss_fn, (raw0, params), full, cfg.sysid_steps, cfg.sysid_lr, "system id",
-                                   full.size, cfg.batch_size, cfg.seed)
+    return loss_fn
+
+
+def system_identification(physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams,
+                          cfg: FitConfig, fit_cells: bool = True, trainer=None
+                          ) -> tuple[jax.Array, greybox.GreyBoxParams, list]:
+    """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
+    cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
+    ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
+    raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
+    trainer = trainer or train_step(stage_loss(physics, cfg.feature_weight, fit_cells))
+    (raw, params), log = _optimise(trainer, (raw0, params), full, cfg.sysid_steps, cfg.sysid_lr, "system id",
+                                   full.size, cfg.batch_size, cfg.seed, args=(Stage.for_system_identification(),))
     return raw, params, log
 
 
-def _physics_losses(physics: Physics, model: greybox.GreyBoxParams, raw: jax.Array, b: Batch
-                    ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Per-trial scaled losses [n] of the physics alone (flow, stacking, feature
-    reconstruction) for raw liquid parameters [n, 5], one row per trial of ``b``."""
+def _trial_losses(physics: Physics, model: greybox.GreyBoxParams, raw: jax.Array, b: Batch,
+                  use_residuals: bool | jax.Array = False) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Per-trial scaled losses [n] (flow, stacking, feature reconstruction) and the size of
+    the residual corrections [n] for raw liquid parameters [n, 5], one row per trial of
+    ``b``; the curves with the residual MLPs where ``use_residuals``, else the physics
+    alone."""
     liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, physics.geom)
-    q, lam = jax.vmap(physics.curves, (None, 0))(model, liquid)
+    q_phys, lam_phys = jax.vmap(physics.curves, (None, 0))(model, liquid)
+    q_res, lam_res = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(model, b.x, q_phys, lam_phys)
+    q, lam = jnp.where(use_residuals, q_res, q_phys), jnp.where(use_residuals, lam_res, lam_phys)
     flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.stack, b.stack_mask, b.stack_weight)
     feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
     recon = jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std, axis=-1)
-    return flow, stack, recon
+    residual = (jnp.mean((q - q_phys) ** 2, axis=-1) / FLOW_SCALE_ML_S**2
+                + jnp.mean(jnp.log(lam / lam_phys) ** 2, axis=-1))
+    return flow, stack, recon, residual
 
 
 # Starts of system identification: every combination of these (physical units). Water
@@ -235,7 +292,7 @@ def initial_raw_per_liquid(physics: Physics, full: Batch, n_liquids: int, params
 
     @jax.jit
     def per_candidate(c):
-        flow, stack, recon = _physics_losses(physics, params, jnp.broadcast_to(c, (b.size, c.shape[0])), b)
+        flow, stack, recon, _ = _trial_losses(physics, params, jnp.broadcast_to(c, (b.size, c.shape[0])), b)
         return flow + stack + feature_weight * recon
 
     losses = np.stack([np.asarray(per_candidate(c)) for c in candidates])        # [C, n]
@@ -262,33 +319,22 @@ def fit_encoder(batch: Batch, target_raw: jax.Array, params: greybox.GreyBoxPara
         err = jnp.mean((pred - y[idx]) ** 2)
         return err, {"raw_mse": err}
 
-    enc, log = _optimise(loss_fn, params.encoder, (batch.x, target), cfg.encoder_steps, cfg.encoder_lr, "encoder",
-                         batch.size, batch.size, cfg.seed, weight_decay=cfg.encoder_weight_decay)
+    enc, log = _optimise(train_step(loss_fn, cfg.encoder_weight_decay), params.encoder, (batch.x, target),
+                         cfg.encoder_steps, cfg.encoder_lr, "encoder", batch.size, batch.size, cfg.seed)
     return params.replace(encoder=enc), log
 
 
-def end_to_end(physics: Physics, full: Batch, anchor_raw: jax.Array, params: greybox.GreyBoxParams,
+def end_to_end(trainer, full: Batch, table_raw: jax.Array, params: greybox.GreyBoxParams, train_items: np.ndarray,
                cfg: FitConfig, evaluate: Callable | None) -> tuple[greybox.GreyBoxParams, list]:
-    """Stage 3: everything together, anchored to the identified parameters."""
-    def loss_fn(p, data, idx):
-        batch = data.take(idx)
-        anchor = anchor_raw[batch.liquid_index]
-        raw = jax.vmap(lambda x: greybox.encode(p, x))(batch.x)
-        liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, batch.mass_g, physics.geom)
-        q_phys, lam_phys = jax.vmap(physics.curves, (None, 0))(p, liquid)
-        q, lam = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(p, batch.x, q_phys, lam_phys)
-        flow, stack = jax.vmap(_curve_losses)(q, lam, batch.flow, batch.stack, batch.stack_mask, batch.stack_weight)
-        feat = jax.vmap(physics.feature, (None, 0, 0, 0))(p, liquid, batch.angle, batch.feature[:, -1])
-        recon = jnp.mean(jnp.abs(feat - batch.feature) / physics.feature_std)
-        anchored = jnp.mean((raw - anchor) ** 2)
-        residual = jnp.mean((q - q_phys) ** 2) / FLOW_SCALE_ML_S**2 + jnp.mean(jnp.log(lam / lam_phys) ** 2)
-        stack_mean = stack.sum() / jnp.maximum(batch.stack_mask.sum(), 1.0)
-        total = (flow.mean() + stack_mean + cfg.feature_weight * recon + cfg.anchor_weight * anchored
-                 + cfg.residual_weight * residual)
-        return total, {"flow": flow.mean(), "stack": stack_mean, "feature": recon, "anchor": anchored}
-
-    return _optimise(loss_fn, params, full, cfg.finetune_steps, cfg.finetune_lr, "end to end", full.size,
-                     cfg.batch_size, cfg.seed + 1, evaluate, cfg.eval_every, cfg.patience_evals)
+    """Stage 3: everything together on the trials ``train_items`` of ``full``, anchored
+    to the identified raw parameters ``table_raw`` [L, 5] (frozen), with the
+    :func:`train_step` of :func:`stage_loss` that system identification ran; early
+    stopping on ``evaluate(model params)`` when given."""
+    judge = None if evaluate is None else (lambda p: evaluate(p[1]))
+    (_, params), log = _optimise(trainer, (table_raw, params), full, cfg.finetune_steps, cfg.finetune_lr,
+                                 "end to end", train_items, cfg.batch_size, cfg.seed + 1, judge, cfg.eval_every,
+                                 cfg.patience_evals, args=(Stage.for_end_to_end(cfg),))
+    return params, log
 
 
 def holdout_split(liquids: list[str], fraction: float, seed: int) -> list[str]:
@@ -311,9 +357,10 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1])
 
     full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight)
+    trainer = train_step(stage_loss(physics, cfg.feature_weight))       # stages 1 and 3
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
-    raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg)
+    raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg, trainer=trainer)
     train = arrays.subset(~is_held)
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
@@ -334,7 +381,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
             return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
     else:
         evaluate = None
-    params, log_e2e = end_to_end(physics, batch, train_raw, params, cfg, evaluate)
+    params, log_e2e = end_to_end(trainer, full, raw, params, np.flatnonzero(~is_held), cfg, evaluate)
     liquids_phys = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(
         raw, jnp.asarray([arrays.liquid_mass_g[arrays.liquid_index == i].mean() for i in range(len(arrays.liquids))]),
         geom)

@@ -206,8 +206,8 @@ def simulate_flow(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: 
     init = SqueezeState(p0, jnp.zeros_like(p0), jnp.asarray(d0, dtype=p0.dtype), jnp.zeros_like(p0))
     # jax.checkpoint: the gradient recomputes each step instead of stacking its ~30
     # intermediates over the 850 steps; on the CPU the backward loop's cost is per-op
-    # overhead, so this halves the training step (bench/step_bench.py: 35 -> 17 ms, with
-    # the slosh scan done the same way).
+    # overhead, so this halves the gradient's cost (loss and gradient of the physics on
+    # 64 trials, the slosh scan done the same way: 35 -> 17 ms, min of 30).
     _, out = jax.lax.scan(jax.checkpoint(step), init, command_mm[1:])
     first = {"flow_ml_s": jnp.zeros_like(p0), "measured_flow_ml_s": jnp.zeros_like(p0),
              "dispensed_ml": jnp.zeros_like(p0), "pressure_pa": p0, "air_ml": v_air0 * 1e6}

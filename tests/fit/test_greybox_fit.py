@@ -36,16 +36,42 @@ def mini_dataset(tmp_path_factory):
     return out
 
 
-def test_optimiser_step_compiles_once():
+def test_optimiser_step_compiles_once_for_both_stages():
     traces = {"n": 0}
 
-    def loss(p, data, idx):
+    def loss(p, data, idx, weight):
         traces["n"] += 1
-        return jnp.sum((p - data[idx].sum()) ** 2), {"x": p.sum()}
+        return weight * jnp.sum((p - data[idx].sum()) ** 2), {"x": p.sum()}
 
-    p, log = gf._optimise(loss, jnp.zeros(3), jnp.arange(4.0), 25, 0.1, "test", 4, 2, 0)
-    assert traces["n"] == 1
+    trainer = gf.train_step(loss)
+    p, log = gf._optimise(trainer, jnp.zeros(3), jnp.arange(4.0), 25, 0.1, "test", 4, 2, 0, args=(1.0,))
     assert log[-1]["loss"] < log[0]["loss"]
+    # A second stage: another learning rate, length, trial pool and loss weight, same step.
+    p, log = gf._optimise(trainer, p, jnp.arange(4.0), 10, 0.01, "test", np.array([1, 3]), 2, 1, args=(0.5,))
+    assert traces["n"] == 1
+    assert log[-1]["loss"] <= log[0]["loss"]
+
+
+def test_stages_share_one_loss_and_train_what_they_say():
+    """System identification moves the per-liquid table, not the encoder; the end-to-end
+    stage moves the encoder and the residuals, not the table."""
+    arrays = _synthetic_arrays([Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))])
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    params = params.replace(flow_residual=jax.tree_util.tree_map(lambda a: a + 0.01, params.flow_residual))
+    loss = gf.stage_loss(physics, 0.3)
+    batch = gf.Batch.of(arrays, norm)
+    table = jnp.asarray(gf._initial_raw()[None], jnp.float32)
+    idx = jnp.arange(batch.size)
+    for stage, moved, still in ((gf.Stage.for_system_identification(), ("table",), ("encoder", "flow_residual")),
+                                (gf.Stage.for_end_to_end(FAST), ("encoder", "flow_residual"), ("table",))):
+        (g_table, g_model), _ = jax.grad(loss, has_aux=True)((table, params), batch, idx, stage)
+        norms = {"table": float(jnp.abs(g_table).sum()),
+                 **{k: float(sum(jnp.abs(x).sum() for x in jax.tree_util.tree_leaves(getattr(g_model, k))))
+                    for k in ("encoder", "flow_residual")}}
+        assert all(norms[k] > 0.0 for k in moved), (stage, norms)
+        assert all(norms[k] == 0.0 for k in still), (stage, norms)
 
 
 def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
