@@ -352,6 +352,9 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
     t0 = time.perf_counter()
     held = holdout_split(arrays.liquids, cfg.holdout_fraction, cfg.seed)
     is_held = np.isin(arrays.liquid_names, held)
+    # One minibatch size for stages 1 and 3 (the end-to-end stage draws from fewer trials,
+    # without the held-out ones): another shape would compile their shared step again.
+    cfg = dataclasses.replace(cfg, batch_size=min(cfg.batch_size, int(np.sum(~is_held))))
     norm = Normaliser.fit(arrays.feature[~is_held])
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1])

@@ -74,6 +74,32 @@ def test_stages_share_one_loss_and_train_what_they_say():
         assert all(norms[k] == 0.0 for k in still), (stage, norms)
 
 
+@pytest.mark.slow
+def test_a_fit_traces_the_shared_step_once(monkeypatch):
+    """Stages 1 and 3 of a whole fit run one compiled step, also when the end-to-end
+    stage has fewer trials than a minibatch (held-out liquid, small dataset)."""
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    truth = [Liquid(f(ty), f(k), f(0.6), f(1.1), f(0.0), f(2.0)) for ty, k in ((0.01, 0.01), (1.0, 0.5), (5.0, 3.0),
+                                                                              (20.0, 8.0))]
+    arrays = _synthetic_arrays(truth)
+    traces = {"n": 0}
+    original = gf.stage_loss
+
+    def counting_stage_loss(*args, **kwargs):
+        loss = original(*args, **kwargs)
+
+        def counted(*a):
+            traces["n"] += 1
+            return loss(*a)
+        return counted
+
+    monkeypatch.setattr(gf, "stage_loss", counting_stage_loss)
+    cfg = dataclasses.replace(FAST, sysid_steps=5, encoder_steps=5, finetune_steps=5, eval_every=2)
+    result = gf.fit_greybox(arrays, GEOM, cfg)
+    assert result["holdout"] and len(result["log"]["end_to_end"]) > 0
+    assert traces["n"] == 1
+
+
 def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
     """Noise-free curves and features from the grey-box physics itself, at known
     parameters, for 3 fills of each liquid."""
