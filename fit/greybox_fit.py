@@ -10,6 +10,9 @@ trials):
 3. **End to end** — encoder, cells and the bounded residual MLPs together on the curve
    losses and the feature reconstruction, anchored to the identified parameters;
    early stopping on held-out train liquids.
+
+Stages 1 and 3 are one loss (:func:`stage_loss`) whose :class:`Stage` weights say what
+each trains, so they run one compiled step: compiling it is a quarter of a fit.
 """
 from __future__ import annotations
 
