@@ -16,6 +16,7 @@ the interpretable estimates of one trial; the planner and the runner use it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -190,7 +191,6 @@ class GreyBoxModel:
 
         self._predict_batch = jax.jit(jax.vmap(one))
         self._fine_batch: dict[tuple, object] = {}
-        self._physics = None
         self._fine = fine
 
     def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
@@ -208,6 +208,13 @@ class GreyBoxModel:
             self._fine_batch[key] = jax.jit(jax.vmap(lambda xi, mi: fine(xi, mi, t)))
         return _predictions(*self._fine_batch[key](x, mass), flow_t_s=grid)
 
+    @functools.cached_property
+    def _physics(self):
+        """The refinement's cell physics, one per model, so its jitted refinement is reused."""
+        from fit.greybox_fit import Physics
+
+        return Physics(self.geom, self.normaliser)
+
     def predict_refined(self, trials: list[Trial], steps: int | None = None) -> list[Prediction]:
         """Predictions after test-time refinement: each trial's liquid parameters are
         fitted to its own exploration through the torque model, starting from (and held
@@ -216,7 +223,7 @@ class GreyBoxModel:
         error, and the flow error on held-out liquids, but not reliably on the test sauces
         (README)."""
         from fit.data import explore_grid
-        from fit.greybox_fit import REFINE_STEPS, Physics, refine_liquids
+        from fit.greybox_fit import REFINE_STEPS, refine_liquids
 
         steps = REFINE_STEPS if steps is None else steps
 
@@ -224,8 +231,6 @@ class GreyBoxModel:
             features = np.array([liquid_feature(t.explore.t_s, t.explore.torque_nm, t.total_mass_g) for t in trials])
         except ValueError as exc:
             raise ModelError(str(exc)) from None
-        if self._physics is None:      # one per model, so the jitted refinement is reused
-            self._physics = Physics(self.geom, self.normaliser)
         physics = self._physics
         x = jnp.asarray(self.normaliser(features), jnp.float32)
         mass = jnp.asarray(features[:, -1] - self.bottle.mass_empty_g, jnp.float32)
