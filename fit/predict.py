@@ -27,7 +27,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="predict although the dataset's bottle or squeeze profile differs from the model's")
     p.add_argument("--refine", action="store_true",
                    help="refine each sauce's parameters by fitting the torque model to its exploration "
-                        "(about 25 s for 440 trials on 2 CPU cores; see the README)")
+                        "(about 20 s for 440 trials on 2 CPU cores; see the README)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     return p.parse_args(argv)
 

@@ -1,6 +1,6 @@
 """Persistent cache of JAX's compiled programs: the second ``fit.train`` or
 ``fit.predict`` on a machine loads the compiled physics from disk instead of compiling it
-again (compilation is ~40 % of a grey-box fit on a 2-core CPU: 53 s cold, 32 s warm).
+again (a grey-box fit on the benchmark, 2-core CPU: 31.9 s cold, 22.3 s warm; README).
 The benchmarks (``fit.report``, ``bench/``) do not use it: their fit times are cold.
 
 JAX keys every entry on the program, the JAX and XLA versions, the flags and the device,
