@@ -8,6 +8,7 @@ paper's metric between the measured curve (smoothed derivative of the 5 Hz scale
 density, ``ka.curves.measured_flow_curve``) and the true outflow, read at each second
 (and averaged over ±0.5 s, what a 1 s curve can hold).
 """
+
 from __future__ import annotations
 
 import argparse

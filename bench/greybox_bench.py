@@ -7,6 +7,7 @@ reports, in the paper's metric: flow-curve error (ml/s), stacking-curve error (m
 viscosity estimates (median |log10 error| against the dataset's viscometer readings),
 fill error (%), fit wall time and prediction time per trial after compilation.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,18 +33,28 @@ def curve_scores(q: np.ndarray, lam: np.ndarray, test) -> dict:
     flow_err = curve_error(q, test.flow_ml_s, FLOW_T_S)
     has = test.has_stacking
     stack_err = curve_error(lam[has], test.stacking_ml_cm[has], STACKING_WIDTHS_MM) if has.any() else np.array([np.nan])
-    return {"flow_error_ml_s": float(flow_err.mean()), "stacking_error_ml_cm": float(np.nanmean(stack_err)),
-            "flow_error_per_liquid": {n: float(flow_err[np.array(test.liquid_names) == n].mean()) for n in test.liquids}}
+    return {
+        "flow_error_ml_s": float(flow_err.mean()),
+        "stacking_error_ml_cm": float(np.nanmean(stack_err)),
+        "flow_error_per_liquid": {n: float(flow_err[np.array(test.liquid_names) == n].mean()) for n in test.liquids},
+    }
 
 
 def paper_mlp_run(train, test, seed: int, label: str) -> dict:
     from fit.baselines.paper_mlp import fit_paper_model
 
     t0 = time.perf_counter()
-    model = fit_paper_model(train.feature, train.flow_ml_s, np.nan_to_num(train.stacking_ml_cm), train.has_stacking, seed)
+    model = fit_paper_model(
+        train.feature, train.flow_ml_s, np.nan_to_num(train.stacking_ml_cm), train.has_stacking, seed
+    )
     fit_s = time.perf_counter() - t0
     q, lam = model.predict(test.feature)
-    return {"label": label, "train_trials": len(train.ids), "fit_seconds": round(fit_s, 1), **curve_scores(q, lam, test)}
+    return {
+        "label": label,
+        "train_trials": len(train.ids),
+        "fit_seconds": round(fit_s, 1),
+        **curve_scores(q, lam, test),
+    }
 
 
 def evaluate(model: GreyBoxModel, test) -> dict:
@@ -58,16 +69,24 @@ def evaluate(model: GreyBoxModel, test) -> dict:
     per_liquid = {}
     for name in test.liquids:
         m = np.array(test.liquid_names) == name
-        per_liquid[name] = {"flow_error_ml_s": scores["flow_error_per_liquid"][name],
-                            "stacking_error_ml_cm": float(curve_error(lam[m & has], test.stacking_ml_cm[m & has],
-                                                                      STACKING_WIDTHS_MM).mean()) if (m & has).any() else None,
-                            "viscosity_true_cp": float(test.viscosity_cp[m][0]),
-                            "viscosity_pred_cp": float(np.median(visc[m])),
-                            "fill_error_pct": float(np.mean(np.abs(fill[m] - test.fill_ml[m]) / test.fill_ml[m]) * 100)}
-    return {"flow_error_ml_s": scores["flow_error_ml_s"], "stacking_error_ml_cm": scores["stacking_error_ml_cm"],
-            "viscosity_median_abs_log10_error": float(np.median(log_err)),
-            "fill_mean_abs_error_pct": float(np.mean(np.abs(fill - test.fill_ml) / test.fill_ml) * 100),
-            "per_liquid": per_liquid}
+        per_liquid[name] = {
+            "flow_error_ml_s": scores["flow_error_per_liquid"][name],
+            "stacking_error_ml_cm": float(
+                curve_error(lam[m & has], test.stacking_ml_cm[m & has], STACKING_WIDTHS_MM).mean()
+            )
+            if (m & has).any()
+            else None,
+            "viscosity_true_cp": float(test.viscosity_cp[m][0]),
+            "viscosity_pred_cp": float(np.median(visc[m])),
+            "fill_error_pct": float(np.mean(np.abs(fill[m] - test.fill_ml[m]) / test.fill_ml[m]) * 100),
+        }
+    return {
+        "flow_error_ml_s": scores["flow_error_ml_s"],
+        "stacking_error_ml_cm": scores["stacking_error_ml_cm"],
+        "viscosity_median_abs_log10_error": float(np.median(log_err)),
+        "fill_mean_abs_error_pct": float(np.mean(np.abs(fill - test.fill_ml) / test.fill_ml) * 100),
+        "per_liquid": per_liquid,
+    }
 
 
 def fit_and_score(ds, train, test, cfg: FitConfig, label: str) -> dict:
@@ -77,14 +96,19 @@ def fit_and_score(ds, train, test, cfg: FitConfig, label: str) -> dict:
     fit_s = time.perf_counter() - t0
     model = GreyBoxModel(result["params"], base_config(ds.bottle, ds.squeeze_profile, result["normaliser"], cfg.seed))
     scores = evaluate(model, test)
-    model.predict_features(test.feature[:1])                       # compile for batch size 1
+    model.predict_features(test.feature[:1])  # compile for batch size 1
     t1 = time.perf_counter()
     reps = 20
     for i in range(reps):
-        model.predict_features(test.feature[i % len(test.ids):][:1])
+        model.predict_features(test.feature[i % len(test.ids) :][:1])
     predict_ms = (time.perf_counter() - t1) / reps * 1000
-    return {"label": label, "train_trials": len(train.ids), "fit_seconds": round(fit_s, 1),
-            "predict_ms_per_trial": round(predict_ms, 2), **scores}
+    return {
+        "label": label,
+        "train_trials": len(train.ids),
+        "fit_seconds": round(fit_s, 1),
+        "predict_ms_per_trial": round(predict_ms, 2),
+        **scores,
+    }
 
 
 def main() -> None:
@@ -94,36 +118,57 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--full-only", action="store_true", help="skip the 10 %% data-efficiency run")
     p.add_argument("--feature-weight", type=float, default=FitConfig.feature_weight)
-    p.add_argument("--stacking-extrapolated-weight", type=float, default=FitConfig.stacking_extrapolated_weight,
-                   help="weight of stacking-curve points outside the labelled streams' range")
+    p.add_argument(
+        "--stacking-extrapolated-weight",
+        type=float,
+        default=FitConfig.stacking_extrapolated_weight,
+        help="weight of stacking-curve points outside the labelled streams' range",
+    )
     p.add_argument("--no-paper-mlp", action="store_true", help="skip the paper-MLP reference runs")
     args = p.parse_args()
     ds = load_dataset(args.data)
     train, test = trial_arrays(ds, "train"), trial_arrays(ds, "test")
-    cfg = FitConfig(seed=args.seed, feature_weight=args.feature_weight,
-                    stacking_extrapolated_weight=args.stacking_extrapolated_weight)
+    cfg = FitConfig(
+        seed=args.seed,
+        feature_weight=args.feature_weight,
+        stacking_extrapolated_weight=args.stacking_extrapolated_weight,
+    )
     runs = [fit_and_score(ds, train, test, cfg, "all train trials")]
     if not args.full_only:
         runs.append(fit_and_score(ds, subsample(train, 0.1, args.seed), test, cfg, "10 % of train trials"))
     reference = [] if args.no_paper_mlp else [paper_mlp_run(train, test, args.seed, "paper MLP, all train trials")]
     if not args.full_only and not args.no_paper_mlp:
-        reference.append(paper_mlp_run(subsample(train, 0.1, args.seed), test, args.seed, "paper MLP, 10 % of train trials"))
-    doc = {"data": str(args.data), "source": ds.source, "machine": f"{platform.machine()}, "
-           f"{platform.processor() or 'cpu'}, {__import__('os').cpu_count()} cores, Python {platform.python_version()}",
-           "config": dataclasses.asdict(cfg), "runs": runs, "paper_mlp": reference}
+        reference.append(
+            paper_mlp_run(subsample(train, 0.1, args.seed), test, args.seed, "paper MLP, 10 % of train trials")
+        )
+    doc = {
+        "data": str(args.data),
+        "source": ds.source,
+        "machine": f"{platform.machine()}, "
+        f"{platform.processor() or 'cpu'}, {__import__('os').cpu_count()} cores, Python {platform.python_version()}",
+        "config": dataclasses.asdict(cfg),
+        "runs": runs,
+        "paper_mlp": reference,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
     for r in runs:
-        print(f"{r['label']:>22}: {r['train_trials']} trials, fit {r['fit_seconds']} s, "
-              f"predict {r['predict_ms_per_trial']} ms/trial | flow {r['flow_error_ml_s']:.3f} ml/s, "
-              f"stacking {r['stacking_error_ml_cm']:.3f} ml/cm, viscosity median |log10| "
-              f"{r['viscosity_median_abs_log10_error']:.2f}, fill {r['fill_mean_abs_error_pct']:.1f} %")
+        print(
+            f"{r['label']:>22}: {r['train_trials']} trials, fit {r['fit_seconds']} s, "
+            f"predict {r['predict_ms_per_trial']} ms/trial | flow {r['flow_error_ml_s']:.3f} ml/s, "
+            f"stacking {r['stacking_error_ml_cm']:.3f} ml/cm, viscosity median |log10| "
+            f"{r['viscosity_median_abs_log10_error']:.2f}, fill {r['fill_mean_abs_error_pct']:.1f} %"
+        )
         for name, s in r["per_liquid"].items():
-            print(f"    {name:18s} flow {s['flow_error_ml_s']:.3f}  stack {s['stacking_error_ml_cm'] or float('nan'):.3f}  "
-                  f"visc {s['viscosity_pred_cp']:.0f} vs {s['viscosity_true_cp']:.0f} cP  fill {s['fill_error_pct']:.1f} %")
+            print(
+                f"    {name:18s} flow {s['flow_error_ml_s']:.3f}  stack {s['stacking_error_ml_cm'] or float('nan'):.3f}  "
+                f"visc {s['viscosity_pred_cp']:.0f} vs {s['viscosity_true_cp']:.0f} cP  fill {s['fill_error_pct']:.1f} %"
+            )
     for r in reference:
-        print(f"{r['label']:>32}: {r['train_trials']} trials, fit {r['fit_seconds']} s | flow {r['flow_error_ml_s']:.3f} ml/s, "
-              f"stacking {r['stacking_error_ml_cm']:.3f} ml/cm")
+        print(
+            f"{r['label']:>32}: {r['train_trials']} trials, fit {r['fit_seconds']} s | flow {r['flow_error_ml_s']:.3f} ml/s, "
+            f"stacking {r['stacking_error_ml_cm']:.3f} ml/cm"
+        )
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ real cell).
 
 Prints the loop statistics from the run's outcome.json and the wall time.
 """
+
 from __future__ import annotations
 
 import argparse

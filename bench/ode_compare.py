@@ -9,6 +9,7 @@ Rosenbrock–Euler ``lax.scan`` at 20 ms, diffrax Kvaerno5 (implicit, adaptive) 
 rtol 1e-4, and a tight diffrax reference (rtol 1e-8). Reports the largest flow error at
 0..17 s against the reference and the time of a jitted forward and gradient call.
 """
+
 from __future__ import annotations
 
 import time
@@ -45,8 +46,14 @@ def rhs_factory(liq: Liquid):
     v_air0 = GEOM.capacity_m3 - squeezed(d0) - v_fill + c["compliance"] * p0
 
     def q_of(p, v):
-        return nozzle.hb_tube_flow_m3_s(p + rho * nozzle.G_M_S2 * column(v), r_noz, c["nozzle_length"],
-                                        liq.yield_stress_pa, liq.consistency_pa_sn, liq.flow_index)
+        return nozzle.hb_tube_flow_m3_s(
+            p + rho * nozzle.G_M_S2 * column(v),
+            r_noz,
+            c["nozzle_length"],
+            liq.yield_stress_pa,
+            liq.consistency_pa_sn,
+            liq.flow_index,
+        )
 
     def rhs(t, y, args):
         p, v, d = y
@@ -64,10 +71,17 @@ def diffrax_flow(liq: Liquid, rtol: float) -> jax.Array:
     import diffrax
 
     rhs, y0, q_of = rhs_factory(liq)
-    sol = diffrax.diffeqsolve(diffrax.ODETerm(rhs), diffrax.Kvaerno5(), 0.0, GEOM.duration_s, 1e-3, y0,
-                              saveat=diffrax.SaveAt(ts=jnp.asarray(T_OUT)),
-                              stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol * 1e-3),
-                              max_steps=200_000)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs),
+        diffrax.Kvaerno5(),
+        0.0,
+        GEOM.duration_s,
+        1e-3,
+        y0,
+        saveat=diffrax.SaveAt(ts=jnp.asarray(T_OUT)),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol * 1e-3),
+        max_steps=200_000,
+    )
     return jax.vmap(q_of)(sol.ys[:, 0], sol.ys[:, 1]) * 1e6
 
 
@@ -85,9 +99,14 @@ def timed(fn, *args, reps: int = 20) -> float:
 
 
 def main() -> None:
-    cases = {"water": liquid(1e-3, 1e-3, 1.0, 1.0), "maple syrup": liquid(1e-3, 0.15, 1.0, 1.33),
-             "horseradish-like": liquid(12.0, 25.0, 0.35, 1.02, 450.0)}
-    print(f"{'liquid':>18} | {'scan 20 ms err':>14} | {'diffrax 1e-4 err':>16} | scan fwd/grad ms | diffrax fwd/grad ms")
+    cases = {
+        "water": liquid(1e-3, 1e-3, 1.0, 1.0),
+        "maple syrup": liquid(1e-3, 0.15, 1.0, 1.33),
+        "horseradish-like": liquid(12.0, 25.0, 0.35, 1.02, 450.0),
+    }
+    print(
+        f"{'liquid':>18} | {'scan 20 ms err':>14} | {'diffrax 1e-4 err':>16} | scan fwd/grad ms | diffrax fwd/grad ms"
+    )
     for name, liq in cases.items():
         ref = np.asarray(diffrax_flow(liq, 1e-8))
         scan_f = jax.jit(scan_flow)
@@ -96,8 +115,10 @@ def main() -> None:
         err_dfx = np.max(np.abs(np.asarray(dfx_f(liq)) - ref))
         scan_g = jax.jit(jax.grad(lambda l: jnp.sum(scan_flow(l) ** 2)))
         dfx_g = jax.jit(jax.grad(lambda l: jnp.sum(diffrax_flow(l, 1e-4) ** 2)))
-        print(f"{name:>18} | {err_scan:14.4f} | {err_dfx:16.4f} | {timed(scan_f, liq):6.2f} / {timed(scan_g, liq):6.2f} "
-              f"| {timed(dfx_f, liq):7.2f} / {timed(dfx_g, liq):7.2f}")
+        print(
+            f"{name:>18} | {err_scan:14.4f} | {err_dfx:16.4f} | {timed(scan_f, liq):6.2f} / {timed(scan_g, liq):6.2f} "
+            f"| {timed(dfx_f, liq):7.2f} / {timed(dfx_g, liq):7.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ Prints the median and the worst of repeated runs of each stage.
 
     python bench/plan_bench.py [--repeat 5]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,10 +33,12 @@ def bench_curves(peak_ml_s: float, fill_ml: float) -> SauceCurves:
 
 
 def twenty_strokes() -> Drawing:
-    base = load_drawing(DRAWINGS / "two_sauce.svg", colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"})
+    base = load_drawing(
+        DRAWINGS / "two_sauce.svg", colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"}
+    )
     rng = np.random.default_rng(0)
     extra = []
-    for i in range(16):               # wavy lines inside the ring (centre (100, -100) mm, radius 85)
+    for i in range(16):  # wavy lines inside the ring (centre (100, -100) mm, radius 85)
         x = np.linspace(-55, 55, 111)
         y = 3 * np.sin(x / 110 * 2 * np.pi * rng.uniform(0.5, 2)) + 7.5 * (i - 7.5)
         extra.append(DrawingStroke(np.stack([x + 100, y - 100], -1), sauce=("ketchup", "chocolate_syrup")[i % 2]))
@@ -59,8 +62,10 @@ def main() -> None:
         t2 = time.perf_counter()
         times["place+order"].append(t1 - t0)
         times["plan"].append(t2 - t1)
-    print(f"{len(raw.strokes)} drawing strokes ({sum(s.length_mm for s in drawing.strokes):.0f} mm) -> "
-          f"{len(plan.strokes)} squeeze cycles, {len(plan.warnings)} warnings")
+    print(
+        f"{len(raw.strokes)} drawing strokes ({sum(s.length_mm for s in drawing.strokes):.0f} mm) -> "
+        f"{len(plan.strokes)} squeeze cycles, {len(plan.warnings)} warnings"
+    )
     for name, t in times.items():
         print(f"{name}: median {statistics.median(t):.3f} s, worst {max(t):.3f} s over {args.repeat} runs")
 

@@ -10,6 +10,7 @@ weight), as flow error ml/s / stacking error ml/cm / viscosity median |log10 err
 fill error %, on the liquids the fit held out for early stopping (the selection set)
 and on the test liquids (the report).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,7 +28,7 @@ from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, curve_error
 from ka.dataset import load_dataset
 from physics import greybox
 
-SETTINGS = ((0, 0.0), (100, 1.0), (100, 0.1), (300, 0.1), (300, 0.03), (300, 0.0))   # (steps, prior weight)
+SETTINGS = ((0, 0.0), (100, 1.0), (100, 0.1), (300, 0.1), (300, 0.03), (300, 0.0))  # (steps, prior weight)
 
 
 def scores(model, physics: Physics, arrays, steps: int, prior_weight: float) -> str:
@@ -37,15 +38,27 @@ def scores(model, physics: Physics, arrays, steps: int, prior_weight: float) -> 
     if steps == 0:
         raw = jax.vmap(lambda xi: greybox.encode(model.params, xi))(x)
     else:
-        raw = refine_liquids(model.params, physics, x, mass, jnp.asarray(arrays.angle_rad, jnp.float32),
-                             jnp.asarray(arrays.feature, jnp.float32), steps=steps, prior_weight=prior_weight)
-    q, lam, liquid = jax.vmap(lambda xi, ri, mi: greybox.predict_from_raw(
-        model.params, xi, ri, mi, model.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM))(x, raw, mass)
+        raw = refine_liquids(
+            model.params,
+            physics,
+            x,
+            mass,
+            jnp.asarray(arrays.angle_rad, jnp.float32),
+            jnp.asarray(arrays.feature, jnp.float32),
+            steps=steps,
+            prior_weight=prior_weight,
+        )
+    q, lam, liquid = jax.vmap(
+        lambda xi, ri, mi: greybox.predict_from_raw(
+            model.params, xi, ri, mi, model.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM
+        )
+    )(x, raw, mass)
     q, lam, has = np.asarray(q), np.asarray(lam), arrays.has_stacking
     flow = curve_error(q, arrays.flow_ml_s, FLOW_T_S).mean()
     stack = curve_error(lam[has], arrays.stacking_ml_cm[has], STACKING_WIDTHS_MM).mean() if has.any() else np.nan
-    visc = np.median(np.abs(np.log10(np.asarray(liquid.apparent_viscosity_pa_s(10.0)) * 1000)
-                            - np.log10(arrays.viscosity_cp)))
+    visc = np.median(
+        np.abs(np.log10(np.asarray(liquid.apparent_viscosity_pa_s(10.0)) * 1000) - np.log10(arrays.viscosity_cp))
+    )
     fill = np.mean(np.abs(np.asarray(liquid.fill_ml) - arrays.fill_ml) / arrays.fill_ml) * 100
     return f"{flow:.3f} / {stack:.3f} / {visc:.2f} / {fill:.1f}"
 
@@ -57,15 +70,20 @@ def main() -> None:
     args = p.parse_args()
     ds = load_dataset(args.data)
     train, test = trial_arrays(ds, "train"), trial_arrays(ds, "test")
-    print("| model | liquids | " + " | ".join(f"steps {s}, prior {w:g}" if s else "encoder only"
-                                            for s, w in SETTINGS) + " |")
+    print(
+        "| model | liquids | "
+        + " | ".join(f"steps {s}, prior {w:g}" if s else "encoder only" for s, w in SETTINGS)
+        + " |"
+    )
     print("|---|---|" + "---|" * len(SETTINGS))
     for path in args.models:
         model = load_model(path)
         held = json.loads((path / "config.json").read_text())["holdout_liquids"]
         physics = Physics(model.geom, model.normaliser)
-        for label, arrays in ((f"held out: {', '.join(held)}", train.subset(np.isin(train.liquid_names, held))),
-                              ("test", test)):
+        for label, arrays in (
+            (f"held out: {', '.join(held)}", train.subset(np.isin(train.liquid_names, held))),
+            ("test", test),
+        ):
             row = [scores(model, physics, arrays, s, w) for s, w in SETTINGS]
             print(f"| {path} | {label} | " + " | ".join(row) + " |", flush=True)
 

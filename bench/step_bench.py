@@ -7,6 +7,7 @@ end-to-end stage repeat, 300 times each).
 Prints the compilation (with the first call) and the min / median step time over
 ``repeats`` random minibatches of the dataset's train trials.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -58,8 +59,10 @@ def main() -> None:
         t0 = time.perf_counter()
         run(idx)
         times.append(time.perf_counter() - t0)
-    print(f"batch {size}: compile + first call {compile_s:.2f} s; step min {min(times) * 1e3:.1f} ms, "
-          f"median {np.median(times) * 1e3:.1f} ms over {args.repeats}")
+    print(
+        f"batch {size}: compile + first call {compile_s:.2f} s; step min {min(times) * 1e3:.1f} ms, "
+        f"median {np.median(times) * 1e3:.1f} ms over {args.repeats}"
+    )
 
 
 if __name__ == "__main__":

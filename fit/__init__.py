@@ -1,5 +1,6 @@
 """Fitting, prediction and evaluation. ``fit.load_model(path).predict(trial)`` is the
 Python API used by the planner and the runner."""
+
 from __future__ import annotations
 
 

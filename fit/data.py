@@ -4,6 +4,7 @@ Nothing here assumes the simulated cell: the bottle and the squeeze profile come
 the dataset's attributes, explorations at any sampling rate are resampled to the torque
 model's grid, and the measured curves use the definitions of ``ka.curves``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,7 +15,7 @@ from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve, measure
 from ka.dataset import Dataset, Liquid, Trial
 from ka.features import liquid_feature
 
-EXPLORE_DT_S = 0.02          # torque-model grid: 50 Hz resolves the 0.1–2.5 Hz band and the 1 s turn
+EXPLORE_DT_S = 0.02  # torque-model grid: 50 Hz resolves the 0.1–2.5 Hz band and the 1 s turn
 EXPLORE_DURATION_S = 11.0
 
 
@@ -58,15 +59,19 @@ class TrialArrays:
     viscosity_cp: np.ndarray
     stacking_labelled: np.ndarray | None = None
 
-    def subset(self, mask: np.ndarray) -> "TrialArrays":
+    def subset(self, mask: np.ndarray) -> TrialArrays:
         """The trials where ``mask`` is true (liquids re-indexed)."""
         idx = np.flatnonzero(mask)
         names = [self.liquid_names[i] for i in idx]
         liquids = sorted(set(names))
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out = {k: (v[idx] if isinstance(v, np.ndarray) else v) for k, v in fields.items()}
-        out.update(ids=[self.ids[i] for i in idx], liquid_names=names, liquids=liquids,
-                   liquid_index=np.array([liquids.index(n) for n in names], dtype=int))
+        out.update(
+            ids=[self.ids[i] for i in idx],
+            liquid_names=names,
+            liquids=liquids,
+            liquid_index=np.array([liquids.index(n) for n in names], dtype=int),
+        )
         return TrialArrays(**out)
 
 
@@ -75,8 +80,9 @@ def explore_grid_s(dt_s: float = EXPLORE_DT_S, duration_s: float = EXPLORE_DURAT
     return np.arange(int(round(duration_s / dt_s)) + 1) * dt_s
 
 
-def explore_grid(t_s: np.ndarray, values: np.ndarray, dt_s: float = EXPLORE_DT_S,
-                 duration_s: float = EXPLORE_DURATION_S) -> np.ndarray:
+def explore_grid(
+    t_s: np.ndarray, values: np.ndarray, dt_s: float = EXPLORE_DT_S, duration_s: float = EXPLORE_DURATION_S
+) -> np.ndarray:
     """Resample an exploration signal to :func:`explore_grid_s` (held at the record's ends)."""
     return np.interp(explore_grid_s(dt_s, duration_s), t_s, values)
 
@@ -105,8 +111,10 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
     """
     trials: list[Trial] = [t for t in ds.trials.values() if split is None or ds.liquids[t.liquid].split == split]
     if not trials:
-        raise FitDataError(f"the dataset has no trials of liquids with split = {split!r}; "
-                           f"fit needs at least one, see DATA_FORMAT.md §1")
+        raise FitDataError(
+            f"the dataset has no trials of liquids with split = {split!r}; "
+            f"fit needs at least one, see DATA_FORMAT.md §1"
+        )
     liquids = sorted({t.liquid for t in trials})
     stacking = {name: stacking_curve_of(ds.liquids[name]) if need_targets else None for name in liquids}
     rows = {k: [] for k in ("feature", "mass", "flow", "stack", "angle", "torque")}
@@ -114,8 +122,11 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
         liquid = ds.liquids[t.liquid]
         try:
             rows["feature"].append(liquid_feature(t.explore.t_s, t.explore.torque_nm, t.total_mass_g))
-            rows["flow"].append(measured_flow_curve(t.squeeze.scale_t_s, t.squeeze.scale_mass_g, liquid.density_g_ml)
-                                if need_targets else np.full(FLOW_T_S.size, np.nan))
+            rows["flow"].append(
+                measured_flow_curve(t.squeeze.scale_t_s, t.squeeze.scale_mass_g, liquid.density_g_ml)
+                if need_targets
+                else np.full(FLOW_T_S.size, np.nan)
+            )
         except ValueError as exc:
             raise FitDataError(f"trial {t.id}: {exc}") from None
         rows["mass"].append(t.total_mass_g - ds.bottle.mass_empty_g)
@@ -125,16 +136,22 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
         rows["torque"].append(explore_grid(t.explore.t_s, t.explore.torque_nm))
     names = [t.liquid for t in trials]
     return TrialArrays(
-        ids=[t.id for t in trials], liquid_names=names,
-        liquid_index=np.array([liquids.index(n) for n in names], dtype=int), liquids=liquids,
-        feature=np.array(rows["feature"]), liquid_mass_g=np.array(rows["mass"]),
-        flow_ml_s=np.array(rows["flow"]), stacking_ml_cm=np.array(rows["stack"]),
+        ids=[t.id for t in trials],
+        liquid_names=names,
+        liquid_index=np.array([liquids.index(n) for n in names], dtype=int),
+        liquids=liquids,
+        feature=np.array(rows["feature"]),
+        liquid_mass_g=np.array(rows["mass"]),
+        flow_ml_s=np.array(rows["flow"]),
+        stacking_ml_cm=np.array(rows["stack"]),
         has_stacking=np.array([stacking[n] is not None for n in names]),
-        angle_rad=np.array(rows["angle"]), torque_nm=np.array(rows["torque"]),
+        angle_rad=np.array(rows["angle"]),
+        torque_nm=np.array(rows["torque"]),
         fill_ml=np.array([t.fill_ml for t in trials]),
         density_g_ml=np.array([ds.liquids[n].density_g_ml for n in names]),
         viscosity_cp=np.array([ds.liquids[n].viscosity_cp for n in names]),
-        stacking_labelled=np.array([labelled_widths(ds.liquids[n]) for n in names]).reshape(len(names), -1))
+        stacking_labelled=np.array([labelled_widths(ds.liquids[n]) for n in names]).reshape(len(names), -1),
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,7 +162,7 @@ class Normaliser:
     std: np.ndarray
 
     @classmethod
-    def fit(cls, x: np.ndarray) -> "Normaliser":
+    def fit(cls, x: np.ndarray) -> Normaliser:
         std = x.std(axis=0)
         # Constant columns (e.g. one fill only) would divide by zero: floor at a small
         # fraction of the column's scale.
@@ -163,7 +180,7 @@ class Normaliser:
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
 
     @classmethod
-    def from_json(cls, obj: dict) -> "Normaliser":
+    def from_json(cls, obj: dict) -> Normaliser:
         return cls(mean=np.asarray(obj["mean"], dtype=float), std=np.asarray(obj["std"], dtype=float))
 
 

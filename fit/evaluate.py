@@ -20,19 +20,27 @@ test trial (timed), and score
 This module imports ``sim`` (the simulated cell is the measuring instrument here); the
 models themselves never do.
 """
+
 from __future__ import annotations
 
 import copy
 import dataclasses
 import re
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
 from fit.data import TrialArrays, trial_arrays
-from fit.metrics import (WidthScore, flow_curve_errors, log10_errors, mean_scores, relative_errors_pct,
-                         stacking_curve_errors, width_score)
+from fit.metrics import (
+    WidthScore,
+    flow_curve_errors,
+    log10_errors,
+    mean_scores,
+    relative_errors_pct,
+    stacking_curve_errors,
+    width_score,
+)
 from fit.model import METHODS, PLAN_FLOW_T_S, Prediction
 from fit.predict import predict_trials
 from fit.train import fit_model, subsample
@@ -66,15 +74,17 @@ class EvalConfig:
     fractions: tuple[float, ...] = FRACTIONS
     quick: bool = False
     mlp_epochs: int | None = None
-    efficiency_refit: tuple[str, ...] = ("greybox", "paper-mlp")   # others: the 100 % row only
+    efficiency_refit: tuple[str, ...] = ("greybox", "paper-mlp")  # others: the 100 % row only
 
 
 def cell_seed(ds: Dataset) -> int:
     """The simulated cell's seed from the dataset's ``source`` ("simulated cell seed N")."""
     m = re.search(r"simulated cell seed (-?\d+)", ds.source)
     if m is None:
-        raise EvaluationError(f"source {ds.source!r} is not the simulated cell; stroke widths can only be "
-                              f"measured on a dataset from python -m run.collect --sim")
+        raise EvaluationError(
+            f"source {ds.source!r} is not the simulated cell; stroke widths can only be "
+            f"measured on a dataset from python -m run.collect --sim"
+        )
     return int(m.group(1))
 
 
@@ -93,6 +103,7 @@ def monotone_stacking(lam_ml_cm: np.ndarray) -> tuple[np.ndarray, bool]:
 
 # -- the simulated cell ----------------------------------------------------------------
 
+
 def explored_cell(ds: Dataset, seed: int, trial_id: str):
     """A fresh simulated cell in the state of ``trial_id`` just after its exploration."""
     from sim.cell import SimCell
@@ -104,10 +115,14 @@ def explored_cell(ds: Dataset, seed: int, trial_id: str):
     cell.load_bottle(t.liquid, t.fill_ml)
     cell.weigh_bottle_g()
     record = cell.explore()
-    if record.torque_nm.shape != t.explore.torque_nm.shape or \
-            np.max(np.abs(record.torque_nm - t.explore.torque_nm)) > _EXPLORE_MATCH_NM:
-        raise EvaluationError(f"trial {trial_id}: the simulated cell (seed {seed}) does not reproduce the "
-                              f"recorded exploration; was the file made by another version of sim/?")
+    if (
+        record.torque_nm.shape != t.explore.torque_nm.shape
+        or np.max(np.abs(record.torque_nm - t.explore.torque_nm)) > _EXPLORE_MATCH_NM
+    ):
+        raise EvaluationError(
+            f"trial {trial_id}: the simulated cell (seed {seed}) does not reproduce the "
+            f"recorded exploration; was the file made by another version of sim/?"
+        )
     return cell
 
 
@@ -132,7 +147,7 @@ class StrokeResult:
     cycles: int
     warnings: list[str]
     error: str | None
-    deposit: list[tuple[np.ndarray, np.ndarray, np.ndarray]]   # per cycle: x_mm, y_mm, true width_mm
+    deposit: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # per cycle: x_mm, y_mm, true width_mm
 
 
 def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> StrokeResult:
@@ -161,6 +176,7 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
 
 # -- fitting and predicting ------------------------------------------------------------
 
+
 def _curves_of(preds: list[Prediction]) -> tuple[np.ndarray, np.ndarray]:
     return (np.array([p.flow_ml_s for p in preds], float), np.array([p.stacking_ml_cm for p in preds], float))
 
@@ -173,21 +189,26 @@ def fit_and_predict(method: str, ds: Dataset, train: TrialArrays, test_ids: list
     if cfg.quick and method == "greybox":
         from fit.train import greybox_config
 
-        gcfg = dataclasses.replace(greybox_config(True, cfg.seed), sysid_steps=30, encoder_steps=100,
-                                   finetune_steps=20, eval_every=5)
-    model, _ = fit_model(method, ds, train, seed=cfg.seed, fast=cfg.quick, mlp_epochs=cfg.mlp_epochs,
-                         greybox_cfg=gcfg)
+        gcfg = dataclasses.replace(
+            greybox_config(True, cfg.seed), sysid_steps=30, encoder_steps=100, finetune_steps=20, eval_every=5
+        )
+    model, _ = fit_model(method, ds, train, seed=cfg.seed, fast=cfg.quick, mlp_epochs=cfg.mlp_epochs, greybox_cfg=gcfg)
     fit_s = time.perf_counter() - t0
     trials = [ds.trials[i] for i in test_ids]
-    preds = predict_trials(model, ds, trials)                          # also compiles
+    preds = predict_trials(model, ds, trials)  # also compiles
     reps = 3
     t1 = time.perf_counter()
     for _ in range(reps):
         for t in trials:
             model.predict(t, ds.liquids[t.liquid])
     predict_ms = (time.perf_counter() - t1) / (reps * len(trials)) * 1000.0
-    return {"model": model, "predictions": preds, "fit_s": fit_s, "predict_ms": predict_ms,
-            "plan_flows": planning_flows(model, preds, trials)}
+    return {
+        "model": model,
+        "predictions": preds,
+        "fit_s": fit_s,
+        "predict_ms": predict_ms,
+        "plan_flows": planning_flows(model, preds, trials),
+    }
 
 
 def planning_flows(model, preds: list[Prediction], trials: list) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -206,15 +227,27 @@ def curve_table(method: str, preds: list[Prediction], flow_true: np.ndarray, tes
     their stacking error is not reported (the paper's N/A)."""
     q, lam = _curves_of(preds)
     flow_err = flow_curve_errors(q, flow_true)
-    stack_err = (np.full(len(preds), np.nan) if method in ("simple", "wf")
-                 else stacking_curve_errors(lam, test.stacking_ml_cm))
-    visc = np.array([np.nan if p.properties.get("viscosity_cp_at_10_per_s") is None
-                     else p.properties["viscosity_cp_at_10_per_s"] for p in preds], float)
+    stack_err = (
+        np.full(len(preds), np.nan) if method in ("simple", "wf") else stacking_curve_errors(lam, test.stacking_ml_cm)
+    )
+    visc = np.array(
+        [
+            np.nan if p.properties.get("viscosity_cp_at_10_per_s") is None else p.properties["viscosity_cp_at_10_per_s"]
+            for p in preds
+        ],
+        float,
+    )
     fill = np.array([np.nan if p.properties.get("fill_ml") is None else p.properties["fill_ml"] for p in preds], float)
-    return {"flow_error_ml_s": flow_err, "stacking_error_ml_cm": stack_err,
-            "viscosity_log10_error": log10_errors(visc, test.viscosity_cp),
-            "fill_error_pct": relative_errors_pct(fill, test.fill_ml), "viscosity_cp": visc, "fill_ml": fill,
-            "flow_ml_s": q, "stacking_ml_cm": lam}
+    return {
+        "flow_error_ml_s": flow_err,
+        "stacking_error_ml_cm": stack_err,
+        "viscosity_log10_error": log10_errors(visc, test.viscosity_cp),
+        "fill_error_pct": relative_errors_pct(fill, test.fill_ml),
+        "viscosity_cp": visc,
+        "fill_ml": fill,
+        "flow_ml_s": q,
+        "stacking_ml_cm": lam,
+    }
 
 
 def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[str], None] = print) -> dict:
@@ -239,21 +272,30 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
     flow_truth = {m: test.flow_ml_s for m in cfg.methods}
     if "simple" in runs:
         prof = runs["simple"]["model"].squeeze_profile
-        flow_truth["simple"] = np.array([measured_flow_under(cells[t], prof, test.density_g_ml[i])
-                                         for i, t in enumerate(test.ids)])
+        flow_truth["simple"] = np.array(
+            [measured_flow_under(cells[t], prof, test.density_g_ml[i]) for i, t in enumerate(test.ids)]
+        )
     curves = {m: curve_table(m, runs[m]["predictions"], flow_truth[m], test) for m in cfg.methods}
 
-    oracle = {tid: SauceCurves(FLOW_T_S, true_flow_ml_s(c), STACKING_WIDTHS_MM, true_stacking_ml_cm(c))
-              for tid, c in cells.items()}
+    oracle = {
+        tid: SauceCurves(FLOW_T_S, true_flow_ml_s(c), STACKING_WIDTHS_MM, true_stacking_ml_cm(c))
+        for tid, c in cells.items()
+    }
     # The oracle plans with the true flow on the planner's fine grid too.
-    oracle_plan = {tid: SauceCurves(PLAN_FLOW_T_S, true_flow_ml_s(c, t_s=PLAN_FLOW_T_S), STACKING_WIDTHS_MM,
-                                    oracle[tid].stacking_ml_cm) for tid, c in cells.items()}
-    curves[ORACLE] = {"flow_error_ml_s": flow_curve_errors(np.array([oracle[t].flow_ml_s for t in test.ids]),
-                                                           test.flow_ml_s),
-                      "stacking_error_ml_cm": stacking_curve_errors(
-                          np.array([oracle[t].stacking_ml_cm for t in test.ids]), test.stacking_ml_cm),
-                      "flow_ml_s": np.array([oracle[t].flow_ml_s for t in test.ids]),
-                      "stacking_ml_cm": np.array([oracle[t].stacking_ml_cm for t in test.ids])}
+    oracle_plan = {
+        tid: SauceCurves(
+            PLAN_FLOW_T_S, true_flow_ml_s(c, t_s=PLAN_FLOW_T_S), STACKING_WIDTHS_MM, oracle[tid].stacking_ml_cm
+        )
+        for tid, c in cells.items()
+    }
+    curves[ORACLE] = {
+        "flow_error_ml_s": flow_curve_errors(np.array([oracle[t].flow_ml_s for t in test.ids]), test.flow_ml_s),
+        "stacking_error_ml_cm": stacking_curve_errors(
+            np.array([oracle[t].stacking_ml_cm for t in test.ids]), test.stacking_ml_cm
+        ),
+        "flow_ml_s": np.array([oracle[t].flow_ml_s for t in test.ids]),
+        "stacking_ml_cm": np.array([oracle[t].stacking_ml_cm for t in test.ids]),
+    }
 
     def line_curves(method: str, i: int):
         if method == ORACLE:
@@ -273,20 +315,35 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         for i, tid in enumerate(test.ids):
             try:
                 sc, cell_cfg, fixed = line_curves(method, i)
-            except ValueError as exc:      # PlanError from SauceCurves: NaN or unusable curves
-                rows.extend({"trial": tid, "liquid": test.liquid_names[i], "fill_ml": float(test.fill_ml[i]),
-                             "width_mm": w, "result": StrokeResult(None, 0, [], str(exc), []), "monotone_fix": False}
-                            for w in cfg.widths_mm)
+            except ValueError as exc:  # PlanError from SauceCurves: NaN or unusable curves
+                rows.extend(
+                    {
+                        "trial": tid,
+                        "liquid": test.liquid_names[i],
+                        "fill_ml": float(test.fill_ml[i]),
+                        "width_mm": w,
+                        "result": StrokeResult(None, 0, [], str(exc), []),
+                        "monotone_fix": False,
+                    }
+                    for w in cfg.widths_mm
+                )
                 continue
             for w in cfg.widths_mm:
-                rows.append({"trial": tid, "liquid": test.liquid_names[i], "fill_ml": float(test.fill_ml[i]),
-                             "width_mm": w, "result": draw_line(cells[tid], sc, cell_cfg, w, f"{test.liquid_names[i]}"),
-                             "monotone_fix": fixed})
+                rows.append(
+                    {
+                        "trial": tid,
+                        "liquid": test.liquid_names[i],
+                        "fill_ml": float(test.fill_ml[i]),
+                        "width_mm": w,
+                        "result": draw_line(cells[tid], sc, cell_cfg, w, f"{test.liquid_names[i]}"),
+                        "monotone_fix": fixed,
+                    }
+                )
         strokes[method] = rows
 
     efficiency = []
     for method in [m for m in ("greybox", "paper-mlp") if m in cfg.methods]:
-        for frac in (cfg.fractions if method in cfg.efficiency_refit else (1.0,)):
+        for frac in cfg.fractions if method in cfg.efficiency_refit else (1.0,):
             if frac == 1.0:
                 run, rows = runs[method], strokes[method]
             else:
@@ -296,15 +353,35 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
                 for i, tid in enumerate(test.ids):
                     lam, _ = monotone_stacking(run["predictions"][i].stacking_ml_cm)
                     sc = SauceCurves(*run["plan_flows"][i], STACKING_WIDTHS_MM, lam)
-                    rows.extend({"result": draw_line(cells[tid], sc, planner_cell, w, test.liquid_names[i])}
-                                for w in cfg.widths_mm)
+                    rows.extend(
+                        {"result": draw_line(cells[tid], sc, planner_cell, w, test.liquid_names[i])}
+                        for w in cfg.widths_mm
+                    )
             q, _ = _curves_of(run["predictions"])
             scores = [r["result"].score for r in rows if r["result"].score is not None]
-            efficiency.append({"method": method, "fraction": frac,
-                               "train_trials": len(subsample(train, frac, cfg.seed).ids),
-                               "flow_error_ml_s": float(flow_curve_errors(q, test.flow_ml_s).mean()),
-                               "fit_s": run["fit_s"], "lines": len(rows), "drawn": len(scores), **mean_scores(scores)})
+            efficiency.append(
+                {
+                    "method": method,
+                    "fraction": frac,
+                    "train_trials": len(subsample(train, frac, cfg.seed).ids),
+                    "flow_error_ml_s": float(flow_curve_errors(q, test.flow_ml_s).mean()),
+                    "fit_s": run["fit_s"],
+                    "lines": len(rows),
+                    "drawn": len(scores),
+                    **mean_scores(scores),
+                }
+            )
 
-    return {"source": ds.source, "seed": seed, "config": dataclasses.asdict(cfg), "test": test,
-            "train_trials": len(train.ids), "train_liquids": train.liquids, "runs": runs, "curves": curves,
-            "strokes": strokes, "efficiency": efficiency, "oracle": oracle}
+    return {
+        "source": ds.source,
+        "seed": seed,
+        "config": dataclasses.asdict(cfg),
+        "test": test,
+        "train_trials": len(train.ids),
+        "train_liquids": train.liquids,
+        "runs": runs,
+        "curves": curves,
+        "strokes": strokes,
+        "efficiency": efficiency,
+        "oracle": oracle,
+    }

@@ -14,12 +14,13 @@ trials):
 Stages 1 and 3 are one loss (:func:`stage_loss`) whose :class:`Stage` weights say what
 each trains, so they run one compiled step: compiling it is a quarter of a fit.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import functools
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -49,7 +50,7 @@ class FitConfig:
     sysid_lr: float = 0.03
     encoder_steps: int = 1500
     encoder_lr: float = 3e-3
-    encoder_weight_decay: float = 1e-2   # 20 liquids are few: keep the encoder smooth
+    encoder_weight_decay: float = 1e-2  # 20 liquids are few: keep the encoder smooth
     finetune_steps: int = 300
     finetune_lr: float = 3e-3
     holdout_fraction: float = 0.15
@@ -57,8 +58,8 @@ class FitConfig:
     residual_weight: float = 1e-3
     patience_evals: int = 6
     eval_every: int = 25
-    batch_size: int = 64          # trials per step of stages 1 and 3 (the physics is the cost)
-    feature_weight: float = 0.3   # weight of the exploration-feature reconstruction (scaled L1)
+    batch_size: int = 64  # trials per step of stages 1 and 3 (the physics is the cost)
+    feature_weight: float = 0.3  # weight of the exploration-feature reconstruction (scaled L1)
     # Weight of stacking-curve points outside the labelled streams' thickness range (there
     # the measured curve is a straight-line extension, not a measurement).
     stacking_extrapolated_weight: float = 0.0
@@ -83,24 +84,27 @@ class Batch:
     def size(self) -> int:
         return int(self.x.shape[0])
 
-    def take(self, idx: jax.Array) -> "Batch":
+    def take(self, idx: jax.Array) -> Batch:
         """The trials at ``idx`` (inside jit: a gather)."""
         return jax.tree_util.tree_map(lambda a: a[idx], self)
 
     @classmethod
-    def of(cls, arrays: TrialArrays, norm: Normaliser, extrapolated_weight: float = 1.0) -> "Batch":
-        labelled = (np.ones(arrays.stacking_ml_cm.shape, bool) if arrays.stacking_labelled is None
-                    else arrays.stacking_labelled)
+    def of(cls, arrays: TrialArrays, norm: Normaliser, extrapolated_weight: float = 1.0) -> Batch:
+        labelled = (
+            np.ones(arrays.stacking_ml_cm.shape, bool) if arrays.stacking_labelled is None else arrays.stacking_labelled
+        )
         weight = np.where(labelled, 1.0, extrapolated_weight)
-        return cls(x=jnp.asarray(model_inputs(arrays, norm)),
-                   mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
-                   flow=jnp.asarray(arrays.flow_ml_s, jnp.float32),
-                   stack=jnp.asarray(np.nan_to_num(arrays.stacking_ml_cm), jnp.float32),
-                   stack_mask=jnp.asarray(arrays.has_stacking, jnp.float32),
-                   stack_weight=jnp.asarray(weight, jnp.float32),
-                   angle=jnp.asarray(arrays.angle_rad, jnp.float32),
-                   feature=jnp.asarray(arrays.feature, jnp.float32),
-                   liquid_index=jnp.asarray(arrays.liquid_index))
+        return cls(
+            x=jnp.asarray(model_inputs(arrays, norm)),
+            mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
+            flow=jnp.asarray(arrays.flow_ml_s, jnp.float32),
+            stack=jnp.asarray(np.nan_to_num(arrays.stacking_ml_cm), jnp.float32),
+            stack_mask=jnp.asarray(arrays.has_stacking, jnp.float32),
+            stack_weight=jnp.asarray(weight, jnp.float32),
+            angle=jnp.asarray(arrays.angle_rad, jnp.float32),
+            feature=jnp.asarray(arrays.feature, jnp.float32),
+            liquid_index=jnp.asarray(arrays.liquid_index),
+        )
 
 
 class Physics:
@@ -120,8 +124,9 @@ class Physics:
         return slosh.torque_feature(params.slosh, liquid, self.geom, angle, EXPLORE_DT_S, self.ops, total_mass_g)
 
 
-def _curve_losses(q: jax.Array, lam: jax.Array, b_flow: jax.Array, b_stack: jax.Array, mask: jax.Array,
-                  weight: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _curve_losses(
+    q: jax.Array, lam: jax.Array, b_flow: jax.Array, b_stack: jax.Array, mask: jax.Array, weight: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Scaled L1 of one trial's curves; the stacking points weighted by ``weight``."""
     flow = jnp.mean(jnp.abs(q - b_flow)) / FLOW_SCALE_ML_S
     stack = mask * jnp.sum(weight * jnp.abs(lam - b_stack)) / jnp.maximum(jnp.sum(weight), 1e-6) / STACKING_SCALE_ML_CM
@@ -147,9 +152,21 @@ def train_step(loss_fn: Callable, weight_decay: float = 0.0) -> tuple[optax.Grad
     return opt, step
 
 
-def _optimise(trainer: tuple[optax.GradientTransformation, Callable], params, data, steps: int, lr: float,
-              desc: str, items: int | np.ndarray, batch_size: int, seed: int, evaluate: Callable | None = None,
-              eval_every: int = 25, patience: int = 6, args: tuple = ()):
+def _optimise(
+    trainer: tuple[optax.GradientTransformation, Callable],
+    params,
+    data,
+    steps: int,
+    lr: float,
+    desc: str,
+    items: int | np.ndarray,
+    batch_size: int,
+    seed: int,
+    evaluate: Callable | None = None,
+    eval_every: int = 25,
+    patience: int = 6,
+    args: tuple = (),
+):
     """``steps`` of ``trainer`` (:func:`train_step`) from a fresh optimiser state, each on a
     random minibatch of ``batch_size`` of the trials ``items`` (indices into ``data``, or
     a count: the first ``items``), at a cosine-decaying learning rate from ``lr``; ``args``
@@ -187,19 +204,20 @@ class Stage:
     """What a stage of :func:`stage_loss` trains, as traced values, so that system
     identification and the end-to-end stage share one compiled step."""
 
-    use_encoder: jax.Array       # bool: raw parameters from the encoder, else from the per-liquid table
-    use_residuals: jax.Array     # bool: the residual MLPs correct the physics curves
-    anchor_weight: jax.Array     # pull of the encoder's raw parameters to the table's
-    residual_weight: jax.Array   # regulariser of the residuals' size
+    use_encoder: jax.Array  # bool: raw parameters from the encoder, else from the per-liquid table
+    use_residuals: jax.Array  # bool: the residual MLPs correct the physics curves
+    anchor_weight: jax.Array  # pull of the encoder's raw parameters to the table's
+    residual_weight: jax.Array  # regulariser of the residuals' size
 
     @classmethod
-    def for_system_identification(cls) -> "Stage":
+    def for_system_identification(cls) -> Stage:
         return cls(jnp.asarray(False), jnp.asarray(False), jnp.asarray(0.0), jnp.asarray(0.0))
 
     @classmethod
-    def for_end_to_end(cls, cfg: FitConfig) -> "Stage":
-        return cls(jnp.asarray(True), jnp.asarray(True), jnp.asarray(cfg.anchor_weight),
-                   jnp.asarray(cfg.residual_weight))
+    def for_end_to_end(cls, cfg: FitConfig) -> Stage:
+        return cls(
+            jnp.asarray(True), jnp.asarray(True), jnp.asarray(cfg.anchor_weight), jnp.asarray(cfg.residual_weight)
+        )
 
 
 def stage_loss(physics: Physics, feature_weight: float, fit_cells: bool = True) -> Callable:
@@ -208,6 +226,7 @@ def stage_loss(physics: Physics, feature_weight: float, fit_cells: bool = True) 
     reconstruction (weight ``feature_weight``) and, as ``stage`` says, the anchor of the
     encoder to the per-liquid raw parameters ``table`` [L, 5] and the residuals' size.
     With ``fit_cells`` False the cells get no gradient."""
+
     def loss_fn(p, data, idx, stage: Stage):
         table, model = p
         model = model if fit_cells else jax.lax.stop_gradient(model)
@@ -217,28 +236,50 @@ def stage_loss(physics: Physics, feature_weight: float, fit_cells: bool = True) 
         flow, stack, recon, residual = _trial_losses(physics, model, raw, b, stage.use_residuals)
         anchored = jnp.mean((raw - jax.lax.stop_gradient(table_raw)) ** 2)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
-        total = (flow.mean() + stack_mean + feature_weight * recon.mean() + stage.anchor_weight * anchored
-                 + stage.residual_weight * residual.mean())
+        total = (
+            flow.mean()
+            + stack_mean
+            + feature_weight * recon.mean()
+            + stage.anchor_weight * anchored
+            + stage.residual_weight * residual.mean()
+        )
         return total, {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean(), "anchor": anchored}
 
     return loss_fn
 
 
-def system_identification(physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams,
-                          cfg: FitConfig, fit_cells: bool = True, trainer=None
-                          ) -> tuple[jax.Array, greybox.GreyBoxParams, list]:
+def system_identification(
+    physics: Physics,
+    full: Batch,
+    n_liquids: int,
+    params: greybox.GreyBoxParams,
+    cfg: FitConfig,
+    fit_cells: bool = True,
+    trainer=None,
+) -> tuple[jax.Array, greybox.GreyBoxParams, list]:
     """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
     cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
     ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
     raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
     trainer = trainer or train_step(stage_loss(physics, cfg.feature_weight, fit_cells))
-    (raw, params), log = _optimise(trainer, (raw0, params), full, cfg.sysid_steps, cfg.sysid_lr, "system id",
-                                   full.size, cfg.batch_size, cfg.seed, args=(Stage.for_system_identification(),))
+    (raw, params), log = _optimise(
+        trainer,
+        (raw0, params),
+        full,
+        cfg.sysid_steps,
+        cfg.sysid_lr,
+        "system id",
+        full.size,
+        cfg.batch_size,
+        cfg.seed,
+        args=(Stage.for_system_identification(),),
+    )
     return raw, params, log
 
 
-def _trial_losses(physics: Physics, model: greybox.GreyBoxParams, raw: jax.Array, b: Batch,
-                  use_residuals: bool | jax.Array = False) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+def _trial_losses(
+    physics: Physics, model: greybox.GreyBoxParams, raw: jax.Array, b: Batch, use_residuals: bool | jax.Array = False
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Per-trial scaled losses [n] (flow, stacking, feature reconstruction) and the size of
     the residual corrections [n] for raw liquid parameters [n, 5], one row per trial of
     ``b``; the curves with the residual MLPs where ``use_residuals``, else the physics
@@ -250,8 +291,9 @@ def _trial_losses(physics: Physics, model: greybox.GreyBoxParams, raw: jax.Array
     flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.stack, b.stack_mask, b.stack_weight)
     feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
     recon = jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std, axis=-1)
-    residual = (jnp.mean((q - q_phys) ** 2, axis=-1) / FLOW_SCALE_ML_S**2
-                + jnp.mean(jnp.log(lam / lam_phys) ** 2, axis=-1))
+    residual = jnp.mean((q - q_phys) ** 2, axis=-1) / FLOW_SCALE_ML_S**2 + jnp.mean(
+        jnp.log(lam / lam_phys) ** 2, axis=-1
+    )
     return flow, stack, recon, residual
 
 
@@ -265,26 +307,46 @@ START_FLOW_INDEX = (0.6,)
 START_TRIALS_PER_LIQUID = 3
 
 
-def sauce_raw(yield_stress_pa: float, consistency_pa_sn: float, flow_index: float,
-              density_g_ml: float = 1.1, puddle_mm: float = 2.0) -> np.ndarray:
+def sauce_raw(
+    yield_stress_pa: float,
+    consistency_pa_sn: float,
+    flow_index: float,
+    density_g_ml: float = 1.1,
+    puddle_mm: float = 2.0,
+) -> np.ndarray:
     """Raw parameters [5] of a sauce given in physical units (Pa, Pa·s^n, -, g/ml, mm)."""
-    from physics.params import (CONSISTENCY_PA_SN, DENSITY_G_ML, FLOW_INDEX, WETTING_HEIGHT_MM,
-                                YIELD_STRESS_PA, log_unbounded, unbounded)
+    from physics.params import (
+        CONSISTENCY_PA_SN,
+        DENSITY_G_ML,
+        FLOW_INDEX,
+        WETTING_HEIGHT_MM,
+        YIELD_STRESS_PA,
+        log_unbounded,
+        unbounded,
+    )
 
-    return np.array([log_unbounded(yield_stress_pa, *YIELD_STRESS_PA),
-                     log_unbounded(consistency_pa_sn, *CONSISTENCY_PA_SN), unbounded(flow_index, *FLOW_INDEX),
-                     unbounded(density_g_ml, *DENSITY_G_ML), log_unbounded(puddle_mm, *WETTING_HEIGHT_MM)],
-                    dtype=float)
+    return np.array(
+        [
+            log_unbounded(yield_stress_pa, *YIELD_STRESS_PA),
+            log_unbounded(consistency_pa_sn, *CONSISTENCY_PA_SN),
+            unbounded(flow_index, *FLOW_INDEX),
+            unbounded(density_g_ml, *DENSITY_G_ML),
+            log_unbounded(puddle_mm, *WETTING_HEIGHT_MM),
+        ],
+        dtype=float,
+    )
 
 
 def start_candidates() -> np.ndarray:
     """Raw parameters [C, 5] of the start grid (density 1.1 g/ml, puddle 2 mm)."""
-    return np.array([sauce_raw(ty, k, n) for ty in START_YIELD_STRESS_PA for k in START_CONSISTENCY_PA_SN
-                     for n in START_FLOW_INDEX])
+    return np.array(
+        [sauce_raw(ty, k, n) for ty in START_YIELD_STRESS_PA for k in START_CONSISTENCY_PA_SN for n in START_FLOW_INDEX]
+    )
 
 
-def initial_raw_per_liquid(physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams,
-                           feature_weight: float) -> jax.Array:
+def initial_raw_per_liquid(
+    physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams, feature_weight: float
+) -> jax.Array:
     """Raw start [L, 5] of each liquid: the candidate of :func:`start_candidates` with the
     lowest physics loss over (up to) its first ``START_TRIALS_PER_LIQUID`` trials, with the
     cells as they are."""
@@ -298,8 +360,8 @@ def initial_raw_per_liquid(physics: Physics, full: Batch, n_liquids: int, params
         flow, stack, recon, _ = _trial_losses(physics, params, jnp.broadcast_to(c, (b.size, c.shape[0])), b)
         return flow + stack + feature_weight * recon
 
-    losses = np.stack([np.asarray(per_candidate(c)) for c in candidates])        # [C, n]
-    by_liquid = np.stack([losses[:, index[picked] == i].mean(axis=1) for i in range(n_liquids)])   # [L, C]
+    losses = np.stack([np.asarray(per_candidate(c)) for c in candidates])  # [C, n]
+    by_liquid = np.stack([losses[:, index[picked] == i].mean(axis=1) for i in range(n_liquids)])  # [L, C]
     return candidates[jnp.asarray(np.argmin(by_liquid, axis=1))]
 
 
@@ -310,8 +372,9 @@ def _initial_raw() -> np.ndarray:
     return sauce_raw(1.0, 1.0, 0.6)
 
 
-def fit_encoder(batch: Batch, target_raw: jax.Array, params: greybox.GreyBoxParams, cfg: FitConfig
-                ) -> tuple[greybox.GreyBoxParams, list]:
+def fit_encoder(
+    batch: Batch, target_raw: jax.Array, params: greybox.GreyBoxParams, cfg: FitConfig
+) -> tuple[greybox.GreyBoxParams, list]:
     """Stage 2: the encoder regresses the identified raw parameters of each trial's liquid."""
     target = target_raw[batch.liquid_index]
     params = params.replace(encoder_bias=jnp.mean(target_raw, axis=0))
@@ -322,21 +385,49 @@ def fit_encoder(batch: Batch, target_raw: jax.Array, params: greybox.GreyBoxPara
         err = jnp.mean((pred - y[idx]) ** 2)
         return err, {"raw_mse": err}
 
-    enc, log = _optimise(train_step(loss_fn, cfg.encoder_weight_decay), params.encoder, (batch.x, target),
-                         cfg.encoder_steps, cfg.encoder_lr, "encoder", batch.size, batch.size, cfg.seed)
+    enc, log = _optimise(
+        train_step(loss_fn, cfg.encoder_weight_decay),
+        params.encoder,
+        (batch.x, target),
+        cfg.encoder_steps,
+        cfg.encoder_lr,
+        "encoder",
+        batch.size,
+        batch.size,
+        cfg.seed,
+    )
     return params.replace(encoder=enc), log
 
 
-def end_to_end(trainer, full: Batch, table_raw: jax.Array, params: greybox.GreyBoxParams, train_items: np.ndarray,
-               cfg: FitConfig, evaluate: Callable | None) -> tuple[greybox.GreyBoxParams, list]:
+def end_to_end(
+    trainer,
+    full: Batch,
+    table_raw: jax.Array,
+    params: greybox.GreyBoxParams,
+    train_items: np.ndarray,
+    cfg: FitConfig,
+    evaluate: Callable | None,
+) -> tuple[greybox.GreyBoxParams, list]:
     """Stage 3: everything together on the trials ``train_items`` of ``full``, anchored
     to the identified raw parameters ``table_raw`` [L, 5] (frozen), with the
     :func:`train_step` of :func:`stage_loss` that system identification ran; early
     stopping on ``evaluate(model params)`` when given."""
     judge = None if evaluate is None else (lambda p: evaluate(p[1]))
-    (_, params), log = _optimise(trainer, (table_raw, params), full, cfg.finetune_steps, cfg.finetune_lr,
-                                 "end to end", train_items, cfg.batch_size, cfg.seed + 1, judge, cfg.eval_every,
-                                 cfg.patience_evals, args=(Stage.for_end_to_end(cfg),))
+    (_, params), log = _optimise(
+        trainer,
+        (table_raw, params),
+        full,
+        cfg.finetune_steps,
+        cfg.finetune_lr,
+        "end to end",
+        train_items,
+        cfg.batch_size,
+        cfg.seed + 1,
+        judge,
+        cfg.eval_every,
+        cfg.patience_evals,
+        args=(Stage.for_end_to_end(cfg),),
+    )
     return params, log
 
 
@@ -363,7 +454,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1])
 
     full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight)
-    trainer = train_step(stage_loss(physics, cfg.feature_weight))       # stages 1 and 3
+    trainer = train_step(stage_loss(physics, cfg.feature_weight))  # stages 1 and 3
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
     raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg, trainer=trainer)
@@ -379,8 +470,9 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
 
         @jax.jit
         def evaluate(p):
-            q, lam, _ = jax.vmap(lambda x, m: greybox.predict_one(p, x, m, geom, physics.command, FLOW_T_S,
-                                                                   STACKING_WIDTHS_MM))(held_batch.x, held_batch.mass_g)
+            q, lam, _ = jax.vmap(
+                lambda x, m: greybox.predict_one(p, x, m, geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM)
+            )(held_batch.x, held_batch.mass_g)
             flow_err = jnp.mean(jnp.abs(q - held_batch.flow))
             w = held_batch.stack_mask[:, None] * held_batch.stack_weight
             stack_err = jnp.sum(w * jnp.abs(lam - held_batch.stack)) / jnp.maximum(jnp.sum(w), 1.0)
@@ -389,13 +481,22 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
         evaluate = None
     params, log_e2e = end_to_end(trainer, full, raw, params, np.flatnonzero(~is_held), cfg, evaluate)
     liquids_phys = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(
-        raw, jnp.asarray([arrays.liquid_mass_g[arrays.liquid_index == i].mean() for i in range(len(arrays.liquids))]),
-        geom)
-    sysid = {name: {k: float(np.asarray(v)[i]) for k, v in greybox.properties(liquids_phys).items() if k != "fill_ml"}
-             for i, name in enumerate(arrays.liquids)}
-    return {"params": params, "normaliser": norm, "sysid": sysid, "holdout": held,
-            "log": {"system_identification": log_sysid, "encoder": log_enc, "end_to_end": log_e2e},
-            "fit_seconds": time.perf_counter() - t0}
+        raw,
+        jnp.asarray([arrays.liquid_mass_g[arrays.liquid_index == i].mean() for i in range(len(arrays.liquids))]),
+        geom,
+    )
+    sysid = {
+        name: {k: float(np.asarray(v)[i]) for k, v in greybox.properties(liquids_phys).items() if k != "fill_ml"}
+        for i, name in enumerate(arrays.liquids)
+    }
+    return {
+        "params": params,
+        "normaliser": norm,
+        "sysid": sysid,
+        "holdout": held,
+        "log": {"system_identification": log_sysid, "encoder": log_enc, "end_to_end": log_e2e},
+        "fit_seconds": time.perf_counter() - t0,
+    }
 
 
 # Test-time refinement's settings, chosen on the held-out train liquids of six fits of the
@@ -408,9 +509,17 @@ REFINE_STEPS = 300
 REFINE_PRIOR_WEIGHT = 0.03
 
 
-def refine_liquids(params: greybox.GreyBoxParams, physics: Physics, x: jax.Array, mass_g: jax.Array,
-                   angle: jax.Array, feature: jax.Array, steps: int = REFINE_STEPS, lr: float = 0.05,
-                   prior_weight: float = REFINE_PRIOR_WEIGHT) -> jax.Array:
+def refine_liquids(
+    params: greybox.GreyBoxParams,
+    physics: Physics,
+    x: jax.Array,
+    mass_g: jax.Array,
+    angle: jax.Array,
+    feature: jax.Array,
+    steps: int = REFINE_STEPS,
+    lr: float = 0.05,
+    prior_weight: float = REFINE_PRIOR_WEIGHT,
+) -> jax.Array:
     """Test-time refinement: start from the encoder's raw parameters of each trial and fit
     the torque model to its own exploration (feature reconstruction, scaled L1), with a
     quadratic prior on the raw parameters (weight ``prior_weight``) that keeps them near

@@ -8,6 +8,7 @@
   line's interior only (:data:`LINE_END_TRIM`).
 - Property estimates: |log10 error| of viscosity, relative error of the fill.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -67,7 +68,7 @@ def line_interior(widths_mm: np.ndarray, trim: float = LINE_END_TRIM) -> np.ndar
     if not 0.0 <= trim < 0.5:
         raise ValueError(f"trim {trim} must be in [0, 0.5)")
     k = int(np.floor(trim * w.size))
-    return w[k: w.size - k]
+    return w[k : w.size - k]
 
 
 def width_score(widths_mm: np.ndarray, target_mm: float, trim: float = LINE_END_TRIM) -> WidthScore:
@@ -93,7 +94,9 @@ def relative_errors_pct(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     """|pred − true| / true in %, per entry (NaN where missing)."""
     p = np.asarray(pred, float)
     t = np.asarray(true, float)
-    return np.where(np.isfinite(p) & np.isfinite(t) & (t != 0), 100.0 * np.abs(p - t) / np.where(t != 0, t, 1.0), np.nan)
+    return np.where(
+        np.isfinite(p) & np.isfinite(t) & (t != 0), 100.0 * np.abs(p - t) / np.where(t != 0, t, 1.0), np.nan
+    )
 
 
 def mean_scores(scores: list[WidthScore]) -> dict[str, float]:

@@ -13,6 +13,7 @@ the paper's MLPs (``paper-mlp``, ``pp``) add ``params.msgpack`` with both networ
 :class:`Model` protocol; ``.predict(trial)`` gives the flow curve, the stacking curve and
 the interpretable estimates of one trial; the planner and the runner use it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -33,7 +34,8 @@ from flax import serialization
 from fit.data import EXPLORE_DT_S, Normaliser
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at
-from ka.dataset import Liquid as DatasetLiquid, Trial
+from ka.dataset import Liquid as DatasetLiquid
+from ka.dataset import Trial
 from ka.features import liquid_feature
 from physics import greybox, nozzle
 from physics.params import geometry_of
@@ -42,10 +44,21 @@ MODEL_FORMAT = "ka.model/1"
 METHODS = ("greybox", "paper-mlp", "pp", "simple", "wf")
 # Files each method's MODEL_DIR must hold (config.json always).
 # ka.predictions/1 property keys (DATA_FORMAT.md §2), in that order.
-PROPERTY_KEYS = ("viscosity_cp_at_10_per_s", "yield_stress_pa", "consistency_pa_sn", "flow_index",
-                 "fill_ml", "density_g_ml")
-_FILES = {"greybox": ("params.msgpack",), "paper-mlp": ("params.msgpack",), "pp": ("params.msgpack",),
-          "simple": (), "wf": ()}
+PROPERTY_KEYS = (
+    "viscosity_cp_at_10_per_s",
+    "yield_stress_pa",
+    "consistency_pa_sn",
+    "flow_index",
+    "fill_ml",
+    "density_g_ml",
+)
+_FILES = {
+    "greybox": ("params.msgpack",),
+    "paper-mlp": ("params.msgpack",),
+    "pp": ("params.msgpack",),
+    "simple": (),
+    "wf": (),
+}
 
 
 # The flow grid the planner asks for: the contract's curve has 1 s knots, too coarse for the
@@ -119,9 +132,32 @@ class Model(Protocol):
         ``flow_t_s``: the times of the flow curve, s (the contract's 0..17 s by default; the
         planner asks for a finer grid, :data:`PLAN_FLOW_T_S`)."""
 
+    def feature_distance(self, features: np.ndarray) -> np.ndarray:
+        """How far each 33-D feature [n, 33] lies from the training data: the RMS z-score
+        under the model's feature normaliser, [n] (dimensionless). The runner refuses a
+        sauce far from everything the model was fitted on. Methods without a feature
+        normaliser raise ModelError."""
 
-def check_cell_matches(own_bottle: Bottle, own_profile: SqueezeProfile, bottle: Bottle,
-                       profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
+
+def rms_z_score(normaliser: Normaliser, features: np.ndarray) -> np.ndarray:
+    """RMS z-score of features [n, d] under ``normaliser`` (d entries), [n]. A feature of
+    another length is a ModelError, not a broadcast error."""
+    x = np.atleast_2d(np.asarray(features, dtype=float))
+    if x.shape[1] != normaliser.mean.shape[0]:
+        raise ModelError(
+            f"feature of {x.shape[1]} entries, but the model's normaliser has {normaliser.mean.shape[0]}; "
+            f"use a model fitted on ka.dataset/1 features"
+        )
+    return np.sqrt(np.mean(normaliser(x) ** 2, axis=1))
+
+
+def check_cell_matches(
+    own_bottle: Bottle,
+    own_profile: SqueezeProfile,
+    bottle: Bottle,
+    profile: SqueezeProfile,
+    allow_mismatch: bool = False,
+) -> None:
     """Refuse a dataset or cell whose bottle or squeeze profile differs from the model's
     (DESIGN.md: a model is tied to both)."""
     problems = []
@@ -130,24 +166,36 @@ def check_cell_matches(own_bottle: Bottle, own_profile: SqueezeProfile, bottle: 
     if (tuple(profile.t_s), tuple(profile.gripper_mm)) != (tuple(own_profile.t_s), tuple(own_profile.gripper_mm)):
         problems.append("squeeze profile differs from the model's")
     if problems and not allow_mismatch:
-        raise ModelError("; ".join(problems) + "; fit a model on data from this cell, or pass "
-                         "--allow-mismatch to predict anyway")
+        raise ModelError(
+            "; ".join(problems) + "; fit a model on data from this cell, or pass --allow-mismatch to predict anyway"
+        )
 
 
 def needs_more_than_features(method: str, what: str) -> ModelError:
     """The error of ``predict_features`` for a method that needs more than the feature."""
-    return ModelError(f"method {method} needs {what}, not only the exploration feature; call "
-                      f"model.predict(trial, liquid) with the trial's dataset records, or use a model "
-                      f"fitted with --method greybox or paper-mlp")
+    return ModelError(
+        f"method {method} needs {what}, not only the exploration feature; call "
+        f"model.predict(trial, liquid) with the trial's dataset records, or use a model "
+        f"fitted with --method greybox or paper-mlp"
+    )
 
 
-def _predictions(q: jax.Array, lam: jax.Array, props: dict[str, jax.Array],
-                 flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
+def _predictions(
+    q: jax.Array, lam: jax.Array, props: dict[str, jax.Array], flow_t_s: np.ndarray = FLOW_T_S
+) -> list[Prediction]:
     """One :class:`Prediction` per row of batched curves [n, T], [n, 10] and properties [n]."""
     q, lam = np.asarray(q, dtype=float), np.asarray(lam, dtype=float)
     props = {k: np.asarray(v, dtype=float) for k, v in props.items()}
-    return [Prediction(np.array(flow_t_s, dtype=float), q[i], STACKING_WIDTHS_MM.copy(), lam[i],
-                       {k: float(v[i]) for k, v in props.items()}) for i in range(q.shape[0])]
+    return [
+        Prediction(
+            np.array(flow_t_s, dtype=float),
+            q[i],
+            STACKING_WIDTHS_MM.copy(),
+            lam[i],
+            {k: float(v[i]) for k, v in props.items()},
+        )
+        for i in range(q.shape[0])
+    ]
 
 
 def on_flow_grid(prediction: Prediction, flow_t_s: np.ndarray) -> Prediction:
@@ -186,12 +234,18 @@ class GreyBoxModel:
             q, lam, liquid = greybox.predict_one(params, x, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
             q_phys, _ = greybox.physics_curves(params, liquid, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
             q_fine, _ = greybox.physics_curves(params, liquid, geom, command, flow_t_s, STACKING_WIDTHS_MM)
-            return q_fine + jnp.interp(jnp.asarray(flow_t_s), jnp.asarray(FLOW_T_S), q - q_phys), lam, \
-                greybox.properties(liquid)
+            return (
+                q_fine + jnp.interp(jnp.asarray(flow_t_s), jnp.asarray(FLOW_T_S), q - q_phys),
+                lam,
+                greybox.properties(liquid),
+            )
 
         self._predict_batch = jax.jit(jax.vmap(one))
         self._fine_batch: dict[tuple, object] = {}
         self._fine = fine
+
+    def feature_distance(self, features: np.ndarray) -> np.ndarray:
+        return rms_z_score(self.normaliser, features)
 
     def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         """Predictions for features [n, 33] (their last column is the total mass, g), the
@@ -236,8 +290,11 @@ class GreyBoxModel:
         mass = jnp.asarray(features[:, -1] - self.bottle.mass_empty_g, jnp.float32)
         angle = jnp.asarray(np.array([explore_grid(t.explore.t_s, t.explore.angle_rad) for t in trials]), jnp.float32)
         raw = refine_liquids(self.params, physics, x, mass, angle, jnp.asarray(features, jnp.float32), steps=steps)
-        q, lam, liquid = jax.vmap(lambda xi, ri, mi: greybox.predict_from_raw(
-            self.params, xi, ri, mi, self.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM))(x, raw, mass)
+        q, lam, liquid = jax.vmap(
+            lambda xi, ri, mi: greybox.predict_from_raw(
+                self.params, xi, ri, mi, self.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM
+            )
+        )(x, raw, mass)
         return _predictions(q, lam, greybox.properties(liquid))
 
     @property
@@ -289,13 +346,18 @@ def config_json(config: dict) -> str:
 
 def greybox_files(params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict) -> dict[str, bytes | str]:
     """The files of a grey-box MODEL_DIR."""
-    return {"params.msgpack": serialization.to_bytes(params), "config.json": config_json(config),
-            "training_log.json": json.dumps(log) + "\n", "sysid.json": json.dumps(sysid, indent=1) + "\n",
-            "sysid.md": sysid_table(sysid)}
+    return {
+        "params.msgpack": serialization.to_bytes(params),
+        "config.json": config_json(config),
+        "training_log.json": json.dumps(log) + "\n",
+        "sysid.json": json.dumps(sysid, indent=1) + "\n",
+        "sysid.md": sysid_table(sysid),
+    }
 
 
-def save_model(out_dir: Path, params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict,
-               *, overwrite: bool = False) -> None:
+def save_model(
+    out_dir: Path, params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict, *, overwrite: bool = False
+) -> None:
     """Write a grey-box MODEL_DIR atomically (:func:`write_model_dir`)."""
     write_model_dir(out_dir, greybox_files(params, config, log, sysid), overwrite=overwrite)
 
@@ -304,16 +366,19 @@ def sysid_table(sysid: dict) -> str:
     """Markdown table of the identified train liquids."""
     lines = ["| liquid | η at 10 1/s (cP) | τ_y (Pa) | K (Pa·sⁿ) | n | ρ (g/ml) |", "|---|---|---|---|---|---|"]
     for name, p in sysid.items():
-        lines.append(f"| {name} | {p['viscosity_cp_at_10_per_s']:.4g} | {p['yield_stress_pa']:.3g} | "
-                     f"{p['consistency_pa_sn']:.3g} | {p['flow_index']:.2f} | {p['density_g_ml']:.3f} |")
+        lines.append(
+            f"| {name} | {p['viscosity_cp_at_10_per_s']:.4g} | {p['yield_stress_pa']:.3g} | "
+            f"{p['consistency_pa_sn']:.3g} | {p['flow_index']:.2f} | {p['density_g_ml']:.3f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def read_config(path: Path) -> dict:
     """The config.json of MODEL_DIR ``path`` (format and method checked), or ModelError."""
     if not path.is_dir():
-        raise ModelError(f"{path}: no such model directory; train one with "
-                         f"python -m fit.train --data TRAIN.h5 --out {path}")
+        raise ModelError(
+            f"{path}: no such model directory; train one with python -m fit.train --data TRAIN.h5 --out {path}"
+        )
     if not (path / "config.json").is_file():
         raise ModelError(f"{path}: missing config.json; the model directory is incomplete, train it again")
     try:
@@ -324,8 +389,9 @@ def read_config(path: Path) -> dict:
         raise ModelError(f"{path}/config.json: not a {MODEL_FORMAT} model")
     method = config.get("method")
     if method not in METHODS:
-        raise ModelError(f"{path}: unknown method {method!r} (known: {', '.join(METHODS)}); "
-                         f"train the model again with this version")
+        raise ModelError(
+            f"{path}: unknown method {method!r} (known: {', '.join(METHODS)}); train the model again with this version"
+        )
     for name in _FILES[method]:
         if not (path / name).is_file():
             raise ModelError(f"{path}: missing {name}; the model directory is incomplete, train it again")
@@ -340,8 +406,10 @@ def _load_greybox(path: Path, config: dict) -> GreyBoxModel:
     except Exception as exc:  # noqa: BLE001 — msgpack/flax raise many types on a damaged file
         written_by = config.get("version")
         if written_by is not None and written_by != package_version():
-            raise ModelError(f"{path}: trained with kitchen-artist {written_by}, whose grey-box parameters "
-                             f"differ from this version's ({package_version()}); train it again") from None
+            raise ModelError(
+                f"{path}: trained with kitchen-artist {written_by}, whose grey-box parameters "
+                f"differ from this version's ({package_version()}); train it again"
+            ) from None
         raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
     check_finite(path, params)
     return GreyBoxModel(params, config)
@@ -361,31 +429,45 @@ def load_model(path: str | os.PathLike[str], method: str | None = None) -> Model
     path = Path(path)
     config = read_config(path)
     if method is not None and config["method"] != method:
-        raise ModelError(f"{path} is a {config['method']} model, not {method}; pass a {method} "
-                         f"MODEL_DIR or train one with python -m fit.train --method {method}")
+        raise ModelError(
+            f"{path} is a {config['method']} model, not {method}; pass a {method} "
+            f"MODEL_DIR or train one with python -m fit.train --method {method}"
+        )
     if config["method"] == "greybox":
         return _load_greybox(path, config)
     if config["method"] in ("paper-mlp", "pp"):
         from fit.baselines.paper_mlp import load_mlp_model
+
         return load_mlp_model(path, config)
     if config["method"] == "simple":
         from fit.baselines.simple import SimpleModel
+
         return SimpleModel.from_config(path, config)
     from fit.baselines.wf import WeightFeedbackModel
+
     return WeightFeedbackModel.from_config(path, config)
 
 
 def common_config(method: str, bottle: Bottle, profile: SqueezeProfile, seed: int, **extra) -> dict:
     """The part of config.json every method writes."""
-    return {"format": MODEL_FORMAT, "method": method, "version": package_version(), "seed": seed,
-            "bottle": json.loads(bottle.to_json()), "squeeze_profile": json.loads(profile.to_json()),
-            "flow_t_s": FLOW_T_S.tolist(), "widths_mm": STACKING_WIDTHS_MM.tolist(), **extra}
+    return {
+        "format": MODEL_FORMAT,
+        "method": method,
+        "version": package_version(),
+        "seed": seed,
+        "bottle": json.loads(bottle.to_json()),
+        "squeeze_profile": json.loads(profile.to_json()),
+        "flow_t_s": FLOW_T_S.tolist(),
+        "widths_mm": STACKING_WIDTHS_MM.tolist(),
+        **extra,
+    }
 
 
 def base_config(bottle: Bottle, profile: SqueezeProfile, normaliser: Normaliser, seed: int, **extra) -> dict:
     """The config.json of a new grey-box model."""
-    return common_config("greybox", bottle, profile, seed, normaliser=normaliser.to_json(),
-                         explore_dt_s=EXPLORE_DT_S, **extra)
+    return common_config(
+        "greybox", bottle, profile, seed, normaliser=normaliser.to_json(), explore_dt_s=EXPLORE_DT_S, **extra
+    )
 
 
 def config_bottle_profile(path: Path, config: dict) -> tuple[Bottle, SqueezeProfile]:

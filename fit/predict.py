@@ -1,19 +1,20 @@
 """``python -m fit.predict --model MODEL_DIR --data DATA.h5 --out PRED.json``: predictions
 (``ka.predictions/1``, DATA_FORMAT.md §2) for every trial of a dataset."""
+
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from fit.model import PROPERTY_KEYS, ModelError, load_model
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import DatasetError, load_dataset
-from ka.files import atomic_write_json
 from ka.features import features_of
+from ka.files import atomic_write_json
 
 PREDICTIONS_FORMAT = "ka.predictions/1"
 
@@ -23,11 +24,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--model", type=Path, required=True, help="MODEL_DIR written by fit.train")
     p.add_argument("--data", type=Path, required=True, help="dataset (ka.dataset/1)")
     p.add_argument("--out", type=Path, required=True, help="predictions JSON to write")
-    p.add_argument("--allow-mismatch", action="store_true",
-                   help="predict although the dataset's bottle or squeeze profile differs from the model's")
-    p.add_argument("--refine", action="store_true",
-                   help="refine each sauce's parameters by fitting the torque model to its exploration "
-                        "(about 20 s for 440 trials on 2 CPU cores; see the README)")
+    p.add_argument(
+        "--allow-mismatch",
+        action="store_true",
+        help="predict although the dataset's bottle or squeeze profile differs from the model's",
+    )
+    p.add_argument(
+        "--refine",
+        action="store_true",
+        help="refine each sauce's parameters by fitting the torque model to its exploration "
+        "(about 20 s for 440 trials on 2 CPU cores; see the README)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     return p.parse_args(argv)
 
@@ -37,15 +44,24 @@ def predictions_document(model_name: str, trial_ids: list[str], predictions) -> 
 
     A curve value that is not finite is written as null too: the +GT stacking entries of
     ``simple`` and ``wf`` for a liquid without stacking measurements (JSON has no NaN)."""
+
     def number(v):
         return None if v is None or not np.isfinite(v) else float(v)
 
-    return {"format": PREDICTIONS_FORMAT, "model": model_name, "flow_t_s": FLOW_T_S.tolist(),
-            "stacking_thickness_mm": [round(float(w), 6) for w in STACKING_WIDTHS_MM],
-            "trials": {tid: {"flow_ml_s": [number(v) for v in p.flow_ml_s],
-                             "stacking_volume_per_length_ml_cm": [number(v) for v in p.stacking_ml_cm],
-                             "properties": {k: number(p.properties.get(k)) for k in PROPERTY_KEYS}}
-                       for tid, p in zip(trial_ids, predictions)}}
+    return {
+        "format": PREDICTIONS_FORMAT,
+        "model": model_name,
+        "flow_t_s": FLOW_T_S.tolist(),
+        "stacking_thickness_mm": [round(float(w), 6) for w in STACKING_WIDTHS_MM],
+        "trials": {
+            tid: {
+                "flow_ml_s": [number(v) for v in p.flow_ml_s],
+                "stacking_volume_per_length_ml_cm": [number(v) for v in p.stacking_ml_cm],
+                "properties": {k: number(p.properties.get(k)) for k in PROPERTY_KEYS},
+            }
+            for tid, p in zip(trial_ids, predictions)
+        },
+    }
 
 
 def predict_trials(model, ds, trials, *, refine: bool = False) -> list:
@@ -87,5 +103,5 @@ def main(args: argparse.Namespace) -> int:
 if __name__ == "__main__":
     from ka.jax_cache import enable_compilation_cache
 
-    enable_compilation_cache()    # the second run on this machine skips compilation
+    enable_compilation_cache()  # the second run on this machine skips compilation
     sys.exit(main(parse_args()))

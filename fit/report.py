@@ -2,6 +2,7 @@
 protocol (``fit.evaluate``) and write ``report.md`` with the paper's Tables II and III for
 every method beside the paper's own (real-robot) numbers, the per-sauce breakdown, the
 data-efficiency table, timings and the machine, and its figures (PNG)."""
+
 from __future__ import annotations
 
 import argparse
@@ -10,8 +11,8 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -21,13 +22,21 @@ from fit.model import ModelError
 from ka.dataset import DatasetError, load_dataset
 from ka.files import atomic_write
 
-LABELS = {"greybox": "Grey-box (this project)", "paper-mlp": "Paper MLP (Ours)", "pp": "PP",
-          "simple": "Simple(+GT)", "wf": "WF(+GT)", ORACLE: "Oracle (true curves)"}
+LABELS = {
+    "greybox": "Grey-box (this project)",
+    "paper-mlp": "Paper MLP (Ours)",
+    "pp": "PP",
+    "simple": "Simple(+GT)",
+    "wf": "WF(+GT)",
+    ORACLE: "Oracle (true curves)",
+}
 # The paper's Tables II and III (paper.tex §IV-C, §IV-D), on the real UR5e cell.
-PAPER = {"paper-mlp": {"flow": 0.096, "stack": 0.039, "err": 3.06, "std": 0.98, "err_pct": 28.8, "std_pct": 8.4},
-         "simple": {"flow": 0.227, "stack": None, "err": 6.44, "std": 0.94, "err_pct": 50.2, "std_pct": 12.6},
-         "pp": {"flow": 0.091, "stack": 0.045, "err": 3.16, "std": 1.11, "err_pct": 25.9, "std_pct": 13.3},
-         "wf": {"flow": 0.124, "stack": None, "err": 3.28, "std": 3.19, "err_pct": 37.4, "std_pct": 36.1}}
+PAPER = {
+    "paper-mlp": {"flow": 0.096, "stack": 0.039, "err": 3.06, "std": 0.98, "err_pct": 28.8, "std_pct": 8.4},
+    "simple": {"flow": 0.227, "stack": None, "err": 6.44, "std": 0.94, "err_pct": 50.2, "std_pct": 12.6},
+    "pp": {"flow": 0.091, "stack": 0.045, "err": 3.16, "std": 1.11, "err_pct": 25.9, "std_pct": 13.3},
+    "wf": {"flow": 0.124, "stack": None, "err": 3.28, "std": 3.19, "err_pct": 37.4, "std_pct": 36.1},
+}
 FIGURE_LIQUIDS = ("maple_syrup", "sriracha", "horseradish_sauce")
 FIGURE_FILL_ML = 400.0
 FIGURE_DPI = 80
@@ -37,8 +46,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m fit.report", description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=Path("data/bench.h5"), help="dataset from python -m run.collect --sim")
     p.add_argument("--out", type=Path, default=Path("report"), help="folder for report.md and its figures")
-    p.add_argument("--quick", action="store_true",
-                   help="reduced fits and data-efficiency fractions 50/100 %% (tests, demos)")
+    p.add_argument(
+        "--quick", action="store_true", help="reduced fits and data-efficiency fractions 50/100 %% (tests, demos)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace an existing report.md")
     return p.parse_args(argv)
@@ -49,8 +59,10 @@ def _f(v, digits: int = 3, suffix: str = "") -> str:
 
 
 def machine() -> str:
-    return (f"{platform.machine()}, {platform.processor() or 'cpu'}, {os.cpu_count()} cores, "
-            f"{platform.system()} {platform.release()}, Python {platform.python_version()}")
+    return (
+        f"{platform.machine()}, {platform.processor() or 'cpu'}, {os.cpu_count()} cores, "
+        f"{platform.system()} {platform.release()}, Python {platform.python_version()}"
+    )
 
 
 def _scores(rows, mask=None):
@@ -61,12 +73,22 @@ def table_ii(res: dict) -> list[str]:
     methods = [m for m in res["runs"]] + [ORACLE]
     lines = ["| | " + " | ".join(LABELS[m] for m in methods) + " |", "|---" * (len(methods) + 1) + "|"]
     c = res["curves"]
-    lines.append("| flow-curve error, ml/s | " + " | ".join(_f(np.mean(c[m]["flow_error_ml_s"])) for m in methods) + " |")
-    lines.append("| stacking-curve error, ml/cm | " + " | ".join(
-        _f(np.nanmean(c[m]["stacking_error_ml_cm"]) if np.isfinite(c[m]["stacking_error_ml_cm"]).any() else None)
-        for m in methods) + " |")
-    lines.append("| *paper, real robot:* flow / stacking | " + " | ".join(
-        (f"*{PAPER[m]['flow']} / {PAPER[m]['stack'] or '–'}*" if m in PAPER else "") for m in methods) + " |")
+    lines.append(
+        "| flow-curve error, ml/s | " + " | ".join(_f(np.mean(c[m]["flow_error_ml_s"])) for m in methods) + " |"
+    )
+    lines.append(
+        "| stacking-curve error, ml/cm | "
+        + " | ".join(
+            _f(np.nanmean(c[m]["stacking_error_ml_cm"]) if np.isfinite(c[m]["stacking_error_ml_cm"]).any() else None)
+            for m in methods
+        )
+        + " |"
+    )
+    lines.append(
+        "| *paper, real robot:* flow / stacking | "
+        + " | ".join((f"*{PAPER[m]['flow']} / {PAPER[m]['stack'] or '–'}*" if m in PAPER else "") for m in methods)
+        + " |"
+    )
     return lines
 
 
@@ -74,14 +96,26 @@ def table_iii(res: dict) -> list[str]:
     methods = [m for m in res["runs"]] + [ORACLE]
     lines = ["| | " + " | ".join(LABELS[m] for m in methods) + " |", "|---" * (len(methods) + 1) + "|"]
     means = {m: mean_scores(_scores(res["strokes"][m])) for m in methods}
-    for key, name, unit in (("error_mm", "width error", "mm"), ("std_mm", "width variance (std)", "mm"),
-                            ("error_pct", "width error", "%"), ("std_pct", "width variance (std)", "%")):
-        lines.append(f"| {name}, {unit} | " + " | ".join(_f(means[m][key], 2 if unit == "mm" else 1) for m in methods) + " |")
-    lines.append("| lines drawn / planned | " + " | ".join(
-        f"{len(_scores(res['strokes'][m]))}/{len(res['strokes'][m])}" for m in methods) + " |")
+    for key, name, unit in (
+        ("error_mm", "width error", "mm"),
+        ("std_mm", "width variance (std)", "mm"),
+        ("error_pct", "width error", "%"),
+        ("std_pct", "width variance (std)", "%"),
+    ):
+        lines.append(
+            f"| {name}, {unit} | " + " | ".join(_f(means[m][key], 2 if unit == "mm" else 1) for m in methods) + " |"
+        )
+    lines.append(
+        "| lines drawn / planned | "
+        + " | ".join(f"{len(_scores(res['strokes'][m]))}/{len(res['strokes'][m])}" for m in methods)
+        + " |"
+    )
     pk = {"error_mm": "err", "std_mm": "std", "error_pct": "err_pct", "std_pct": "std_pct"}
-    lines.append("| *paper, real robot:* error mm / var mm / error % / var % | " + " | ".join(
-        ("*" + " / ".join(str(PAPER[m][pk[k]]) for k in pk) + "*" if m in PAPER else "") for m in methods) + " |")
+    lines.append(
+        "| *paper, real robot:* error mm / var mm / error % / var % | "
+        + " | ".join(("*" + " / ".join(str(PAPER[m][pk[k]]) for k in pk) + "*" if m in PAPER else "") for m in methods)
+        + " |"
+    )
     return lines
 
 
@@ -95,31 +129,40 @@ def per_sauce(res: dict) -> list[str]:
         cells = []
         for m in methods:
             flow = np.mean(res["curves"][m]["flow_error_ml_s"][m_l])
-            sc = mean_scores(_scores(res["strokes"][m], lambda r: r["liquid"] == liquid))
+            sc = mean_scores(_scores(res["strokes"][m], lambda r, liquid=liquid: r["liquid"] == liquid))
             cells.append(f"{_f(flow)} ml/s, {_f(sc['error_pct'], 1)} %")
         lines.append(f"| {liquid} | " + " | ".join(cells) + " |")
     return lines
 
 
 def properties_table(res: dict) -> list[str]:
-    lines = ["| method | viscosity: median \\|log10 error\\| | within ×2 | fill: mean \\|error\\| % |", "|---|---|---|---|"]
+    lines = [
+        "| method | viscosity: median \\|log10 error\\| | within ×2 | fill: mean \\|error\\| % |",
+        "|---|---|---|---|",
+    ]
     for m in res["runs"]:
         c = res["curves"][m]
         v = c["viscosity_log10_error"]
         if not np.isfinite(v).any() and not np.isfinite(c["fill_error_pct"]).any():
             lines.append(f"| {LABELS[m]} | – (no estimate) | – | – |")
             continue
-        lines.append(f"| {LABELS[m]} | {_f(np.nanmedian(v), 2)} | {np.mean(v[np.isfinite(v)] <= np.log10(2)) * 100:.0f} % | "
-                     f"{_f(np.nanmean(c['fill_error_pct']), 1)} |")
+        lines.append(
+            f"| {LABELS[m]} | {_f(np.nanmedian(v), 2)} | {np.mean(v[np.isfinite(v)] <= np.log10(2)) * 100:.0f} % | "
+            f"{_f(np.nanmean(c['fill_error_pct']), 1)} |"
+        )
     return lines
 
 
 def efficiency_table(res: dict) -> list[str]:
-    lines = ["| method | train trials | flow-curve error, ml/s | width error, mm | width error, % | lines drawn | fit, s |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| method | train trials | flow-curve error, ml/s | width error, mm | width error, % | lines drawn | fit, s |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for e in res["efficiency"]:
-        lines.append(f"| {LABELS[e['method']]} ({e['fraction']:.0%}) | {e['train_trials']} | {_f(e['flow_error_ml_s'])} | "
-                     f"{_f(e['error_mm'], 2)} | {_f(e['error_pct'], 1)} | {e['drawn']}/{e['lines']} | {e['fit_s']:.1f} |")
+        lines.append(
+            f"| {LABELS[e['method']]} ({e['fraction']:.0%}) | {e['train_trials']} | {_f(e['flow_error_ml_s'])} | "
+            f"{_f(e['error_mm'], 2)} | {_f(e['error_pct'], 1)} | {e['drawn']}/{e['lines']} | {e['fit_s']:.1f} |"
+        )
     return lines
 
 
@@ -131,6 +174,7 @@ def timing_table(res: dict) -> list[str]:
 
 
 # -- figures ---------------------------------------------------------------------------
+
 
 def _pick_trials(res: dict) -> list[int]:
     """One test trial per figure liquid (the fill nearest 400 ml); any liquids if absent."""
@@ -186,8 +230,15 @@ def figure_width_errors(res: dict, path: Path) -> None:
             sc = mean_scores(_scores(res["strokes"][m], lambda r, key=key: (r["liquid"], r["fill_ml"]) == key))
             err.append(sc["error_pct"])
             std.append(sc["std_pct"])
-        ax.bar(np.arange(len(keys)) + (j - (len(methods) - 1) / 2) * width, err, width, yerr=std,
-               label=LABELS[m], capsize=1.5, error_kw={"lw": 0.6})
+        ax.bar(
+            np.arange(len(keys)) + (j - (len(methods) - 1) / 2) * width,
+            err,
+            width,
+            yerr=std,
+            label=LABELS[m],
+            capsize=1.5,
+            error_kw={"lw": 0.6},
+        )
     ax.set_xticks(np.arange(len(keys)))
     ax.set_xticklabels([f"{l.replace('_', ' ')}\n{f:.0f} ml" for l, f in keys], fontsize=6, rotation=90)
     ax.set_ylabel("width error, % of target")
@@ -206,8 +257,7 @@ def figure_strokes(res: dict, path: Path) -> None:
     test = res["test"]
     picks = _pick_trials(res)
     methods = [ORACLE] + [m for m in res["runs"]]
-    fig, axes = plt.subplots(len(picks), len(methods), figsize=(1.9 * len(methods), 2.0 * len(picks)),
-                             squeeze=False)
+    fig, axes = plt.subplots(len(picks), len(methods), figsize=(1.9 * len(methods), 2.0 * len(picks)), squeeze=False)
     for r, i in enumerate(picks):
         for c, m in enumerate(methods):
             ax = axes[r][c]
@@ -235,51 +285,82 @@ def figure_strokes(res: dict, path: Path) -> None:
 def render(res: dict, data: Path, seconds: float, quick: bool) -> str:
     test = res["test"]
     n_lines = len(res["strokes"][ORACLE])
-    out = [f"# Kitchen Artist: the paper's evaluation on the simulated cell{' (quick run)' if quick else ''}", "",
-           f"Data: `{data}` ({res['source']}), {res['train_trials']} train trials of {len(res['train_liquids'])} "
-           f"liquids; {len(test.ids)} test trials of {', '.join(test.liquids)} at fills "
-           f"{', '.join(f'{f:.0f}' for f in sorted(set(test.fill_ml)))} ml.  ",
-           f"Command: `python -m fit.report --data {data} --out <dir>{' --quick' if quick else ''}`; "
-           f"ran in {seconds:.0f} s on {machine()}.", "",
-           "The paper's numbers come from its real UR5e cell and its own sauces; ours from the simulated "
-           "cell (`sim/`). They are a reference for magnitudes, not a like-for-like comparison.", "",
-           "## Table II: curve errors on the test sauces", "",
-           "Mean |pred − true| at five evenly spaced points of the x-axis (ml/s, ml/cm), averaged over the test "
-           "trials, against the measured curves (scale flow, labelled stacking). Simple is scored against the "
-           "flow measured under its own constant-speed squeeze. Simple and WF have no stacking model (their "
-           "+GT variants copy the measured curve, so no error is given). The oracle is the simulated cell's "
-           "true (noiseless) outflow and deposit law: its error is the measurement noise of the truth itself.", "",
-           *table_ii(res), "",
-           "## Table III: stroke width", "",
-           f"Every test trial × target width {', '.join(f'{w:g}' for w in res['config']['widths_mm'])} mm: a 10 cm "
-           f"straight line planned with the method's curves (`ka.planner.plan_line`, split into squeeze cycles "
-           f"when one cycle cannot cover it), drawn on the simulated cell in the trial's own state (same bottle, "
-           f"fill and exploration as recorded) and read along the line as an operator would "
-           f"(`SimCell.measure_widths_mm`). Error = |mean width − target|, variance = std of the width along the "
-           f"line (as the paper), both also as % of the target; the first and last {LINE_END_TRIM:.0%} of each "
-           f"line are skipped. {n_lines} lines per method; means over the lines that could be planned and drawn "
-           f"(a line the planner refuses, e.g. a predicted flow too small to move, is counted in the "
-           f"'drawn / planned' row only). Predicted stacking curves that are not increasing are made "
-           f"monotone (isotonic regression) before planning.", "",
-           *table_iii(res), "",
-           "## Per test sauce: flow-curve error and width error %", "",
-           *per_sauce(res), "",
-           "## Viscosity (at 10 1/s) and fill estimates", "",
-           "Against the dataset's viscometer readings and true fills; only the grey-box model estimates them "
-           "(PP is given both).", "",
-           *properties_table(res), "",
-           "## Data efficiency (grey-box vs paper MLP)", "",
-           "Random fractions of the train trials (seeded); test sauces, metric and lines as above.", "",
-           *efficiency_table(res), "",
-           "## Timings (same run)", "",
-           "Fit: wall time of the method's fit on all train trials (as `python -m fit.train`, without "
-           "loading the file). Prediction: per trial, one at a time, after compilation.", "",
-           *timing_table(res), "",
-           "## Figures", "",
-           "Predicted vs measured curves (paper Fig. 3, last two columns):", "", "![curves](curves.png)", "",
-           "Width error per sauce and fill (bars: error %, whiskers: along-line std %; paper Fig. 6):", "",
-           "![width errors](width_errors.png)", "",
-           "The drawn lines, true deposit widths (paper Fig. 5):", "", "![strokes](strokes.png)", ""]
+    out = [
+        f"# Kitchen Artist: the paper's evaluation on the simulated cell{' (quick run)' if quick else ''}",
+        "",
+        f"Data: `{data}` ({res['source']}), {res['train_trials']} train trials of {len(res['train_liquids'])} "
+        f"liquids; {len(test.ids)} test trials of {', '.join(test.liquids)} at fills "
+        f"{', '.join(f'{f:.0f}' for f in sorted(set(test.fill_ml)))} ml.  ",
+        f"Command: `python -m fit.report --data {data} --out <dir>{' --quick' if quick else ''}`; "
+        f"ran in {seconds:.0f} s on {machine()}.",
+        "",
+        "The paper's numbers come from its real UR5e cell and its own sauces; ours from the simulated "
+        "cell (`sim/`). They are a reference for magnitudes, not a like-for-like comparison.",
+        "",
+        "## Table II: curve errors on the test sauces",
+        "",
+        "Mean |pred − true| at five evenly spaced points of the x-axis (ml/s, ml/cm), averaged over the test "
+        "trials, against the measured curves (scale flow, labelled stacking). Simple is scored against the "
+        "flow measured under its own constant-speed squeeze. Simple and WF have no stacking model (their "
+        "+GT variants copy the measured curve, so no error is given). The oracle is the simulated cell's "
+        "true (noiseless) outflow and deposit law: its error is the measurement noise of the truth itself.",
+        "",
+        *table_ii(res),
+        "",
+        "## Table III: stroke width",
+        "",
+        f"Every test trial × target width {', '.join(f'{w:g}' for w in res['config']['widths_mm'])} mm: a 10 cm "
+        f"straight line planned with the method's curves (`ka.planner.plan_line`, split into squeeze cycles "
+        f"when one cycle cannot cover it), drawn on the simulated cell in the trial's own state (same bottle, "
+        f"fill and exploration as recorded) and read along the line as an operator would "
+        f"(`SimCell.measure_widths_mm`). Error = |mean width − target|, variance = std of the width along the "
+        f"line (as the paper), both also as % of the target; the first and last {LINE_END_TRIM:.0%} of each "
+        f"line are skipped. {n_lines} lines per method; means over the lines that could be planned and drawn "
+        f"(a line the planner refuses, e.g. a predicted flow too small to move, is counted in the "
+        f"'drawn / planned' row only). Predicted stacking curves that are not increasing are made "
+        f"monotone (isotonic regression) before planning.",
+        "",
+        *table_iii(res),
+        "",
+        "## Per test sauce: flow-curve error and width error %",
+        "",
+        *per_sauce(res),
+        "",
+        "## Viscosity (at 10 1/s) and fill estimates",
+        "",
+        "Against the dataset's viscometer readings and true fills; only the grey-box model estimates them "
+        "(PP is given both).",
+        "",
+        *properties_table(res),
+        "",
+        "## Data efficiency (grey-box vs paper MLP)",
+        "",
+        "Random fractions of the train trials (seeded); test sauces, metric and lines as above.",
+        "",
+        *efficiency_table(res),
+        "",
+        "## Timings (same run)",
+        "",
+        "Fit: wall time of the method's fit on all train trials (as `python -m fit.train`, without "
+        "loading the file). Prediction: per trial, one at a time, after compilation.",
+        "",
+        *timing_table(res),
+        "",
+        "## Figures",
+        "",
+        "Predicted vs measured curves (paper Fig. 3, last two columns):",
+        "",
+        "![curves](curves.png)",
+        "",
+        "Width error per sauce and fill (bars: error %, whiskers: along-line std %; paper Fig. 6):",
+        "",
+        "![width errors](width_errors.png)",
+        "",
+        "The drawn lines, true deposit widths (paper Fig. 5):",
+        "",
+        "![strokes](strokes.png)",
+        "",
+    ]
     return "\n".join(out)
 
 
@@ -289,7 +370,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {report} exists; pass --overwrite to replace it or choose another --out", file=sys.stderr)
         return 2
     cfg = EvalConfig(seed=args.seed, quick=args.quick)
-    if args.quick:   # the grey-box fit is mostly compilation: one fit only in a quick run
+    if args.quick:  # the grey-box fit is mostly compilation: one fit only in a quick run
         cfg = dataclasses.replace(cfg, fractions=(0.5, 1.0), efficiency_refit=("paper-mlp",))
     t0 = time.perf_counter()
     try:

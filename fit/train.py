@@ -2,14 +2,15 @@
 the liquids with ``split = "train"`` of any ``ka.dataset/1`` file and write a
 self-contained MODEL_DIR (``fit/model.py``). METHOD: ``greybox`` (default), the paper's
 ``paper-mlp``, or its baselines ``pp``, ``simple``, ``wf`` (DATA_FORMAT.md §5)."""
+
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -27,9 +28,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, required=True, help="model directory to write")
     p.add_argument("--method", default="greybox", choices=METHODS)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--fraction", type=float, default=1.0,
-                   help="use this fraction of the training trials, spread evenly over the liquids "
-                        "(data-efficiency studies)")
+    p.add_argument(
+        "--fraction",
+        type=float,
+        default=1.0,
+        help="use this fraction of the training trials, spread evenly over the liquids (data-efficiency studies)",
+    )
     p.add_argument("--fast", action="store_true", help="fewer optimisation steps (tests, demos)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     return p.parse_args(argv)
@@ -54,11 +58,11 @@ def subsample(arrays, fraction: float, seed: int):
     taken = {name: min(share, len(idx)) for name, idx in order.items()}
     while sum(taken.values()) < quota:
         open_ = [name for name, idx in order.items() if taken[name] < len(idx)]
-        for name in rng.permutation(open_)[:quota - sum(taken.values())]:
+        for name in rng.permutation(open_)[: quota - sum(taken.values())]:
             taken[name] += 1
     keep = np.zeros(len(names), dtype=bool)
     for name, idx in order.items():
-        keep[idx[:taken[name]]] = True
+        keep[idx[: taken[name]]] = True
     return arrays.subset(keep)
 
 
@@ -72,8 +76,17 @@ def greybox_config(fast: bool, seed: int):
     return cfg
 
 
-def fit_model(method: str, ds: Dataset, arrays: TrialArrays, *, seed: int = 0, fast: bool = False,
-              greybox_cfg=None, mlp_epochs: int | None = None, **extra) -> tuple[Model, dict[str, bytes | str]]:
+def fit_model(
+    method: str,
+    ds: Dataset,
+    arrays: TrialArrays,
+    *,
+    seed: int = 0,
+    fast: bool = False,
+    greybox_cfg=None,
+    mlp_epochs: int | None = None,
+    **extra,
+) -> tuple[Model, dict[str, bytes | str]]:
     """Fit ``method`` on the train trials ``arrays`` of ``ds``: the model (ready to predict)
     and its MODEL_DIR files. ``extra`` goes into config.json."""
     if method not in METHODS:
@@ -87,11 +100,19 @@ def fit_model(method: str, ds: Dataset, arrays: TrialArrays, *, seed: int = 0, f
         cfg = greybox_cfg or greybox_config(fast, seed)
         t0 = time.perf_counter()
         result = fit_greybox(arrays, geometry_of(bottle, profile), cfg)
-        config = base_config(bottle, profile, result["normaliser"], seed, fit=dataclasses.asdict(cfg),
-                             holdout_liquids=result["holdout"],
-                             fit_seconds=round(time.perf_counter() - t0, 2), **extra)
-        return GreyBoxModel(result["params"], config), greybox_files(result["params"], config, result["log"],
-                                                                     result["sysid"])
+        config = base_config(
+            bottle,
+            profile,
+            result["normaliser"],
+            seed,
+            fit=dataclasses.asdict(cfg),
+            holdout_liquids=result["holdout"],
+            fit_seconds=round(time.perf_counter() - t0, 2),
+            **extra,
+        )
+        return GreyBoxModel(result["params"], config), greybox_files(
+            result["params"], config, result["log"], result["sysid"]
+        )
     if method in ("paper-mlp", "pp"):
         from fit.baselines.paper_mlp import EPOCHS, fit_mlp_method
 
@@ -114,9 +135,19 @@ def main(args: argparse.Namespace) -> int:
         ds = load_dataset(args.data)
         arrays = subsample(trial_arrays(ds, "train"), args.fraction, args.seed)
         t0 = time.perf_counter()
-        model, files = fit_model(args.method, ds, arrays, seed=args.seed, fast=args.fast,
-                                 train_data={"path": str(args.data), "source": ds.source,
-                                             "trials": len(arrays.ids), "liquids": arrays.liquids})
+        model, files = fit_model(
+            args.method,
+            ds,
+            arrays,
+            seed=args.seed,
+            fast=args.fast,
+            train_data={
+                "path": str(args.data),
+                "source": ds.source,
+                "trials": len(arrays.ids),
+                "liquids": arrays.liquids,
+            },
+        )
         seconds = time.perf_counter() - t0
         write_model_dir(args.out, files, overwrite=args.overwrite)
     except (DatasetError, FitDataError, ModelError) as exc:
@@ -126,13 +157,15 @@ def main(args: argparse.Namespace) -> int:
     if args.method == "greybox":
         holdout = model.config.get("holdout_liquids") or []
         extra = f" (hold-out for early stopping: {', '.join(holdout) or 'none'})"
-    print(f"wrote {args.out}: {args.method} model fitted on {len(arrays.ids)} trials of "
-          f"{len(arrays.liquids)} liquids in {seconds:.1f} s{extra}")
+    print(
+        f"wrote {args.out}: {args.method} model fitted on {len(arrays.ids)} trials of "
+        f"{len(arrays.liquids)} liquids in {seconds:.1f} s{extra}"
+    )
     return 0
 
 
 if __name__ == "__main__":
     from ka.jax_cache import enable_compilation_cache
 
-    enable_compilation_cache()    # the second run on this machine skips compilation
+    enable_compilation_cache()  # the second run on this machine skips compilation
     sys.exit(main(parse_args()))

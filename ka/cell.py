@@ -4,6 +4,7 @@ The real cell (UR5e + WSG50 + wrist F/T, in ``run/``) and the simulated cell
 (``sim/``) both implement it, so the identical procedures run on both. Nothing here
 talks to hardware.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -68,15 +69,18 @@ class Motion:
             raise ValueError("Motion: gripper_mm must have one value per sample of t_s")
 
     @classmethod
-    def hold(cls, x_mm: float, y_mm: float, z_mm: float, duration_s: float) -> "Motion":
+    def hold(cls, x_mm: float, y_mm: float, z_mm: float, duration_s: float) -> Motion:
         """A stationary nozzle (a squeeze over the scale) for ``duration_s`` seconds."""
         t = np.array([0.0, duration_s])
         return cls(t, np.full(2, x_mm), np.full(2, y_mm), np.full(2, z_mm))
 
     def position_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nozzle position at times ``t_s`` (linear between samples, held outside), mm."""
-        return (np.interp(t_s, self.t_s, self.x_mm), np.interp(t_s, self.t_s, self.y_mm),
-                np.interp(t_s, self.t_s, self.z_mm))
+        return (
+            np.interp(t_s, self.t_s, self.x_mm),
+            np.interp(t_s, self.t_s, self.y_mm),
+            np.interp(t_s, self.t_s, self.z_mm),
+        )
 
 
 class Cell(Protocol):

@@ -10,6 +10,7 @@ nozzle positions to TCP poses with it.
 
 Every error is a :class:`ka.config.ConfigError` naming the file, the key and the fix.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -86,8 +87,7 @@ class Limits:
         """Whether each point lies inside the workspace box. Shapes as inputs."""
         lo, hi = self.workspace_min_mm, self.workspace_max_mm
         x, y, z = (np.asarray(a, float) for a in (x_mm, y_mm, z_mm))
-        return ((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
-                & (z >= lo[2]) & (z <= hi[2]))
+        return (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,6 +177,7 @@ class CellConfig:
 
 # -- loading ------------------------------------------------------------------------------
 
+
 def _number(table: dict, key: str, where: str, default: float, *, positive: bool = False) -> float:
     value = table.get(key, default)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -188,9 +189,11 @@ def _number(table: dict, key: str, where: str, default: float, *, positive: bool
 
 def _vector(table: dict, key: str, where: str, default: tuple, size: int) -> tuple[float, ...]:
     value = table.get(key, default)
-    if (not isinstance(value, (list, tuple)) or len(value) != size
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                       for v in value)):
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != size
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+    ):
         raise ConfigError(f"{where}: '{key}' must be a list of {size} finite numbers, got {value!r}")
     return tuple(float(v) for v in value)
 
@@ -224,24 +227,31 @@ def _section(doc: dict, key: str, cls: type, where: str, build) -> Any:
 
 
 def _plate(t: dict, w: str, d: Plate) -> Plate:
-    plate = Plate(shape=_text(t, "shape", w, d.shape, ("circle", "rectangle")),
-                  diameter_mm=_number(t, "diameter_mm", w, d.diameter_mm, positive=True),
-                  width_mm=_number(t, "width_mm", w, d.width_mm), height_mm=_number(t, "height_mm", w, d.height_mm),
-                  margin_mm=_number(t, "margin_mm", w, d.margin_mm), origin_m=_vector(t, "origin_m", w, d.origin_m, 3),
-                  yaw_deg=_number(t, "yaw_deg", w, d.yaw_deg))
+    plate = Plate(
+        shape=_text(t, "shape", w, d.shape, ("circle", "rectangle")),
+        diameter_mm=_number(t, "diameter_mm", w, d.diameter_mm, positive=True),
+        width_mm=_number(t, "width_mm", w, d.width_mm),
+        height_mm=_number(t, "height_mm", w, d.height_mm),
+        margin_mm=_number(t, "margin_mm", w, d.margin_mm),
+        origin_m=_vector(t, "origin_m", w, d.origin_m, 3),
+        yaw_deg=_number(t, "yaw_deg", w, d.yaw_deg),
+    )
     hx, hy = plate.drawable_half_extent_mm()
     if plate.margin_mm < 0 or hx <= 0 or hy <= 0:
-        raise ConfigError(f"{w}: the margin leaves no drawable area; give a positive size larger than "
-                          f"twice 'margin_mm'")
+        raise ConfigError(
+            f"{w}: the margin leaves no drawable area; give a positive size larger than twice 'margin_mm'"
+        )
     return plate
 
 
 def _limits(t: dict, w: str, d: Limits) -> Limits:
-    lim = Limits(speed_mm_s=_number(t, "speed_mm_s", w, d.speed_mm_s, positive=True),
-                 accel_mm_s2=_number(t, "accel_mm_s2", w, d.accel_mm_s2, positive=True),
-                 gripper_force_n=_number(t, "gripper_force_n", w, d.gripper_force_n, positive=True),
-                 workspace_min_mm=_vector(t, "workspace_min_mm", w, d.workspace_min_mm, 3),
-                 workspace_max_mm=_vector(t, "workspace_max_mm", w, d.workspace_max_mm, 3))
+    lim = Limits(
+        speed_mm_s=_number(t, "speed_mm_s", w, d.speed_mm_s, positive=True),
+        accel_mm_s2=_number(t, "accel_mm_s2", w, d.accel_mm_s2, positive=True),
+        gripper_force_n=_number(t, "gripper_force_n", w, d.gripper_force_n, positive=True),
+        workspace_min_mm=_vector(t, "workspace_min_mm", w, d.workspace_min_mm, 3),
+        workspace_max_mm=_vector(t, "workspace_max_mm", w, d.workspace_max_mm, 3),
+    )
     if any(lo >= hi for lo, hi in zip(lim.workspace_min_mm, lim.workspace_max_mm)):
         raise ConfigError(f"{w}: 'workspace_min_mm' must be below 'workspace_max_mm' on every axis")
     return lim
@@ -251,16 +261,18 @@ def _robot(t: dict, w: str, d: Robot) -> Robot:
     joint = t.get("explore_joint", d.explore_joint)
     if isinstance(joint, bool) or not isinstance(joint, int) or not 0 <= joint <= 5:
         raise ConfigError(f"{w}: 'explore_joint' must be a joint index 0..5, got {joint!r}")
-    return Robot(host=_text(t, "host", w, d.host),
-                 frequency_hz=_number(t, "frequency_hz", w, d.frequency_hz, positive=True),
-                 tcp_offset_m_rad=_vector(t, "tcp_offset_m_rad", w, d.tcp_offset_m_rad, 6),
-                 payload_kg=_number(t, "payload_kg", w, d.payload_kg, positive=True),
-                 payload_cog_m=_vector(t, "payload_cog_m", w, d.payload_cog_m, 3),
-                 home_joints_rad=_vector(t, "home_joints_rad", w, d.home_joints_rad, 6),
-                 explore_joint=joint,
-                 explore_angle_deg=_number(t, "explore_angle_deg", w, d.explore_angle_deg, positive=True),
-                 explore_rotation_s=_number(t, "explore_rotation_s", w, d.explore_rotation_s, positive=True),
-                 explore_pause_s=_number(t, "explore_pause_s", w, d.explore_pause_s, positive=True))
+    return Robot(
+        host=_text(t, "host", w, d.host),
+        frequency_hz=_number(t, "frequency_hz", w, d.frequency_hz, positive=True),
+        tcp_offset_m_rad=_vector(t, "tcp_offset_m_rad", w, d.tcp_offset_m_rad, 6),
+        payload_kg=_number(t, "payload_kg", w, d.payload_kg, positive=True),
+        payload_cog_m=_vector(t, "payload_cog_m", w, d.payload_cog_m, 3),
+        home_joints_rad=_vector(t, "home_joints_rad", w, d.home_joints_rad, 6),
+        explore_joint=joint,
+        explore_angle_deg=_number(t, "explore_angle_deg", w, d.explore_angle_deg, positive=True),
+        explore_rotation_s=_number(t, "explore_rotation_s", w, d.explore_rotation_s, positive=True),
+        explore_pause_s=_number(t, "explore_pause_s", w, d.explore_pause_s, positive=True),
+    )
 
 
 def _port(t: dict, w: str, default: int) -> int:
@@ -271,20 +283,37 @@ def _port(t: dict, w: str, default: int) -> int:
 
 
 def _gripper(t: dict, w: str, d: Gripper) -> Gripper:
-    return Gripper(host=_text(t, "host", w, d.host), port=_port(t, w, d.port),
-                   open_mm=_number(t, "open_mm", w, d.open_mm, positive=True),
-                   speed_mm_s=_number(t, "speed_mm_s", w, d.speed_mm_s, positive=True),
-                   min_speed_mm_s=_number(t, "min_speed_mm_s", w, d.min_speed_mm_s, positive=True))
+    return Gripper(
+        host=_text(t, "host", w, d.host),
+        port=_port(t, w, d.port),
+        open_mm=_number(t, "open_mm", w, d.open_mm, positive=True),
+        speed_mm_s=_number(t, "speed_mm_s", w, d.speed_mm_s, positive=True),
+        min_speed_mm_s=_number(t, "min_speed_mm_s", w, d.min_speed_mm_s, positive=True),
+    )
 
 
 def _ft(t: dict, w: str, d: ForceTorque) -> ForceTorque:
-    return ForceTorque(source=_text(t, "source", w, d.source, ("ur", "nordbo")), host=_text(t, "host", w, d.host),
-                       port=_port(t, w, d.port),
-                       saturation_nm=_number(t, "saturation_nm", w, d.saturation_nm, positive=True))
+    return ForceTorque(
+        source=_text(t, "source", w, d.source, ("ur", "nordbo")),
+        host=_text(t, "host", w, d.host),
+        port=_port(t, w, d.port),
+        saturation_nm=_number(t, "saturation_nm", w, d.saturation_nm, positive=True),
+    )
 
 
-_TOP_KEYS = {"name", "robot", "gripper", "ft", "plate", "limits", "bottle", "squeeze_profile",
-             "nozzle_height_mm", "travel_height_mm", "scale_xy_mm"}
+_TOP_KEYS = {
+    "name",
+    "robot",
+    "gripper",
+    "ft",
+    "plate",
+    "limits",
+    "bottle",
+    "squeeze_profile",
+    "nozzle_height_mm",
+    "travel_height_mm",
+    "scale_xy_mm",
+}
 
 
 def cell_config_from_dict(doc: dict, where: str = "cell config", name: str = "cell") -> CellConfig:
@@ -293,8 +322,11 @@ def cell_config_from_dict(doc: dict, where: str = "cell config", name: str = "ce
     _known(doc, _TOP_KEYS - {"name"}, where)
     d = CellConfig()
     bottle = Bottle.from_dict(_table(doc, "bottle", where), f"{where} [bottle]") if "bottle" in doc else d.bottle
-    profile = (SqueezeProfile.from_dict(_table(doc, "squeeze_profile", where), f"{where} [squeeze_profile]")
-               if "squeeze_profile" in doc else d.squeeze_profile)
+    profile = (
+        SqueezeProfile.from_dict(_table(doc, "squeeze_profile", where), f"{where} [squeeze_profile]")
+        if "squeeze_profile" in doc
+        else d.squeeze_profile
+    )
     cfg = CellConfig(
         name=name,
         robot=_section(doc, "robot", Robot, where, _robot),
@@ -302,21 +334,28 @@ def cell_config_from_dict(doc: dict, where: str = "cell config", name: str = "ce
         ft=_section(doc, "ft", ForceTorque, where, _ft),
         plate=_section(doc, "plate", Plate, where, _plate),
         limits=_section(doc, "limits", Limits, where, _limits),
-        bottle=bottle, squeeze_profile=profile,
+        bottle=bottle,
+        squeeze_profile=profile,
         nozzle_height_mm=_number(doc, "nozzle_height_mm", where, d.nozzle_height_mm, positive=True),
         travel_height_mm=_number(doc, "travel_height_mm", where, d.travel_height_mm, positive=True),
-        scale_xy_mm=_vector(doc, "scale_xy_mm", where, d.scale_xy_mm, 2))
+        scale_xy_mm=_vector(doc, "scale_xy_mm", where, d.scale_xy_mm, 2),
+    )
     if cfg.travel_height_mm <= cfg.nozzle_height_mm:
-        raise ConfigError(f"{where}: 'travel_height_mm' ({cfg.travel_height_mm}) must be above "
-                          f"'nozzle_height_mm' ({cfg.nozzle_height_mm})")
+        raise ConfigError(
+            f"{where}: 'travel_height_mm' ({cfg.travel_height_mm}) must be above "
+            f"'nozzle_height_mm' ({cfg.nozzle_height_mm})"
+        )
     lo, hi = cfg.limits.workspace_min_mm, cfg.limits.workspace_max_mm
     for key, z in (("nozzle_height_mm", cfg.nozzle_height_mm), ("travel_height_mm", cfg.travel_height_mm)):
         if not lo[2] <= z <= hi[2]:
-            raise ConfigError(f"{where}: '{key}' = {z} mm is outside the workspace z range "
-                              f"{lo[2]}..{hi[2]} mm; change one of them")
+            raise ConfigError(
+                f"{where}: '{key}' = {z} mm is outside the workspace z range {lo[2]}..{hi[2]} mm; change one of them"
+            )
     if cfg.gripper.open_mm <= max(cfg.squeeze_profile.gripper_mm):
-        raise ConfigError(f"{where}: [gripper] 'open_mm' must be wider than the squeeze profile's widest "
-                          f"separation {max(cfg.squeeze_profile.gripper_mm)} mm")
+        raise ConfigError(
+            f"{where}: [gripper] 'open_mm' must be wider than the squeeze profile's widest "
+            f"separation {max(cfg.squeeze_profile.gripper_mm)} mm"
+        )
     return cfg
 
 
@@ -328,8 +367,10 @@ def load_cell_config(path: str | Path) -> CellConfig:
     try:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such cell config; pass a TOML file or one of "
-                          f"{', '.join(sorted(p.stem for p in CELLS_DIR.glob('*.toml')))}") from None
+        raise ConfigError(
+            f"{path}: no such cell config; pass a TOML file or one of "
+            f"{', '.join(sorted(p.stem for p in CELLS_DIR.glob('*.toml')))}"
+        ) from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"{path}: not readable TOML ({exc}); fix the file") from None
     return cell_config_from_dict(doc, str(path), path.stem)

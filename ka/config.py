@@ -5,6 +5,7 @@ and that a fitted model is tied to.
 Both are frozen dataclasses with JSON round trips that follow ``DATA_FORMAT.md`` §1
 exactly; validation raises :class:`ConfigError` with a message that names the field.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -60,14 +61,14 @@ class Bottle:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
 
     @classmethod
-    def from_dict(cls, obj: Any, where: str = "bottle") -> "Bottle":
+    def from_dict(cls, obj: Any, where: str = "bottle") -> Bottle:
         if not isinstance(obj, dict):
             raise ConfigError(f"{where}: expected a JSON object, got {type(obj).__name__}")
         fields = [f.name for f in dataclasses.fields(cls)]
         return cls(**{k: _positive_float(obj, k, where) for k in fields})
 
     @classmethod
-    def from_json(cls, text: str, where: str = "bottle") -> "Bottle":
+    def from_json(cls, text: str, where: str = "bottle") -> Bottle:
         return cls.from_dict(_parse_json(text, where), where)
 
 
@@ -89,7 +90,8 @@ class SqueezeProfile:
         if t.ndim != 1 or g.shape != t.shape or t.size < 2:
             raise ConfigError(
                 f"squeeze_profile: 't_s' and 'gripper_mm' must be lists of the same length >= 2, "
-                f"got {t.size} and {g.size}")
+                f"got {t.size} and {g.size}"
+            )
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(g))):
             raise ConfigError("squeeze_profile: values must be finite numbers")
         if t[0] != 0.0 or np.any(np.diff(t) <= 0.0):
@@ -119,7 +121,7 @@ class SqueezeProfile:
         return json.dumps({"t_s": list(self.t_s), "gripper_mm": list(self.gripper_mm)})
 
     @classmethod
-    def from_dict(cls, obj: Any, where: str = "squeeze_profile") -> "SqueezeProfile":
+    def from_dict(cls, obj: Any, where: str = "squeeze_profile") -> SqueezeProfile:
         if not isinstance(obj, dict) or "t_s" not in obj or "gripper_mm" not in obj:
             raise ConfigError(f"{where}: expected an object with 't_s' and 'gripper_mm' lists")
         try:
@@ -130,7 +132,7 @@ class SqueezeProfile:
         return cls(t, g)
 
     @classmethod
-    def from_json(cls, text: str, where: str = "squeeze_profile") -> "SqueezeProfile":
+    def from_json(cls, text: str, where: str = "squeeze_profile") -> SqueezeProfile:
         return cls.from_dict(_parse_json(text, where), where)
 
 

@@ -13,6 +13,7 @@ predicted points with splines"; PCHIP is the monotone, non-overshooting choice),
 :func:`width_at` inverts the stacking curve, and :func:`curve_error` is the paper's
 metric (mean |pred − true| at five evenly spaced points of the x-axis).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -49,8 +50,7 @@ def _as_1d(name: str, values: np.ndarray, min_size: int = 1) -> np.ndarray:
     """A finite float64 1-D array of at least ``min_size`` entries, or a ValueError."""
     arr = np.asarray(values, dtype=np.float64)
     if arr.ndim != 1 or arr.size < min_size:
-        raise ValueError(f"{name} must be a 1-D array of at least {min_size} values, "
-                         f"got shape {arr.shape}")
+        raise ValueError(f"{name} must be a 1-D array of at least {min_size} values, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or infinite values")
     return arr
@@ -81,9 +81,14 @@ def _smoothed_mass(t: np.ndarray, m: np.ndarray):
     return floor if rss_gcv < rss_floor else gcv
 
 
-def measured_flow_curve(scale_t_s: np.ndarray, scale_mass_g: np.ndarray, density_g_ml: float,
-                        t_s: np.ndarray = FLOW_T_S, *,
-                        max_hold_s: float = FLOW_MAX_HOLD_S) -> np.ndarray:
+def measured_flow_curve(
+    scale_t_s: np.ndarray,
+    scale_mass_g: np.ndarray,
+    density_g_ml: float,
+    t_s: np.ndarray = FLOW_T_S,
+    *,
+    max_hold_s: float = FLOW_MAX_HOLD_S,
+) -> np.ndarray:
     """Measured flow rate, ml/s: the smoothed d(scale mass)/dt divided by the density.
 
     Derivative: the slope of a cubic smoothing spline of the mass (λ by generalised
@@ -118,8 +123,7 @@ def measured_flow_curve(scale_t_s: np.ndarray, scale_mass_g: np.ndarray, density
     t = _increasing("scale_t_s", scale_t_s, _MIN_SCALE_SAMPLES)
     m = _as_1d("scale_mass_g", scale_mass_g)
     if m.shape != t.shape:
-        raise ValueError(f"scale_mass_g has {m.size} samples but scale_t_s has {t.size}; "
-                         f"they must be the same length")
+        raise ValueError(f"scale_mass_g has {m.size} samples but scale_t_s has {t.size}; they must be the same length")
     rho = float(density_g_ml)
     if not np.isfinite(rho) or rho <= 0.0:
         raise ValueError(f"density_g_ml must be a finite positive number, got {density_g_ml!r}")
@@ -127,10 +131,12 @@ def measured_flow_curve(scale_t_s: np.ndarray, scale_mass_g: np.ndarray, density
     outside = (tq < t[0] - max_hold_s) | (tq > t[-1] + max_hold_s)
     if np.any(outside):
         bad = tq[outside]
-        raise ValueError(f"flow wanted at {bad.min():.3g}…{bad.max():.3g} s but the scale record "
-                         f"covers {t[0]:.3g}…{t[-1]:.3g} s (values are held at most "
-                         f"{max_hold_s} s past its ends); record the whole squeeze or pass a "
-                         f"larger max_hold_s")
+        raise ValueError(
+            f"flow wanted at {bad.min():.3g}…{bad.max():.3g} s but the scale record "
+            f"covers {t[0]:.3g}…{t[-1]:.3g} s (values are held at most "
+            f"{max_hold_s} s past its ends); record the whole squeeze or pass a "
+            f"larger max_hold_s"
+        )
     slope_g_s = _smoothed_mass(t, m).derivative()(np.clip(tq, t[0], t[-1]))
     return np.asarray(slope_g_s / rho, dtype=np.float64)
 
@@ -144,8 +150,7 @@ def _end_slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.polyfit(x, y, 1)[0]) if x.size > 2 else float((y[-1] - y[0]) / (x[-1] - x[0]))
 
 
-def _pchip_linear_ends(x: np.ndarray, y: np.ndarray, end_points: int = 2
-                       ) -> Callable[[np.ndarray], np.ndarray]:
+def _pchip_linear_ends(x: np.ndarray, y: np.ndarray, end_points: int = 2) -> Callable[[np.ndarray], np.ndarray]:
     """PCHIP through (x, y) inside [x0, x_end], straight lines outside from the end knots
     with the least-squares slope of the ``end_points`` knots at that end (2: the secant of
     the end segment). Strictly increasing knots give positive slopes, so the curve stays
@@ -159,8 +164,9 @@ def _pchip_linear_ends(x: np.ndarray, y: np.ndarray, end_points: int = 2
     def curve(xq: np.ndarray) -> np.ndarray:
         xq = np.asarray(xq, dtype=np.float64)
         inside = pchip(np.clip(xq, x[0], x[-1]))
-        return np.where(xq < x[0], y[0] + slope_lo * (xq - x[0]),
-                        np.where(xq > x[-1], y[-1] + slope_hi * (xq - x[-1]), inside))
+        return np.where(
+            xq < x[0], y[0] + slope_lo * (xq - x[0]), np.where(xq > x[-1], y[-1] + slope_hi * (xq - x[-1]), inside)
+        )
 
     return curve
 
@@ -169,17 +175,20 @@ def _range_check(name: str, unit: str, q: np.ndarray, lo: float, hi: float) -> N
     outside = (q < lo) | (q > hi)
     if np.any(outside):
         bad = q[outside]
-        raise ValueError(f"{name} {bad.min():.4g}…{bad.max():.4g} {unit} is outside the curve's "
-                         f"range {lo:.4g}–{hi:.4g} {unit}; pass extrapolate=True to extend it "
-                         f"linearly from the end segments")
+        raise ValueError(
+            f"{name} {bad.min():.4g}…{bad.max():.4g} {unit} is outside the curve's "
+            f"range {lo:.4g}–{hi:.4g} {unit}; pass extrapolate=True to extend it "
+            f"linearly from the end segments"
+        )
 
 
 # ---------------------------------------------------------------------------------------
 # Stacking-pattern curve
 
 
-def measured_stacking_curve(volume_per_length_ml_cm: np.ndarray, thickness_mm: np.ndarray,
-                            widths_mm: np.ndarray = STACKING_WIDTHS_MM) -> np.ndarray:
+def measured_stacking_curve(
+    volume_per_length_ml_cm: np.ndarray, thickness_mm: np.ndarray, widths_mm: np.ndarray = STACKING_WIDTHS_MM
+) -> np.ndarray:
     """Measured stacking curve: volume per length, ml/cm, at ``widths_mm``.
 
     The labels (one per stream) are noisy: widths are labelled by hand, so two streams
@@ -210,8 +219,10 @@ def measured_stacking_curve(volume_per_length_ml_cm: np.ndarray, thickness_mm: n
     vpl = _as_1d("volume_per_length_ml_cm", volume_per_length_ml_cm)
     thick = _as_1d("thickness_mm", thickness_mm)
     if vpl.shape != thick.shape:
-        raise ValueError(f"volume_per_length_ml_cm has {vpl.size} values but thickness_mm has "
-                         f"{thick.size}; give one thickness per stream")
+        raise ValueError(
+            f"volume_per_length_ml_cm has {vpl.size} values but thickness_mm has "
+            f"{thick.size}; give one thickness per stream"
+        )
     if vpl.size < 3:
         raise ValueError(f"a stacking curve needs at least 3 labelled streams, got {vpl.size}")
     if np.any(vpl <= 0.0) or np.any(thick <= 0.0):
@@ -223,16 +234,18 @@ def measured_stacking_curve(volume_per_length_ml_cm: np.ndarray, thickness_mm: n
     iso = isotonic_regression(y_mean, weights=counts.astype(np.float64), increasing=True)
     starts, ends = iso.blocks[:-1], iso.blocks[1:]
     if starts.size < 2:
-        raise ValueError("stacking labels show no increase of volume per length with "
-                         "thickness (they pool into one level); check the labels")
-    x_knots = np.array([np.average(x_unique[a:b], weights=counts[a:b])
-                        for a, b in zip(starts, ends)])
+        raise ValueError(
+            "stacking labels show no increase of volume per length with "
+            "thickness (they pool into one level); check the labels"
+        )
+    x_knots = np.array([np.average(x_unique[a:b], weights=counts[a:b]) for a, b in zip(starts, ends)])
     y_knots = iso.x[starts]
     return np.asarray(_pchip_linear_ends(x_knots, y_knots, STACKING_END_FIT_KNOTS)(widths), dtype=np.float64)
 
 
-def volume_per_length_at(width_mm: np.ndarray | float, widths_mm: np.ndarray,
-                         vpl_ml_cm: np.ndarray, *, extrapolate: bool = False) -> np.ndarray:
+def volume_per_length_at(
+    width_mm: np.ndarray | float, widths_mm: np.ndarray, vpl_ml_cm: np.ndarray, *, extrapolate: bool = False
+) -> np.ndarray:
     """Volume per length on a stacking curve given at knot widths, ml/cm (PCHIP).
 
     Args:
@@ -254,8 +267,9 @@ def volume_per_length_at(width_mm: np.ndarray | float, widths_mm: np.ndarray,
     return _pchip_linear_ends(x, y)(w)
 
 
-def width_at(vpl_ml_cm: np.ndarray | float, widths_mm: np.ndarray, vpl_curve: np.ndarray, *,
-             extrapolate: bool = False) -> np.ndarray:
+def width_at(
+    vpl_ml_cm: np.ndarray | float, widths_mm: np.ndarray, vpl_curve: np.ndarray, *, extrapolate: bool = False
+) -> np.ndarray:
     """Inverse of :func:`volume_per_length_at`: the width, mm, that a volume per length gives.
 
     The curve must increase strictly (then its PCHIP is strictly increasing and the
@@ -276,8 +290,10 @@ def width_at(vpl_ml_cm: np.ndarray | float, widths_mm: np.ndarray, vpl_curve: np
     if y.shape != x.shape:
         raise ValueError(f"vpl_curve has {y.size} values for {x.size} widths")
     if np.any(np.diff(y) <= 0.0):
-        raise ValueError("vpl_curve must increase strictly with width to be inverted; "
-                         "fit it with measured_stacking_curve or make the prediction monotone")
+        raise ValueError(
+            "vpl_curve must increase strictly with width to be inverted; "
+            "fit it with measured_stacking_curve or make the prediction monotone"
+        )
     v = np.asarray(vpl_ml_cm, dtype=np.float64)
     if not extrapolate:
         _range_check("volume per length", "ml/cm", v, y[0], y[-1])
@@ -293,16 +309,16 @@ def width_at(vpl_ml_cm: np.ndarray | float, widths_mm: np.ndarray, vpl_curve: np
     inside = 0.5 * (lo + hi)
     slope_lo = (y[1] - y[0]) / (x[1] - x[0])
     slope_hi = (y[-1] - y[-2]) / (x[-1] - x[-2])
-    return np.where(v < y[0], x[0] + (v - y[0]) / slope_lo,
-                    np.where(v > y[-1], x[-1] + (v - y[-1]) / slope_hi, inside))
+    return np.where(v < y[0], x[0] + (v - y[0]) / slope_lo, np.where(v > y[-1], x[-1] + (v - y[-1]) / slope_hi, inside))
 
 
 # ---------------------------------------------------------------------------------------
 # Flow between knots, and the curve metric
 
 
-def flow_at(t_s_query: np.ndarray | float, flow_t_s: np.ndarray, flow_ml_s: np.ndarray, *,
-            extrapolate: bool = False) -> np.ndarray:
+def flow_at(
+    t_s_query: np.ndarray | float, flow_t_s: np.ndarray, flow_ml_s: np.ndarray, *, extrapolate: bool = False
+) -> np.ndarray:
     """Flow rate between knot times, ml/s: PCHIP through the knot values.
 
     PCHIP stays between neighbouring knot values, so non-negative knots never give a
@@ -319,8 +335,7 @@ def flow_at(t_s_query: np.ndarray | float, flow_t_s: np.ndarray, flow_ml_s: np.n
     x = _increasing("flow_t_s", flow_t_s)
     y = np.asarray(flow_ml_s, dtype=np.float64)
     if y.ndim < 1 or y.shape[-1] != x.size:
-        raise ValueError(f"flow_ml_s must have {x.size} values on its last axis, "
-                         f"got shape {y.shape}")
+        raise ValueError(f"flow_ml_s must have {x.size} values on its last axis, got shape {y.shape}")
     if not np.all(np.isfinite(y)):
         raise ValueError("flow_ml_s contains NaN or infinite values")
     t = np.asarray(t_s_query, dtype=np.float64)
@@ -347,8 +362,7 @@ def curve_error(pred_y: np.ndarray, true_y: np.ndarray, x: np.ndarray | None = N
     pred = np.asarray(pred_y, dtype=np.float64)
     true = np.asarray(true_y, dtype=np.float64)
     if pred.ndim < 1 or true.ndim < 1 or pred.shape[-1] != true.shape[-1]:
-        raise ValueError(f"pred_y and true_y must have the same last axis, got shapes "
-                         f"{pred.shape} and {true.shape}")
+        raise ValueError(f"pred_y and true_y must have the same last axis, got shapes {pred.shape} and {true.shape}")
     n = pred.shape[-1]
     xs = np.linspace(0.0, 1.0, n) if x is None else _increasing("x", x)
     if xs.size != n:

@@ -15,6 +15,7 @@ Public API::
     merge_datasets(datasets) -> Dataset
     TrialJournal(out_path, bottle, squeeze_profile, source)
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -196,8 +197,7 @@ def is_valid_liquid_name(name: object) -> bool:
 
 def is_valid_trial_id(trial_id: object) -> bool:
     """True when ``trial_id`` can be one HDF5 group name: non-empty, no '/', no NUL, not '.'."""
-    return (isinstance(trial_id, str) and trial_id not in ("", ".")
-            and "/" not in trial_id and "\0" not in trial_id)
+    return isinstance(trial_id, str) and trial_id not in ("", ".") and "/" not in trial_id and "\0" not in trial_id
 
 
 def _same_float(a: float, b: float) -> bool:
@@ -206,10 +206,9 @@ def _same_float(a: float, b: float) -> bool:
 
 
 def _same_stacking(a: Stacking, b: Stacking) -> bool:
-    return (np.array_equal(np.asarray(a.volume_per_length_ml_cm, dtype=np.float64),
-                           np.asarray(b.volume_per_length_ml_cm, dtype=np.float64))
-            and np.array_equal(np.asarray(a.thickness_mm, dtype=np.float64),
-                               np.asarray(b.thickness_mm, dtype=np.float64)))
+    return np.array_equal(
+        np.asarray(a.volume_per_length_ml_cm, dtype=np.float64), np.asarray(b.volume_per_length_ml_cm, dtype=np.float64)
+    ) and np.array_equal(np.asarray(a.thickness_mm, dtype=np.float64), np.asarray(b.thickness_mm, dtype=np.float64))
 
 
 def _profile_key(profile: SqueezeProfile) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -217,14 +216,14 @@ def _profile_key(profile: SqueezeProfile) -> tuple[tuple[float, ...], tuple[floa
     return (tuple(float(v) for v in profile.t_s), tuple(float(v) for v in profile.gripper_mm))
 
 
-def _cell_difference(bottle_a: Bottle, profile_a: SqueezeProfile,
-                     bottle_b: Bottle, profile_b: SqueezeProfile) -> str | None:
+def _cell_difference(
+    bottle_a: Bottle, profile_a: SqueezeProfile, bottle_b: Bottle, profile_b: SqueezeProfile
+) -> str | None:
     """Which of the cell facts differ, as a phrase, or None when both are the same."""
     if dataclasses.astuple(bottle_a) != dataclasses.astuple(bottle_b):
         return f"a different bottle ({bottle_b.to_json()} vs {bottle_a.to_json()})"
     if _profile_key(profile_a) != _profile_key(profile_b):
-        return (f"a different squeeze_profile ({profile_b.to_json()} vs "
-                f"{profile_a.to_json()})")
+        return f"a different squeeze_profile ({profile_b.to_json()} vs {profile_a.to_json()})"
     return None
 
 
@@ -232,8 +231,8 @@ def _cell_difference(bottle_a: Bottle, profile_a: SqueezeProfile,
 # Validation of in-memory records (shared by load and save)
 # --------------------------------------------------------------------------------------
 
-def _check_array(values: Any, key: str, min_samples: int, file: str, group: str,
-                 fix: str) -> np.ndarray:
+
+def _check_array(values: Any, key: str, min_samples: int, file: str, group: str, fix: str) -> np.ndarray:
     """``values`` as a finite 1-D float64 array of at least ``min_samples`` samples.
 
     Raises DatasetError naming ``file``, ``group`` and the dataset ``key``.
@@ -245,13 +244,11 @@ def _check_array(values: Any, key: str, min_samples: int, file: str, group: str,
     if arr.ndim != 1:
         raise _error(file, group, f"'{key}' must be 1-D, got shape {arr.shape}", fix)
     if arr.size < min_samples:
-        raise _error(file, group, f"'{key}' has {arr.size} samples, fewer than "
-                     f"{min_samples}", fix)
+        raise _error(file, group, f"'{key}' has {arr.size} samples, fewer than {min_samples}", fix)
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
         i = int(bad[0])
-        raise _error(file, group, f"'{key}' has a non-finite value ({arr[i]}) at index {i}",
-                     fix)
+        raise _error(file, group, f"'{key}' has a non-finite value ({arr[i]}) at index {i}", fix)
     return arr
 
 
@@ -259,37 +256,42 @@ def _check_increasing(arr: np.ndarray, key: str, file: str, group: str, fix: str
     """Raise unless ``arr`` (1-D) is strictly increasing; names the first bad index."""
     bad = np.flatnonzero(np.diff(arr) <= 0.0)
     if bad.size:
-        raise _error(file, group, f"'{key}' is not strictly increasing at index "
-                     f"{int(bad[0]) + 1}", fix)
+        raise _error(file, group, f"'{key}' is not strictly increasing at index {int(bad[0]) + 1}", fix)
 
 
-def _check_same_length(arrays: Mapping[str, np.ndarray], file: str, group: str,
-                       fix: str) -> None:
+def _check_same_length(arrays: Mapping[str, np.ndarray], file: str, group: str, fix: str) -> None:
     """Raise unless every array in ``arrays`` (key -> 1-D array) has the same length."""
     (first, ref), *rest = arrays.items()
     for key, arr in rest:
         if arr.size != ref.size:
-            raise _error(file, group, f"mismatched lengths: '{first}' has {ref.size} samples "
-                         f"but '{key}' has {arr.size}", fix)
+            raise _error(
+                file, group, f"mismatched lengths: '{first}' has {ref.size} samples but '{key}' has {arr.size}", fix
+            )
 
 
 def _is_real_number(value: Any) -> bool:
     """True for Python/numpy ints and floats (bool and complex are not numbers here)."""
-    return (isinstance(value, (int, float, np.integer, np.floating))
-            and not isinstance(value, (bool, np.bool_)))
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
-def _check_number(value: Any, key: str, file: str, group: str, fix: str, *,
-                  positive: bool = False, nonnegative: bool = False,
-                  allow_nan: bool = False) -> float:
+def _check_number(
+    value: Any,
+    key: str,
+    file: str,
+    group: str,
+    fix: str,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    allow_nan: bool = False,
+) -> float:
     """``value`` as a float; finite (or NaN if ``allow_nan``), and > 0 / >= 0 if asked."""
     if not _is_real_number(value):
         raise _error(file, group, f"'{key}' must be a number, got {value!r}", fix)
     x = float(value)
     if allow_nan and math.isnan(x):
         return x
-    what = ("a finite positive number" if positive
-            else "a finite number >= 0" if nonnegative else "a finite number")
+    what = "a finite positive number" if positive else "a finite number >= 0" if nonnegative else "a finite number"
     what += " or NaN" if allow_nan else ""
     if not math.isfinite(x) or (positive and x <= 0.0) or (nonnegative and x < 0.0):
         raise _error(file, group, f"'{key}' must be {what}, got {x}", fix)
@@ -298,14 +300,11 @@ def _check_number(value: Any, key: str, file: str, group: str, fix: str, *,
 
 def _validate_stacking(stacking: Stacking, file: str, group: str) -> None:
     if not isinstance(stacking, Stacking):
-        raise _error(file, group, f"stacking must be a Stacking record, got "
-                     f"{type(stacking).__name__}", _FIX_LIQUID)
-    arrays = {key: _check_array(getattr(stacking, key), key, 1, file, group, _FIX_LIQUID)
-              for key in _STACKING_KEYS}
+        raise _error(file, group, f"stacking must be a Stacking record, got {type(stacking).__name__}", _FIX_LIQUID)
+    arrays = {key: _check_array(getattr(stacking, key), key, 1, file, group, _FIX_LIQUID) for key in _STACKING_KEYS}
     _check_same_length(arrays, file, group, _FIX_LIQUID)
     if np.any(arrays["volume_per_length_ml_cm"] <= 0.0):
-        raise _error(file, group, "'volume_per_length_ml_cm' must be positive",
-                     _FIX_LIQUID)
+        raise _error(file, group, "'volume_per_length_ml_cm' must be positive", _FIX_LIQUID)
 
 
 def _validate_liquid(key: str, liquid: Liquid, file: str) -> None:
@@ -314,18 +313,20 @@ def _validate_liquid(key: str, liquid: Liquid, file: str) -> None:
     if not isinstance(liquid, Liquid):
         raise _error(file, group, f"expected a Liquid record, got {type(liquid).__name__}")
     if not is_valid_liquid_name(key):
-        raise _error(file, group, f"liquid name {key!r} is not lowercase with '_' for spaces",
-                     f"rename it, e.g. to {suggest_liquid_name(str(key))!r}")
+        raise _error(
+            file,
+            group,
+            f"liquid name {key!r} is not lowercase with '_' for spaces",
+            f"rename it, e.g. to {suggest_liquid_name(str(key))!r}",
+        )
     if liquid.name != key:
-        raise _error(file, group, f"the record's name is {liquid.name!r}, not {key!r}",
-                     "key the liquids dict by Liquid.name")
+        raise _error(
+            file, group, f"the record's name is {liquid.name!r}, not {key!r}", "key the liquids dict by Liquid.name"
+        )
     if liquid.split not in SPLITS:
-        raise _error(file, group, f"'split' must be 'train' or 'test', got {liquid.split!r}",
-                     _FIX_LIQUID)
-    _check_number(liquid.density_g_ml, "density_g_ml", file, group, _FIX_LIQUID,
-                  positive=True)
-    _check_number(liquid.viscosity_cp, "viscosity_cp", file, group, _FIX_LIQUID,
-                  positive=True, allow_nan=True)
+        raise _error(file, group, f"'split' must be 'train' or 'test', got {liquid.split!r}", _FIX_LIQUID)
+    _check_number(liquid.density_g_ml, "density_g_ml", file, group, _FIX_LIQUID, positive=True)
+    _check_number(liquid.viscosity_cp, "viscosity_cp", file, group, _FIX_LIQUID, positive=True, allow_nan=True)
     if liquid.stacking is not None:
         _validate_stacking(liquid.stacking, file, f"{group}/stacking")
 
@@ -336,34 +337,37 @@ def _validate_trial(key: str, trial: Trial, liquids: Mapping[str, Liquid], file:
     if not isinstance(trial, Trial):
         raise _error(file, group, f"expected a Trial record, got {type(trial).__name__}")
     if not is_valid_trial_id(key):
-        raise _error(file, group, f"trial id {key!r} is not a valid HDF5 name "
-                     "(empty, '.', or contains '/')", "choose an id like 't00042'")
+        raise _error(
+            file,
+            group,
+            f"trial id {key!r} is not a valid HDF5 name (empty, '.', or contains '/')",
+            "choose an id like 't00042'",
+        )
     if trial.id != key:
-        raise _error(file, group, f"the record's id is {trial.id!r}, not {key!r}",
-                     "key the trials dict by Trial.id")
+        raise _error(file, group, f"the record's id is {trial.id!r}, not {key!r}", "key the trials dict by Trial.id")
     if trial.liquid not in liquids:
-        raise _error(file, group, f"unknown liquid {trial.liquid!r} (not under /liquids)",
-                     "add the liquid or fix the trial's 'liquid' attribute")
+        raise _error(
+            file,
+            group,
+            f"unknown liquid {trial.liquid!r} (not under /liquids)",
+            "add the liquid or fix the trial's 'liquid' attribute",
+        )
     _check_number(trial.fill_ml, "fill_ml", file, group, _FIX_TRIAL, nonnegative=True)
     _check_number(trial.total_mass_g, "total_mass_g", file, group, _FIX_TRIAL, positive=True)
 
     explore_group = f"{group}/explore"
     if not isinstance(trial.explore, Exploration):
         raise _error(file, explore_group, "expected an Exploration record", _FIX_TRIAL)
-    explore = {k: _check_array(getattr(trial.explore, k), k, 2, file, explore_group,
-                               _FIX_TRIAL) for k in _EXPLORE_KEYS}
+    explore = {k: _check_array(getattr(trial.explore, k), k, 2, file, explore_group, _FIX_TRIAL) for k in _EXPLORE_KEYS}
     _check_same_length(explore, file, explore_group, _FIX_TRIAL)
     _check_increasing(explore["t_s"], "t_s", file, explore_group, _FIX_TRIAL)
 
     squeeze_group = f"{group}/squeeze"
     if not isinstance(trial.squeeze, Squeeze):
         raise _error(file, squeeze_group, "expected a Squeeze record", _FIX_TRIAL)
-    squeeze = {k: _check_array(getattr(trial.squeeze, k), k, 2, file, squeeze_group,
-                               _FIX_TRIAL) for k in _SQUEEZE_KEYS}
-    _check_same_length({k: squeeze[k] for k in ("t_s", "gripper_mm", "wrist_force_n")},
-                       file, squeeze_group, _FIX_TRIAL)
-    _check_same_length({k: squeeze[k] for k in ("scale_t_s", "scale_mass_g")},
-                       file, squeeze_group, _FIX_TRIAL)
+    squeeze = {k: _check_array(getattr(trial.squeeze, k), k, 2, file, squeeze_group, _FIX_TRIAL) for k in _SQUEEZE_KEYS}
+    _check_same_length({k: squeeze[k] for k in ("t_s", "gripper_mm", "wrist_force_n")}, file, squeeze_group, _FIX_TRIAL)
+    _check_same_length({k: squeeze[k] for k in ("scale_t_s", "scale_mass_g")}, file, squeeze_group, _FIX_TRIAL)
     _check_increasing(squeeze["t_s"], "t_s", file, squeeze_group, _FIX_TRIAL)
     _check_increasing(squeeze["scale_t_s"], "scale_t_s", file, squeeze_group, _FIX_TRIAL)
 
@@ -392,6 +396,7 @@ def validate_dataset(ds: Dataset, file: str = "<dataset>") -> None:
 # Reading
 # --------------------------------------------------------------------------------------
 
+
 def _attr_value(attrs: h5py.AttributeManager, key: str, file: str, group: str, fix: str) -> Any:
     """The attribute ``key``, a 0-d array unwrapped to its scalar; missing is an error."""
     if key not in attrs:
@@ -402,8 +407,7 @@ def _attr_value(attrs: h5py.AttributeManager, key: str, file: str, group: str, f
     return value
 
 
-def _attr_text(attrs: h5py.AttributeManager, key: str, file: str, group: str,
-               fix: str) -> str:
+def _attr_text(attrs: h5py.AttributeManager, key: str, file: str, group: str, fix: str) -> str:
     """A text attribute as ``str``; h5py may return str, bytes or numpy string scalars."""
     value = _attr_value(attrs, key, file, group, fix)
     if isinstance(value, (bytes, np.bytes_)):
@@ -416,8 +420,7 @@ def _attr_text(attrs: h5py.AttributeManager, key: str, file: str, group: str,
     raise _error(file, group, f"attribute '{key}' must be text, got {value!r}", fix)
 
 
-def _attr_number(attrs: h5py.AttributeManager, key: str, file: str, group: str,
-                 fix: str) -> float:
+def _attr_number(attrs: h5py.AttributeManager, key: str, file: str, group: str, fix: str) -> float:
     """A numeric attribute as ``float`` (range checks are left to validation)."""
     value = _attr_value(attrs, key, file, group, fix)
     if not _is_real_number(value):
@@ -425,8 +428,7 @@ def _attr_number(attrs: h5py.AttributeManager, key: str, file: str, group: str,
     return float(value)
 
 
-def _child(parent: h5py.Group, key: str, kind: type, file: str, fix: str,
-           required: bool = True) -> Any:
+def _child(parent: h5py.Group, key: str, kind: type, file: str, fix: str, required: bool = True) -> Any:
     """Member ``key`` of ``parent`` checked to be an h5py ``kind`` (Group or Dataset)."""
     group = parent.name
     if key not in parent:
@@ -445,8 +447,7 @@ def _read_array(parent: h5py.Group, key: str, file: str, fix: str) -> np.ndarray
     """Dataset ``key`` of ``parent`` as float64 (any shape; shape checks are validation's)."""
     ds = _child(parent, key, h5py.Dataset, file, fix)
     if ds.dtype.kind not in "fiu":
-        raise _error(file, parent.name, f"'{key}' has dtype {ds.dtype}, expected float64",
-                     fix)
+        raise _error(file, parent.name, f"'{key}' has dtype {ds.dtype}, expected float64", fix)
     return np.asarray(ds[()], dtype=np.float64)
 
 
@@ -461,13 +462,12 @@ def _read_liquid(name: str, grp: h5py.Group, file: str) -> Liquid:
         present = [k for k in _STACKING_KEYS if k in sgrp]
         if len(present) == 1:
             missing = next(k for k in _STACKING_KEYS if k not in present)
-            raise _error(file, sgrp.name, f"'{present[0]}' is present but '{missing}' is "
-                         "missing (both or neither)", _FIX_LIQUID)
+            raise _error(
+                file, sgrp.name, f"'{present[0]}' is present but '{missing}' is missing (both or neither)", _FIX_LIQUID
+            )
         if present:
-            stacking = Stacking(*(_read_array(sgrp, k, file, _FIX_LIQUID)
-                                  for k in _STACKING_KEYS))
-    return Liquid(name=name, split=split, density_g_ml=density, viscosity_cp=viscosity,
-                  stacking=stacking)
+            stacking = Stacking(*(_read_array(sgrp, k, file, _FIX_LIQUID) for k in _STACKING_KEYS))
+    return Liquid(name=name, split=split, density_g_ml=density, viscosity_cp=viscosity, stacking=stacking)
 
 
 def _read_trial(trial_id: str, grp: h5py.Group, file: str) -> Trial:
@@ -479,12 +479,12 @@ def _read_trial(trial_id: str, grp: h5py.Group, file: str) -> Trial:
     sgrp = _child(grp, "squeeze", h5py.Group, file, _FIX_TRIAL)
     explore = Exploration(*(_read_array(egrp, k, file, _FIX_TRIAL) for k in _EXPLORE_KEYS))
     squeeze = Squeeze(*(_read_array(sgrp, k, file, _FIX_TRIAL) for k in _SQUEEZE_KEYS))
-    return Trial(id=trial_id, liquid=liquid, fill_ml=fill_ml, total_mass_g=total_mass_g,
-                 explore=explore, squeeze=squeeze)
+    return Trial(
+        id=trial_id, liquid=liquid, fill_ml=fill_ml, total_mass_g=total_mass_g, explore=explore, squeeze=squeeze
+    )
 
 
-def _read_config(attrs: h5py.AttributeManager, key: str, parse: Callable[..., Any],
-                 file: str) -> Any:
+def _read_config(attrs: h5py.AttributeManager, key: str, parse: Callable[..., Any], file: str) -> Any:
     text = _attr_text(attrs, key, file, "/", _FIX_ROOT)
     try:
         return parse(text, where=f"attribute '{key}'")
@@ -497,8 +497,7 @@ def _member_names(grp: h5py.Group, file: str) -> list[str]:
     names = list(grp)
     for name in names:
         if not isinstance(name, str):
-            raise _error(file, grp.name, f"member name {name!r} is not UTF-8 text",
-                         "rename it")
+            raise _error(file, grp.name, f"member name {name!r} is not UTF-8 text", "rename it")
     return sorted(names)
 
 
@@ -506,20 +505,21 @@ def _read_dataset(f: h5py.File, file: str) -> Dataset:
     """Read every record of an open file into a Dataset (not yet validated)."""
     fmt = _attr_text(f.attrs, "format", file, "/", _FIX_ROOT)
     if fmt != FORMAT:
-        raise _error(file, "/", f"'format' is {fmt!r}, expected {FORMAT!r}",
-                     "convert the file to ka.dataset/1")
+        raise _error(file, "/", f"'format' is {fmt!r}, expected {FORMAT!r}", "convert the file to ka.dataset/1")
     profile = _read_config(f.attrs, "squeeze_profile", SqueezeProfile.from_json, file)
     bottle = _read_config(f.attrs, "bottle", Bottle.from_json, file)
     source = _attr_text(f.attrs, "source", file, "/", _FIX_ROOT)
     lgrp = _child(f, "liquids", h5py.Group, file, _FIX_ROOT)
     tgrp = _child(f, "trials", h5py.Group, file, _FIX_ROOT)
-    liquids = {name: _read_liquid(name, _child(lgrp, name, h5py.Group, file, _FIX_LIQUID),
-                                  file)
-               for name in _member_names(lgrp, file)}
-    trials = {tid: _read_trial(tid, _child(tgrp, tid, h5py.Group, file, _FIX_TRIAL), file)
-              for tid in _member_names(tgrp, file)}
-    return Dataset(bottle=bottle, squeeze_profile=profile, source=source, liquids=liquids,
-                   trials=trials)
+    liquids = {
+        name: _read_liquid(name, _child(lgrp, name, h5py.Group, file, _FIX_LIQUID), file)
+        for name in _member_names(lgrp, file)
+    }
+    trials = {
+        tid: _read_trial(tid, _child(tgrp, tid, h5py.Group, file, _FIX_TRIAL), file)
+        for tid in _member_names(tgrp, file)
+    }
+    return Dataset(bottle=bottle, squeeze_profile=profile, source=source, liquids=liquids, trials=trials)
 
 
 def load_dataset(path: str | os.PathLike[str]) -> Dataset:
@@ -542,8 +542,9 @@ def load_dataset(path: str | os.PathLike[str]) -> Dataset:
     try:
         f = h5py.File(file, "r")
     except OSError as exc:
-        raise _error(file, None, f"not a readable HDF5 file ({exc})",
-                     "check that it is a complete ka.dataset/1 file") from None
+        raise _error(
+            file, None, f"not a readable HDF5 file ({exc})", "check that it is a complete ka.dataset/1 file"
+        ) from None
     try:
         with f:
             ds = _read_dataset(f, file)
@@ -551,8 +552,7 @@ def load_dataset(path: str | os.PathLike[str]) -> Dataset:
         raise
     except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
         # h5py raises these for damaged files (truncated data, broken links, bad headers).
-        raise _error(file, None, f"the file is damaged ({exc})",
-                     "re-copy it or re-record the data") from None
+        raise _error(file, None, f"the file is damaged ({exc})", "re-copy it or re-record the data") from None
     validate_dataset(ds, file)
     return ds
 
@@ -561,11 +561,11 @@ def load_dataset(path: str | os.PathLike[str]) -> Dataset:
 # Writing
 # --------------------------------------------------------------------------------------
 
+
 def _write_array(grp: h5py.Group, key: str, values: np.ndarray) -> None:
     arr = np.asarray(values, dtype=np.float64)
     if arr.size > _COMPRESS_MIN_SAMPLES:
-        grp.create_dataset(key, data=arr, compression="gzip",
-                           compression_opts=_GZIP_LEVEL, shuffle=True)
+        grp.create_dataset(key, data=arr, compression="gzip", compression_opts=_GZIP_LEVEL, shuffle=True)
     else:
         grp.create_dataset(key, data=arr)
 
@@ -620,20 +620,20 @@ def save_dataset(ds: Dataset, path: str | os.PathLike[str], *, overwrite: bool =
     """
     file = os.fspath(path)
     if os.path.exists(file) and not overwrite:
-        raise _error(file, None, "already exists",
-                     "pass overwrite=True or choose another --out")
+        raise _error(file, None, "already exists", "pass overwrite=True or choose another --out")
     validate_dataset(ds, file)
     try:
         atomic_write(file, lambda tmp: _write_h5(ds, tmp))
     except OSError as exc:
-        raise _error(file, None, f"cannot write ({exc})",
-                     "check that the folder exists and is writable, or choose another --out"
-                     ) from exc
+        raise _error(
+            file, None, f"cannot write ({exc})", "check that the folder exists and is writable, or choose another --out"
+        ) from exc
 
 
 # --------------------------------------------------------------------------------------
 # Combining datasets: one set of conflict rules for append, merge and the journal
 # --------------------------------------------------------------------------------------
+
 
 def _merge_liquid(old: Liquid, new: Liquid, where: str) -> Liquid:
     """The one record for a liquid given twice, or DatasetError when they conflict.
@@ -647,15 +647,13 @@ def _merge_liquid(old: Liquid, new: Liquid, where: str) -> Liquid:
         a, b = getattr(old, key), getattr(new, key)
         same = a == b if key == "split" else _same_float(float(a), float(b))
         if not same:
-            raise _error(where, group, f"already present with {key} {a!r}, the new record "
-                         f"has {b!r}", fix)
+            raise _error(where, group, f"already present with {key} {a!r}, the new record has {b!r}", fix)
     if new.stacking is None:
         return old
     if old.stacking is None:
         return new
     if not _same_stacking(old.stacking, new.stacking):
-        raise _error(where, f"{group}/stacking", "already present with different stacking "
-                     "measurements", fix)
+        raise _error(where, f"{group}/stacking", "already present with different stacking measurements", fix)
     return old
 
 
@@ -664,9 +662,13 @@ def _as_records(items: Iterable[Any] | Mapping[str, Any]) -> list[Any]:
     return list(items.values()) if isinstance(items, Mapping) else list(items)
 
 
-def _combine(liquids: Mapping[str, Liquid], trial_ids: Collection[str],
-             new_liquids: Iterable[Liquid], new_trials: Iterable[Trial],
-             where: str) -> dict[str, Liquid]:
+def _combine(
+    liquids: Mapping[str, Liquid],
+    trial_ids: Collection[str],
+    new_liquids: Iterable[Liquid],
+    new_trials: Iterable[Trial],
+    where: str,
+) -> dict[str, Liquid]:
     """Apply the conflict rules to adding ``new_liquids`` and ``new_trials``.
 
     Args:
@@ -693,11 +695,16 @@ def _combine(liquids: Mapping[str, Liquid], trial_ids: Collection[str],
             raise TypeError(f"expected Trial records, got {type(trial).__name__}")
         group = f"/trials/{trial.id}"
         if trial.id in seen:
-            raise _error(where, group, "trial id already present; recorded data is never "
-                         "overwritten", "give the new trial another id")
+            raise _error(
+                where,
+                group,
+                "trial id already present; recorded data is never overwritten",
+                "give the new trial another id",
+            )
         if trial.liquid not in merged:
-            raise _error(where, group, f"unknown liquid {trial.liquid!r}",
-                         "pass the Liquid record along with the trial")
+            raise _error(
+                where, group, f"unknown liquid {trial.liquid!r}", "pass the Liquid record along with the trial"
+            )
         seen.add(trial.id)
     return dict(sorted(merged.items()))
 
@@ -709,11 +716,14 @@ def _with_trials(trials: Mapping[str, Trial], new_trials: Iterable[Trial]) -> di
     return dict(sorted(out.items()))
 
 
-def append_to_dataset(path: str | os.PathLike[str], *,
-                      liquids: Iterable[Liquid] | Mapping[str, Liquid] = (),
-                      trials: Iterable[Trial] | Mapping[str, Trial] = (),
-                      bottle: Bottle | None = None,
-                      squeeze_profile: SqueezeProfile | None = None) -> Dataset:
+def append_to_dataset(
+    path: str | os.PathLike[str],
+    *,
+    liquids: Iterable[Liquid] | Mapping[str, Liquid] = (),
+    trials: Iterable[Trial] | Mapping[str, Trial] = (),
+    bottle: Bottle | None = None,
+    squeeze_profile: SqueezeProfile | None = None,
+) -> Dataset:
     """Add liquids and trials to the dataset file at ``path``, keeping every trial there.
 
     The new full file is written to a temporary file and renamed over ``path``; on any
@@ -732,17 +742,17 @@ def append_to_dataset(path: str | os.PathLike[str], *,
     file = os.fspath(path)
     base = load_dataset(file)
     if bottle is not None or squeeze_profile is not None:
-        diff = _cell_difference(base.bottle, base.squeeze_profile,
-                                bottle if bottle is not None else base.bottle,
-                                squeeze_profile if squeeze_profile is not None
-                                else base.squeeze_profile)
+        diff = _cell_difference(
+            base.bottle,
+            base.squeeze_profile,
+            bottle if bottle is not None else base.bottle,
+            squeeze_profile if squeeze_profile is not None else base.squeeze_profile,
+        )
         if diff is not None:
-            raise _error(file, "/", f"the new trials were recorded with {diff}",
-                         "write them to a separate file")
+            raise _error(file, "/", f"the new trials were recorded with {diff}", "write them to a separate file")
     new_liquids, new_trials = _as_records(liquids), _as_records(trials)
     merged_liquids = _combine(base.liquids, base.trials, new_liquids, new_trials, file)
-    ds = dataclasses.replace(base, liquids=merged_liquids,
-                             trials=_with_trials(base.trials, new_trials))
+    ds = dataclasses.replace(base, liquids=merged_liquids, trials=_with_trials(base.trials, new_trials))
     save_dataset(ds, file, overwrite=True)
     return ds
 
@@ -767,16 +777,24 @@ def merge_datasets(datasets: Iterable[Dataset]) -> Dataset:
         where = f"merge (dataset {i + 1} of {len(items)})"
         if not isinstance(ds, Dataset):
             raise TypeError(f"{where}: expected a Dataset, got {type(ds).__name__}")
-        diff = _cell_difference(first.bottle, first.squeeze_profile, ds.bottle,
-                                ds.squeeze_profile)
+        diff = _cell_difference(first.bottle, first.squeeze_profile, ds.bottle, ds.squeeze_profile)
         if diff is not None:
-            raise _error(where, "/", f"recorded with {diff} than dataset 1",
-                         "merge only datasets from the same bottle and squeeze profile")
+            raise _error(
+                where,
+                "/",
+                f"recorded with {diff} than dataset 1",
+                "merge only datasets from the same bottle and squeeze profile",
+            )
         liquids = _combine(liquids, trials, ds.liquids.values(), ds.trials.values(), where)
         trials = _with_trials(trials, ds.trials.values())
     sources = list(dict.fromkeys(ds.source for ds in items))
-    return Dataset(bottle=first.bottle, squeeze_profile=first.squeeze_profile,
-                   source="; ".join(sources), liquids=liquids, trials=trials)
+    return Dataset(
+        bottle=first.bottle,
+        squeeze_profile=first.squeeze_profile,
+        source="; ".join(sources),
+        liquids=liquids,
+        trials=trials,
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -807,44 +825,54 @@ class TrialJournal:
       DatasetError: the journal was recorded on another cell, or a part cannot be read.
     """
 
-    def __init__(self, out_path: str | os.PathLike[str], bottle: Bottle,
-                 squeeze_profile: SqueezeProfile, source: str) -> None:
+    def __init__(
+        self, out_path: str | os.PathLike[str], bottle: Bottle, squeeze_profile: SqueezeProfile, source: str
+    ) -> None:
         self.out_path = os.fspath(out_path)
         self.path = self.out_path + ".partial"
         self._finished = False
         if os.path.exists(self.path) and not os.path.isdir(self.path):
-            raise _error(self.path, None, "exists and is not a journal folder",
-                         "move it away or choose another --out")
+            raise _error(self.path, None, "exists and is not a journal folder", "move it away or choose another --out")
         os.makedirs(self.path, exist_ok=True)
         meta_path = os.path.join(self.path, _JOURNAL_META)
         if os.path.exists(meta_path):
             self.bottle, self.squeeze_profile, self.source = self._read_meta(meta_path)
-            diff = _cell_difference(self.bottle, self.squeeze_profile, bottle,
-                                    squeeze_profile)
+            diff = _cell_difference(self.bottle, self.squeeze_profile, bottle, squeeze_profile)
             if diff is not None:
-                raise _error(self.path, None, f"the journal was recorded with another cell; "
-                             f"this collection has {diff}",
-                             "resume with the journal's cell, or choose another --out")
+                raise _error(
+                    self.path,
+                    None,
+                    f"the journal was recorded with another cell; this collection has {diff}",
+                    "resume with the journal's cell, or choose another --out",
+                )
         else:
             if self._part_paths():
-                raise _error(self.path, None, f"has part files but no {_JOURNAL_META}",
-                             "move the folder away or restore the file")
+                raise _error(
+                    self.path,
+                    None,
+                    f"has part files but no {_JOURNAL_META}",
+                    "move the folder away or restore the file",
+                )
             self.bottle, self.squeeze_profile, self.source = bottle, squeeze_profile, source
             self._write_meta(meta_path)
         self._liquids: dict[str, Liquid] = {}
         self._trial_ids: set[str] = set()
         for _, part in self._load_parts():
-            self._liquids = _combine(self._liquids, self._trial_ids,
-                                     part.liquids.values(), part.trials.values(), self.path)
+            self._liquids = _combine(
+                self._liquids, self._trial_ids, part.liquids.values(), part.trials.values(), self.path
+            )
             self._trial_ids.update(part.trials)
 
     # -- metadata ----------------------------------------------------------------------
 
     def _write_meta(self, meta_path: str) -> None:
-        meta = {"format": _JOURNAL_FORMAT, "out": os.path.basename(self.out_path),
-                "bottle": json.loads(self.bottle.to_json()),
-                "squeeze_profile": json.loads(self.squeeze_profile.to_json()),
-                "source": self.source}
+        meta = {
+            "format": _JOURNAL_FORMAT,
+            "out": os.path.basename(self.out_path),
+            "bottle": json.loads(self.bottle.to_json()),
+            "squeeze_profile": json.loads(self.squeeze_profile.to_json()),
+            "source": self.source,
+        }
         text = json.dumps(meta, indent=1, sort_keys=True) + "\n"
 
         def write(tmp: str) -> None:
@@ -860,10 +888,11 @@ class TrialJournal:
                 meta = json.load(fh)
             if not isinstance(meta, dict) or meta.get("format") != _JOURNAL_FORMAT:
                 raise ValueError(f"'format' is not {_JOURNAL_FORMAT!r}")
-            return (Bottle.from_dict(meta.get("bottle"), where="bottle"),
-                    SqueezeProfile.from_dict(meta.get("squeeze_profile"),
-                                             where="squeeze_profile"),
-                    str(meta.get("source", "")))
+            return (
+                Bottle.from_dict(meta.get("bottle"), where="bottle"),
+                SqueezeProfile.from_dict(meta.get("squeeze_profile"), where="squeeze_profile"),
+                str(meta.get("source", "")),
+            )
         except (OSError, ValueError) as exc:  # ConfigError and JSONDecodeError included
             raise _error(meta_path, None, f"unreadable journal metadata ({exc})", fix) from None
 
@@ -882,15 +911,15 @@ class TrialJournal:
                 part = load_dataset(part_path)
             except DatasetError as exc:
                 detail = str(exc).removeprefix(f"{part_path}: ")
-                raise DatasetError(_one_line(
-                    f"{part_path}: journal part cannot be loaded ({detail}); move this part "
-                    f"out of {self.path} and resume: its trials will be recorded again")
+                raise DatasetError(
+                    _one_line(
+                        f"{part_path}: journal part cannot be loaded ({detail}); move this part "
+                        f"out of {self.path} and resume: its trials will be recorded again"
+                    )
                 ) from None
-            diff = _cell_difference(self.bottle, self.squeeze_profile, part.bottle,
-                                    part.squeeze_profile)
+            diff = _cell_difference(self.bottle, self.squeeze_profile, part.bottle, part.squeeze_profile)
             if diff is not None:
-                raise _error(part_path, "/", f"journal part recorded with {diff}",
-                             f"move this part out of {self.path}")
+                raise _error(part_path, "/", f"journal part recorded with {diff}", f"move this part out of {self.path}")
             parts.append((part_path, part))
         return parts
 
@@ -902,8 +931,7 @@ class TrialJournal:
 
     def _check_open(self) -> None:
         if self._finished:
-            raise _error(self.path, None, "the journal is finished",
-                         "open a new TrialJournal to record more")
+            raise _error(self.path, None, "the journal is finished", "open a new TrialJournal to record more")
 
     # -- public ------------------------------------------------------------------------
 
@@ -915,8 +943,12 @@ class TrialJournal:
         """Names of the liquids already recorded with stacking measurements."""
         return {name for name, liquid in self._liquids.items() if liquid.stacking is not None}
 
-    def record(self, *, liquids: Iterable[Liquid] | Mapping[str, Liquid] = (),
-               trials: Iterable[Trial] | Mapping[str, Trial] = ()) -> str | None:
+    def record(
+        self,
+        *,
+        liquids: Iterable[Liquid] | Mapping[str, Liquid] = (),
+        trials: Iterable[Trial] | Mapping[str, Trial] = (),
+    ) -> str | None:
         """Write one part holding ``liquids``, ``trials`` and the liquids they refer to.
 
         Checked against everything already recorded (same conflict rules as
@@ -933,10 +965,13 @@ class TrialJournal:
         merged = _combine(self._liquids, self._trial_ids, new_liquids, new_trials, part_path)
         # A part must be a complete dataset: it carries every liquid its trials refer to.
         names = {l.name for l in new_liquids} | {t.liquid for t in new_trials}
-        part = Dataset(bottle=self.bottle, squeeze_profile=self.squeeze_profile,
-                       source=self.source,
-                       liquids={n: merged[n] for n in sorted(names)},
-                       trials=_with_trials({}, new_trials))
+        part = Dataset(
+            bottle=self.bottle,
+            squeeze_profile=self.squeeze_profile,
+            source=self.source,
+            liquids={n: merged[n] for n in sorted(names)},
+            trials=_with_trials({}, new_trials),
+        )
         save_dataset(part, part_path)
         self._liquids = merged
         self._trial_ids.update(t.id for t in new_trials)
@@ -960,20 +995,26 @@ class TrialJournal:
         """
         self._check_open()
         if overwrite and append:
-            raise _error(self.out_path, None, "overwrite=True and append=True both given",
-                         "choose one")
+            raise _error(self.out_path, None, "overwrite=True and append=True both given", "choose one")
         parts = self._load_parts()
         if not parts:
-            raise _error(self.path, None, "the journal has no recorded parts",
-                         "record trials before finishing")
+            raise _error(self.path, None, "the journal has no recorded parts", "record trials before finishing")
         ds = merge_datasets([part for _, part in parts])
         if os.path.exists(self.out_path) and append:
-            ds = append_to_dataset(self.out_path, liquids=ds.liquids, trials=ds.trials,
-                                   bottle=ds.bottle, squeeze_profile=ds.squeeze_profile)
+            ds = append_to_dataset(
+                self.out_path,
+                liquids=ds.liquids,
+                trials=ds.trials,
+                bottle=ds.bottle,
+                squeeze_profile=ds.squeeze_profile,
+            )
         elif os.path.exists(self.out_path) and not overwrite:
-            raise _error(self.out_path, None, "already exists; the journal is kept",
-                         "pass append=True to add the new trials to it, overwrite=True to "
-                         "replace it, or choose another --out")
+            raise _error(
+                self.out_path,
+                None,
+                "already exists; the journal is kept",
+                "pass append=True to add the new trials to it, overwrite=True to replace it, or choose another --out",
+            )
         else:
             save_dataset(ds, self.out_path, overwrite=overwrite)
         shutil.rmtree(self.path)

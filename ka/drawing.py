@@ -14,6 +14,7 @@ Frames: a drawing's own units are mm with y up (SVG and image rows point down, s
 flipped); :func:`place_on_plate` scales and moves it into the plate frame, keeping the
 aspect ratio. Widths scale with the drawing (what the preview shows is the drawing).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -105,7 +106,7 @@ def resample_polyline(xy_mm: np.ndarray, step_mm: float) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         return xy[[0, -1]]
-    keep = np.concatenate([[True], seg > 0])       # np.interp needs increasing arc lengths
+    keep = np.concatenate([[True], seg > 0])  # np.interp needs increasing arc lengths
     n = max(1, math.ceil(s[-1] / step_mm - 1e-9))
     q = np.linspace(0.0, s[-1], n + 1)
     return np.stack([np.interp(q, s[keep], xy[keep, 0]), np.interp(q, s[keep], xy[keep, 1])], -1)
@@ -131,11 +132,11 @@ def _two_opt(order: list[tuple[int, bool]], ends: np.ndarray, start: np.ndarray)
     order = list(order)
     n = len(order)
 
-    def head(k: int) -> np.ndarray:          # where oriented stroke k starts
+    def head(k: int) -> np.ndarray:  # where oriented stroke k starts
         i, rev = order[k]
         return ends[i, 1 if rev else 0]
 
-    def tail(k: int) -> np.ndarray:          # where it ends
+    def tail(k: int) -> np.ndarray:  # where it ends
         i, rev = order[k]
         return ends[i, 0 if rev else 1]
 
@@ -152,8 +153,8 @@ def _two_opt(order: list[tuple[int, bool]], ends: np.ndarray, start: np.ndarray)
             gain = before - after
             b = int(np.argmax(gain))
             if gain[b] > 1e-9:
-                run = order[a:a + b + 1]
-                order[a:a + b + 1] = [(i, not rev) for i, rev in reversed(run)]
+                run = order[a : a + b + 1]
+                order[a : a + b + 1] = [(i, not rev) for i, rev in reversed(run)]
                 improved = True
     return order
 
@@ -164,7 +165,7 @@ def _order_group(strokes: list[DrawingStroke], start: np.ndarray) -> tuple[list[
     left, pos, greedy = set(range(len(strokes))), start, []
     while left:
         cand = sorted(left)
-        d = np.hypot(*(ends[cand] - pos).transpose(2, 0, 1))      # [k, 2]: to start, to end
+        d = np.hypot(*(ends[cand] - pos).transpose(2, 0, 1))  # [k, 2]: to start, to end
         k, e = np.unravel_index(int(np.argmin(d)), d.shape)
         i = cand[k]
         greedy.append((i, bool(e == 1)))
@@ -208,17 +209,25 @@ def order_strokes(drawing: Drawing, start_xy_mm=(0.0, 0.0)) -> Drawing:
 
 
 def _scaled(drawing: Drawing, scale: float, centre: np.ndarray, offset: np.ndarray) -> Drawing:
-    return Drawing(tuple(dataclasses.replace(
-        s, xy_mm=(np.asarray(s.xy_mm, float) - centre) * scale + offset,
-        width_mm=None if s.width_mm is None else s.width_mm * scale) for s in drawing.strokes))
+    return Drawing(
+        tuple(
+            dataclasses.replace(
+                s,
+                xy_mm=(np.asarray(s.xy_mm, float) - centre) * scale + offset,
+                width_mm=None if s.width_mm is None else s.width_mm * scale,
+            )
+            for s in drawing.strokes
+        )
+    )
 
 
 def _fits_circle(pts: np.ndarray, offset: np.ndarray, half_w: float, scale: float, radius: float) -> bool:
     return bool(np.max(np.hypot(*(scale * pts + offset).T)) + scale * half_w <= radius)
 
 
-def place_on_plate(drawing: Drawing, plate: Plate, *, scale: float | None = None,
-                   offset_mm: tuple[float, float] | None = None) -> Drawing:
+def place_on_plate(
+    drawing: Drawing, plate: Plate, *, scale: float | None = None, offset_mm: tuple[float, float] | None = None
+) -> Drawing:
     """Scale and move a drawing into the plate frame, keeping its aspect ratio.
 
     The drawing's bounding-box centre goes to ``offset_mm`` (default: the plate centre).
@@ -257,8 +266,10 @@ def place_on_plate(drawing: Drawing, plate: Plate, *, scale: float | None = None
             room = np.array([hx - abs(offset[0]), hy - abs(offset[1])])
             scale = float(np.min(room / (ext + half_w)))
         if not (math.isfinite(scale) and scale > 0):
-            raise DrawingError("the drawing cannot be fitted: its offset leaves no room on the plate; "
-                               "choose an offset nearer the plate centre")
+            raise DrawingError(
+                "the drawing cannot be fitted: its offset leaves no room on the plate; "
+                "choose an offset nearer the plate centre"
+            )
     elif not (math.isfinite(scale) and scale > 0):
         raise DrawingError(f"scale must be a positive number, got {scale}")
     placed = _scaled(drawing, scale, centre, offset)
@@ -266,11 +277,16 @@ def place_on_plate(drawing: Drawing, plate: Plate, *, scale: float | None = None
         inside = plate.contains(s.xy_mm[:, 0], s.xy_mm[:, 1])
         if not inside.all():
             p = s.xy_mm[int(np.argmin(inside))]
-            what = (f"the drawable radius {hx:g} mm" if plate.shape == "circle"
-                    else f"the drawable {2 * hx:g} × {2 * hy:g} mm")
-            raise DrawingError(f"the drawing does not fit the plate at scale {scale:g}: stroke {i} reaches "
-                               f"({p[0]:.0f}, {p[1]:.0f}) mm, outside {what}; choose a smaller --scale, another "
-                               f"--offset, or leave --scale out to fit it automatically")
+            what = (
+                f"the drawable radius {hx:g} mm"
+                if plate.shape == "circle"
+                else f"the drawable {2 * hx:g} × {2 * hy:g} mm"
+            )
+            raise DrawingError(
+                f"the drawing does not fit the plate at scale {scale:g}: stroke {i} reaches "
+                f"({p[0]:.0f}, {p[1]:.0f}) mm, outside {what}; choose a smaller --scale, another "
+                f"--offset, or leave --scale out to fit it automatically"
+            )
     return placed
 
 
@@ -325,12 +341,11 @@ def _svg_strokes(path: Path, tol_mm: float) -> list[tuple[np.ndarray, str | None
     tol_px = tol_mm / MM_PER_PX
     for element in doc.elements():
         if not isinstance(element, se.Shape) or element.stroke is None or element.stroke.value is None:
-            continue            # fill-only shapes and unstroked elements draw nothing
+            continue  # fill-only shapes and unstroked elements draw nothing
         if element.values.get("visibility") == "hidden" or element.values.get("display") == "none":
             continue
         colour = element.stroke.hex[:7].lower()
-        width = (float(element.stroke_width) * MM_PER_PX
-                 if element.values.get("stroke-width") is not None else None)
+        width = float(element.stroke_width) * MM_PER_PX if element.values.get("stroke-width") is not None else None
         for sub in se.Path(element).as_subpaths():
             pts = [_flatten_segment(seg, tol_px) for seg in se.Path(sub) if not isinstance(seg, se.Move)]
             if not pts:
@@ -414,16 +429,16 @@ def trace_skeleton(skeleton: np.ndarray) -> list[Branch]:
         return line
 
     starts = sorted(p for p in on if node(p) is not None)
-    for a in starts + sorted(on):             # then loops without any node
+    for a in starts + sorted(on):  # then loops without any node
         for b in neighbours(a):
             if frozenset((a, b)) in used:
                 continue
             line = walk(a, b)
             ka, kb = node(line[0]), node(line[-1])
-            if ka is None:                   # a loop: its first pixel is its node
+            if ka is None:  # a loop: its first pixel is its node
                 ka = kb = free_ids.setdefault(line[0], -1 - len(free_ids))
             if ka is not None and ka == kb and ka > 0 and all(labels[p] for p in line):
-                continue                     # inside one junction clump
+                continue  # inside one junction clump
             branches.append(Branch(np.array(line, float) - 1.0, ka, kb if kb is not None else ka))
     return branches
 
@@ -462,7 +477,7 @@ def merge_branches(branches: list[Branch]) -> list[np.ndarray]:
             return [br.rc for br in branches]
         (i, ei), (j, ej) = pair
         a = branches[i] if ei == -1 else Branch(branches[i].rc[::-1], branches[i].end, branches[i].start)
-        if i == j:                            # both ends of one branch: it closes into a loop
+        if i == j:  # both ends of one branch: it closes into a loop
             rc = np.concatenate([a.rc, a.rc[:1]])
             branches[i] = Branch(rc, a.start, a.start)
             continue
@@ -473,7 +488,7 @@ def merge_branches(branches: list[Branch]) -> list[np.ndarray]:
 
 def _image_strokes(path: Path, tol_mm: float) -> list[tuple[np.ndarray, None, float]]:
     """(polyline [P, 2] in px with y up, None, line thickness px) per traced branch."""
-    import imageio.v3 as iio          # scikit-image's own reader; Pillow decodes PNG and JPEG
+    import imageio.v3 as iio  # scikit-image's own reader; Pillow decodes PNG and JPEG
     from scipy import ndimage
     from skimage import color, filters, measure, morphology
 
@@ -481,7 +496,7 @@ def _image_strokes(path: Path, tol_mm: float) -> list[tuple[np.ndarray, None, fl
         img = np.asarray(iio.imread(str(path), plugin="pillow"), float)
     except Exception as exc:  # imageio / PIL raise many types on a bad file
         raise DrawingError(f"{path}: not a readable image ({type(exc).__name__}); give a PNG or JPEG") from None
-    if img.ndim == 3 and img.shape[-1] == 4:                 # transparent background reads as white
+    if img.ndim == 3 and img.shape[-1] == 4:  # transparent background reads as white
         alpha = img[..., 3:] / (255.0 if img.max() > 1 else 1.0)
         img = img[..., :3] * alpha + (255.0 if img.max() > 1 else 1.0) * (1 - alpha)
     if img.ndim == 3:
@@ -489,18 +504,18 @@ def _image_strokes(path: Path, tol_mm: float) -> list[tuple[np.ndarray, None, fl
     if img.ndim != 2 or min(img.shape) < 3 or np.ptp(img) == 0:
         raise DrawingError(f"{path}: the image has no lines (a single grey level); give line art on a plain background")
     ink = img < filters.threshold_otsu(img)
-    if ink.mean() > 0.5:                                     # light lines on a dark background
+    if ink.mean() > 0.5:  # light lines on a dark background
         ink = ~ink
-    ink = morphology.remove_small_objects(ink, max_size=8)     # specks of up to 8 px
+    ink = morphology.remove_small_objects(ink, max_size=8)  # specks of up to 8 px
     skeleton = morphology.skeletonize(ink)
     depth = ndimage.distance_transform_edt(ink)
     out = []
     tol = max(tol_mm, IMAGE_MIN_TOLERANCE_PX)
-    thickness_px = 2.0 * depth - 1.0            # EDT at a centre pixel of a T-pixel line: (T + 1) / 2
+    thickness_px = 2.0 * depth - 1.0  # EDT at a centre pixel of a T-pixel line: (T + 1) / 2
     for rc in merge_branches(prune_spurs(trace_skeleton(skeleton), thickness_px)):
         thickness = float(np.median(thickness_px[rc[:, 0].astype(int), rc[:, 1].astype(int)]))
         if len(rc) < IMAGE_MIN_BRANCH_PX or np.sum(np.hypot(*np.diff(rc, axis=0).T)) <= thickness:
-            continue                     # a stub no longer than the line is thick: a crossing's core
+            continue  # a stub no longer than the line is thick: a crossing's core
         rc = measure.approximate_polygon(rc, tol)
         xy = np.stack([rc[:, 1], -rc[:, 0]], -1)
         out.append((xy, None, max(thickness, 1.0)))
@@ -511,9 +526,14 @@ def _image_strokes(path: Path, tol_mm: float) -> list[tuple[np.ndarray, None, fl
 # Loading
 
 
-def load_drawing(path: str | os.PathLike[str], *, colour_to_sauce: Mapping[str, str] | None = None,
-                 default_sauce: str | None = None, width_mm: float | None = None,
-                 tolerance_mm: float = 0.2) -> Drawing:
+def load_drawing(
+    path: str | os.PathLike[str],
+    *,
+    colour_to_sauce: Mapping[str, str] | None = None,
+    default_sauce: str | None = None,
+    width_mm: float | None = None,
+    tolerance_mm: float = 0.2,
+) -> Drawing:
     """Read a drawing (``.svg``, ``.png``, ``.jpg``/``.jpeg`` by suffix) into polylines, mm.
 
     Args:
@@ -551,8 +571,11 @@ def load_drawing(path: str | os.PathLike[str], *, colour_to_sauce: Mapping[str, 
                 sauce = mapping[colour]
             elif default_sauce is None:
                 known = ", ".join(f"{k}={v}" for k, v in mapping.items())
-                raise DrawingError(f"{path}: stroke {i} has colour {colour}, which the colour map ({known}) does "
-                                   f"not name; add it (--colour '{colour}=SAUCE') or give a default sauce")
-        strokes.append(DrawingStroke(xy_mm=xy, sauce=sauce, width_mm=width_mm if width_mm is not None else width,
-                                     colour=colour))
+                raise DrawingError(
+                    f"{path}: stroke {i} has colour {colour}, which the colour map ({known}) does "
+                    f"not name; add it (--colour '{colour}=SAUCE') or give a default sauce"
+                )
+        strokes.append(
+            DrawingStroke(xy_mm=xy, sauce=sauce, width_mm=width_mm if width_mm is not None else width, colour=colour)
+        )
     return Drawing(tuple(strokes))

@@ -34,6 +34,7 @@ fixed time grid (``rotation @ torque``, ``|spectrum_dft @ torque|``, then
 ``spectrum_interp``), so a JAX model can compute the feature of a simulated torque
 with matrix products; a test checks it against :func:`liquid_feature`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -70,29 +71,33 @@ _N_SPEC = SPECTRUM_FREQ_HZ.size
 def feature_names() -> list[str]:
     """Names of the 33 feature entries, in order: ``torque_0.0s`` … ``torque_1.0s``,
     ``spectrum_0.10hz`` … ``spectrum_2.50hz``, ``total_mass_g``."""
-    return ([f"torque_{t:.1f}s" for t in ROTATION_SAMPLE_T_S]
-            + [f"spectrum_{f:.2f}hz" for f in SPECTRUM_FREQ_HZ]
-            + ["total_mass_g"])
+    return (
+        [f"torque_{t:.1f}s" for t in ROTATION_SAMPLE_T_S]
+        + [f"spectrum_{f:.2f}hz" for f in SPECTRUM_FREQ_HZ]
+        + ["total_mass_g"]
+    )
 
 
 def _check_time(t_s: np.ndarray) -> np.ndarray:
     """Validate an exploration clock, s, shape [N]; return it as float64."""
     t = np.asarray(t_s, dtype=np.float64)
     if t.ndim != 1 or t.size < 2:
-        raise ValueError(f"exploration t_s must be a 1-D array of at least 2 samples, "
-                         f"got shape {t.shape}")
+        raise ValueError(f"exploration t_s must be a 1-D array of at least 2 samples, got shape {t.shape}")
     if not np.all(np.isfinite(t)):
         raise ValueError("exploration t_s contains NaN or infinite values")
     if np.any(np.diff(t) <= 0.0):
-        raise ValueError("exploration t_s must increase strictly; sort the samples and "
-                         "drop duplicated time stamps")
+        raise ValueError("exploration t_s must increase strictly; sort the samples and drop duplicated time stamps")
     if t[0] > ROTATION_WINDOW_HALF_S + _TIME_TOL_S:
-        raise ValueError(f"exploration record starts at {t[0]:.3f} s, after the first "
-                         f"feature window [0, {ROTATION_WINDOW_HALF_S}] s; t_s must be 0 at "
-                         f"the start of the rotation")
+        raise ValueError(
+            f"exploration record starts at {t[0]:.3f} s, after the first "
+            f"feature window [0, {ROTATION_WINDOW_HALF_S}] s; t_s must be 0 at "
+            f"the start of the rotation"
+        )
     if t[-1] < ROTATION_SAMPLE_T_S[-1] - _TIME_TOL_S:
-        raise ValueError(f"exploration record ends at {t[-1]:.3f} s, before the end of the "
-                         f"1 s rotation; record the rotation and the 10 s pause")
+        raise ValueError(
+            f"exploration record ends at {t[-1]:.3f} s, before the end of the "
+            f"1 s rotation; record the rotation and the 10 s pause"
+        )
     return t
 
 
@@ -109,18 +114,22 @@ def _pause_grid(t: np.ndarray) -> tuple[np.ndarray, float]:
     """
     fs = _median_rate_hz(t)
     if fs < 2.0 * SPECTRUM_FREQ_HZ[-1] * (1.0 - _GRID_TOL_SAMPLES):  # 5 Hz itself is fine
-        raise ValueError(f"exploration sample rate {fs:.3g} Hz is below "
-                         f"{2.0 * SPECTRUM_FREQ_HZ[-1]:.3g} Hz, so the spectrum up to "
-                         f"{SPECTRUM_FREQ_HZ[-1]} Hz is not defined; record at 5 Hz or faster "
-                         f"(1000 Hz in the reference protocol)")
+        raise ValueError(
+            f"exploration sample rate {fs:.3g} Hz is below "
+            f"{2.0 * SPECTRUM_FREQ_HZ[-1]:.3g} Hz, so the spectrum up to "
+            f"{SPECTRUM_FREQ_HZ[-1]} Hz is not defined; record at 5 Hz or faster "
+            f"(1000 Hz in the reference protocol)"
+        )
     n_full = int(round((PAUSE_END_S - PAUSE_START_S) * fs))
     n_avail = int(np.floor((t[-1] - PAUSE_START_S) * fs + _GRID_TOL_SAMPLES)) + 1
     n = min(n_full, n_avail)
     n_min = int(round(MIN_PAUSE_S * fs))
     if n < n_min:
-        raise ValueError(f"exploration record ends at {t[-1]:.3f} s: the pause after the "
-                         f"rotation must cover at least {MIN_PAUSE_S} s (to "
-                         f"{PAUSE_START_S + MIN_PAUSE_S} s), ideally {PAUSE_END_S} s")
+        raise ValueError(
+            f"exploration record ends at {t[-1]:.3f} s: the pause after the "
+            f"rotation must cover at least {MIN_PAUSE_S} s (to "
+            f"{PAUSE_START_S + MIN_PAUSE_S} s), ideally {PAUSE_END_S} s"
+        )
     return PAUSE_START_S + np.arange(n) / fs, fs
 
 
@@ -163,13 +172,13 @@ def _periodic_hann(n: int) -> np.ndarray:
     return 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(n) / n)
 
 
-def _check_pair(t_s: np.ndarray, torque_nm: np.ndarray, total_mass_g: float
-                ) -> tuple[np.ndarray, np.ndarray, float]:
+def _check_pair(t_s: np.ndarray, torque_nm: np.ndarray, total_mass_g: float) -> tuple[np.ndarray, np.ndarray, float]:
     t = _check_time(t_s)
     tau = np.asarray(torque_nm, dtype=np.float64)
     if tau.shape != t.shape:
-        raise ValueError(f"exploration torque_nm has shape {tau.shape} but t_s has shape "
-                         f"{t.shape}; they must be the same length")
+        raise ValueError(
+            f"exploration torque_nm has shape {tau.shape} but t_s has shape {t.shape}; they must be the same length"
+        )
     if not np.all(np.isfinite(tau)):
         raise ValueError("exploration torque_nm contains NaN or infinite values")
     mass = float(total_mass_g)
@@ -274,19 +283,21 @@ def feature_matrices(t_s: np.ndarray) -> FeatureOperators:
     lo, hi, a = _interp_weights(grid, t)
     rows = np.arange(n_grid)
     resample = scipy.sparse.csr_matrix(
-        (np.concatenate([1.0 - a, a]), (np.concatenate([rows, rows]), np.concatenate([lo, hi]))),
-        shape=(n_grid, t.size))
+        (np.concatenate([1.0 - a, a]), (np.concatenate([rows, rows]), np.concatenate([lo, hi]))), shape=(n_grid, t.size)
+    )
     spectrum_dft = np.asarray((resample.T @ dft_grid.T).T)
 
     eye = np.eye(n_bins)
-    spectrum_interp = np.stack(
-        [np.interp(SPECTRUM_FREQ_HZ, freqs[:n_bins], eye[k]) for k in range(n_bins)], axis=1)
-    return FeatureOperators(rotation=_rotation_weights(t), spectrum_dft=spectrum_dft,
-                            spectrum_interp=spectrum_interp, bin_freq_hz=freqs[:n_bins])
+    spectrum_interp = np.stack([np.interp(SPECTRUM_FREQ_HZ, freqs[:n_bins], eye[k]) for k in range(n_bins)], axis=1)
+    return FeatureOperators(
+        rotation=_rotation_weights(t),
+        spectrum_dft=spectrum_dft,
+        spectrum_interp=spectrum_interp,
+        bin_freq_hz=freqs[:n_bins],
+    )
 
 
-def apply_feature_matrices(ops: FeatureOperators, torque_nm: np.ndarray,
-                           total_mass_g: float) -> np.ndarray:
+def apply_feature_matrices(ops: FeatureOperators, torque_nm: np.ndarray, total_mass_g: float) -> np.ndarray:
     """The feature from :func:`feature_matrices` operators (numpy); float64 [33].
 
     Args:
@@ -296,7 +307,8 @@ def apply_feature_matrices(ops: FeatureOperators, torque_nm: np.ndarray,
     """
     tau = np.asarray(torque_nm, dtype=np.float64)
     if tau.shape != (ops.rotation.shape[1],):
-        raise ValueError(f"torque_nm has shape {tau.shape} but the operators were built for "
-                         f"{ops.rotation.shape[1]} samples")
+        raise ValueError(
+            f"torque_nm has shape {tau.shape} but the operators were built for {ops.rotation.shape[1]} samples"
+        )
     spectrum = ops.spectrum_interp @ np.abs(ops.spectrum_dft @ tau)
     return np.concatenate([ops.rotation @ tau, spectrum, [float(total_mass_g)]])

@@ -1,11 +1,12 @@
 """Atomic file writing: the one place where the project writes a file so that a failure
 leaves no partial file and an existing one untouched."""
+
 from __future__ import annotations
 
 import contextlib
 import json
 import os
-from typing import Callable
+from collections.abc import Callable
 
 
 def _fsync_path(path: str, directory: bool = False) -> None:
@@ -41,6 +42,7 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> 
 
 def atomic_write_json(path: str | os.PathLike[str], doc: object, *, indent: int | None = None) -> None:
     """Write ``doc`` as JSON to ``path`` atomically (see :func:`atomic_write`)."""
+
     def write(tmp: str) -> None:
         with open(tmp, "w") as fh:
             json.dump(doc, fh, indent=indent)

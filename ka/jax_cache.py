@@ -10,6 +10,7 @@ least a second to compile are stored (JAX's default), a few MB per model.
 Where: ``$KA_JAX_CACHE_DIR`` if set (``off`` turns the cache off), else
 ``~/.cache/kitchen-artist/jax``. JAX's own ``JAX_COMPILATION_CACHE_DIR``, if set, wins.
 """
+
 from __future__ import annotations
 
 import os

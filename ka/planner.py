@@ -19,6 +19,7 @@ streams use it too. Where the target width cannot be reached (speed or accelerat
 clipping, widths outside the stacking curve), each stroke says so with the width that
 will result (:func:`ka.curves.width_at` of the laid volume per length) — never silently.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -120,33 +121,44 @@ class SauceCurves:
         w = np.asarray(self.widths_mm, float)
         lam = np.asarray(self.stacking_ml_cm, float)
         if t.ndim != 1 or t.size < 2 or q.shape != t.shape:
-            raise PlanError(f"sauce curves: flow_t_s and flow_ml_s must be 1-D of one length >= 2, "
-                            f"got shapes {t.shape} and {q.shape}")
+            raise PlanError(
+                f"sauce curves: flow_t_s and flow_ml_s must be 1-D of one length >= 2, "
+                f"got shapes {t.shape} and {q.shape}"
+            )
         if w.ndim != 1 or w.size < 2 or lam.shape != w.shape:
-            raise PlanError(f"sauce curves: widths_mm and stacking_ml_cm must be 1-D of one length >= 2, "
-                            f"got shapes {w.shape} and {lam.shape}")
+            raise PlanError(
+                f"sauce curves: widths_mm and stacking_ml_cm must be 1-D of one length >= 2, "
+                f"got shapes {w.shape} and {lam.shape}"
+            )
         if not all(np.all(np.isfinite(a)) for a in (t, q, w, lam)):
             raise PlanError("sauce curves: the curves contain NaN or infinite values; check the model's prediction")
         if np.any(np.diff(t) <= 0) or np.any(np.diff(w) <= 0):
             raise PlanError("sauce curves: flow_t_s and widths_mm must increase strictly")
         if lam[0] <= 0 or np.any(np.diff(lam) <= 0):
-            raise PlanError("sauce curves: the stacking curve must be positive and increase strictly with width "
-                            "to be inverted; check the model's prediction for this sauce")
+            raise PlanError(
+                "sauce curves: the stacking curve must be positive and increase strictly with width "
+                "to be inverted; check the model's prediction for this sauce"
+            )
         if self.fill_ml is not None and not (math.isfinite(self.fill_ml) and self.fill_ml > 0):
             raise PlanError(f"sauce curves: fill_ml must be a positive number or None, got {self.fill_ml}")
         for name, arr in (("flow_t_s", t), ("flow_ml_s", q), ("widths_mm", w), ("stacking_ml_cm", lam)):
             object.__setattr__(self, name, arr)
 
     @classmethod
-    def from_prediction(cls, prediction: Any, fill_ml: float | None = None) -> "SauceCurves":
+    def from_prediction(cls, prediction: Any, fill_ml: float | None = None) -> SauceCurves:
         """Curves from a ``fit.model.Prediction`` (flow_t_s, flow_ml_s, widths_mm, stacking_ml_cm);
         ``fill_ml`` defaults to the prediction's ``properties["fill_ml"]`` when it has one."""
         if fill_ml is None:
             fill_ml = (getattr(prediction, "properties", None) or {}).get("fill_ml")
-        return cls(prediction.flow_t_s, prediction.flow_ml_s, prediction.widths_mm,
-                   prediction.stacking_ml_cm, None if fill_ml is None else float(fill_ml))
+        return cls(
+            prediction.flow_t_s,
+            prediction.flow_ml_s,
+            prediction.widths_mm,
+            prediction.stacking_ml_cm,
+            None if fill_ml is None else float(fill_ml),
+        )
 
-    def with_flow(self, flow_ml_s: np.ndarray, fill_ml: float | None) -> "SauceCurves":
+    def with_flow(self, flow_ml_s: np.ndarray, fill_ml: float | None) -> SauceCurves:
         """The same stacking curve with another flow curve (on the same knot times)."""
         return dataclasses.replace(self, flow_ml_s=np.asarray(flow_ml_s, float), fill_ml=fill_ml)
 
@@ -158,7 +170,7 @@ class SauceCurves:
         return bool(self.widths_mm[0] - 1e-9 <= width_mm <= self.widths_mm[-1] + 1e-9)
 
 
-FlowForFill = Callable[[float], np.ndarray]   # fill_ml -> flow_ml_s on the same flow_t_s
+FlowForFill = Callable[[float], np.ndarray]  # fill_ml -> flow_ml_s on the same flow_t_s
 
 
 # ---------------------------------------------------------------------------------------
@@ -213,8 +225,7 @@ def _accel_limited(speed_cap: np.ndarray, t_s: np.ndarray, accel: float) -> np.n
     return -accel * t_s + np.minimum.accumulate((forward + accel * t_s)[::-1])[::-1]
 
 
-def _stop_at(speed: np.ndarray, s_mm: np.ndarray, length_mm: float, accel: float,
-             dt: float) -> tuple[np.ndarray, int]:
+def _stop_at(speed: np.ndarray, s_mm: np.ndarray, length_mm: float, accel: float, dt: float) -> tuple[np.ndarray, int]:
     """Brake so that the path ends exactly at ``length_mm``, at rest on a sample.
 
     The stop sample k is the earliest at which a ramp down to 0 at ``accel`` (capping the
@@ -226,7 +237,7 @@ def _stop_at(speed: np.ndarray, s_mm: np.ndarray, length_mm: float, accel: float
     steps = np.arange(n, dtype=float)
 
     def reached(k: int, slope: float) -> tuple[float, np.ndarray]:
-        capped = np.minimum(speed[:k + 1], slope * (k - steps[:k + 1]))
+        capped = np.minimum(speed[: k + 1], slope * (k - steps[: k + 1]))
         return float(np.sum(0.5 * (capped[1:] + capped[:-1]) * dt)), capped
 
     k = int(np.searchsorted(s_mm, length_mm - _EPS_MM))
@@ -240,16 +251,27 @@ def _stop_at(speed: np.ndarray, s_mm: np.ndarray, length_mm: float, accel: float
         else:
             hi = mid
     out = np.zeros_like(speed)
-    out[:k + 1] = reached(k, hi)[1]
+    out[: k + 1] = reached(k, hi)[1]
     return out, k
 
 
-def squeeze_schedule(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, vpl_ml_cm: float, length_mm: float,
-                     profile: SqueezeProfile, *, speed_max_mm_s: float, accel_max_mm_s2: float,
-                     open_mm: float, release_speed_mm_s: float, sample_hz: float = DEFAULT_SAMPLE_HZ,
-                     start_volume_ml: float = START_VOLUME_ML, dwell_s: float = DRIP_DWELL_S,
-                     speed_cap_mm_s: np.ndarray | None = None,
-                     path_cap: "PathSpeedCap | None" = None) -> CycleSchedule:
+def squeeze_schedule(
+    flow_t_s: np.ndarray,
+    flow_ml_s: np.ndarray,
+    vpl_ml_cm: float,
+    length_mm: float,
+    profile: SqueezeProfile,
+    *,
+    speed_max_mm_s: float,
+    accel_max_mm_s2: float,
+    open_mm: float,
+    release_speed_mm_s: float,
+    sample_hz: float = DEFAULT_SAMPLE_HZ,
+    start_volume_ml: float = START_VOLUME_ML,
+    dwell_s: float = DRIP_DWELL_S,
+    speed_cap_mm_s: np.ndarray | None = None,
+    path_cap: PathSpeedCap | None = None,
+) -> CycleSchedule:
     """Time one squeeze cycle along a path of ``length_mm`` (``math.inf``: as far as it goes).
 
     Wait until ``start_volume_ml`` has flowed, then v = min(10·q/λ, speed max), limited to
@@ -282,11 +304,11 @@ def squeeze_schedule(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, vpl_ml_cm: flo
     # motion starts after START_VOLUME_ML has left the nozzle, not during.
     started = np.zeros(n, bool)
     started[1:] = volume[:-1] >= start_volume_ml
-    wanted = np.where(started, 10.0 * q / vpl_ml_cm, 0.0)       # ml/s / ml/cm = cm/s -> mm/s
+    wanted = np.where(started, 10.0 * q / vpl_ml_cm, 0.0)  # ml/s / ml/cm = cm/s -> mm/s
     cap = np.minimum(wanted, speed_max_mm_s)
     if speed_cap_mm_s is not None:
         cap = np.minimum(cap, speed_cap_mm_s)
-    cap[-1] = 0.0                                                # at rest when the squeeze ends
+    cap[-1] = 0.0  # at rest when the squeeze ends
     speed = _accel_limited(cap, t, accel_max_mm_s2)
     if path_cap is not None:
         # The corner caps follow the position; braking for them again in time keeps every
@@ -318,26 +340,53 @@ def squeeze_schedule(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, vpl_ml_cm: flo
     # After the stop the nozzle stands still: the part of the path left for the next cycle.
     speed[t_all > t_stop + 1e-9] = 0.0
     wanted[t_all > t_stop + 1e-9] = 0.0
-    gripper = np.where(t_all <= t_stop, profile.gripper_at(t_all),
-                       np.minimum(g_stop + release_speed_mm_s * (t_all - t_stop), open_mm))
+    gripper = np.where(
+        t_all <= t_stop, profile.gripper_at(t_all), np.minimum(g_stop + release_speed_mm_s * (t_all - t_stop), open_mm)
+    )
     gripper[-1] = open_mm
-    return CycleSchedule(t_s=t_all, s_mm=s, speed_mm_s=speed, gripper_mm=gripper, flow_ml_s=q,
-                         wanted_speed_mm_s=wanted, t_start_s=t_start, t_stop_s=t_stop, complete=complete,
-                         dispensed_ml=float(volume[min(k, n - 1)]))
+    return CycleSchedule(
+        t_s=t_all,
+        s_mm=s,
+        speed_mm_s=speed,
+        gripper_mm=gripper,
+        flow_ml_s=q,
+        wanted_speed_mm_s=wanted,
+        t_start_s=t_start,
+        t_stop_s=t_stop,
+        complete=complete,
+        dispensed_ml=float(volume[min(k, n - 1)]),
+    )
 
 
-def cell_schedule(curves: SauceCurves, cell: CellConfig, width_mm: float, length_mm: float,
-                  sample_hz: float = DEFAULT_SAMPLE_HZ, speed_cap_mm_s: np.ndarray | None = None,
-                  path_cap: "PathSpeedCap | None" = None) -> CycleSchedule:
+def cell_schedule(
+    curves: SauceCurves,
+    cell: CellConfig,
+    width_mm: float,
+    length_mm: float,
+    sample_hz: float = DEFAULT_SAMPLE_HZ,
+    speed_cap_mm_s: np.ndarray | None = None,
+    path_cap: PathSpeedCap | None = None,
+) -> CycleSchedule:
     """:func:`squeeze_schedule` with a cell's profile, limits and gripper and a target width."""
     if curves.flow_t_s[-1] < cell.squeeze_profile.duration_s - 1e-9:
-        raise PlanError(f"the flow curve covers 0–{curves.flow_t_s[-1]:g} s but the squeeze lasts "
-                        f"{cell.squeeze_profile.duration_s:g} s; predict the flow over the whole profile")
-    return squeeze_schedule(curves.flow_t_s, curves.flow_ml_s, curves.vpl_for_width(width_mm), length_mm,
-                            cell.squeeze_profile, speed_max_mm_s=cell.limits.speed_mm_s,
-                            accel_max_mm_s2=cell.limits.accel_mm_s2, open_mm=cell.gripper.open_mm,
-                            release_speed_mm_s=cell.gripper.speed_mm_s, sample_hz=sample_hz,
-                            speed_cap_mm_s=speed_cap_mm_s, path_cap=path_cap)
+        raise PlanError(
+            f"the flow curve covers 0–{curves.flow_t_s[-1]:g} s but the squeeze lasts "
+            f"{cell.squeeze_profile.duration_s:g} s; predict the flow over the whole profile"
+        )
+    return squeeze_schedule(
+        curves.flow_t_s,
+        curves.flow_ml_s,
+        curves.vpl_for_width(width_mm),
+        length_mm,
+        cell.squeeze_profile,
+        speed_max_mm_s=cell.limits.speed_mm_s,
+        accel_max_mm_s2=cell.limits.accel_mm_s2,
+        open_mm=cell.gripper.open_mm,
+        release_speed_mm_s=cell.gripper.speed_mm_s,
+        sample_hz=sample_hz,
+        speed_cap_mm_s=speed_cap_mm_s,
+        path_cap=path_cap,
+    )
 
 
 def predicted_widths_mm(schedule: CycleSchedule, curves: SauceCurves, target_width_mm: float) -> np.ndarray:
@@ -361,9 +410,9 @@ def predicted_widths_mm(schedule: CycleSchedule, curves: SauceCurves, target_wid
     volume = _trapezoid_cumulative(q, dt)
     during = (t >= schedule.t_start_s - 1e-9) & (t <= schedule.t_stop_s + 1e-9)
     s_in, v_in = s[during], volume[during] - volume[during][0]
-    first = np.concatenate([[True], np.diff(s_in) > 0])     # the first sample at each new arc length
+    first = np.concatenate([[True], np.diff(s_in) > 0])  # the first sample at each new arc length
     s_u, v_u = s_in[first], v_in[first]
-    v_u[-1] = v_in[-1]                                        # what flows while braking lands at the end
+    v_u[-1] = v_in[-1]  # what flows while braking lands at the end
     half = 0.5 * min(target_width_mm, length)
     lo = np.clip(s - half, 0.0, length - 2 * half)
     hi = lo + 2 * half
@@ -372,27 +421,34 @@ def predicted_widths_mm(schedule: CycleSchedule, curves: SauceCurves, target_wid
     return np.clip(w, 0.0, cap)
 
 
-def width_warnings(schedule: CycleSchedule, curves: SauceCurves, cell: CellConfig, target_mm: float,
-                   widths_mm: np.ndarray) -> list[str]:
+def width_warnings(
+    schedule: CycleSchedule, curves: SauceCurves, cell: CellConfig, target_mm: float, widths_mm: np.ndarray
+) -> list[str]:
     """Honest notes on the width this cycle will lay (see module docstring)."""
     notes = []
     lo, hi = float(curves.widths_mm[0]), float(curves.widths_mm[-1])
     if not curves.in_range(target_mm):
-        notes.append(f"target width {target_mm:g} mm is outside the stacking curve's {lo:g}–{hi:g} mm: "
-                     f"the volume per length is extrapolated and the width is uncertain")
+        notes.append(
+            f"target width {target_mm:g} mm is outside the stacking curve's {lo:g}–{hi:g} mm: "
+            f"the volume per length is extrapolated and the width is uncertain"
+        )
     v = schedule.speed_mm_s
-    ds = v * (schedule.t_s[1] - schedule.t_s[0])             # path per sample, mm
+    ds = v * (schedule.t_s[1] - schedule.t_s[0])  # path per sample, mm
     off = (v > 0) & (np.abs(widths_mm - target_mm) > WIDTH_TOLERANCE_MM)
     off_mm = float(np.sum(ds[off]))
     if off_mm >= max(WIDTH_WARN_MIN_PATH_MM, target_mm):
         clipped = off & (schedule.wanted_speed_mm_s > cell.limits.speed_mm_s + 1e-9)
-        cause = (f"the speed is clipped at the cell's {cell.limits.speed_mm_s:g} mm/s limit"
-                 if np.sum(ds[clipped]) >= 0.5 * off_mm else
-                 f"the speed cannot follow the flow within the cell's {cell.limits.accel_mm_s2:g} mm/s² "
-                 f"acceleration limit")
-        notes.append(f"width {target_mm:g} mm is not reached over {off_mm:.0f} of {schedule.length_mm:.0f} mm: "
-                     f"{float(np.min(widths_mm[off])):.1f}–{float(np.max(widths_mm[off])):.1f} mm will result "
-                     f"where {cause}")
+        cause = (
+            f"the speed is clipped at the cell's {cell.limits.speed_mm_s:g} mm/s limit"
+            if np.sum(ds[clipped]) >= 0.5 * off_mm
+            else f"the speed cannot follow the flow within the cell's {cell.limits.accel_mm_s2:g} mm/s² "
+            f"acceleration limit"
+        )
+        notes.append(
+            f"width {target_mm:g} mm is not reached over {off_mm:.0f} of {schedule.length_mm:.0f} mm: "
+            f"{float(np.min(widths_mm[off])):.1f}–{float(np.max(widths_mm[off])):.1f} mm will result "
+            f"where {cause}"
+        )
     return notes
 
 
@@ -484,7 +540,7 @@ class PlannedStroke:
         return doc
 
     @classmethod
-    def from_json(cls, doc: Any, where: str, sample_hz: float, index: int) -> "PlannedStroke":
+    def from_json(cls, doc: Any, where: str, sample_hz: float, index: int) -> PlannedStroke:
         if not isinstance(doc, dict):
             raise PlanError(f"{where}: a stroke must be a JSON object")
         sauce = doc.get("sauce")
@@ -502,8 +558,9 @@ class PlannedStroke:
         # z_mm is optional in ka.plan/1: a plan without it reads with unknown (NaN) heights,
         # which previews fine and which run.safety refuses to execute.
         arrays["z_mm"] = _array(doc, "z_mm", where, t.size) if "z_mm" in doc else np.full(t.size, np.nan)
-        arrays["predicted_width_mm"] = (_array(doc, "predicted_width_mm", where, t.size)
-                                        if "predicted_width_mm" in doc else np.full(t.size, np.nan))
+        arrays["predicted_width_mm"] = (
+            _array(doc, "predicted_width_mm", where, t.size) if "predicted_width_mm" in doc else np.full(t.size, np.nan)
+        )
         arrays["flow_ml_s"] = _array(doc, "flow_ml_s", where, t.size) if "flow_ml_s" in doc else None
         warnings = doc.get("warnings", [])
         if not isinstance(warnings, list) or not all(isinstance(w, str) for w in warnings):
@@ -517,8 +574,16 @@ class PlannedStroke:
         source, part = doc.get("source_stroke", index), doc.get("part", 0)
         if any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in (source, part)):
             raise PlanError(f"{where}: 'source_stroke' and 'part' must be non-negative integers")
-        return cls(sauce=sauce, target_width_mm=float(width), t_s=t, warnings=tuple(warnings),
-                   source_stroke=source, part=part, **arrays, **extra)
+        return cls(
+            sauce=sauce,
+            target_width_mm=float(width),
+            t_s=t,
+            warnings=tuple(warnings),
+            source_stroke=source,
+            part=part,
+            **arrays,
+            **extra,
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -531,11 +596,15 @@ class Travel:
     z_mm: np.ndarray
 
     def to_json(self) -> dict:
-        return {"after_stroke": int(self.after_stroke), "x_mm": _round(self.x_mm), "y_mm": _round(self.y_mm),
-                "z_mm": _round(self.z_mm)}
+        return {
+            "after_stroke": int(self.after_stroke),
+            "x_mm": _round(self.x_mm),
+            "y_mm": _round(self.y_mm),
+            "z_mm": _round(self.z_mm),
+        }
 
     @classmethod
-    def from_json(cls, doc: Any, where: str, n_strokes: int) -> "Travel":
+    def from_json(cls, doc: Any, where: str, n_strokes: int) -> Travel:
         if not isinstance(doc, dict):
             raise PlanError(f"{where}: a travel move must be a JSON object")
         after = doc.get("after_stroke")
@@ -558,8 +627,11 @@ class Plan:
     @property
     def warnings(self) -> list[str]:
         """Every stroke's warnings, each prefixed with where it applies."""
-        return [f"stroke {i} (drawing stroke {s.source_stroke}, cycle {s.part}): {w}"
-                for i, s in enumerate(self.strokes) for w in s.warnings]
+        return [
+            f"stroke {i} (drawing stroke {s.source_stroke}, cycle {s.part}): {w}"
+            for i, s in enumerate(self.strokes)
+            for w in s.warnings
+        ]
 
     @property
     def duration_s(self) -> float:
@@ -568,12 +640,15 @@ class Plan:
 
     def to_json(self) -> dict:
         """The ``ka.plan/1`` document (DATA_FORMAT.md §3) with the optional keys filled."""
-        return {"format": PLAN_FORMAT, "sample_hz": float(self.sample_hz),
-                "strokes": [s.to_json() for s in self.strokes],
-                "travel": [m.to_json() for m in self.travel]}
+        return {
+            "format": PLAN_FORMAT,
+            "sample_hz": float(self.sample_hz),
+            "strokes": [s.to_json() for s in self.strokes],
+            "travel": [m.to_json() for m in self.travel],
+        }
 
     @classmethod
-    def from_json(cls, doc: Any) -> "Plan":
+    def from_json(cls, doc: Any) -> Plan:
         """A validated plan; :class:`PlanError` naming the first problem of a bad document."""
         if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
             found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
@@ -685,11 +760,16 @@ def choose_break_mm(xy_mm: np.ndarray, s_vertex_mm: np.ndarray, s0_mm: float, re
     # Curvature change at each candidate: the spread (max - min) of the turn per step
     # (rad per CUT_STEP_MM) within ±CUT_WINDOW_STEPS steps, read on points CUT_STEP_MM apart.
     pad = (CUT_WINDOW_STEPS + 1) * CUT_STEP_MM
-    s_read = np.concatenate([s_grid[0] - pad + CUT_STEP_MM * np.arange(CUT_WINDOW_STEPS + 1), s_grid,
-                             s_grid[-1] + CUT_STEP_MM * np.arange(1, CUT_WINDOW_STEPS + 2)])
+    s_read = np.concatenate(
+        [
+            s_grid[0] - pad + CUT_STEP_MM * np.arange(CUT_WINDOW_STEPS + 1),
+            s_grid,
+            s_grid[-1] + CUT_STEP_MM * np.arange(1, CUT_WINDOW_STEPS + 2),
+        ]
+    )
     turn = np.radians(turning_deg(point_at(xy_mm, s_vertex_mm, s_read)))[1:-1]
     windows = np.lib.stride_tricks.sliding_window_view(turn, 2 * CUT_WINDOW_STEPS + 1)
-    change = windows.max(axis=1) - windows.min(axis=1)        # one per s_grid point
+    change = windows.max(axis=1) - windows.min(axis=1)  # one per s_grid point
     best = change <= np.min(change) + CURVATURE_TIE_RAD
     target = s0_mm + balanced
     choice = s_grid[best][np.argmin(np.abs(s_grid[best] - target))]
@@ -713,14 +793,18 @@ class _SauceState:
             return
         left = self.fill_ml - dispensed_ml
         if left <= 0:
-            raise PlanError(f"the drawing needs more {sauce} than the bottle's {self.curves.fill_ml:g} ml: "
-                            f"refill the bottle, draw fewer or thinner strokes, or split the drawing")
+            raise PlanError(
+                f"the drawing needs more {sauce} than the bottle's {self.curves.fill_ml:g} ml: "
+                f"refill the bottle, draw fewer or thinner strokes, or split the drawing"
+            )
         self.fill_ml = left
         if self.flow_for_fill is not None:
             flow = np.asarray(self.flow_for_fill(left), float)
             if flow.shape != self.curves.flow_t_s.shape or not np.all(np.isfinite(flow)):
-                raise PlanError(f"flow_for_fill({left:.1f}) for {sauce} must give {self.curves.flow_t_s.size} "
-                                f"finite flow values on the curve's knot times")
+                raise PlanError(
+                    f"flow_for_fill({left:.1f}) for {sauce} must give {self.curves.flow_t_s.size} "
+                    f"finite flow values on the curve's knot times"
+                )
             self.curves = self.curves.with_flow(flow, left)
 
 
@@ -731,12 +815,15 @@ def _check_inside(stroke: PlannedStroke, cell: CellConfig, index: int) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         where = "the plate's drawable area" if not inside_plate[i] else "the cell's workspace box"
-        raise PlanError(f"drawing stroke {index} leaves {where} at ({stroke.x_mm[i]:.1f}, {stroke.y_mm[i]:.1f}) mm; "
-                        f"place the drawing inside the plate (smaller --scale or another --offset)")
+        raise PlanError(
+            f"drawing stroke {index} leaves {where} at ({stroke.x_mm[i]:.1f}, {stroke.y_mm[i]:.1f}) mm; "
+            f"place the drawing inside the plate (smaller --scale or another --offset)"
+        )
 
 
-def _plan_path(xy_mm: np.ndarray, sauce: str, width_mm: float, state: _SauceState, cell: CellConfig,
-               source: int, sample_hz: float) -> list[PlannedStroke]:
+def _plan_path(
+    xy_mm: np.ndarray, sauce: str, width_mm: float, state: _SauceState, cell: CellConfig, source: int, sample_hz: float
+) -> list[PlannedStroke]:
     """The squeeze cycles of one drawing stroke (a polyline [P, 2] in plate mm)."""
     xy = _dedupe(xy_mm)
     if xy.shape[0] < 2:
@@ -750,24 +837,40 @@ def _plan_path(xy_mm: np.ndarray, sauce: str, width_mm: float, state: _SauceStat
         reach = cell_schedule(curves, cell, width_mm, math.inf, sample_hz).length_mm
         fill_note = "" if state.fill_ml is None else f" at a fill of {state.fill_ml:.0f} ml"
         if reach < MIN_CYCLE_MM:
-            raise PlanError(f"the predicted flow of {sauce}{fill_note} covers only {reach:.1f} mm per squeeze at "
-                            f"{width_mm:g} mm: nothing useful can be drawn; refill the bottle, choose a wider "
-                            f"width or a thinner sauce")
+            raise PlanError(
+                f"the predicted flow of {sauce}{fill_note} covers only {reach:.1f} mm per squeeze at "
+                f"{width_mm:g} mm: nothing useful can be drawn; refill the bottle, choose a wider "
+                f"width or a thinner sauce"
+            )
         s1 = total if reach >= total - s0 - _EPS_MM else choose_break_mm(xy, s_vertex, s0, reach)
         schedule, pos = corner_limited_schedule(curves, cell, width_mm, sub_path(xy, s_vertex, s0, s1), sample_hz)
-        s1 = s0 + schedule.length_mm      # corners may slow a cycle short of its break
+        s1 = s0 + schedule.length_mm  # corners may slow a cycle short of its break
         widths = predicted_widths_mm(schedule, curves, width_mm)
         notes = width_warnings(schedule, curves, cell, width_mm, widths)
         if reach < LOW_FLOW_CYCLE_MM:
-            notes.append(f"flow too low: one squeeze covers only {reach:.0f} mm at {width_mm:g} mm{fill_note}, "
-                         f"so this stroke needs many release and re-grip cycles")
+            notes.append(
+                f"flow too low: one squeeze covers only {reach:.0f} mm at {width_mm:g} mm{fill_note}, "
+                f"so this stroke needs many release and re-grip cycles"
+            )
         stroke = PlannedStroke(
-            sauce=sauce, target_width_mm=float(width_mm), t_s=schedule.t_s, x_mm=pos[:, 0], y_mm=pos[:, 1],
-            z_mm=np.full(schedule.t_s.size, cell.nozzle_height_mm), speed_mm_s=schedule.speed_mm_s,
-            gripper_mm=schedule.gripper_mm, predicted_width_mm=widths, warnings=tuple(notes),
-            source_stroke=source, part=len(out), fill_before_ml=state.fill_ml,
-            dispensed_ml=schedule.dispensed_ml, t_start_s=schedule.t_start_s, t_stop_s=schedule.t_stop_s,
-            flow_ml_s=schedule.flow_ml_s)
+            sauce=sauce,
+            target_width_mm=float(width_mm),
+            t_s=schedule.t_s,
+            x_mm=pos[:, 0],
+            y_mm=pos[:, 1],
+            z_mm=np.full(schedule.t_s.size, cell.nozzle_height_mm),
+            speed_mm_s=schedule.speed_mm_s,
+            gripper_mm=schedule.gripper_mm,
+            predicted_width_mm=widths,
+            warnings=tuple(notes),
+            source_stroke=source,
+            part=len(out),
+            fill_before_ml=state.fill_ml,
+            dispensed_ml=schedule.dispensed_ml,
+            t_start_s=schedule.t_start_s,
+            t_stop_s=schedule.t_stop_s,
+            flow_ml_s=schedule.flow_ml_s,
+        )
         _check_inside(stroke, cell, source)
         out.append(stroke)
         state.after(schedule.dispensed_ml, sauce)
@@ -791,8 +894,9 @@ class PathSpeedCap:
     v_mm_s: np.ndarray
 
     @classmethod
-    def of_path(cls, xy_mm: np.ndarray, accel_mm_s2: float, dt_s: float, v_max_mm_s: float,
-                brake_mm_s2: float | None = None) -> "PathSpeedCap":
+    def of_path(
+        cls, xy_mm: np.ndarray, accel_mm_s2: float, dt_s: float, v_max_mm_s: float, brake_mm_s2: float | None = None
+    ) -> PathSpeedCap:
         """The cap for polyline ``xy_mm`` [P, 2]: corners at ``accel_mm_s2``, braking towards
         them at ``brake_mm_s2`` (default the same; lower leaves headroom for the discrete
         forward pass of :meth:`follow`); corners that allow ``v_max_mm_s`` are ignored."""
@@ -808,12 +912,12 @@ class PathSpeedCap:
         cap = np.full(grid.size, np.inf)
         # Running minimum over the corners (a [grid × corners] matrix can be 10⁸ on a spiral).
         for s_c, v in zip(arc[corners], v_c):
-            reach = (v_max_mm_s ** 2 - v ** 2) / (2.0 * brake)     # beyond it the cap is above v_max
+            reach = (v_max_mm_s**2 - v**2) / (2.0 * brake)  # beyond it the cap is above v_max
             lo, hi = np.searchsorted(grid, [s_c - reach, s_c + reach])
-            cap[lo:hi] = np.minimum(cap[lo:hi], np.sqrt(v ** 2 + 2.0 * brake * np.abs(grid[lo:hi] - s_c)))
+            cap[lo:hi] = np.minimum(cap[lo:hi], np.sqrt(v**2 + 2.0 * brake * np.abs(grid[lo:hi] - s_c)))
             # The grid cells either side of the corner hold the corner's own speed exactly.
             k = min(int(s_c / CORNER_GRID_MM), grid.size - 1)
-            cap[k:k + 2] = np.minimum(cap[k:k + 2], v)
+            cap[k : k + 2] = np.minimum(cap[k : k + 2], v)
         return cls(grid, cap)
 
     def follow(self, speed_mm_s: np.ndarray, dt_s: float, accel_mm_s2: float) -> np.ndarray:
@@ -826,7 +930,7 @@ class PathSpeedCap:
         s, grid, cap, step = 0.0, self.s_mm, self.v_mm_s, CORNER_GRID_MM
         last = grid.size - 1
         for i in range(1, out.size):
-            ahead = s + out[i - 1] * dt_s            # where this sample will be, about
+            ahead = s + out[i - 1] * dt_s  # where this sample will be, about
             j = min(int(ahead / step), last)
             out[i] = min(out[i], float(cap[j]), out[i - 1] + accel_mm_s2 * dt_s)
             s += 0.5 * (out[i] + out[i - 1]) * dt_s
@@ -845,8 +949,9 @@ def sampled_acceleration_mm_s2(t_s: np.ndarray, pos_mm: np.ndarray) -> np.ndarra
     return out
 
 
-def corner_limited_schedule(curves: SauceCurves, cell: CellConfig, width_mm: float, piece_xy_mm: np.ndarray,
-                            sample_hz: float) -> tuple[CycleSchedule, np.ndarray]:
+def corner_limited_schedule(
+    curves: SauceCurves, cell: CellConfig, width_mm: float, piece_xy_mm: np.ndarray, sample_hz: float
+) -> tuple[CycleSchedule, np.ndarray]:
     """One cycle along ``piece_xy_mm`` [P, 2] whose nozzle acceleration — along the path and
     across it, where the path turns — stays within the cell's limit.
 
@@ -859,13 +964,19 @@ def corner_limited_schedule(curves: SauceCurves, cell: CellConfig, width_mm: flo
     """
     arc = arc_length_mm(piece_xy_mm)
     limit = CORNER_ACCEL_FRACTION * cell.limits.accel_mm_s2
-    n = int(math.floor(cell.squeeze_profile.duration_s * sample_hz + 1e-9)) + 1    # the profile's samples
-    path_cap = PathSpeedCap.of_path(piece_xy_mm, limit, 1.0 / sample_hz, cell.limits.speed_mm_s,
-                                    brake_mm_s2=CORNER_BRAKE_FRACTION * cell.limits.accel_mm_s2)
+    n = int(math.floor(cell.squeeze_profile.duration_s * sample_hz + 1e-9)) + 1  # the profile's samples
+    path_cap = PathSpeedCap.of_path(
+        piece_xy_mm,
+        limit,
+        1.0 / sample_hz,
+        cell.limits.speed_mm_s,
+        brake_mm_s2=CORNER_BRAKE_FRACTION * cell.limits.accel_mm_s2,
+    )
     cap = None
     for _ in range(CORNER_ITERATIONS):
-        schedule = cell_schedule(curves, cell, width_mm, float(arc[-1]), sample_hz, speed_cap_mm_s=cap,
-                                 path_cap=path_cap)
+        schedule = cell_schedule(
+            curves, cell, width_mm, float(arc[-1]), sample_hz, speed_cap_mm_s=cap, path_cap=path_cap
+        )
         pos = point_at(piece_xy_mm, arc, schedule.s_mm)
         accel = sampled_acceleration_mm_s2(schedule.t_s, pos)
         over = accel > cell.limits.accel_mm_s2 * (1.0 + 1e-6)
@@ -882,12 +993,15 @@ def corner_limited_schedule(curves: SauceCurves, cell: CellConfig, width_mm: flo
     # Not settled (sharp reversals a few mm apart): the whole cycle at its slowest corner's
     # speed — the widths then come out wider, and the warnings say so.
     slowest = float(np.min(path_cap.v_mm_s))
-    schedule = cell_schedule(curves, cell, width_mm, float(arc[-1]), sample_hz, speed_cap_mm_s=np.full(n, slowest),
-                             path_cap=path_cap)
+    schedule = cell_schedule(
+        curves, cell, width_mm, float(arc[-1]), sample_hz, speed_cap_mm_s=np.full(n, slowest), path_cap=path_cap
+    )
     pos = point_at(piece_xy_mm, arc, schedule.s_mm)
     if sampled_acceleration_mm_s2(schedule.t_s, pos).max() > cell.limits.accel_mm_s2 * (1.0 + 1e-6):
-        raise PlanError(f"a stroke cannot keep the cell's {cell.limits.accel_mm_s2:g} mm/s² acceleration limit at "
-                        f"its corners; smooth the drawing's sharp corners or raise [limits] accel_mm_s2")
+        raise PlanError(
+            f"a stroke cannot keep the cell's {cell.limits.accel_mm_s2:g} mm/s² acceleration limit at "
+            f"its corners; smooth the drawing's sharp corners or raise [limits] accel_mm_s2"
+        )
     return schedule, pos
 
 
@@ -897,8 +1011,10 @@ def travel_between(a: PlannedStroke, b: PlannedStroke, after: int, cell: CellCon
     y = np.array([a.y_mm[-1], a.y_mm[-1], b.y_mm[0], b.y_mm[0]])
     z = np.array([a.z_mm[-1], cell.travel_height_mm, cell.travel_height_mm, b.z_mm[0]])
     if not np.all(cell.limits.inside(x, y, z)):
-        raise PlanError(f"the travel move after stroke {after} leaves the cell's workspace box; "
-                        f"check travel_height_mm and the workspace limits in the cell config")
+        raise PlanError(
+            f"the travel move after stroke {after} leaves the cell's workspace box; "
+            f"check travel_height_mm and the workspace limits in the cell config"
+        )
     return Travel(after, x, y, z)
 
 
@@ -909,14 +1025,25 @@ def _assemble(strokes: Sequence[PlannedStroke], cell: CellConfig, sample_hz: flo
 
 def _width_range_error(width_mm: float, curves: SauceCurves, sauce: str, what: str) -> PlanError:
     lo, hi = float(curves.widths_mm[0]), float(curves.widths_mm[-1])
-    return PlanError(f"{what}width {width_mm:g} mm is outside the model's range {lo:g}–{hi:g} mm for {sauce}; "
-                     f"pass --allow-extrapolation or choose a width inside it")
+    return PlanError(
+        f"{what}width {width_mm:g} mm is outside the model's range {lo:g}–{hi:g} mm for {sauce}; "
+        f"pass --allow-extrapolation or choose a width inside it"
+    )
 
 
-def plan_line(curves: SauceCurves, cell: CellConfig, *, length_mm: float, width_mm: float, sauce: str,
-              flow_for_fill: FlowForFill | None = None, start_xy_mm: tuple[float, float] | None = None,
-              angle_deg: float = 0.0, allow_extrapolation: bool = False,
-              sample_hz: float = DEFAULT_SAMPLE_HZ) -> Plan:
+def plan_line(
+    curves: SauceCurves,
+    cell: CellConfig,
+    *,
+    length_mm: float,
+    width_mm: float,
+    sauce: str,
+    flow_for_fill: FlowForFill | None = None,
+    start_xy_mm: tuple[float, float] | None = None,
+    angle_deg: float = 0.0,
+    allow_extrapolation: bool = False,
+    sample_hz: float = DEFAULT_SAMPLE_HZ,
+) -> Plan:
     """Plan one straight stroke of ``length_mm`` at ``width_mm`` (split into cycles if long).
 
     Args:
@@ -945,15 +1072,24 @@ def plan_line(curves: SauceCurves, cell: CellConfig, *, length_mm: float, width_
     xy = np.stack([start, start + length_mm * direction])
     if not np.all(cell.plate.contains(xy[:, 0], xy[:, 1])):
         hx, hy = cell.plate.drawable_half_extent_mm()
-        raise PlanError(f"a {length_mm:g} mm line from ({start[0]:.0f}, {start[1]:.0f}) mm does not fit the plate "
-                        f"(drawable half extent {hx:g} × {hy:g} mm inside the margin); shorten the line")
+        raise PlanError(
+            f"a {length_mm:g} mm line from ({start[0]:.0f}, {start[1]:.0f}) mm does not fit the plate "
+            f"(drawable half extent {hx:g} × {hy:g} mm inside the margin); shorten the line"
+        )
     state = _SauceState(curves, flow_for_fill, curves.fill_ml)
     return _assemble(_plan_path(xy, sauce, width_mm, state, cell, 0, sample_hz), cell, sample_hz)
 
 
-def plan_drawing(drawing: "Drawing", curves: Mapping[str, SauceCurves], cell: CellConfig, *,
-                 width_mm: float | None = None, flow_for_fill: Mapping[str, FlowForFill] | None = None,
-                 allow_extrapolation: bool = False, sample_hz: float = DEFAULT_SAMPLE_HZ) -> Plan:
+def plan_drawing(
+    drawing: Drawing,
+    curves: Mapping[str, SauceCurves],
+    cell: CellConfig,
+    *,
+    width_mm: float | None = None,
+    flow_for_fill: Mapping[str, FlowForFill] | None = None,
+    allow_extrapolation: bool = False,
+    sample_hz: float = DEFAULT_SAMPLE_HZ,
+) -> Plan:
     """Plan every stroke of a drawing already placed on the plate and ordered.
 
     Args:
@@ -981,12 +1117,16 @@ def plan_drawing(drawing: "Drawing", curves: Mapping[str, SauceCurves], cell: Ce
         sauce = stroke.sauce
         if sauce is None:
             if len(curves) != 1:
-                raise PlanError(f"drawing stroke {i} has no sauce and {len(curves)} sauces are given; map its "
-                                f"colour to a sauce (--colour COLOUR=SAUCE) or give a default sauce")
+                raise PlanError(
+                    f"drawing stroke {i} has no sauce and {len(curves)} sauces are given; map its "
+                    f"colour to a sauce (--colour COLOUR=SAUCE) or give a default sauce"
+                )
             sauce = next(iter(curves))
         if sauce not in curves:
-            raise PlanError(f"drawing stroke {i} uses sauce {sauce!r} but there are curves only for "
-                            f"{', '.join(sorted(curves))}; explore that sauce or change the colour map")
+            raise PlanError(
+                f"drawing stroke {i} uses sauce {sauce!r} but there are curves only for "
+                f"{', '.join(sorted(curves))}; explore that sauce or change the colour map"
+            )
         width = width_mm if width_mm is not None else stroke.width_mm
         if width is None:
             raise PlanError(f"drawing stroke {i} has no width; pass --width-mm or give the drawing stroke widths")
@@ -995,13 +1135,16 @@ def plan_drawing(drawing: "Drawing", curves: Mapping[str, SauceCurves], cell: Ce
         if sauce not in states:
             fff = flow_for_fill.get(sauce)
             if fff is not None and curves[sauce].fill_ml is None:
-                raise PlanError(f"fill tracking for {sauce} needs the fill its flow curve holds for; "
-                                f"give SauceCurves.fill_ml")
+                raise PlanError(
+                    f"fill tracking for {sauce} needs the fill its flow curve holds for; give SauceCurves.fill_ml"
+                )
             states[sauce] = _SauceState(curves[sauce], fff, curves[sauce].fill_ml)
         xy = np.asarray(stroke.xy_mm, float)
         if not np.all(cell.plate.contains(xy[:, 0], xy[:, 1])):
-            raise PlanError(f"drawing stroke {i} does not fit the plate's drawable area; place the drawing "
-                            f"on the plate (a smaller --scale or another --offset)")
+            raise PlanError(
+                f"drawing stroke {i} does not fit the plate's drawable area; place the drawing "
+                f"on the plate (a smaller --scale or another --offset)"
+            )
         jobs.append((xy, sauce, float(width), i))
     planned: list[PlannedStroke] = []
     for xy, sauce, width, i in jobs:
@@ -1009,12 +1152,20 @@ def plan_drawing(drawing: "Drawing", curves: Mapping[str, SauceCurves], cell: Ce
     return _assemble(planned, cell, sample_hz)
 
 
-def plan_drawing_file(path: str | os.PathLike[str], curves: Mapping[str, SauceCurves], cell: CellConfig, *,
-                      colour_to_sauce: Mapping[str, str] | None = None, default_sauce: str | None = None,
-                      width_mm: float | None = None, scale: float | None = None,
-                      offset_mm: tuple[float, float] | None = None, allow_extrapolation: bool = False,
-                      flow_for_fill: Mapping[str, FlowForFill] | None = None,
-                      sample_hz: float = DEFAULT_SAMPLE_HZ) -> Plan:
+def plan_drawing_file(
+    path: str | os.PathLike[str],
+    curves: Mapping[str, SauceCurves],
+    cell: CellConfig,
+    *,
+    colour_to_sauce: Mapping[str, str] | None = None,
+    default_sauce: str | None = None,
+    width_mm: float | None = None,
+    scale: float | None = None,
+    offset_mm: tuple[float, float] | None = None,
+    allow_extrapolation: bool = False,
+    flow_for_fill: Mapping[str, FlowForFill] | None = None,
+    sample_hz: float = DEFAULT_SAMPLE_HZ,
+) -> Plan:
     """Load, place on the plate, order (from the plate centre) and plan a drawing file: the
     whole ``--drawing FILE --plan-only`` pipeline. Raises ``ka.drawing.DrawingError`` for
     the file and placement, :class:`PlanError` for the plan (both ValueErrors)."""
@@ -1022,5 +1173,6 @@ def plan_drawing_file(path: str | os.PathLike[str], curves: Mapping[str, SauceCu
 
     drawing = load_drawing(path, colour_to_sauce=colour_to_sauce, default_sauce=default_sauce, width_mm=width_mm)
     placed = order_strokes(place_on_plate(drawing, cell.plate, scale=scale, offset_mm=offset_mm))
-    return plan_drawing(placed, curves, cell, allow_extrapolation=allow_extrapolation,
-                        flow_for_fill=flow_for_fill, sample_hz=sample_hz)
+    return plan_drawing(
+        placed, curves, cell, allow_extrapolation=allow_extrapolation, flow_for_fill=flow_for_fill, sample_hz=sample_hz
+    )

@@ -1,9 +1,10 @@
 """Figures of datasets (and later of predictions and plans), written with matplotlib's
 non-interactive Agg backend so they work on a machine without a screen."""
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
@@ -58,8 +59,12 @@ def overview_figure(ds: Dataset, path: Path, liquids: Sequence[str] | None = Non
         if liquid.stacking is not None and liquid.stacking.thickness_mm.size >= 3:
             st = liquid.stacking
             row[2].plot(st.thickness_mm, st.volume_per_length_ml_cm, "k.", label="labelled streams")
-            row[2].plot(STACKING_WIDTHS_MM,
-                        measured_stacking_curve(st.volume_per_length_ml_cm, st.thickness_mm), "r-", label="curve")
+            row[2].plot(
+                STACKING_WIDTHS_MM,
+                measured_stacking_curve(st.volume_per_length_ml_cm, st.thickness_mm),
+                "r-",
+                label="curve",
+            )
             row[2].legend(fontsize=7)
         else:
             row[2].text(0.5, 0.5, "no stacking data", ha="center", va="center", transform=row[2].transAxes)

@@ -5,6 +5,7 @@ and the plan's warnings listed; and a speed/flow-against-time plot per stroke.
 Rendered with matplotlib's Agg backend (no display needed), written atomically by
 ``ka.plots.save_figure_atomic`` (a missing folder is created).
 """
+
 from __future__ import annotations
 
 import os
@@ -15,15 +16,14 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after selecting the backend)
+import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
-import numpy as np  # noqa: E402
-
 from ka.cellconfig import CellConfig  # noqa: E402
-from ka.plots import save_figure_atomic  # noqa: E402  (the one atomic figure writer)
 from ka.planner import Plan  # noqa: E402
+from ka.plots import save_figure_atomic  # noqa: E402  (the one atomic figure writer)
 
 # Figure geometry: a square plate panel of PLATE_IN inches, warnings below it.
 PLATE_IN = 7.0
@@ -50,13 +50,20 @@ def _plate_patch(cell: CellConfig):
     plate = cell.plate
     if plate.shape == "circle":
         r = plate.diameter_mm / 2.0
-        return (Circle((0, 0), r, facecolor="#f4f1ea", edgecolor="#888", lw=1.5),
-                Circle((0, 0), r - plate.margin_mm, fill=False, edgecolor="#bbb", lw=0.8, ls=":"), r, r)
+        return (
+            Circle((0, 0), r, facecolor="#f4f1ea", edgecolor="#888", lw=1.5),
+            Circle((0, 0), r - plate.margin_mm, fill=False, edgecolor="#bbb", lw=0.8, ls=":"),
+            r,
+            r,
+        )
     hw, hh = plate.width_mm / 2.0, plate.height_mm / 2.0
     m = plate.margin_mm
-    return (Rectangle((-hw, -hh), 2 * hw, 2 * hh, facecolor="#f4f1ea", edgecolor="#888", lw=1.5),
-            Rectangle((-hw + m, -hh + m), 2 * (hw - m), 2 * (hh - m), fill=False, edgecolor="#bbb", lw=0.8, ls=":"),
-            hw, hh)
+    return (
+        Rectangle((-hw, -hh), 2 * hw, 2 * hh, facecolor="#f4f1ea", edgecolor="#888", lw=1.5),
+        Rectangle((-hw + m, -hh + m), 2 * (hw - m), 2 * (hh - m), fill=False, edgecolor="#bbb", lw=0.8, ls=":"),
+        hw,
+        hh,
+    )
 
 
 def _width_lines(x: np.ndarray, y: np.ndarray, width_mm: np.ndarray, points_per_mm: float, colour) -> LineCollection:
@@ -90,26 +97,45 @@ def render_plate(plan: Plan, cell: CellConfig):
     points_per_mm = PLATE_IN * POINTS_PER_INCH / (2.0 * half)
     colours = sauce_colours(plan)
     for stroke in plan.strokes:
-        ax.add_collection(_width_lines(stroke.x_mm, stroke.y_mm, stroke.predicted_width_mm, points_per_mm,
-                                       colours[stroke.sauce]))
+        ax.add_collection(
+            _width_lines(stroke.x_mm, stroke.y_mm, stroke.predicted_width_mm, points_per_mm, colours[stroke.sauce])
+        )
     for move in plan.travel:
         ax.plot(move.x_mm, move.y_mm, ls="--", lw=0.8, color="#555", zorder=3)
-    for i, stroke in enumerate(plan.strokes):
-        if stroke.part > 0:          # a squeeze-cycle break inside one drawing stroke
+    for stroke in plan.strokes:
+        if stroke.part > 0:  # a squeeze-cycle break inside one drawing stroke
             ax.plot(stroke.x_mm[0], stroke.y_mm[0], marker="|", ms=14, mew=2.0, color="black", zorder=4)
         if stroke.part == 0:
-            ax.annotate(str(stroke.source_stroke), (stroke.x_mm[0], stroke.y_mm[0]), fontsize=7,
-                        xytext=(3, 3), textcoords="offset points", color="#333", zorder=5)
+            ax.annotate(
+                str(stroke.source_stroke),
+                (stroke.x_mm[0], stroke.y_mm[0]),
+                fontsize=7,
+                xytext=(3, 3),
+                textcoords="offset points",
+                color="#333",
+                zorder=5,
+            )
     handles = [Line2D([], [], color=c, lw=6, label=name) for name, c in colours.items()]
-    handles += [Line2D([], [], color="#555", ls="--", lw=0.8, label="travel"),
-                Line2D([], [], color="black", marker="|", ms=10, mew=2, ls="", label="squeeze-cycle break")]
+    handles += [
+        Line2D([], [], color="#555", ls="--", lw=0.8, label="travel"),
+        Line2D([], [], color="black", marker="|", ms=10, mew=2, ls="", label="squeeze-cycle break"),
+    ]
     ax.legend(handles=handles, loc="upper right", fontsize=8, frameon=False)
     n_cycles, n_drawing = len(plan.strokes), len({s.source_stroke for s in plan.strokes})
-    ax.set_title(f"{n_drawing} strokes in {n_cycles} squeeze cycles, {plan.duration_s:.0f} s of squeezing "
-                 f"— widths as predicted", fontsize=10)
+    ax.set_title(
+        f"{n_drawing} strokes in {n_cycles} squeeze cycles, {plan.duration_s:.0f} s of squeezing — widths as predicted",
+        fontsize=10,
+    )
     lines = shown or ["no warnings: every target width is predicted to be reached"]
-    fig.text(0.02, (text_in - 0.15) / (PLATE_IN + text_in), "\n".join(lines), fontsize=7, va="top", family="monospace",
-             color="#a00" if warnings else "#060")
+    fig.text(
+        0.02,
+        (text_in - 0.15) / (PLATE_IN + text_in),
+        "\n".join(lines),
+        fontsize=7,
+        va="top",
+        family="monospace",
+        color="#a00" if warnings else "#060",
+    )
     return fig
 
 
@@ -132,9 +158,12 @@ def render_speed(plan: Plan):
             if t is not None:
                 ax.axvline(t, color="#666", ls=style, lw=0.8)
         flag = " ⚠" if s.warnings else ""
-        ax.set_title(f"{i}: {s.sauce}, {s.target_width_mm:.1f} mm (drawing stroke {s.source_stroke}, cycle {s.part}){flag}", fontsize=7)
+        ax.set_title(
+            f"{i}: {s.sauce}, {s.target_width_mm:.1f} mm (drawing stroke {s.source_stroke}, cycle {s.part}){flag}",
+            fontsize=7,
+        )
         ax.set_xlabel("t, s", fontsize=7)
-    for ax in axes.ravel()[len(strokes):]:
+    for ax in axes.ravel()[len(strokes) :]:
         ax.axis("off")
     if len(plan.strokes) > MAX_SPEED_PANELS:
         fig.suptitle(f"first {MAX_SPEED_PANELS} of {len(plan.strokes)} strokes", fontsize=9)
@@ -142,8 +171,9 @@ def render_speed(plan: Plan):
     return fig
 
 
-def write_preview(plan: Plan, cell: CellConfig, path: str | os.PathLike[str], *,
-                  speed_plot_path: str | os.PathLike[str] | None = None) -> None:
+def write_preview(
+    plan: Plan, cell: CellConfig, path: str | os.PathLike[str], *, speed_plot_path: str | os.PathLike[str] | None = None
+) -> None:
     """Write the plate preview PNG to ``path`` (and the speed/flow plot to ``speed_plot_path``),
     atomically: a failure leaves no partial file."""
     save_figure_atomic(render_plate(plan, cell), Path(path), dpi=DPI)

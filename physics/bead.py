@@ -36,6 +36,7 @@ interface. The learned constants of the block live in :class:`BeadCell` as
 unconstrained raw scalars; :func:`bead_constants` is the one place they map to physical
 values.
 """
+
 from __future__ import annotations
 
 import functools
@@ -50,18 +51,18 @@ from physics.params import Liquid, bounded, log_bounded, log_unbounded, unbounde
 Array = jax.Array
 
 G_M_S2 = 9.81
-ML_CM_TO_MM2 = 100.0          # 1 ml/cm = 1000 mm³ / 10 mm
+ML_CM_TO_MM2 = 100.0  # 1 ml/cm = 1000 mm³ / 10 mm
 _LOG_MM2_PER_M2 = math.log(1e6)
 
 # Ranges of the learned constants (physical).
-READ_TIME_S = (1.0, 600.0)         # from laying a line to reading its width
-SPREAD_PREFACTOR = (0.5, 2.5)      # c of the gravity-current law
-SMOOTHNESS = (2.0, 8.0)            # p of the smooth max / min between regimes
+READ_TIME_S = (1.0, 600.0)  # from laying a line to reading its width
+SPREAD_PREFACTOR = (0.5, 2.5)  # c of the gravity-current law
+SMOOTHNESS = (2.0, 8.0)  # p of the smooth max / min between regimes
 
 # Defaults.
 # Huppert (1982) planar current: x_N = 1.411 (rho g (A/2)^3 t / (3 mu))^(1/5), so
 # c = 1.411 / 3^(1/5) in the (rho g / mu)^(1/5) (A/2)^(3/5) t^(1/5) form used here.
-DEFAULT_SPREAD_PREFACTOR = 1.411 / 3.0 ** 0.2
+DEFAULT_SPREAD_PREFACTOR = 1.411 / 3.0**0.2
 # An engineering guess: an operator reads a line tens of seconds after laying it.
 DEFAULT_READ_TIME_S = 30.0
 # An engineering guess: p = 4 makes two equal regimes need 2^(1/4) = 1.19x the area of
@@ -128,9 +129,11 @@ def bead_constants(cell: BeadCell) -> BeadConstants:
     )
 
 
-def init_bead_cell(read_time_s: float = DEFAULT_READ_TIME_S,
-                   spread_prefactor: float = DEFAULT_SPREAD_PREFACTOR,
-                   smoothness: float = DEFAULT_SMOOTHNESS) -> BeadCell:
+def init_bead_cell(
+    read_time_s: float = DEFAULT_READ_TIME_S,
+    spread_prefactor: float = DEFAULT_SPREAD_PREFACTOR,
+    smoothness: float = DEFAULT_SMOOTHNESS,
+) -> BeadCell:
     """A raw :class:`BeadCell` whose physical values are the given ones (scalars)."""
     return BeadCell(
         read_time=jnp.asarray(log_unbounded(read_time_s, *READ_TIME_S)),
@@ -158,14 +161,15 @@ def _log_area_m2(cell: BeadCell, liquid: Liquid, log_width_m: Array) -> Array:
     """log of the area (m²) a bead of width exp(log_width_m) m needs; broadcast shape."""
     const = bead_constants(cell)
     p = const.smoothness
-    rho_g = liquid.density_g_ml * 1000.0 * G_M_S2                      # N/m³
+    rho_g = liquid.density_g_ml * 1000.0 * G_M_S2  # N/m³
     n = liquid.flow_index
     log_half_w = log_width_m - math.log(2.0)
 
     # Yield-stress arrest: A_y = (4 sqrt(2 l_y) / 3) (w/2)^(3/2), l_y = tau_y / (rho g).
     has_yield, tau_y = _positive(liquid.yield_stress_pa)
-    log_a_yield = jnp.where(has_yield, math.log(4.0 / 3.0) + 0.5 * (jnp.log(2.0 * tau_y) - jnp.log(rho_g))
-                            + 1.5 * log_half_w, _LOG_NO_AREA)
+    log_a_yield = jnp.where(
+        has_yield, math.log(4.0 / 3.0) + 0.5 * (jnp.log(2.0 * tau_y) - jnp.log(rho_g)) + 1.5 * log_half_w, _LOG_NO_AREA
+    )
     # Capillary equilibrium: the smaller of the puddle, A = h_c w, and the circular cap,
     # A = k(theta) w², with sin(theta/2) = h_c / (2 l_c).
     has_puddle, h_c_mm = _positive(liquid.wetting_height_mm)
@@ -176,23 +180,32 @@ def _log_area_m2(cell: BeadCell, liquid: Liquid, log_width_m: Array) -> Array:
     log_puddle = jnp.log(h_c_mm * 1e-3) + log_width_m
     log_cap = log_k_cap + 2.0 * log_width_m
     log_a_capillary = jnp.where(
-        has_puddle, -jax.nn.logsumexp(-p * jnp.stack(jnp.broadcast_arrays(log_puddle, log_cap)), axis=0) / p,
-        _LOG_NO_AREA)
+        has_puddle,
+        -jax.nn.logsumexp(-p * jnp.stack(jnp.broadcast_arrays(log_puddle, log_cap)), axis=0) / p,
+        _LOG_NO_AREA,
+    )
     # Viscous gravity spreading for read_time_s, Huppert's law solved for A:
     # A_v = 2 ((w/2) / c)^((2n+3)/(n+2)) (K / (rho g))^(1/(n+2)) t^(-n/(n+2)).
     has_viscosity, k = _positive(liquid.consistency_pa_sn)
     log_a_viscous = jnp.where(
         has_viscosity,
-        math.log(2.0) + ((2.0 * n + 3.0) * (log_half_w - jnp.log(const.spread_prefactor)) + jnp.log(k)
-                         - jnp.log(rho_g) - n * jnp.log(const.read_time_s)) / (n + 2.0),
-        _LOG_NO_AREA)
+        math.log(2.0)
+        + (
+            (2.0 * n + 3.0) * (log_half_w - jnp.log(const.spread_prefactor))
+            + jnp.log(k)
+            - jnp.log(rho_g)
+            - n * jnp.log(const.read_time_s)
+        )
+        / (n + 2.0),
+        _LOG_NO_AREA,
+    )
     # Round extruded thread: A <= pi w² / 4.
     log_a_round = math.log(math.pi / 4.0) + 2.0 * log_width_m
 
     regimes = jnp.stack(jnp.broadcast_arrays(log_a_yield, log_a_capillary, log_a_viscous))
-    log_a_spread = jax.nn.logsumexp(p * regimes, axis=0) / p           # smooth max (p-norm)
+    log_a_spread = jax.nn.logsumexp(p * regimes, axis=0) / p  # smooth max (p-norm)
     capped = jnp.stack(jnp.broadcast_arrays(log_a_spread, log_a_round))
-    return -jax.nn.logsumexp(-p * capped, axis=0) / p                  # smooth min (p-norm)
+    return -jax.nn.logsumexp(-p * capped, axis=0) / p  # smooth min (p-norm)
 
 
 @jax.jit
@@ -218,8 +231,9 @@ def volume_per_length_ml_cm(cell: BeadCell, liquid: Liquid, width_mm: Array) -> 
     return area_for_width_mm2(cell, liquid, width_mm) / ML_CM_TO_MM2
 
 
-def width_mm_for(cell: BeadCell, liquid: Liquid, volume_per_length_ml_cm: Array,
-                 lo_mm: float = 0.5, hi_mm: float = 200.0) -> Array:
+def width_mm_for(
+    cell: BeadCell, liquid: Liquid, volume_per_length_ml_cm: Array, lo_mm: float = 0.5, hi_mm: float = 200.0
+) -> Array:
     """Width of a line laid at ``volume_per_length_ml_cm``, mm: the inverse of
     :func:`volume_per_length_ml_cm`.
 
@@ -256,8 +270,7 @@ def _log_target_m2(vpl_ml_cm: Array) -> Array:
     return jnp.log(vpl_ml_cm * ML_CM_TO_MM2) - _LOG_MM2_PER_M2
 
 
-def _solve_log_width_m(cell: BeadCell, liquid: Liquid, vpl_ml_cm: Array, lo_mm: float,
-                       hi_mm: float) -> Array:
+def _solve_log_width_m(cell: BeadCell, liquid: Liquid, vpl_ml_cm: Array, lo_mm: float, hi_mm: float) -> Array:
     """log of the width (m) where the needed area equals the laid one, by bisection."""
     log_target = _log_target_m2(vpl_ml_cm)
     r_lo = _residual(cell, liquid, log_target, jnp.asarray(math.log(lo_mm * 1e-3)))
@@ -267,7 +280,7 @@ def _solve_log_width_m(cell: BeadCell, liquid: Liquid, vpl_ml_cm: Array, lo_mm: 
     def halve(_, bracket):
         lo, hi = bracket
         mid = 0.5 * (lo + hi)
-        too_narrow = _residual(cell, liquid, log_target, mid) < 0.0   # needs less than is laid
+        too_narrow = _residual(cell, liquid, log_target, mid) < 0.0  # needs less than is laid
         return jnp.where(too_narrow, mid, lo), jnp.where(too_narrow, hi, mid)
 
     lo, hi = jax.lax.fori_loop(0, _BISECTION_STEPS, halve, (lo, hi))
@@ -290,6 +303,7 @@ def _width_mm_for_jvp(lo_mm: float, hi_mm: float, primals: tuple, tangents: tupl
     _, dr_dtheta = jax.jvp(lambda c, l, v: _residual(c, l, _log_target_m2(v), log_w), primals, tangents)
     _, slope = jax.jvp(lambda u: _residual(cell, liquid, log_target, u), (log_w,), (jnp.ones_like(log_w),))
     # Saturated at a bracket end, the width does not move with the parameters.
-    inside = ((_residual(cell, liquid, log_target, jnp.asarray(math.log(lo_mm * 1e-3))) < 0.0)
-              & (_residual(cell, liquid, log_target, jnp.asarray(math.log(hi_mm * 1e-3))) > 0.0))
+    inside = (_residual(cell, liquid, log_target, jnp.asarray(math.log(lo_mm * 1e-3))) < 0.0) & (
+        _residual(cell, liquid, log_target, jnp.asarray(math.log(hi_mm * 1e-3))) > 0.0
+    )
     return width, jnp.where(inside, -width * dr_dtheta / slope, 0.0)

@@ -12,10 +12,11 @@ Residuals are ``phys + bound * tanh(mlp)`` (the stacking one on the curve's leve
 log-increments, so it stays increasing) with zero-initialised last layers, so training
 starts from the physics and the regulariser keeps the residuals small.
 """
+
 from __future__ import annotations
 
 import functools
-from typing import Sequence
+from collections.abc import Sequence
 
 import flax.linen as nn
 import jax
@@ -27,9 +28,9 @@ from physics import bead, nozzle, slosh
 from physics.params import Geometry, Liquid, LiquidRaw, liquid_from_raw
 
 Array = jax.Array
-FLOW_RESIDUAL_ML_S = 0.25        # the flow residual can move a point by at most this
-STACKING_RESIDUAL_LOG = 0.25     # ... the stacking curve's level and each log-increment by e^±0.25
-N_LIQUID_RAW = 5                 # yield stress, consistency, flow index, density, wetting height
+FLOW_RESIDUAL_ML_S = 0.25  # the flow residual can move a point by at most this
+STACKING_RESIDUAL_LOG = 0.25  # ... the stacking curve's level and each log-increment by e^±0.25
+N_LIQUID_RAW = 5  # yield stress, consistency, flow index, density, wetting height
 
 
 class MLP(nn.Module):
@@ -57,7 +58,7 @@ class GreyBoxParams:
     """Everything the grey-box model learns."""
 
     encoder: dict
-    encoder_bias: Array          # [5]: raw-parameter offset (the system-identified mean)
+    encoder_bias: Array  # [5]: raw-parameter offset (the system-identified mean)
     nozzle: nozzle.NozzleCell
     slosh: slosh.SloshCell
     bead: bead.BeadCell
@@ -69,8 +70,9 @@ def raw_to_liquid(raw5: Array, liquid_mass_g: Array, geom: Geometry) -> Liquid:
     """Liquid parameters from the 5 raw outputs and the measured liquid mass; the fill is
     mass / density, clipped into the bottle."""
     zero = jnp.zeros_like(raw5[..., 0])
-    liquid = liquid_from_raw(LiquidRaw(raw5[..., 0], raw5[..., 1], raw5[..., 2], raw5[..., 3], zero,
-                                       raw5[..., 4]), geom.capacity_ml)
+    liquid = liquid_from_raw(
+        LiquidRaw(raw5[..., 0], raw5[..., 1], raw5[..., 2], raw5[..., 3], zero, raw5[..., 4]), geom.capacity_ml
+    )
     fill = jnp.clip(liquid_mass_g / liquid.density_g_ml, 0.02 * geom.capacity_ml, 0.98 * geom.capacity_ml)
     return liquid.replace(fill_ml=fill)
 
@@ -80,8 +82,14 @@ def encode(params: GreyBoxParams, feature_norm: Array) -> Array:
     return ENCODER.apply(params.encoder, feature_norm) + params.encoder_bias
 
 
-def physics_curves(params: GreyBoxParams, liquid: Liquid, geom: Geometry, command_mm: Array,
-                   flow_t_s: np.ndarray, widths_mm: np.ndarray) -> tuple[Array, Array]:
+def physics_curves(
+    params: GreyBoxParams,
+    liquid: Liquid,
+    geom: Geometry,
+    command_mm: Array,
+    flow_t_s: np.ndarray,
+    widths_mm: np.ndarray,
+) -> tuple[Array, Array]:
     """The physics blocks alone: flow curve [len(flow_t_s)] ml/s and stacking curve
     [len(widths_mm)] ml/cm of one liquid."""
     q = nozzle.flow_curve_ml_s(params.nozzle, liquid, geom, command_mm, flow_t_s)
@@ -89,8 +97,7 @@ def physics_curves(params: GreyBoxParams, liquid: Liquid, geom: Geometry, comman
     return q, lam
 
 
-def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, lam_phys: Array
-                   ) -> tuple[Array, Array]:
+def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, lam_phys: Array) -> tuple[Array, Array]:
     """Apply the bounded residual corrections to one trial's physics curves."""
     q_in = jnp.concatenate([feature_norm, q_phys])
     q = q_phys + FLOW_RESIDUAL_ML_S * jnp.tanh(FLOW_RESIDUAL.apply(params.flow_residual, q_in))
@@ -105,17 +112,41 @@ def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, la
     return q, jnp.exp(log_lam)
 
 
-def predict_one(params: GreyBoxParams, feature_norm: Array, liquid_mass_g: Array, geom: Geometry,
-                command_mm: Array, flow_t_s: np.ndarray, widths_mm: np.ndarray,
-                use_residuals: bool = True) -> tuple[Array, Array, Liquid]:
+def predict_one(
+    params: GreyBoxParams,
+    feature_norm: Array,
+    liquid_mass_g: Array,
+    geom: Geometry,
+    command_mm: Array,
+    flow_t_s: np.ndarray,
+    widths_mm: np.ndarray,
+    use_residuals: bool = True,
+) -> tuple[Array, Array, Liquid]:
     """Flow curve, stacking curve and liquid parameters of one trial."""
-    return predict_from_raw(params, feature_norm, encode(params, feature_norm), liquid_mass_g, geom, command_mm,
-                            flow_t_s, widths_mm, use_residuals)
+    return predict_from_raw(
+        params,
+        feature_norm,
+        encode(params, feature_norm),
+        liquid_mass_g,
+        geom,
+        command_mm,
+        flow_t_s,
+        widths_mm,
+        use_residuals,
+    )
 
 
-def predict_from_raw(params: GreyBoxParams, feature_norm: Array, raw5: Array, liquid_mass_g: Array,
-                     geom: Geometry, command_mm: Array, flow_t_s: np.ndarray, widths_mm: np.ndarray,
-                     use_residuals: bool = True) -> tuple[Array, Array, Liquid]:
+def predict_from_raw(
+    params: GreyBoxParams,
+    feature_norm: Array,
+    raw5: Array,
+    liquid_mass_g: Array,
+    geom: Geometry,
+    command_mm: Array,
+    flow_t_s: np.ndarray,
+    widths_mm: np.ndarray,
+    use_residuals: bool = True,
+) -> tuple[Array, Array, Liquid]:
     """:func:`predict_one` for given raw liquid parameters [5] (e.g. refined ones) instead
     of the encoder's: flow curve, stacking curve and liquid parameters of one trial."""
     liquid = raw_to_liquid(raw5, liquid_mass_g, geom)
@@ -130,8 +161,11 @@ def _init_mlps(key: Array, feature_dim: int) -> tuple[dict, dict, dict]:
     """Encoder, flow-residual and stacking-residual weights from ``key``. Jitted: flax's
     init run op by op compiles each of its small operations (3 s of a fit; 0.5 s so)."""
     k_enc, k_q, k_l = jax.random.split(key, 3)
-    return (ENCODER.init(k_enc, jnp.zeros(feature_dim)), FLOW_RESIDUAL.init(k_q, jnp.zeros(feature_dim + 18)),
-            STACKING_RESIDUAL.init(k_l, jnp.zeros(feature_dim + 10)))
+    return (
+        ENCODER.init(k_enc, jnp.zeros(feature_dim)),
+        FLOW_RESIDUAL.init(k_q, jnp.zeros(feature_dim + 18)),
+        STACKING_RESIDUAL.init(k_l, jnp.zeros(feature_dim + 10)),
+    )
 
 
 def init_params(key: Array, feature_dim: int, encoder_bias: Array | None = None) -> GreyBoxParams:
@@ -150,6 +184,11 @@ def init_params(key: Array, feature_dim: int, encoder_bias: Array | None = None)
 
 def properties(liquid: Liquid) -> dict[str, Array]:
     """The interpretable estimates of ``ka.predictions/1``."""
-    return {"viscosity_cp_at_10_per_s": liquid.apparent_viscosity_pa_s(10.0) * 1000.0,
-            "yield_stress_pa": liquid.yield_stress_pa, "consistency_pa_sn": liquid.consistency_pa_sn,
-            "flow_index": liquid.flow_index, "fill_ml": liquid.fill_ml, "density_g_ml": liquid.density_g_ml}
+    return {
+        "viscosity_cp_at_10_per_s": liquid.apparent_viscosity_pa_s(10.0) * 1000.0,
+        "yield_stress_pa": liquid.yield_stress_pa,
+        "consistency_pa_sn": liquid.consistency_pa_sn,
+        "flow_index": liquid.flow_index,
+        "fill_ml": liquid.fill_ml,
+        "density_g_ml": liquid.density_g_ml,
+    }

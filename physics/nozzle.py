@@ -15,8 +15,8 @@ is linearly implicit in p (Rosenbrock–Euler): stable for any stiffness at a 20
 The scale that measures the flow responds with a learned first-order lag, applied to
 the model's output so that the predicted curve is comparable with the measured one.
 """
-from __future__ import annotations
 
+from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
@@ -28,8 +28,8 @@ from physics.params import Geometry, Liquid, bounded, log_bounded, log_unbounded
 Array = jax.Array
 G_M_S2 = 9.81
 P_ATM_PA = 101_325.0
-DT_S = 0.02                     # integration step: within 0.03 ml/s of a 5 ms step (tests)
-ORIENTATION_ALPHA = 0.8         # share of the yield pressure the plug holds at rest (estimated)
+DT_S = 0.02  # integration step: within 0.03 ml/s of a 5 ms step (tests)
+ORIENTATION_ALPHA = 0.8  # share of the yield pressure the plug holds at rest (estimated)
 
 
 @struct.dataclass
@@ -49,18 +49,27 @@ class NozzleCell:
 
 
 _RANGES = {
-    "squeezed_length": ("log", 0.005, 0.3),     # m: axial length of the squeezed section
-    "spread": ("lin", 0.0, 6.0),                # m/m: extra squeezed length per indentation
-    "wall_mm": ("lin", 0.0, 4.0),               # mm: both walls between the fingers
-    "compliance": ("log", 1e-12, 2e-8),         # m³/Pa: the wall bulges under pressure
-    "nozzle_length": ("log", 1e-3, 0.2),        # m: equivalent pipe length
-    "polytropic": ("lin", 1.0, 1.4),            # -: isothermal .. adiabatic air
-    "gripper_lag": ("log", 1e-3, 0.5),          # s: finger position loop
-    "scale_lag": ("log", 1e-2, 2.0),            # s: scale and derivative smoothing
-    "neck": ("log", 1e-3, 0.1),                 # m: liquid column below the body
+    "squeezed_length": ("log", 0.005, 0.3),  # m: axial length of the squeezed section
+    "spread": ("lin", 0.0, 6.0),  # m/m: extra squeezed length per indentation
+    "wall_mm": ("lin", 0.0, 4.0),  # mm: both walls between the fingers
+    "compliance": ("log", 1e-12, 2e-8),  # m³/Pa: the wall bulges under pressure
+    "nozzle_length": ("log", 1e-3, 0.2),  # m: equivalent pipe length
+    "polytropic": ("lin", 1.0, 1.4),  # -: isothermal .. adiabatic air
+    "gripper_lag": ("log", 1e-3, 0.5),  # s: finger position loop
+    "scale_lag": ("log", 1e-2, 2.0),  # s: scale and derivative smoothing
+    "neck": ("log", 1e-3, 0.1),  # m: liquid column below the body
 }
-_DEFAULTS = {"squeezed_length": 0.05, "spread": 2.0, "wall_mm": 2.0, "compliance": 2e-9,
-             "nozzle_length": 0.02, "polytropic": 1.2, "gripper_lag": 0.06, "scale_lag": 0.3, "neck": 0.025}
+_DEFAULTS = {
+    "squeezed_length": 0.05,
+    "spread": 2.0,
+    "wall_mm": 2.0,
+    "compliance": 2e-9,
+    "nozzle_length": 0.02,
+    "polytropic": 1.2,
+    "gripper_lag": 0.06,
+    "scale_lag": 0.3,
+    "neck": 0.025,
+}
 
 
 def _to_physical(name: str, raw: Array) -> Array:
@@ -92,8 +101,9 @@ def _safe_pow(x: Array, p: Array) -> Array:
     return jnp.where(positive, safe**p, 0.0)
 
 
-def hb_tube_flow_m3_s(dp_pa: Array, radius_m: Array, length_m: Array, yield_stress_pa: Array,
-                      consistency_pa_sn: Array, flow_index: Array) -> Array:
+def hb_tube_flow_m3_s(
+    dp_pa: Array, radius_m: Array, length_m: Array, yield_stress_pa: Array, consistency_pa_sn: Array, flow_index: Array
+) -> Array:
     """Herschel–Bulkley flow through a tube, m³/s (Chhabra & Richardson §3.2).
 
     With wall stress tau_w = dp R / (2 L) and x = tau_w - tau_y > 0:
@@ -107,15 +117,14 @@ def hb_tube_flow_m3_s(dp_pa: Array, radius_m: Array, length_m: Array, yield_stre
     flowing = excess > 0.0
     tau_w_safe = jnp.where(flowing, tau_w, 1.0)
     x = jnp.where(flowing, excess, 1.0)
-    bracket = (x**2 / (1.0 + 3.0 * n) + 2.0 * yield_stress_pa * x / (1.0 + 2.0 * n)
-               + yield_stress_pa**2 / (1.0 + n))
-    q = (jnp.pi * radius_m**3 * n / (consistency_pa_sn ** (1.0 / n) * tau_w_safe**3)
-         * x ** (1.0 + 1.0 / n) * bracket)
+    bracket = x**2 / (1.0 + 3.0 * n) + 2.0 * yield_stress_pa * x / (1.0 + 2.0 * n) + yield_stress_pa**2 / (1.0 + n)
+    q = jnp.pi * radius_m**3 * n / (consistency_pa_sn ** (1.0 / n) * tau_w_safe**3) * x ** (1.0 + 1.0 / n) * bracket
     return jnp.where(flowing, q, 0.0)
 
 
-def squeezed_volume_m3(separation_mm: Array, radius_m: float, squeezed_length_m: Array,
-                       spread: Array, wall_mm: Array) -> Array:
+def squeezed_volume_m3(
+    separation_mm: Array, radius_m: float, squeezed_length_m: Array, spread: Array, wall_mm: Array
+) -> Array:
     """Volume the fingers take from a round bottle, m³: the section is pressed into a
     stadium of the same perimeter (area lost pi R² - (pi (R - g/2) g + pi g²/4) at inner
     gap g), over a squeezed length that grows with the indentation."""
@@ -145,8 +154,9 @@ class SqueezeState:
     measured_flow_m3_s: Array
 
 
-def simulate_flow(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: Array,
-                  dt_s: float = DT_S) -> dict[str, Array]:
+def simulate_flow(
+    cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: Array, dt_s: float = DT_S
+) -> dict[str, Array]:
     """Integrate the squeeze.
 
     Args:
@@ -174,8 +184,9 @@ def simulate_flow(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: 
 
     def flow(p: Array, dispensed: Array) -> Array:
         drive = p + rho * G_M_S2 * column_m(dispensed)
-        return hb_tube_flow_m3_s(drive, r_noz, c["nozzle_length"], liquid.yield_stress_pa,
-                                 liquid.consistency_pa_sn, liquid.flow_index)
+        return hb_tube_flow_m3_s(
+            drive, r_noz, c["nozzle_length"], liquid.yield_stress_pa, liquid.consistency_pa_sn, liquid.flow_index
+        )
 
     d0 = command_mm[0]
     head0 = rho * G_M_S2 * column_m(0.0)
@@ -187,10 +198,14 @@ def simulate_flow(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: 
 
     def step(state: SqueezeState, cmd: Array) -> tuple[SqueezeState, dict[str, Array]]:
         d_new = cmd + (state.separation_mm - cmd) * gripper_decay
-        source = (squeezed(d_new) - squeezed(state.separation_mm)) / dt_s      # m³/s squeezed
-        v_air = jnp.maximum(v_air0 - (squeezed(state.separation_mm) - squeezed(d0))
-                            + state.dispensed_m3 + c["compliance"] * (state.pressure_pa - p0),
-                            1e-6 * geom.capacity_m3)
+        source = (squeezed(d_new) - squeezed(state.separation_mm)) / dt_s  # m³/s squeezed
+        v_air = jnp.maximum(
+            v_air0
+            - (squeezed(state.separation_mm) - squeezed(d0))
+            + state.dispensed_m3
+            + c["compliance"] * (state.pressure_pa - p0),
+            1e-6 * geom.capacity_m3,
+        )
         compliance = v_air / (kappa * (P_ATM_PA + state.pressure_pa)) + c["compliance"]
         q, dq_dp = jax.value_and_grad(flow)(state.pressure_pa, state.dispensed_m3)
         # Linearly implicit (Rosenbrock–Euler) step in p: stable however stiff R_h C is.
@@ -200,8 +215,13 @@ def simulate_flow(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: 
         dispensed = state.dispensed_m3 + dt_s * q_new
         measured = q_new + (state.measured_flow_m3_s - q_new) * scale_decay
         new = SqueezeState(p_new, dispensed, d_new, measured)
-        return new, {"flow_ml_s": q_new * 1e6, "measured_flow_ml_s": measured * 1e6,
-                     "dispensed_ml": dispensed * 1e6, "pressure_pa": p_new, "air_ml": v_air * 1e6}
+        return new, {
+            "flow_ml_s": q_new * 1e6,
+            "measured_flow_ml_s": measured * 1e6,
+            "dispensed_ml": dispensed * 1e6,
+            "pressure_pa": p_new,
+            "air_ml": v_air * 1e6,
+        }
 
     init = SqueezeState(p0, jnp.zeros_like(p0), jnp.asarray(d0, dtype=p0.dtype), jnp.zeros_like(p0))
     # jax.checkpoint: the gradient recomputes each step instead of stacking its ~30
@@ -209,13 +229,19 @@ def simulate_flow(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: 
     # overhead, so this halves the gradient's cost (loss and gradient of the physics on
     # 64 trials, the slosh scan done the same way: 35 -> 17 ms, min of 30).
     _, out = jax.lax.scan(jax.checkpoint(step), init, command_mm[1:])
-    first = {"flow_ml_s": jnp.zeros_like(p0), "measured_flow_ml_s": jnp.zeros_like(p0),
-             "dispensed_ml": jnp.zeros_like(p0), "pressure_pa": p0, "air_ml": v_air0 * 1e6}
+    first = {
+        "flow_ml_s": jnp.zeros_like(p0),
+        "measured_flow_ml_s": jnp.zeros_like(p0),
+        "dispensed_ml": jnp.zeros_like(p0),
+        "pressure_pa": p0,
+        "air_ml": v_air0 * 1e6,
+    }
     return {k: jnp.concatenate([first[k][None], v]) for k, v in out.items()}
 
 
-def flow_curve_ml_s(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: Array,
-                    flow_t_s: np.ndarray, dt_s: float = DT_S) -> Array:
+def flow_curve_ml_s(
+    cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: Array, flow_t_s: np.ndarray, dt_s: float = DT_S
+) -> Array:
     """The model's measured flow-rate curve at ``flow_t_s`` (e.g. 0, 1, …, 17 s), ml/s."""
     out = simulate_flow(cell, liquid, geom, command_mm, dt_s)
     idx = np.clip(np.round(np.asarray(flow_t_s) / dt_s).astype(int), 0, command_mm.shape[0] - 1)
@@ -227,6 +253,16 @@ def pipe_yield_pressure_pa(cell: NozzleCell, liquid: Liquid, geom: Geometry) -> 
     return 2.0 * liquid.yield_stress_pa * nozzle_physical(cell)["nozzle_length"] / geom.nozzle_radius_m
 
 
-__all__ = ["NozzleCell", "init_nozzle_cell", "nozzle_physical", "hb_tube_flow_m3_s", "squeezed_volume_m3",
-           "time_grid", "command_on_grid", "simulate_flow", "flow_curve_ml_s", "pipe_yield_pressure_pa",
-           "DT_S"]
+__all__ = [
+    "NozzleCell",
+    "init_nozzle_cell",
+    "nozzle_physical",
+    "hb_tube_flow_m3_s",
+    "squeezed_volume_m3",
+    "time_grid",
+    "command_on_grid",
+    "simulate_flow",
+    "flow_curve_ml_s",
+    "pipe_yield_pressure_pa",
+    "DT_S",
+]

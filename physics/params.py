@@ -15,6 +15,7 @@ Raw values are unconstrained floats; :func:`liquid_from_raw` and :func:`cell_fro
 apply bounded transforms (exp with bounds, scaled sigmoid) so that every physical value
 stays in a plausible range whatever the optimiser does (STYLE.md).
 """
+
 from __future__ import annotations
 
 import math
@@ -152,8 +153,12 @@ class Geometry:
 
 def geometry_of(bottle: Bottle, profile: SqueezeProfile) -> Geometry:
     """The model's view of a dataset's ``bottle`` and ``squeeze_profile`` attributes."""
-    return Geometry(radius_m=bottle.inner_diameter_mm / 2000.0, length_m=bottle.height_mm / 1000.0,
-                    capacity_m3=bottle.capacity_ml * 1e-6, nozzle_radius_m=bottle.nozzle_diameter_mm / 2000.0,
-                    bottle_mass_kg=bottle.mass_empty_g / 1000.0,
-                    profile_t_s=tuple(float(v) for v in profile.t_s),
-                    profile_mm=tuple(float(v) for v in profile.gripper_mm))
+    return Geometry(
+        radius_m=bottle.inner_diameter_mm / 2000.0,
+        length_m=bottle.height_mm / 1000.0,
+        capacity_m3=bottle.capacity_ml * 1e-6,
+        nozzle_radius_m=bottle.nozzle_diameter_mm / 2000.0,
+        bottle_mass_kg=bottle.mass_empty_g / 1000.0,
+        profile_t_s=tuple(float(v) for v in profile.t_s),
+        profile_mm=tuple(float(v) for v in profile.gripper_mm),
+    )

@@ -80,6 +80,7 @@ Public API::
     with_sensor_noise(cell, feature) -> Array[33]
     torque_feature(cell, liquid, geom, angle_grid, dt_s, ops, total_mass_g) -> Array[33]
 """
+
 from __future__ import annotations
 
 import math
@@ -127,8 +128,8 @@ YIELD_SCALE = (0.2, 20.0)
 _MIN_FILL_FRACTION = 1e-4
 _MIN_SURFACE_WIDTH = 0.05
 _TINY_TRIG = 1e-6
-_SEGMENT_NEWTON_STEPS = 3    # residual < 1e-9 of 2πf from the cube-root start
-_FRICTION_NEWTON_STEPS = 8   # worst case over r ∈ [1e-3, 1e4]: residual < 1e-15 (1 + |β|) v_ε
+_SEGMENT_NEWTON_STEPS = 3  # residual < 1e-9 of 2πf from the cube-root start
+_FRICTION_NEWTON_STEPS = 8  # worst case over r ∈ [1e-3, 1e4]: residual < 1e-15 (1 + |β|) v_ε
 
 
 # ----------------------------------------------------------------------------- params
@@ -259,8 +260,7 @@ def init_slosh_cell(**physical: float) -> SloshCell:
     names = set(SloshCellPhysical.__dataclass_fields__)
     unknown = sorted(set(physical) - names)
     if unknown:
-        raise TypeError(f"init_slosh_cell: unknown field(s) {unknown}; valid fields are "
-                        f"{sorted(names)}")
+        raise TypeError(f"init_slosh_cell: unknown field(s) {unknown}; valid fields are {sorted(names)}")
     return slosh_cell_from_physical(SloshCellPhysical(**physical))
 
 
@@ -306,8 +306,7 @@ def _segment_angle(f: Array) -> Array:
     return alpha - (alpha - jnp.sin(alpha) - 2.0 * math.pi * f) / (1.0 - jnp.cos(alpha))
 
 
-def liquid_com_static(geom: Geometry, fill_fraction: Array, angle_rad: Array
-                      ) -> tuple[Array, Array]:
+def liquid_com_static(geom: Geometry, fill_fraction: Array, angle_rad: Array) -> tuple[Array, Array]:
     """Static centre of mass of the liquid in the tilted bottle, (ξ, u), m.
 
     Exact for a 2-D strip of width W = √3·R and length L holding the area fraction f
@@ -335,10 +334,8 @@ def liquid_com_static(geom: Geometry, fill_fraction: Array, angle_rad: Array
     tan = s / _floor_denominator(c, _TINY_TRIG)
     cot = c / _floor_denominator(s, _TINY_TRIG)
     # Liquid area when the surface passes through the corner (0, W), resp. (L, 0).
-    area_w = jnp.where(s * width <= c * length, tan * width**2 / 2.0,
-                       width * length - length**2 * cot / 2.0)
-    area_l = jnp.where(c * length <= s * width, length**2 * cot / 2.0,
-                       width * length - tan * width**2 / 2.0)
+    area_w = jnp.where(s * width <= c * length, tan * width**2 / 2.0, width * length - length**2 * cot / 2.0)
+    area_l = jnp.where(c * length <= s * width, length**2 * cot / 2.0, width * length - tan * width**2 / 2.0)
     h, d = area / width, area / length
     walls = (h / 2.0 + tan**2 * width**2 / (24.0 * h), width / 2.0 - tan * width**2 / (12.0 * h))
     caps = (length / 2.0 - length**2 * cot / (12.0 * d), d / 2.0 + length**2 * cot**2 / (24.0 * d))
@@ -352,8 +349,9 @@ def liquid_com_static(geom: Geometry, fill_fraction: Array, angle_rad: Array
     side_walls = area_w <= area_l
 
     def pick(i: int) -> Array:
-        return jnp.where(liquid_corner, tri[i],
-                         jnp.where(air_corner, air_tri[i], jnp.where(side_walls, walls[i], caps[i])))
+        return jnp.where(
+            liquid_corner, tri[i], jnp.where(air_corner, air_tri[i], jnp.where(side_walls, walls[i], caps[i]))
+        )
 
     xi = jnp.where(cos0 < 0.0, length - pick(0), pick(0))
     u = pick(1) - width / 2.0
@@ -410,8 +408,7 @@ class SloshModes:
     def zeta(self, omega_rad_s: Array, speed_m_s: Array | float = 0.0) -> Array:
         """Damping ratio at angular frequency ω and centre-of-mass speed, -."""
         nu = self.viscosity_m2_s(speed_m_s)
-        return (self.base_damping + self.zeta_per_sqrt_nu * _safe_sqrt(nu)
-                + self.zeta_per_nu_omega * nu * omega_rad_s)
+        return self.base_damping + self.zeta_per_sqrt_nu * _safe_sqrt(nu) + self.zeta_per_nu_omega * nu * omega_rad_s
 
     @property
     def zeta_hor(self) -> Array:
@@ -444,16 +441,27 @@ def slosh_modes(cell: SloshCell, liquid: Liquid, geom: Geometry) -> SloshModes:
     depth_factor = 1.0 + 0.318 / jnp.sinh(1.84 * h_r) * (1.0 + (1.0 - h_r) / jnp.cosh(1.84 * h_r))
     boundary = BOUNDARY_LAYER_C * depth_factor / (G_M_S2 * radius**3) ** 0.25
     creep = 3.0 / (2.0 * G_M_S2 * mean_depth**3 * k**2)
-    yield_offset = (phys.yield_scale * jnp.asarray(liquid.yield_stress_pa) * length**2
-                    / (12.0 * rho * G_M_S2 * mean_depth**2))
+    yield_offset = (
+        phys.yield_scale * jnp.asarray(liquid.yield_stress_pa) * length**2 / (12.0 * rho * G_M_S2 * mean_depth**2)
+    )
     return SloshModes(
-        fill_fraction=f, liquid_mass_kg=mass, upright_height_m=h_up, depth_m=depth,
-        mean_depth_m=mean_depth, omega_up_rad_s=jnp.sqrt(omega_up2),
-        omega_hor_rad_s=jnp.sqrt(omega_hor2), kinematic_viscosity_m2_s=nu_rest,
-        consistency_m2_s=consistency, flow_index=n, shear_rest_1_s=phys.shear_rate_1_s,
-        shear_per_speed_1_m=phys.creep_shear / mean_depth, base_damping=phys.base_damping,
+        fill_fraction=f,
+        liquid_mass_kg=mass,
+        upright_height_m=h_up,
+        depth_m=depth,
+        mean_depth_m=mean_depth,
+        omega_up_rad_s=jnp.sqrt(omega_up2),
+        omega_hor_rad_s=jnp.sqrt(omega_hor2),
+        kinematic_viscosity_m2_s=nu_rest,
+        consistency_m2_s=consistency,
+        flow_index=n,
+        shear_rest_1_s=phys.shear_rate_1_s,
+        shear_per_speed_1_m=phys.creep_shear / mean_depth,
+        base_damping=phys.base_damping,
         zeta_per_sqrt_nu=phys.damping_scale * boundary,
-        zeta_per_nu_omega=phys.damping_scale * creep, yield_offset_m=yield_offset)
+        zeta_per_nu_omega=phys.damping_scale * creep,
+        yield_offset_m=yield_offset,
+    )
 
 
 # ---------------------------------------------------------------------------- rollout
@@ -511,14 +519,22 @@ def _check_angle(angle_rad: Array) -> Array:
     if not jnp.issubdtype(angle.dtype, jnp.floating):
         angle = angle.astype(jnp.result_type(float))
     if angle.ndim != 1 or angle.shape[0] < 3:
-        raise ValueError(f"angle_rad must be a 1-D array of at least 3 samples on the uniform "
-                         f"grid t = k·dt, got shape {angle.shape}; use resample_uniform for "
-                         f"a measured record, and jax.vmap for a batch")
+        raise ValueError(
+            f"angle_rad must be a 1-D array of at least 3 samples on the uniform "
+            f"grid t = k·dt, got shape {angle.shape}; use resample_uniform for "
+            f"a measured record, and jax.vmap for a batch"
+        )
     return angle
 
 
-def liquid_com_rollout(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_rad: Array,
-                       dt_s: float, initial_offset_m: float | Array = 0.0) -> SloshTrajectory:
+def liquid_com_rollout(
+    cell: SloshCell,
+    liquid: Liquid,
+    geom: Geometry,
+    angle_rad: Array,
+    dt_s: float,
+    initial_offset_m: float | Array = 0.0,
+) -> SloshTrajectory:
     """Integrate the sloshing mode driven by the measured angle (module docstring).
 
     Args:
@@ -533,12 +549,17 @@ def liquid_com_rollout(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_ra
       :class:`SloshTrajectory` over the N grid points.
     """
     angle = _check_angle(angle_rad)
-    return _rollout(slosh_cell_physical(cell), slosh_modes(cell, liquid, geom), geom, angle,
-                    dt_s, initial_offset_m)
+    return _rollout(slosh_cell_physical(cell), slosh_modes(cell, liquid, geom), geom, angle, dt_s, initial_offset_m)
 
 
-def _rollout(phys: SloshCellPhysical, modes: SloshModes, geom: Geometry, angle: Array,
-             dt_s: float, initial_offset_m: float | Array) -> SloshTrajectory:
+def _rollout(
+    phys: SloshCellPhysical,
+    modes: SloshModes,
+    geom: Geometry,
+    angle: Array,
+    dt_s: float,
+    initial_offset_m: float | Array,
+) -> SloshTrajectory:
     xi_eq, u_eq = liquid_com_static(geom, modes.fill_fraction, angle)
     dtheta, ddtheta = _angle_derivatives(angle, dt_s)
     cos2 = jnp.cos(angle) ** 2
@@ -553,8 +574,9 @@ def _rollout(phys: SloshCellPhysical, modes: SloshModes, geom: Geometry, angle: 
     xs = tuple(jnp.broadcast_to(a, angle.shape)[:-1].astype(dtype) for a in xs)
     v_eps = FRICTION_VELOCITY_M_S
 
-    def step(carry: tuple[Array, Array], k: tuple[Array, ...]
-             ) -> tuple[tuple[Array, Array], tuple[Array, Array, Array]]:
+    def step(
+        carry: tuple[Array, Array], k: tuple[Array, ...]
+    ) -> tuple[tuple[Array, Array], tuple[Array, Array, Array]]:
         x, v = carry
         om2, om, x_eq, cf, eu, fy = k
         # The damping follows the shear rate of the step before (explicit in ζ: the
@@ -576,13 +598,23 @@ def _rollout(phys: SloshCellPhysical, modes: SloshModes, geom: Geometry, angle: 
     # stacked intermediates, a cheaper backward loop on the CPU.
     _, (x_path, v_path, zeta_path) = jax.lax.scan(jax.checkpoint(step), (x0, v0), xs)
     return SloshTrajectory(
-        xi_m=jnp.concatenate([x0[None], x_path]), velocity_m_s=jnp.concatenate([v0[None], v_path]),
-        xi_eq_m=xi_eq, u_eq_m=u_eq, omega_rad_s=omega,
-        zeta=jnp.concatenate([zeta_path, zeta_path[-1:]]))
+        xi_m=jnp.concatenate([x0[None], x_path]),
+        velocity_m_s=jnp.concatenate([v0[None], v_path]),
+        xi_eq_m=xi_eq,
+        u_eq_m=u_eq,
+        omega_rad_s=omega,
+        zeta=jnp.concatenate([zeta_path, zeta_path[-1:]]),
+    )
 
 
-def torque_nm(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_rad: Array, dt_s: float,
-              initial_offset_m: float | Array = 0.0) -> Array:
+def torque_nm(
+    cell: SloshCell,
+    liquid: Liquid,
+    geom: Geometry,
+    angle_rad: Array,
+    dt_s: float,
+    initial_offset_m: float | Array = 0.0,
+) -> Array:
     """Wrist torque of the exploration, N·m, on the uniform grid t = k·dt.
 
     Args:
@@ -602,8 +634,7 @@ def torque_nm(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_rad: Array,
     _, ddtheta = _angle_derivatives(angle, dt_s)
     cos, sin = jnp.cos(angle), jnp.sin(angle)
     e, xi_g = phys.lateral_offset_m, phys.grip_xi_m
-    rig = (phys.torque_bias_nm + phys.gripper_cos_nm * cos + phys.gripper_sin_nm * sin
-           + phys.inertia_kg_m2 * ddtheta)
+    rig = phys.torque_bias_nm + phys.gripper_cos_nm * cos + phys.gripper_sin_nm * sin + phys.inertia_kg_m2 * ddtheta
     bottle = -G_M_S2 * geom.bottle_mass_kg * (e * cos - (geom.length_m / 2.0 - xi_g) * sin)
     fluid = -G_M_S2 * modes.liquid_mass_kg * ((e + traj.u_eq_m) * cos - (traj.xi_m - xi_g) * sin)
     return rig + bottle + fluid
@@ -612,8 +643,9 @@ def torque_nm(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_rad: Array,
 # --------------------------------------------------------------------------- features
 
 
-def resample_uniform(t_s: np.ndarray, values: np.ndarray, dt_s: float, duration_s: float = 11.0
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def resample_uniform(
+    t_s: np.ndarray, values: np.ndarray, dt_s: float, duration_s: float = 11.0
+) -> tuple[np.ndarray, np.ndarray]:
     """A measured record on the model's uniform grid t = k·dt, k = 0 … round(duration/dt).
 
     Linear interpolation (``np.interp``); the grid may reach past the record's last
@@ -633,25 +665,31 @@ def resample_uniform(t_s: np.ndarray, values: np.ndarray, dt_s: float, duration_
     t = np.asarray(t_s, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
     if t.ndim != 1 or t.size < 2 or y.shape != t.shape:
-        raise ValueError(f"resample_uniform: t_s and values must be 1-D arrays of the same "
-                         f"length >= 2, got shapes {t.shape} and {y.shape}")
+        raise ValueError(
+            f"resample_uniform: t_s and values must be 1-D arrays of the same "
+            f"length >= 2, got shapes {t.shape} and {y.shape}"
+        )
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
         raise ValueError("resample_uniform: t_s or values contain NaN or infinite samples")
     if np.any(np.diff(t) <= 0.0):
-        raise ValueError("resample_uniform: t_s must increase strictly; sort the samples and "
-                         "drop duplicated time stamps")
+        raise ValueError(
+            "resample_uniform: t_s must increase strictly; sort the samples and drop duplicated time stamps"
+        )
     if not (dt_s > 0.0 and duration_s > 0.0):
-        raise ValueError(f"resample_uniform: dt_s and duration_s must be positive, got "
-                         f"{dt_s} and {duration_s}")
+        raise ValueError(f"resample_uniform: dt_s and duration_s must be positive, got {dt_s} and {duration_s}")
     n = int(round(duration_s / dt_s))
     grid = np.arange(n + 1) * dt_s
     slack = float(np.median(np.diff(t))) + dt_s + 1e-9
     if t[0] > dt_s + 1e-9:
-        raise ValueError(f"resample_uniform: the record starts at {t[0]:.4f} s, later than one "
-                         f"grid step ({dt_s} s) after 0; t_s must be 0 at the start of the rotation")
+        raise ValueError(
+            f"resample_uniform: the record starts at {t[0]:.4f} s, later than one "
+            f"grid step ({dt_s} s) after 0; t_s must be 0 at the start of the rotation"
+        )
     if t[-1] < grid[-1] - slack:
-        raise ValueError(f"resample_uniform: the record ends at {t[-1]:.4f} s, before the grid "
-                         f"end {grid[-1]:.4f} s; pass a shorter duration_s")
+        raise ValueError(
+            f"resample_uniform: the record ends at {t[-1]:.4f} s, before the grid "
+            f"end {grid[-1]:.4f} s; pass a shorter duration_s"
+        )
     return grid, np.interp(grid, t, y)
 
 
@@ -671,14 +709,15 @@ class FeatureOpsJax:
 def feature_ops_jax(ops: FeatureOperators, dtype: jnp.dtype | None = None) -> FeatureOpsJax:
     """Convert ``ka.features.feature_matrices(t_grid)`` to a JAX pytree (default float dtype)."""
     dt = jnp.result_type(float) if dtype is None else dtype
-    return FeatureOpsJax(rotation=jnp.asarray(ops.rotation, dt),
-                         dft_re=jnp.asarray(ops.spectrum_dft.real, dt),
-                         dft_im=jnp.asarray(ops.spectrum_dft.imag, dt),
-                         interp=jnp.asarray(ops.spectrum_interp, dt))
+    return FeatureOpsJax(
+        rotation=jnp.asarray(ops.rotation, dt),
+        dft_re=jnp.asarray(ops.spectrum_dft.real, dt),
+        dft_im=jnp.asarray(ops.spectrum_dft.imag, dt),
+        interp=jnp.asarray(ops.spectrum_interp, dt),
+    )
 
 
-def feature_jax(ops: FeatureOperators | FeatureOpsJax, torque_nm: Array, total_mass_g: float | Array
-                ) -> Array:
+def feature_jax(ops: FeatureOperators | FeatureOpsJax, torque_nm: Array, total_mass_g: float | Array) -> Array:
     """The 33-D feature (``ka.features.liquid_feature``) of a torque on the model grid.
 
     Args:
@@ -694,9 +733,11 @@ def feature_jax(ops: FeatureOperators | FeatureOpsJax, torque_nm: Array, total_m
         ops = feature_ops_jax(ops)
     tau = jnp.asarray(torque_nm)
     if tau.shape != (ops.rotation.shape[1],):
-        raise ValueError(f"torque_nm has shape {tau.shape} but the operators were built for "
-                         f"{ops.rotation.shape[1]} samples; build them with "
-                         f"ka.features.feature_matrices on the same grid")
+        raise ValueError(
+            f"torque_nm has shape {tau.shape} but the operators were built for "
+            f"{ops.rotation.shape[1]} samples; build them with "
+            f"ka.features.feature_matrices on the same grid"
+        )
     re, im = ops.dft_re @ tau, ops.dft_im @ tau
     spectrum = ops.interp @ _safe_sqrt(re**2 + im**2)
     mass = jnp.reshape(jnp.asarray(total_mass_g, spectrum.dtype), (1,))
@@ -707,15 +748,21 @@ def with_sensor_noise(cell: SloshCell, feature: Array) -> Array:
     """A model feature [33] with the cell's sensor-noise floor added in quadrature to its
     21 spectrum amplitudes (N·m): what a noisy sensor would read for that torque."""
     noise = slosh_cell_physical(cell).noise_nm
-    start = ROTATION_SAMPLE_T_S.size                  # the spectrum follows the rotation samples
+    start = ROTATION_SAMPLE_T_S.size  # the spectrum follows the rotation samples
     stop = start + SPECTRUM_FREQ_HZ.size
     spectrum = jnp.sqrt(feature[start:stop] ** 2 + noise**2)
     return jnp.concatenate([feature[:start], spectrum, feature[stop:]])
 
 
-def torque_feature(cell: SloshCell, liquid: Liquid, geom: Geometry, angle_grid: Array, dt_s: float,
-                   ops: FeatureOperators | FeatureOpsJax, total_mass_g: float | Array) -> Array:
+def torque_feature(
+    cell: SloshCell,
+    liquid: Liquid,
+    geom: Geometry,
+    angle_grid: Array,
+    dt_s: float,
+    ops: FeatureOperators | FeatureOpsJax,
+    total_mass_g: float | Array,
+) -> Array:
     """The model's 33-D feature of an exploration: :func:`feature_jax` of :func:`torque_nm`
     with the sensor's noise floor (:func:`with_sensor_noise`). Shape [33]."""
-    return with_sensor_noise(cell, feature_jax(ops, torque_nm(cell, liquid, geom, angle_grid, dt_s),
-                                               total_mass_g))
+    return with_sensor_noise(cell, feature_jax(ops, torque_nm(cell, liquid, geom, angle_grid, dt_s), total_mass_g))

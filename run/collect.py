@@ -8,14 +8,15 @@ v(t) = q_cal(t)/lambda, each weighed and its width labelled.
 Results go to a :class:`ka.dataset.TrialJournal` one trial at a time, so an interrupted
 collection loses at most the trial in flight; running the same command again resumes.
 """
+
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import multiprocessing
 import sys
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -32,10 +33,10 @@ TRAIN_FILLS_ML = np.linspace(130.0, 500.0, 21)
 TEST_FILLS_ML = np.array([200.0, 300.0, 400.0, 500.0])
 STACKING_VPL_ML_CM = np.linspace(0.08, 0.5, 12)
 STREAM_LENGTH_MM = 100.0
-STACKING_FILL_ML = 500.0          # topped up before each stream: thick sauces flow best full
-MIN_STREAM_MM = 20.0              # a cycle that cannot lay this much gives no label
+STACKING_FILL_ML = 500.0  # topped up before each stream: thick sauces flow best full
+MIN_STREAM_MM = 20.0  # a cycle that cannot lay this much gives no label
 NOZZLE_HEIGHT_MM = 15.0
-SCALE_XY_MM = (-150.0, 0.0)       # the scale sits beside the plate
+SCALE_XY_MM = (-150.0, 0.0)  # the scale sits beside the plate
 MAX_DRAW_SPEED_MM_S = 250.0
 CALIBRATION_DT_S = 0.05
 
@@ -59,9 +60,13 @@ class StackingTask:
     volume_per_length_ml_cm: tuple[float, ...]
 
 
-def benchmark_tasks(train: Sequence[str], test: Sequence[str], watery: Sequence[str],
-                    train_fills_ml: np.ndarray = TRAIN_FILLS_ML,
-                    test_fills_ml: np.ndarray = TEST_FILLS_ML) -> list[TrialTask | StackingTask]:
+def benchmark_tasks(
+    train: Sequence[str],
+    test: Sequence[str],
+    watery: Sequence[str],
+    train_fills_ml: np.ndarray = TRAIN_FILLS_ML,
+    test_fills_ml: np.ndarray = TEST_FILLS_ML,
+) -> list[TrialTask | StackingTask]:
     """The benchmark: every train liquid at every train fill, every test liquid at every
     test fill, and stacking streams for every liquid not in ``watery``. Ids ``t00000``…
     in that order, so the same plan always gives the same ids."""
@@ -86,8 +91,14 @@ def collect_trial(cell: Cell, task: TrialTask) -> Trial:
     exploration = cell.explore()
     over_scale = Motion.hold(*SCALE_XY_MM, NOZZLE_HEIGHT_MM, cell.squeeze_profile.duration_s)
     squeeze = cell.squeeze(over_scale)
-    return Trial(id=task.id, liquid=task.liquid, fill_ml=task.fill_ml, total_mass_g=total_mass_g,
-                 explore=exploration, squeeze=squeeze)
+    return Trial(
+        id=task.id,
+        liquid=task.liquid,
+        fill_ml=task.fill_ml,
+        total_mass_g=total_mass_g,
+        explore=exploration,
+        squeeze=squeeze,
+    )
 
 
 # A stacking stream may reach full speed within one calibration step, as the protocol's
@@ -97,9 +108,15 @@ def collect_trial(cell: Cell, task: TrialTask) -> Trial:
 STREAM_ACCEL_MM_S2 = MAX_DRAW_SPEED_MM_S / CALIBRATION_DT_S
 
 
-def stream_motion(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, volume_per_length_ml_cm: float,
-                  open_mm: float, profile_t_s: Sequence[float], profile_mm: Sequence[float],
-                  length_mm: float = STREAM_LENGTH_MM) -> tuple[Motion, float, float]:
+def stream_motion(
+    flow_t_s: np.ndarray,
+    flow_ml_s: np.ndarray,
+    volume_per_length_ml_cm: float,
+    open_mm: float,
+    profile_t_s: Sequence[float],
+    profile_mm: Sequence[float],
+    length_mm: float = STREAM_LENGTH_MM,
+) -> tuple[Motion, float, float]:
     """A straight stream along +x drawn at v(t) = q(t)/lambda from the calibrated flow.
 
     The planner's squeeze-cycle schedule (:func:`ka.planner.squeeze_schedule`, the one
@@ -112,11 +129,18 @@ def stream_motion(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, volume_per_length
     Returns:
       (motion, t_start_s, t_stop_s).
     """
-    sched = squeeze_schedule(flow_t_s, flow_ml_s, volume_per_length_ml_cm, length_mm,
-                             SqueezeProfile(tuple(profile_t_s), tuple(profile_mm)),
-                             speed_max_mm_s=MAX_DRAW_SPEED_MM_S, accel_max_mm_s2=STREAM_ACCEL_MM_S2,
-                             open_mm=open_mm, release_speed_mm_s=Gripper().speed_mm_s,
-                             sample_hz=1.0 / CALIBRATION_DT_S)
+    sched = squeeze_schedule(
+        flow_t_s,
+        flow_ml_s,
+        volume_per_length_ml_cm,
+        length_mm,
+        SqueezeProfile(tuple(profile_t_s), tuple(profile_mm)),
+        speed_max_mm_s=MAX_DRAW_SPEED_MM_S,
+        accel_max_mm_s2=STREAM_ACCEL_MM_S2,
+        open_mm=open_mm,
+        release_speed_mm_s=Gripper().speed_mm_s,
+        sample_hz=1.0 / CALIBRATION_DT_S,
+    )
     n = sched.t_s.size
     motion = Motion(sched.t_s, sched.s_mm, np.zeros(n), np.full(n, NOZZLE_HEIGHT_MM), gripper_mm=sched.gripper_mm)
     return motion, sched.t_start_s, sched.t_stop_s
@@ -146,10 +170,11 @@ def collect_stacking(cell: Cell, task: StackingTask, density_g_ml: float) -> Sta
         length_mm = float(motion.x_mm[-1])
         if length_mm < MIN_STREAM_MM:
             continue
-        landed_g = (np.interp(t_stop + 0.5, record.scale_t_s, record.scale_mass_g)
-                    - np.interp(t_start, record.scale_t_s, record.scale_mass_g))
+        landed_g = np.interp(t_stop + 0.5, record.scale_t_s, record.scale_mass_g) - np.interp(
+            t_start, record.scale_t_s, record.scale_mass_g
+        )
         widths = cell.measure_widths_mm(motion)
-        centre = widths[int(0.2 * widths.size): int(0.8 * widths.size) + 1]
+        centre = widths[int(0.2 * widths.size) : int(0.8 * widths.size) + 1]
         vpl.append(max(landed_g, 0.0) / density_g_ml / (length_mm / 10.0))
         thickness.append(float(np.mean(centre)))
     if not vpl:
@@ -167,8 +192,13 @@ def _init_worker(seed: int) -> None:
 
 
 def _sim_liquid(cell, name: str, split: str, stacking: Stacking | None = None) -> Liquid:
-    return Liquid(name=name, split=split, density_g_ml=cell.density_g_ml(name),
-                  viscosity_cp=cell.viscometer_cp(name), stacking=stacking)
+    return Liquid(
+        name=name,
+        split=split,
+        density_g_ml=cell.density_g_ml(name),
+        viscosity_cp=cell.viscometer_cp(name),
+        stacking=stacking,
+    )
 
 
 def run_sim_task(task: TrialTask | StackingTask) -> tuple[list[Liquid], list[Trial]]:
@@ -203,29 +233,41 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--robot", metavar="HOST", help="collect on the real cell at HOST")
     p.add_argument("--out", type=Path, default=Path("data/bench.h5"), help="dataset to write (ka.dataset/1)")
     p.add_argument("--seed", type=int, default=0, help="simulated cell seed (batches and noise)")
-    p.add_argument("--jobs", type=int, default=min(2, multiprocessing.cpu_count()),
-                   help="simulated cells run in parallel (default: 2)")
-    p.add_argument("--quick", action="store_true",
-                   help="a small dataset: 3 fills per train liquid, 2 per test liquid, 6 streams (tests, demos)")
-    p.add_argument("--liquids", default=None,
-                   help="comma-separated subset of liquids to collect (default: all 25)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, multiprocessing.cpu_count()),
+        help="simulated cells run in parallel (default: 2)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a small dataset: 3 fills per train liquid, 2 per test liquid, 6 streams (tests, demos)",
+    )
+    p.add_argument("--liquids", default=None, help="comma-separated subset of liquids to collect (default: all 25)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
-    p.add_argument("--figure", type=Path, default=None,
-                   help="overview figure (PNG); default: <out without .h5>_overview.png; 'none' to skip")
+    p.add_argument(
+        "--figure",
+        type=Path,
+        default=None,
+        help="overview figure (PNG); default: <out without .h5>_overview.png; 'none' to skip",
+    )
     return p.parse_args(argv)
 
 
 def main(args: argparse.Namespace) -> int:
     if args.robot and not args.sim:
-        print("error: collection on the real cell needs the UR5e/WSG50 adapters, which are not "
-              "built yet (issue 6); use --sim for the simulated cell", file=sys.stderr)
+        print(
+            "error: collection on the real cell needs the UR5e/WSG50 adapters, which are not "
+            "built yet (issue 6); use --sim for the simulated cell",
+            file=sys.stderr,
+        )
         return 2
     if not args.sim:
         print("error: choose a cell: --sim (simulated) or --robot HOST", file=sys.stderr)
         return 2
     if args.out.exists() and not args.overwrite:
-        print(f"error: {args.out} exists; pass --overwrite to replace it or choose another --out",
-              file=sys.stderr)
+        print(f"error: {args.out} exists; pass --overwrite to replace it or choose another --out", file=sys.stderr)
         return 2
     from sim.cell import SimCell
     from sim.liquids import TEST_SAUCES, TRAIN_SAUCES, WATERY_SAUCES
@@ -237,15 +279,21 @@ def main(args: argparse.Namespace) -> int:
         wanted = [name.strip() for name in args.liquids.split(",") if name.strip()]
         unknown = sorted(set(wanted) - set(train) - set(test))
         if unknown:
-            print(f"error: unknown liquid(s) {', '.join(unknown)} in --liquids; known: "
-                  f"{', '.join(train + test)}", file=sys.stderr)
+            print(
+                f"error: unknown liquid(s) {', '.join(unknown)} in --liquids; known: {', '.join(train + test)}",
+                file=sys.stderr,
+            )
             return 2
         train = [n for n in train if n in wanted]
         test = [n for n in test if n in wanted]
     if args.quick:
         tasks = benchmark_tasks(train, test, WATERY_SAUCES, np.linspace(130.0, 500.0, 3), np.array([250.0, 450.0]))
-        tasks = [dataclasses.replace(t, volume_per_length_ml_cm=t.volume_per_length_ml_cm[::2])
-                 if isinstance(t, StackingTask) else t for t in tasks]
+        tasks = [
+            dataclasses.replace(t, volume_per_length_ml_cm=t.volume_per_length_ml_cm[::2])
+            if isinstance(t, StackingTask)
+            else t
+            for t in tasks
+        ]
     else:
         tasks = benchmark_tasks(train, test, WATERY_SAUCES)
     source = f"simulated cell seed {args.seed}" + (" (quick)" if args.quick else "")
@@ -261,15 +309,17 @@ def main(args: argparse.Namespace) -> int:
                 bar.update(1)
         dataset = journal.finish(overwrite=args.overwrite)
     except KeyboardInterrupt:
-        print(f"\ninterrupted: the trials collected so far are kept in {args.out}.partial; "
-              f"run the same command again to resume", file=sys.stderr)
+        print(
+            f"\ninterrupted: the trials collected so far are kept in {args.out}.partial; "
+            f"run the same command again to resume",
+            file=sys.stderr,
+        )
         return 130
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     n_stack = sum(1 for liq in dataset.liquids.values() if liq.stacking is not None)
-    print(f"wrote {args.out}: {len(dataset.trials)} trials, {len(dataset.liquids)} liquids "
-          f"({n_stack} with stacking)")
+    print(f"wrote {args.out}: {len(dataset.trials)} trials, {len(dataset.liquids)} liquids ({n_stack} with stacking)")
     figure = args.figure if args.figure is not None else args.out.with_name(args.out.stem + "_overview.png")
     if str(figure) != "none":
         from ka.plots import overview_figure

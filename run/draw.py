@@ -14,14 +14,15 @@ Examples::
 Exit status: 0 done, 2 bad input (nothing moved, nothing written), 3 aborted by a fault or
 Ctrl-C (arm stopped, fingers open, record saved), 4 refused by a check or not confirmed.
 """
+
 from __future__ import annotations
 
 import argparse
 import contextlib
 import dataclasses
 import sys
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Iterator, Sequence
 
 from ka.cell import CellFault
 from ka.cellconfig import CellConfig, load_cell_config
@@ -34,7 +35,7 @@ from run.record import RUNS_DIR, RecordError, RunRecord
 from run.safety import SafetyError, require_safe
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "data" / "models" / "greybox-sim"
-DEFAULT_SIM_SAUCE = "chocolate_syrup"     # a test sauce: the shipped model has never seen it
+DEFAULT_SIM_SAUCE = "chocolate_syrup"  # a test sauce: the shipped model has never seen it
 
 
 class UsageError(ValueError):
@@ -42,24 +43,40 @@ class UsageError(ValueError):
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m run.draw", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="\n".join(__doc__.splitlines()[2:]))
+    p = argparse.ArgumentParser(
+        prog="python -m run.draw",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join(__doc__.splitlines()[2:]),
+    )
     where = p.add_mutually_exclusive_group()
     where.add_argument("--sim", action="store_true", help="run on the simulated cell")
     where.add_argument("--robot", metavar="HOST", help="run on the real cell at this UR controller address")
     where.add_argument("--plan-only", action="store_true", help="plan from --explore-from, move nothing")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="model directory (default: the shipped "
-                   "grey-box model for the simulated cell, data/models/greybox-sim)")
-    p.add_argument("--cell", default=None, help="cell config: a TOML file or a name under data/cells/ "
-                   "(default: sim; ur5e_example with --robot)")
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=DEFAULT_MODEL,
+        help="model directory (default: the shipped grey-box model for the simulated cell, data/models/greybox-sim)",
+    )
+    p.add_argument(
+        "--cell",
+        default=None,
+        help="cell config: a TOML file or a name under data/cells/ (default: sim; ur5e_example with --robot)",
+    )
     what = p.add_mutually_exclusive_group()
     what.add_argument("--drawing", type=Path, help="an SVG, PNG or JPEG drawing")
     what.add_argument("--line-mm", type=float, help="draw one straight line of this length, mm")
-    p.add_argument("--width-mm", type=float, help="target stroke width, mm (required with --line-mm; "
-                   "overrides the drawing's widths)")
-    p.add_argument("--sauces", help="the sauces, in bottle order: 'ketchup' or 'ketchup,mayo', or for a "
-                   "multi-colour SVG 'COLOUR=SAUCE,...' (e.g. '#b3261e=sriracha,#5a2d0c=chocolate_syrup')")
+    p.add_argument(
+        "--width-mm",
+        type=float,
+        help="target stroke width, mm (required with --line-mm; overrides the drawing's widths)",
+    )
+    p.add_argument(
+        "--sauces",
+        help="the sauces, in bottle order: 'ketchup' or 'ketchup,mayo', or for a "
+        "multi-colour SVG 'COLOUR=SAUCE,...' (e.g. '#b3261e=sriracha,#5a2d0c=chocolate_syrup')",
+    )
     p.add_argument("--scale", type=float, help="drawing scale, mm per drawing unit (default: fit the plate)")
     p.add_argument("--offset-mm", help="drawing offset X,Y on the plate, mm")
     p.add_argument("--explore-from", metavar="DATA.h5:TRIAL_ID", help="plan from this recorded exploration")
@@ -67,28 +84,41 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--overwrite", action="store_true", help="--plan-only: replace an existing --out")
     p.add_argument("--yes", action="store_true", help="draw without asking for confirmation")
     p.add_argument("--dry-run", action="store_true", help="every motion, fingers open (no sauce)")
-    p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an aborted run from its next "
-                   "unfinished cycle")
-    p.add_argument("--calibrate", action="store_true", help="squeeze once over the scale after exploring: "
-                   "the run record then holds a complete ka.dataset/1 trial")
-    p.add_argument("--allow-unseen", action="store_true", help="draw even when the sauce is far outside "
-                   "the training data")
-    p.add_argument("--allow-extrapolation", action="store_true", help="allow widths outside the stacking "
-                   "curve's range")
-    p.add_argument("--allow-mismatch", action="store_true", help="use a model fitted on another bottle or "
-                   "squeeze profile")
+    p.add_argument(
+        "--resume", type=Path, metavar="RUN_DIR", help="continue an aborted run from its next unfinished cycle"
+    )
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="squeeze once over the scale after exploring: the run record then holds a complete ka.dataset/1 trial",
+    )
+    p.add_argument(
+        "--allow-unseen", action="store_true", help="draw even when the sauce is far outside the training data"
+    )
+    p.add_argument("--allow-extrapolation", action="store_true", help="allow widths outside the stacking curve's range")
+    p.add_argument(
+        "--allow-mismatch", action="store_true", help="use a model fitted on another bottle or squeeze profile"
+    )
     p.add_argument("--runs-dir", type=Path, default=RUNS_DIR, help="where run records go (default runs/)")
     sim = p.add_argument_group("simulated cell")
     sim.add_argument("--fill-ml", type=float, default=400.0, help="fill of each bottle, ml (default 400)")
     sim.add_argument("--seed", type=int, default=0, help="simulated cell seed")
-    sim.add_argument("--realtime", action="store_true", help="pace the 500 Hz loop in real time, like the "
-                     "robot's (default: step it as fast as the CPU allows)")
-    sim.add_argument("--inject-fault", metavar="KIND[@CYCLE:SECONDS]", help="inject a fault (protective-stop, "
-                     "arm-lost, gripper-lost, gripper-error, ft-dropout, ft-nan, ft-saturation, slip, interrupt)")
+    sim.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace the 500 Hz loop in real time, like the robot's (default: step it as fast as the CPU allows)",
+    )
+    sim.add_argument(
+        "--inject-fault",
+        metavar="KIND[@CYCLE:SECONDS]",
+        help="inject a fault (protective-stop, "
+        "arm-lost, gripper-lost, gripper-error, ft-dropout, ft-nan, ft-saturation, slip, interrupt)",
+    )
     return p.parse_args(argv)
 
 
 # -- argument checks (all before anything connects or moves) -----------------------------------
+
 
 def parse_sauces(text: str | None, default: str | None) -> tuple[tuple[str, ...], dict[str, str] | None]:
     """``--sauces`` as (sauce names in bottle order, colour → sauce or None)."""
@@ -124,14 +154,18 @@ def check_what(args: argparse.Namespace) -> None:
         raise UsageError(f"--width-mm {args.width_mm}: give a positive width in mm")
 
 
-def load_request_drawing(args: argparse.Namespace, cfg: CellConfig, sauces: tuple[str, ...],
-                         colours: dict[str, str] | None):
+def load_request_drawing(
+    args: argparse.Namespace, cfg: CellConfig, sauces: tuple[str, ...], colours: dict[str, str] | None
+):
     """The drawing file, loaded, placed on the plate and ordered — before anything moves."""
     if args.drawing is None:
         return None
-    drawing = load_drawing(args.drawing, colour_to_sauce=colours,
-                           default_sauce=sauces[0] if colours is None and len(sauces) == 1 else None,
-                           width_mm=args.width_mm)
+    drawing = load_drawing(
+        args.drawing,
+        colour_to_sauce=colours,
+        default_sauce=sauces[0] if colours is None and len(sauces) == 1 else None,
+        width_mm=args.width_mm,
+    )
     placed = place_on_plate(drawing, cfg.plate, scale=args.scale, offset_mm=parse_offset(args.offset_mm))
     return order_strokes(placed)
 
@@ -144,9 +178,17 @@ def make_request(args: argparse.Namespace, cfg: CellConfig, default_sauce: str |
     if args.line_mm is not None and len(sauces) != 1:
         raise UsageError("a straight line is drawn with one sauce; give one name in --sauces")
     drawing = load_request_drawing(args, cfg, sauces, colours)
-    return runner.DrawRequest(sauces=sauces, drawing=drawing, line_mm=args.line_mm, width_mm=args.width_mm,
-                              fill_ml=args.fill_ml, dry_run=args.dry_run, allow_unseen=args.allow_unseen,
-                              allow_extrapolation=args.allow_extrapolation, calibrate=args.calibrate)
+    return runner.DrawRequest(
+        sauces=sauces,
+        drawing=drawing,
+        line_mm=args.line_mm,
+        width_mm=args.width_mm,
+        fill_ml=args.fill_ml,
+        dry_run=args.dry_run,
+        allow_unseen=args.allow_unseen,
+        allow_extrapolation=args.allow_extrapolation,
+        calibrate=args.calibrate,
+    )
 
 
 def load_checked_model(args: argparse.Namespace, cfg: CellConfig):
@@ -155,12 +197,15 @@ def load_checked_model(args: argparse.Namespace, cfg: CellConfig):
     model = load_model(args.model)
     model.check_cell(cfg.bottle, cfg.squeeze_profile, args.allow_mismatch)
     if not model.from_exploration:
-        raise UsageError(f"{args.model}: a {model.config.get('method')} model cannot predict from an "
-                         f"exploration alone; use a greybox or paper-mlp model")
+        raise UsageError(
+            f"{args.model}: a {model.config.get('method')} model cannot predict from an "
+            f"exploration alone; use a greybox or paper-mlp model"
+        )
     return model
 
 
 # -- plan only ------------------------------------------------------------------------------------
+
 
 def plan_only(args: argparse.Namespace, cfg: CellConfig) -> int:
     if args.out is None or args.explore_from is None:
@@ -172,8 +217,9 @@ def plan_only(args: argparse.Namespace, cfg: CellConfig) -> int:
         raise UsageError(f"--explore-from {args.explore_from!r}: write DATA.h5:TRIAL_ID, e.g. data/bench.h5:t00420")
     ds = load_dataset(path)
     if trial_id not in ds.trials:
-        raise UsageError(f"{path}: no trial {trial_id!r}; the file has {len(ds.trials)} trials "
-                         f"({next(iter(ds.trials), 'none')} …)")
+        raise UsageError(
+            f"{path}: no trial {trial_id!r}; the file has {len(ds.trials)} trials ({next(iter(ds.trials), 'none')} …)"
+        )
     trial = ds.trials[trial_id]
     model = load_checked_model(args, cfg)
     model.check_cell(ds.bottle, ds.squeeze_profile, args.allow_mismatch)
@@ -196,9 +242,11 @@ def plan_only(args: argparse.Namespace, cfg: CellConfig) -> int:
 
 # -- on a cell -------------------------------------------------------------------------------------
 
+
 @contextlib.contextmanager
-def sim_cell(args: argparse.Namespace, cfg: CellConfig,
-             colours: dict[str, str] | None = None) -> Iterator[tuple[object, runner.Hooks]]:
+def sim_cell(
+    args: argparse.Namespace, cfg: CellConfig, colours: dict[str, str] | None = None
+) -> Iterator[tuple[object, runner.Hooks]]:
     from sim.cell import SimCell
     from sim.loop import Faults, PeriodicLoop
     from sim.render import write_plate_image
@@ -208,14 +256,28 @@ def sim_cell(args: argparse.Namespace, cfg: CellConfig,
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     loop = PeriodicLoop(cfg.robot.frequency_hz, realtime=args.realtime)
-    cell = SimCell(seed=args.seed, bottle=cfg.bottle, squeeze_profile=cfg.squeeze_profile, loop=loop,
-                   faults=faults, ft_saturation_nm=cfg.ft.saturation_nm)
+    cell = SimCell(
+        seed=args.seed,
+        bottle=cfg.bottle,
+        squeeze_profile=cfg.squeeze_profile,
+        loop=loop,
+        faults=faults,
+        ft_saturation_nm=cfg.ft.saturation_nm,
+    )
 
     def after(record: RunRecord) -> None:
         write_plate_image(cell, cfg, record.path / "plate.png", colours=colours)
 
-    yield cell, runner.Hooks(confirm=ask, reachable=arm_reachable(cfg), after_drawing=after,
-                             loop_stats=loop.stats, true_density_g_ml=cell.density_g_ml)
+    yield (
+        cell,
+        runner.Hooks(
+            confirm=ask,
+            reachable=arm_reachable(cfg),
+            after_drawing=after,
+            loop_stats=loop.stats,
+            true_density_g_ml=cell.density_g_ml,
+        ),
+    )
 
 
 @contextlib.contextmanager
@@ -252,8 +314,9 @@ def on_cell(args: argparse.Namespace, cfg: CellConfig) -> int:
     if args.resume is not None:
         record = RunRecord.open(args.resume)
         resume_plan = read_plan(record.path / "plan.json")
-        request = runner.DrawRequest(sauces=tuple(dict.fromkeys(s.sauce for s in resume_plan.strokes)),
-                                     dry_run=args.dry_run)
+        request = runner.DrawRequest(
+            sauces=tuple(dict.fromkeys(s.sauce for s in resume_plan.strokes)), dry_run=args.dry_run
+        )
     else:
         request = make_request(args, cfg, DEFAULT_SIM_SAUCE if args.sim else None)
         record = RunRecord.create(args.runs_dir)
@@ -269,13 +332,20 @@ def on_cell(args: argparse.Namespace, cfg: CellConfig) -> int:
         return runner.EXIT_ABORTED
 
 
-def _run_on(opened, args: argparse.Namespace, cfg: CellConfig, model, request: runner.DrawRequest,
-            record: RunRecord, resume_plan) -> int:
+def _run_on(
+    opened,
+    args: argparse.Namespace,
+    cfg: CellConfig,
+    model,
+    request: runner.DrawRequest,
+    record: RunRecord,
+    resume_plan,
+) -> int:
     with opened as (cell, hooks):
         if args.yes:
             hooks.confirm = lambda lines: True
         if resume_plan is not None and args.sim:
-            for sauce in request.sauces:     # a fresh simulated cell: put the bottles back
+            for sauce in request.sauces:  # a fresh simulated cell: put the bottles back
                 cell.load_bottle(sauce, _resume_fill(resume_plan, record, sauce, args.fill_ml))
         return runner.execute(cell, cfg, model, request, record, hooks, resume_plan=resume_plan)
 

@@ -15,6 +15,7 @@ targets it streams and uses this module for the fast whole-plan reachability che
 for cross-checks. Poses follow the UR convention ``[x, y, z, rx, ry, rz]`` (m, rotation
 vector in rad).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -35,6 +36,7 @@ WRIST_SINGULAR = 1e-6
 
 # -- rotations -------------------------------------------------------------------------
 
+
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rotation matrices from rotation vectors (Rodrigues). [..., 3] -> [..., 3, 3]."""
     r = np.asarray(rotvec, dtype=float)
@@ -43,8 +45,7 @@ def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     k = r / safe[..., 0]
     kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
     zero = np.zeros_like(kx)
-    K = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1),
-                  np.stack([-ky, kx, zero], -1)], -2)
+    K = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1), np.stack([-ky, kx, zero], -1)], -2)
     eye = np.broadcast_to(np.eye(3), K.shape)
     R = eye + np.sin(theta) * K + (1.0 - np.cos(theta)) * (K @ K)
     return np.where(theta > 1e-12, R, eye)
@@ -57,16 +58,45 @@ def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     trace = m00 + m11 + m22
     # Four candidate quaternions (w, x, y, z); each is accurate where its pivot is largest.
-    cands = np.stack([
-        np.stack([1 + trace, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-        np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22, R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
-        np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0], 1 - m00 + m11 - m22, R[..., 1, 2] + R[..., 2, 1]], -1),
-        np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 - m00 - m11 + m22], -1),
-    ], -2)
+    cands = np.stack(
+        [
+            np.stack(
+                [1 + trace, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
+            ),
+            np.stack(
+                [
+                    R[..., 2, 1] - R[..., 1, 2],
+                    1 + m00 - m11 - m22,
+                    R[..., 0, 1] + R[..., 1, 0],
+                    R[..., 0, 2] + R[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 0, 2] - R[..., 2, 0],
+                    R[..., 0, 1] + R[..., 1, 0],
+                    1 - m00 + m11 - m22,
+                    R[..., 1, 2] + R[..., 2, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    R[..., 1, 0] - R[..., 0, 1],
+                    R[..., 0, 2] + R[..., 2, 0],
+                    R[..., 1, 2] + R[..., 2, 1],
+                    1 - m00 - m11 + m22,
+                ],
+                -1,
+            ),
+        ],
+        -2,
+    )
     pivot = np.argmax(np.stack([trace, m00, m11, m22], -1), axis=-1)
     quat = np.take_along_axis(cands, pivot[..., None, None], axis=-2)[..., 0, :]
     quat = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
-    quat = quat * np.where(quat[..., :1] < 0, -1.0, 1.0)          # w >= 0: angle <= pi
+    quat = quat * np.where(quat[..., :1] < 0, -1.0, 1.0)  # w >= 0: angle <= pi
     v = quat[..., 1:]
     sin_half = np.linalg.norm(v, axis=-1, keepdims=True)
     angle = 2.0 * np.arctan2(sin_half, quat[..., :1])
@@ -96,6 +126,7 @@ def _rot_z(angle_rad: np.ndarray) -> np.ndarray:
 
 
 # -- forward kinematics ----------------------------------------------------------------
+
 
 def _dh(theta: np.ndarray, i: int) -> np.ndarray:
     """DH link transform of joint ``i`` at angles ``theta`` [...] -> [..., 4, 4]."""
@@ -140,6 +171,7 @@ def joint_axis_base(q_rad: np.ndarray, joint: int) -> tuple[np.ndarray, np.ndarr
 
 # -- inverse kinematics ----------------------------------------------------------------
 
+
 def _wrap(angle_rad: np.ndarray) -> np.ndarray:
     return (angle_rad + np.pi) % (2.0 * np.pi) - np.pi
 
@@ -159,7 +191,7 @@ def inverse_kinematics_all(T_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray
     a2, a3 = A_M[1], A_M[2]
     shape = T.shape[:-2]
     R, p = T[..., :3, :3], T[..., :3, 3]
-    p05 = p - d6 * R[..., :, 2]                             # wrist centre (frame 5 origin)
+    p05 = p - d6 * R[..., :, 2]  # wrist centre (frame 5 origin)
     r_xy = np.hypot(p05[..., 0], p05[..., 1])
     ok1 = r_xy >= d4
     psi = np.arctan2(p05[..., 1], p05[..., 0])
@@ -177,21 +209,23 @@ def inverse_kinematics_all(T_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray
             ok_wrist = ok5 & (np.abs(sin5) > WRIST_SINGULAR)
             safe5 = np.where(np.abs(sin5) > WRIST_SINGULAR, sin5, 1.0)
             # theta6 from the base x/y axes seen in the flange frame (rows of R).
-            t6 = np.arctan2((-R[..., 0, 1] * sn1 + R[..., 1, 1] * c1) / safe5,
-                            (R[..., 0, 0] * sn1 - R[..., 1, 0] * c1) / safe5)
+            t6 = np.arctan2(
+                (-R[..., 0, 1] * sn1 + R[..., 1, 1] * c1) / safe5, (R[..., 0, 0] * sn1 - R[..., 1, 0] * c1) / safe5
+            )
             T01 = _dh(t1, 0)
             T45 = _dh(t5, 4)
             T56 = _dh(t6, 5)
             T14 = np.linalg.inv(T01) @ T @ np.linalg.inv(T45 @ T56)
-            p13 = T14[..., :3, 3] - d4 * T14[..., :3, 1]         # frame 3 origin in frame 1
+            p13 = T14[..., :3, 3] - d4 * T14[..., :3, 1]  # frame 3 origin in frame 1
             r13 = np.linalg.norm(p13[..., :2], axis=-1)
-            arg3 = (r13 ** 2 - a2 ** 2 - a3 ** 2) / (2.0 * a2 * a3)
+            arg3 = (r13**2 - a2**2 - a3**2) / (2.0 * a2 * a3)
             ok3 = ok_wrist & (np.abs(arg3) <= 1.0 + 1e-9)
             acos3 = np.arccos(np.clip(arg3, -1.0, 1.0))
             for s3 in (1.0, -1.0):
                 t3 = s3 * acos3
-                t2 = (-np.arctan2(p13[..., 1], -p13[..., 0])
-                      + np.arcsin(np.clip(a3 * np.sin(t3) / np.maximum(r13, 1e-12), -1.0, 1.0)))
+                t2 = -np.arctan2(p13[..., 1], -p13[..., 0]) + np.arcsin(
+                    np.clip(a3 * np.sin(t3) / np.maximum(r13, 1e-12), -1.0, 1.0)
+                )
                 T13 = _dh(t2, 1) @ _dh(t3, 2)
                 T34 = np.linalg.inv(T13) @ T14
                 t4 = np.arctan2(T34[..., 1, 0], T34[..., 0, 0])
@@ -209,8 +243,7 @@ def inverse_kinematics_all(T_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return q_all, ok
 
 
-def nearest_solution(q_all: np.ndarray, valid: np.ndarray, q_near_rad: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def nearest_solution(q_all: np.ndarray, valid: np.ndarray, q_near_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The valid solution closest to ``q_near_rad`` (each joint shifted by 2*pi multiples
     towards it, within the +-2*pi joint range).
 
@@ -230,8 +263,9 @@ def nearest_solution(q_all: np.ndarray, valid: np.ndarray, q_near_rad: np.ndarra
     return np.where(found[..., None], q_best, np.nan), found
 
 
-def inverse_kinematics(T_tcp: np.ndarray, q_near_rad: np.ndarray,
-                       tcp_offset_m_rad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def inverse_kinematics(
+    T_tcp: np.ndarray, q_near_rad: np.ndarray, tcp_offset_m_rad: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Joint angles reaching TCP poses, the solution nearest ``q_near_rad``.
 
     Args:
@@ -248,6 +282,7 @@ def inverse_kinematics(T_tcp: np.ndarray, q_near_rad: np.ndarray,
 
 
 # -- plate frame and the nozzle --------------------------------------------------------
+
 
 def plate_to_base_m(x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray, plate: Plate) -> np.ndarray:
     """Plate-frame points (mm) in the robot base frame (m). Shapes [...] -> [..., 3]."""
@@ -273,7 +308,7 @@ def nozzle_rotation(cfg: CellConfig) -> np.ndarray:
     T_home = forward_kinematics(np.asarray(cfg.robot.home_joints_rad), np.asarray(cfg.robot.tcp_offset_m_rad))
     x = T_home[:3, 0].copy()
     x[2] = 0.0
-    if np.linalg.norm(x) < 1e-6:       # home tool x vertical: fall back to the plate's x
+    if np.linalg.norm(x) < 1e-6:  # home tool x vertical: fall back to the plate's x
         x = _rot_z(np.deg2rad(cfg.plate.yaw_deg)) @ np.array([1.0, 0.0, 0.0])
     x /= np.linalg.norm(x)
     z = np.array([0.0, 0.0, -1.0])
@@ -289,9 +324,14 @@ def nozzle_poses(x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray, cfg: Cell
     return np.concatenate([p, np.broadcast_to(rv, p.shape)], -1)
 
 
-def reachable(x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray, cfg: CellConfig,
-              q_near_rad: np.ndarray | None = None, max_joint_step_rad: float = 0.2
-              ) -> tuple[np.ndarray, np.ndarray]:
+def reachable(
+    x_mm: np.ndarray,
+    y_mm: np.ndarray,
+    z_mm: np.ndarray,
+    cfg: CellConfig,
+    q_near_rad: np.ndarray | None = None,
+    max_joint_step_rad: float = 0.2,
+) -> tuple[np.ndarray, np.ndarray]:
     """Whether the arm reaches each nozzle point of a path, pointing down, continuously.
 
     Every point needs an IK solution. The first point takes the solution nearest
@@ -317,6 +357,6 @@ def reachable(x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray, cfg: CellCon
     if found.any():
         q, found = nearest_solution(q_all, valid, q[np.argmax(found)])
     step = np.max(np.abs(np.diff(q, axis=0)), axis=1)
-    jump = np.concatenate([[False], ~(step <= max_joint_step_rad)])   # NaN steps count as jumps
+    jump = np.concatenate([[False], ~(step <= max_joint_step_rad)])  # NaN steps count as jumps
     ok = found & ~(jump & np.concatenate([[False], found[:-1]]))
     return ok, np.where(ok[:, None], q, np.nan)

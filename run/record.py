@@ -19,6 +19,7 @@ written atomically the moment it exists, so an abort keeps everything up to the 
 
 A run folder is never overwritten: a new run gets a new folder.
 """
+
 from __future__ import annotations
 
 import datetime as dt
@@ -48,7 +49,7 @@ class RunRecord:
         (self.path / "cycles").mkdir(parents=True, exist_ok=True)
 
     @classmethod
-    def create(cls, root: Path = RUNS_DIR, now: dt.datetime | None = None) -> "RunRecord":
+    def create(cls, root: Path = RUNS_DIR, now: dt.datetime | None = None) -> RunRecord:
         """A fresh folder ``root/<YYYYmmdd-HHMMSS>[-k]`` (created exclusively)."""
         stamp = (now or dt.datetime.now()).strftime("%Y%m%d-%H%M%S")
         root.mkdir(parents=True, exist_ok=True)
@@ -62,12 +63,14 @@ class RunRecord:
         raise RecordError(f"{root}: cannot create a new run folder for {stamp}; clean up {root}")
 
     @classmethod
-    def open(cls, path: Path) -> "RunRecord":
+    def open(cls, path: Path) -> RunRecord:
         """An existing run folder, to resume it."""
         path = Path(path)
         if not (path / "plan.json").is_file() or not (path / "request.json").is_file():
-            raise RecordError(f"{path}: not a run folder with a plan (request.json and plan.json); "
-                              f"pass a folder under runs/ written by python -m run.draw")
+            raise RecordError(
+                f"{path}: not a run folder with a plan (request.json and plan.json); "
+                f"pass a folder under runs/ written by python -m run.draw"
+            )
         return cls(path)
 
     # -- writing ---------------------------------------------------------------------------
@@ -102,16 +105,23 @@ class RunRecord:
     def write_exploration(self, name: str, explore: Exploration, total_mass_g: float) -> Path:
         """``exploration_<name>.npz``; a name already recorded is refused (never overwritten)."""
         if (self.path / f"exploration_{name}.npz").exists():
-            raise RecordError(f"{self.path}: exploration_{name}.npz is already recorded; explorations are never "
-                              f"overwritten")
-        return self._write_npz(f"exploration_{name}.npz", t_s=explore.t_s, angle_rad=explore.angle_rad,
-                               torque_nm=explore.torque_nm, total_mass_g=np.float64(total_mass_g))
+            raise RecordError(
+                f"{self.path}: exploration_{name}.npz is already recorded; explorations are never overwritten"
+            )
+        return self._write_npz(
+            f"exploration_{name}.npz",
+            t_s=explore.t_s,
+            angle_rad=explore.angle_rad,
+            torque_nm=explore.torque_nm,
+            total_mass_g=np.float64(total_mass_g),
+        )
 
     def write_cycle(self, index: int, motion: Motion, squeeze: Squeeze | None) -> Path:
         """Commanded path and fingers of cycle ``index``, and what was measured (None when
         the cycle was cut short before a record came back)."""
-        arrays = dict(command_t_s=motion.t_s, command_x_mm=motion.x_mm, command_y_mm=motion.y_mm,
-                      command_z_mm=motion.z_mm)
+        arrays = dict(
+            command_t_s=motion.t_s, command_x_mm=motion.x_mm, command_y_mm=motion.y_mm, command_z_mm=motion.z_mm
+        )
         if motion.gripper_mm is not None:
             arrays["command_gripper_mm"] = motion.gripper_mm
         if squeeze is not None:

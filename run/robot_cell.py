@@ -21,11 +21,13 @@ Decisions (the real cell differs from the simulated one here):
 - **Widths.** ``measure_widths_mm`` asks an operator (:class:`ConsoleOperator`) to
   type widths read at evenly spaced points of the stroke; no operator -> MissingDevice.
 """
+
 from __future__ import annotations
 
 import contextlib
 import logging
-from typing import Callable, Iterator, Protocol
+from collections.abc import Callable, Iterator
+from typing import Protocol
 
 import numpy as np
 
@@ -40,15 +42,15 @@ from run.hw.ur5e import Arm, ArmState, torque_about_axis_nm
 LOG = logging.getLogger("ka.robot_cell")
 
 G_M_S2 = 9.81
-GRAVITY_FORCE_SIGN = -1.0     # force along gravity = -Fz (base z up): a hanging load reads Fz < 0
-SETTLE_S = 0.5                # still time before a tare or a weighing
-RECORD_AFTER_S = 2.0          # keep recording the drip after the squeeze (as sim/squeeze.py)
-RELEASE_S = 0.3               # fingers open this fast after the fixed profile (as sim/squeeze.py)
-SCALE_HZ = 5.0                # the reference protocol's scale rate
-MAX_JOINT_STEP_RAD = 0.2      # between neighbouring path samples: more is an IK branch jump
-TRAVEL_SPEED_FRACTION = 0.5   # travel moves at half the drawing speed limit
-IK_SAMPLE_HZ = 50.0           # path samples the joint targets are solved at (then interpolated)
-FK_CHECK_MM = 5.0             # configured TCP vs the robot's TCP pose at connect
+GRAVITY_FORCE_SIGN = -1.0  # force along gravity = -Fz (base z up): a hanging load reads Fz < 0
+SETTLE_S = 0.5  # still time before a tare or a weighing
+RECORD_AFTER_S = 2.0  # keep recording the drip after the squeeze (as sim/squeeze.py)
+RELEASE_S = 0.3  # fingers open this fast after the fixed profile (as sim/squeeze.py)
+SCALE_HZ = 5.0  # the reference protocol's scale rate
+MAX_JOINT_STEP_RAD = 0.2  # between neighbouring path samples: more is an IK branch jump
+TRAVEL_SPEED_FRACTION = 0.5  # travel moves at half the drawing speed limit
+IK_SAMPLE_HZ = 50.0  # path samples the joint targets are solved at (then interpolated)
+FK_CHECK_MM = 5.0  # configured TCP vs the robot's TCP pose at connect
 
 
 class MissingDevice(CellFault):
@@ -103,8 +105,10 @@ class ConsoleOperator:
     def ask_widths_mm(self, length_mm: float) -> np.ndarray:
         """Widths (mm) read at evenly spaced points from the stroke's start to its end."""
         while True:
-            text = self.ask(f"Stroke of {length_mm:.0f} mm: type the widths (mm) read at evenly spaced points "
-                            f"from start to end, comma-separated (at least 2): ")
+            text = self.ask(
+                f"Stroke of {length_mm:.0f} mm: type the widths (mm) read at evenly spaced points "
+                f"from start to end, comma-separated (at least 2): "
+            )
             try:
                 values = np.array([float(v) for v in text.split(",") if v.strip()])
             except ValueError:
@@ -120,7 +124,7 @@ def min_jerk(tau: np.ndarray) -> np.ndarray:
     (clipped): zero speed and acceleration at both ends; peak speed 1.875, peak
     acceleration 5.77 (in units of the move's length and duration)."""
     t = np.clip(tau, 0.0, 1.0)
-    return t ** 3 * (10.0 - 15.0 * t + 6.0 * t ** 2)
+    return t**3 * (10.0 - 15.0 * t + 6.0 * t**2)
 
 
 def travel_duration_s(length_mm: float, speed_mm_s: float, accel_mm_s2: float) -> float:
@@ -142,8 +146,16 @@ class RobotCell:
       operator: who loads bottles, clears the plate and reads widths (None: those raise).
     """
 
-    def __init__(self, cfg: CellConfig, arm: Arm, gripper: Gripper, ft: WrenchSource | None = None, *,
-                 scale: Scale | None = None, operator: Operator | None = None) -> None:
+    def __init__(
+        self,
+        cfg: CellConfig,
+        arm: Arm,
+        gripper: Gripper,
+        ft: WrenchSource | None = None,
+        *,
+        scale: Scale | None = None,
+        operator: Operator | None = None,
+    ) -> None:
         self.cfg = cfg
         self.arm = arm
         self.gripper = gripper
@@ -155,7 +167,7 @@ class RobotCell:
         self.dt_s = 1.0 / cfg.robot.frequency_hz
         self._tcp_offset = np.asarray(cfg.robot.tcp_offset_m_rad, dtype=float)
         self._loaded: tuple[str, float] | None = None
-        self.log: list[dict] = []         # one entry per motion: name and sample count, for the run record
+        self.log: list[dict] = []  # one entry per motion: name and sample count, for the run record
 
     # -- measurements ----------------------------------------------------------------------
     def _wrench_base(self, st: ArmState) -> tuple[np.ndarray, np.ndarray]:
@@ -210,8 +222,9 @@ class RobotCell:
             raise
         self.arm.servo_stop()
 
-    def _joint_path(self, t_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray,
-                    q_near: np.ndarray) -> np.ndarray:
+    def _joint_path(
+        self, t_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray, q_near: np.ndarray
+    ) -> np.ndarray:
         """Joint targets at times ``t_s`` for nozzle points (plate frame, mm), from the
         arm's own IK chained sample to sample (qnear = the previous solution); a jump over
         ``MAX_JOINT_STEP_RAD`` is refused before anything moves. Shape [P, 6]."""
@@ -222,25 +235,30 @@ class RobotCell:
             try:
                 q[i] = self.arm.inverse_kinematics(pose, near)
             except ValueError as exc:
-                raise CellFault(f"path point {i} at ({x_mm[i]:.1f}, {y_mm[i]:.1f}, {z_mm[i]:.1f}) mm "
-                                f"is not reachable ({exc})") from None
+                raise CellFault(
+                    f"path point {i} at ({x_mm[i]:.1f}, {y_mm[i]:.1f}, {z_mm[i]:.1f}) mm is not reachable ({exc})"
+                ) from None
             if i and np.max(np.abs(q[i] - q[i - 1])) > MAX_JOINT_STEP_RAD:
-                raise CellFault(f"path point {i} at ({x_mm[i]:.1f}, {y_mm[i]:.1f}) mm needs a joint jump of "
-                                f"{np.max(np.abs(q[i] - q[i - 1])):.2f} rad (an IK branch switch); "
-                                f"the plan passes a singularity or the reach limit")
+                raise CellFault(
+                    f"path point {i} at ({x_mm[i]:.1f}, {y_mm[i]:.1f}) mm needs a joint jump of "
+                    f"{np.max(np.abs(q[i] - q[i - 1])):.2f} rad (an IK branch switch); "
+                    f"the plan passes a singularity or the reach limit"
+                )
             near = q[i]
         return q
 
     def _samples(self, t_end_s: float) -> np.ndarray:
         return np.arange(0.0, t_end_s + self.dt_s / 2, self.dt_s)
 
-    def _resample_path(self, motion_t: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray,
-                       ticks: np.ndarray, q_start: np.ndarray) -> np.ndarray:
+    def _resample_path(
+        self, motion_t: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray, ticks: np.ndarray, q_start: np.ndarray
+    ) -> np.ndarray:
         """Joint targets at every loop tick [N, 6]: IK at ``IK_SAMPLE_HZ`` (and at every
         knot of a coarser motion), linear in joint space between."""
         t_ik = np.union1d(np.arange(0.0, motion_t[-1], 1.0 / IK_SAMPLE_HZ), motion_t)
-        q_ik = self._joint_path(t_ik, np.interp(t_ik, motion_t, x), np.interp(t_ik, motion_t, y),
-                                np.interp(t_ik, motion_t, z), q_start)
+        q_ik = self._joint_path(
+            t_ik, np.interp(t_ik, motion_t, x), np.interp(t_ik, motion_t, y), np.interp(t_ik, motion_t, z), q_start
+        )
         return np.stack([np.interp(ticks, t_ik, q_ik[:, j]) for j in range(6)], -1)
 
     def _go_to(self, q: np.ndarray) -> None:
@@ -258,8 +276,11 @@ class RobotCell:
         self.home()
         self._hold(SETTLE_S)
         self._tare()
-        operator.confirm(f"Put back the bottle of {liquid} used before in the holder" if fill_ml is None
-                         else f"Put the bottle of {liquid} filled with {fill_ml:.0f} ml in the holder")
+        operator.confirm(
+            f"Put back the bottle of {liquid} used before in the holder"
+            if fill_ml is None
+            else f"Put the bottle of {liquid} filled with {fill_ml:.0f} ml in the holder"
+        )
         profile = self.squeeze_profile
         self.gripper.move(profile.gripper_mm[0], self.gripper.open_speed_mm_s, wait=True)
         self._loaded = (liquid, float("nan") if fill_ml is None else float(fill_ml))
@@ -272,8 +293,10 @@ class RobotCell:
         mass_g = force / G_M_S2 * 1000.0
         lo, hi = 0.5 * self.bottle.mass_empty_g, self.bottle.mass_empty_g + 1.5 * self.bottle.capacity_ml
         if not lo <= mass_g <= hi:
-            raise SensorFault(f"weighing: {mass_g:.0f} g is outside the plausible {lo:.0f}..{hi:.0f} g for this "
-                              f"bottle; check the F/T tare (fingers empty at load) and GRAVITY_FORCE_SIGN")
+            raise SensorFault(
+                f"weighing: {mass_g:.0f} g is outside the plausible {lo:.0f}..{hi:.0f} g for this "
+                f"bottle; check the F/T tare (fingers empty at load) and GRAVITY_FORCE_SIGN"
+            )
         return float(np.round(mass_g, 1))
 
     def explore(self) -> Exploration:
@@ -340,8 +363,13 @@ class RobotCell:
         finger = _fill_missing(np.asarray(fingers)[keep])
         t0 = float(np.asarray(ts)[0])
         self.log.append({"motion": "squeeze", "samples": int(keep.sum()), "dispense": dispense})
-        return Squeeze(t_s=t, gripper_mm=finger, wrist_force_n=np.asarray(force)[keep],
-                       scale_t_s=np.asarray(scale_t) - t0, scale_mass_g=np.asarray(scale_g))
+        return Squeeze(
+            t_s=t,
+            gripper_mm=finger,
+            wrist_force_n=np.asarray(force)[keep],
+            scale_t_s=np.asarray(scale_t) - t0,
+            scale_mass_g=np.asarray(scale_g),
+        )
 
     def travel(self, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray) -> None:
         """Fingers released, the nozzle through the points on one minimum-jerk move along
@@ -371,8 +399,10 @@ class RobotCell:
 
     def read_scale_g(self) -> float:
         if self.scale is None:
-            raise MissingDevice("the real cell has no scale under the plate: pass a scale to RobotCell / "
-                                "connect_robot_cell, or use a procedure that needs none (drawing)")
+            raise MissingDevice(
+                "the real cell has no scale under the plate: pass a scale to RobotCell / "
+                "connect_robot_cell, or use a procedure that needs none (drawing)"
+            )
         return float(self.scale.read_g())
 
     def read_gripper_mm(self) -> float:
@@ -418,8 +448,9 @@ class RobotCell:
 
     def _need_operator(self, what: str) -> Operator:
         if self.operator is None:
-            raise MissingDevice(f"{what} on the real cell needs an operator (or a camera); "
-                                f"pass operator=ConsoleOperator()")
+            raise MissingDevice(
+                f"{what} on the real cell needs an operator (or a camera); pass operator=ConsoleOperator()"
+            )
         return self.operator
 
     def check_tcp(self) -> float:
@@ -429,8 +460,10 @@ class RobotCell:
         ours = kin.forward_kinematics(st.q_rad, self._tcp_offset)[:3, 3]
         diff_mm = float(np.linalg.norm(ours - st.tcp_pose[:3]) * 1000.0)
         if diff_mm > FK_CHECK_MM:
-            raise CellFault(f"arm: the robot's TCP differs from the configured one by {diff_mm:.1f} mm; check "
-                            f"[robot] tcp_offset_m_rad and the robot's base frame")
+            raise CellFault(
+                f"arm: the robot's TCP differs from the configured one by {diff_mm:.1f} mm; check "
+                f"[robot] tcp_offset_m_rad and the robot's base frame"
+            )
         return diff_mm
 
 
@@ -454,10 +487,15 @@ def _fill_missing(values: np.ndarray) -> np.ndarray:
 
 
 @contextlib.contextmanager
-def connect_robot_cell(cfg: CellConfig, *, operator: Operator | None = None, scale: Scale | None = None,
-                       arm_factory: Callable[[CellConfig], object] | None = None,
-                       gripper_factory: Callable[[CellConfig], object] | None = None,
-                       ft_factory: Callable[[CellConfig], object] | None = None) -> Iterator[RobotCell]:
+def connect_robot_cell(
+    cfg: CellConfig,
+    *,
+    operator: Operator | None = None,
+    scale: Scale | None = None,
+    arm_factory: Callable[[CellConfig], object] | None = None,
+    gripper_factory: Callable[[CellConfig], object] | None = None,
+    ft_factory: Callable[[CellConfig], object] | None = None,
+) -> Iterator[RobotCell]:
     """Open the arm, the gripper and (for ``ft.source = "nordbo"``) the F/T sensor, check
     the TCP, and yield a :class:`RobotCell`; whatever happens, the arm is stopped and the
     fingers opened, then every device closed (gripper: fingers open + BYE; arm:
@@ -467,15 +505,30 @@ def connect_robot_cell(cfg: CellConfig, *, operator: Operator | None = None, sca
     from run.hw.wsg50 import WSG50
 
     if not cfg.robot.host or not cfg.gripper.host or (cfg.ft.source == "nordbo" and not cfg.ft.host):
-        raise ConfigError(f"cell config '{cfg.name}': the real cell needs [robot] host, [gripper] host"
-                          f"{' and [ft] host' if cfg.ft.source == 'nordbo' else ''}; set them in the TOML file")
+        raise ConfigError(
+            f"cell config '{cfg.name}': the real cell needs [robot] host, [gripper] host"
+            f"{' and [ft] host' if cfg.ft.source == 'nordbo' else ''}; set them in the TOML file"
+        )
     r, g = cfg.robot, cfg.gripper
-    arm_factory = arm_factory or (lambda c: UR5e(r.host, frequency_hz=r.frequency_hz,
-                                                 tcp_offset_m_rad=r.tcp_offset_m_rad, payload_kg=r.payload_kg,
-                                                 payload_cog_m=r.payload_cog_m))
-    gripper_factory = gripper_factory or (lambda c: WSG50(g.host, g.port, force_limit_n=c.limits.gripper_force_n,
-                                                          open_mm=g.open_mm, open_speed_mm_s=g.speed_mm_s,
-                                                          min_speed_mm_s=g.min_speed_mm_s))
+    arm_factory = arm_factory or (
+        lambda c: UR5e(
+            r.host,
+            frequency_hz=r.frequency_hz,
+            tcp_offset_m_rad=r.tcp_offset_m_rad,
+            payload_kg=r.payload_kg,
+            payload_cog_m=r.payload_cog_m,
+        )
+    )
+    gripper_factory = gripper_factory or (
+        lambda c: WSG50(
+            g.host,
+            g.port,
+            force_limit_n=c.limits.gripper_force_n,
+            open_mm=g.open_mm,
+            open_speed_mm_s=g.speed_mm_s,
+            min_speed_mm_s=g.min_speed_mm_s,
+        )
+    )
     ft_factory = ft_factory or (lambda c: NordboFT(c.ft.host, c.ft.port, saturation_nm=c.ft.saturation_nm))
     with contextlib.ExitStack() as stack:
         arm = stack.enter_context(arm_factory(cfg))

@@ -7,20 +7,21 @@ the run record (``run/record.py``) as it happens. Any :class:`ka.cell.CellFault`
 check or Ctrl-C ends the run the same way: arm stopped, fingers open, record saved, a
 one-line reason, a non-zero exit status.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from tqdm import tqdm
 
+from fit.model import PLAN_FLOW_T_S, Model
 from ka.cell import Cell, CellFault, Motion, SensorFault
 from ka.cellconfig import CellConfig
 from ka.dataset import Dataset, Exploration, Liquid, Trial, save_dataset
-from fit.model import PLAN_FLOW_T_S
 from ka.features import liquid_feature
 from ka.planner import Plan, PlanError, SauceCurves, plan_drawing, plan_line
 from run.record import RunRecord
@@ -62,7 +63,7 @@ class DrawRequest:
     """
 
     sauces: tuple[str, ...]
-    drawing: object | None = None          # ka.drawing.Drawing
+    drawing: object | None = None  # ka.drawing.Drawing
     line_mm: float | None = None
     width_mm: float | None = None
     fill_ml: float = 400.0
@@ -79,13 +80,14 @@ class ExploredSauce:
     name: str
     explore: Exploration
     total_mass_g: float
-    feature: np.ndarray           # [33]
-    distance: float               # RMS z-score against the training data
-    prediction: object            # fit.model.Prediction
+    feature: np.ndarray  # [33]
+    distance: float  # RMS z-score against the training data
+    prediction: object  # fit.model.Prediction
     curves: SauceCurves
 
 
 # -- exploration --------------------------------------------------------------------------
+
 
 def check_exploration(explore: Exploration, cfg: CellConfig) -> None:
     """Raise :class:`SensorFault` when the exploration record cannot be a real one: NaN or
@@ -95,13 +97,17 @@ def check_exploration(explore: Exploration, cfg: CellConfig) -> None:
     if not (np.all(np.isfinite(torque)) and np.all(np.isfinite(angle))):
         raise SensorFault("exploration: the F/T sensor sent NaN; check its cable and restart the run")
     if np.any(np.abs(torque) >= 0.99 * cfg.ft.saturation_nm):
-        raise SensorFault(f"exploration: torque saturated at {cfg.ft.saturation_nm} N·m; check the F/T "
-                          f"range and the payload, then restart")
+        raise SensorFault(
+            f"exploration: torque saturated at {cfg.ft.saturation_nm} N·m; check the F/T "
+            f"range and the payload, then restart"
+        )
     target = math.radians(cfg.robot.explore_angle_deg)
     end_angle = float(np.mean(angle[t >= cfg.robot.explore_rotation_s + 0.5]))
     if abs(abs(end_angle - angle[0]) - target) > ANGLE_TOLERANCE_RAD:
-        raise SensorFault(f"exploration: the wrist turned {math.degrees(abs(end_angle - angle[0])):.1f}°, "
-                          f"not {cfg.robot.explore_angle_deg:.0f}°; check the arm and restart")
+        raise SensorFault(
+            f"exploration: the wrist turned {math.degrees(abs(end_angle - angle[0])):.1f}°, "
+            f"not {cfg.robot.explore_angle_deg:.0f}°; check the arm and restart"
+        )
     pause = t >= cfg.robot.explore_rotation_s + 0.3
     edges = np.arange(t[pause][0], t[-1], 0.01)
     bins = np.digitize(t[pause], edges)
@@ -109,14 +115,15 @@ def check_exploration(explore: Exploration, cfg: CellConfig) -> None:
     means = means[np.bincount(bins) > 0]
     steps = np.abs(np.diff(means))
     if steps.size and steps.max() > SLIP_STEP_NM:
-        raise SensorFault(f"exploration: the torque stepped by {steps.max():.2f} N·m during the pause — the "
-                          f"bottle slipped in the fingers; re-seat it and restart")
+        raise SensorFault(
+            f"exploration: the torque stepped by {steps.max():.2f} N·m during the pause — the "
+            f"bottle slipped in the fingers; re-seat it and restart"
+        )
 
 
-def feature_distance(model, feature: np.ndarray) -> float:
-    """RMS z-score of ``feature`` [33] under the model's feature normaliser."""
-    z = model.normaliser(np.asarray(feature, float)[None])[0]
-    return float(np.sqrt(np.mean(np.square(z))))
+def feature_distance(model: Model, feature: np.ndarray) -> float:
+    """RMS z-score of ``feature`` [33] under the model's feature normaliser (``Model.feature_distance``)."""
+    return float(model.feature_distance(np.asarray(feature, float)[None])[0])
 
 
 def flow_for_fill(model, feature: np.ndarray, density_g_ml: float | None) -> Callable[[float], np.ndarray] | None:
@@ -135,8 +142,16 @@ def flow_for_fill(model, feature: np.ndarray, density_g_ml: float | None) -> Cal
     return flow
 
 
-def explore_sauce(cell: Cell, model, cfg: CellConfig, sauce: str, record: RunRecord, *,
-                  allow_unseen: bool, record_name: str | None = None) -> ExploredSauce:
+def explore_sauce(
+    cell: Cell,
+    model,
+    cfg: CellConfig,
+    sauce: str,
+    record: RunRecord,
+    *,
+    allow_unseen: bool,
+    record_name: str | None = None,
+) -> ExploredSauce:
     """Explore the bottle in the gripper, check the signal, predict its curves; the record
     keeps the exploration as ``exploration_<record_name or sauce>.npz``."""
     total_mass_g = cell.weigh_bottle_g()
@@ -147,15 +162,19 @@ def explore_sauce(cell: Cell, model, cfg: CellConfig, sauce: str, record: RunRec
     feature = liquid_feature(explore.t_s, explore.torque_nm, total_mass_g)
     distance = feature_distance(model, feature)
     if distance > UNSEEN_DISTANCE:
-        message = (f"{sauce}: the exploration is far outside the training data (feature distance "
-                   f"{distance:.1f} > {UNSEEN_DISTANCE}); predictions would be guesses")
+        message = (
+            f"{sauce}: the exploration is far outside the training data (feature distance "
+            f"{distance:.1f} > {UNSEEN_DISTANCE}); predictions would be guesses"
+        )
         record.log("warning: " + message)
         if not allow_unseen:
             raise RunRefused(message + "; pass --allow-unseen to draw anyway")
     explored = predicted_sauce(model, sauce, explore, total_mass_g)
     props = explored.prediction.properties
-    record.log(f"{sauce}: predicted viscosity {props.get('viscosity_cp_at_10_per_s')} cP at 10 1/s, "
-               f"fill {props.get('fill_ml')} ml, feature distance {distance:.2f}")
+    record.log(
+        f"{sauce}: predicted viscosity {props.get('viscosity_cp_at_10_per_s')} cP at 10 1/s, "
+        f"fill {props.get('fill_ml')} ml, feature distance {distance:.2f}"
+    )
     return explored
 
 
@@ -176,14 +195,19 @@ def predict_for_planning(model, feature: np.ndarray) -> tuple[object, SauceCurve
     return prediction, SauceCurves.from_prediction(fine)
 
 
-def calibration_trial(cell: Cell, cfg: CellConfig, sauce: ExploredSauce, density_g_ml: float,
-                      fill_ml: float) -> Trial:
+def calibration_trial(cell: Cell, cfg: CellConfig, sauce: ExploredSauce, density_g_ml: float, fill_ml: float) -> Trial:
     """Squeeze the fixed profile once over the scale: with the exploration, a complete
     ``ka.dataset/1`` trial."""
     cell.clear_plate()
     squeeze = cell.squeeze(Motion.hold(*cfg.scale_xy_mm, cfg.nozzle_height_mm, cfg.squeeze_profile.duration_s))
-    return Trial(id="t00000", liquid=sauce.name, fill_ml=fill_ml, total_mass_g=sauce.total_mass_g,
-                 explore=sauce.explore, squeeze=squeeze)
+    return Trial(
+        id="t00000",
+        liquid=sauce.name,
+        fill_ml=fill_ml,
+        total_mass_g=sauce.total_mass_g,
+        explore=sauce.explore,
+        squeeze=squeeze,
+    )
 
 
 def save_calibration(record: RunRecord, cfg: CellConfig, trial: Trial, density_g_ml: float) -> Path:
@@ -191,32 +215,50 @@ def save_calibration(record: RunRecord, cfg: CellConfig, trial: Trial, density_g
     density is the model's estimate unless the operator knows better; the viscometer
     reading is unknown (NaN)."""
     path = record.path / f"trial_{trial.liquid}.h5"
-    ds = Dataset(bottle=cfg.bottle, squeeze_profile=cfg.squeeze_profile, source=f"run.draw {record.path.name}",
-                 liquids={trial.liquid: Liquid(trial.liquid, "train", density_g_ml, float("nan"))},
-                 trials={trial.id: trial})
+    ds = Dataset(
+        bottle=cfg.bottle,
+        squeeze_profile=cfg.squeeze_profile,
+        source=f"run.draw {record.path.name}",
+        liquids={trial.liquid: Liquid(trial.liquid, "train", density_g_ml, float("nan"))},
+        trials={trial.id: trial},
+    )
     save_dataset(ds, path)
     return path
 
 
 # -- planning -------------------------------------------------------------------------------
 
-def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg: CellConfig,
-               model) -> Plan:
+
+def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg: CellConfig, model) -> Plan:
     """The whole plan for the request, with fill tracking through the model."""
-    refill = {name: flow_for_fill(model, s.feature, s.prediction.properties.get("density_g_ml"))
-              for name, s in explored.items()}
+    refill = {
+        name: flow_for_fill(model, s.feature, s.prediction.properties.get("density_g_ml"))
+        for name, s in explored.items()
+    }
     refill = {k: v for k, v in refill.items() if v is not None}
     if request.drawing is None:
         sauce = request.sauces[0]
-        return plan_line(explored[sauce].curves, cfg, length_mm=float(request.line_mm),
-                         width_mm=float(request.width_mm), sauce=sauce, flow_for_fill=refill.get(sauce))
+        return plan_line(
+            explored[sauce].curves,
+            cfg,
+            length_mm=float(request.line_mm),
+            width_mm=float(request.width_mm),
+            sauce=sauce,
+            flow_for_fill=refill.get(sauce),
+        )
     unknown = sorted({str(s.sauce) for s in request.drawing.strokes} - set(explored))
     if unknown:
-        raise RunRefused(f"the drawing uses sauce(s) {', '.join(unknown)} that were not explored; "
-                         f"list them in --sauces")
-    return plan_drawing(request.drawing, {k: s.curves for k, s in explored.items()}, cfg,
-                        width_mm=request.width_mm, flow_for_fill=refill,
-                        allow_extrapolation=request.allow_extrapolation)
+        raise RunRefused(
+            f"the drawing uses sauce(s) {', '.join(unknown)} that were not explored; list them in --sauces"
+        )
+    return plan_drawing(
+        request.drawing,
+        {k: s.curves for k, s in explored.items()},
+        cfg,
+        width_mm=request.width_mm,
+        flow_for_fill=refill,
+        allow_extrapolation=request.allow_extrapolation,
+    )
 
 
 def summary_lines(explored: Mapping[str, ExploredSauce], plan: Plan) -> list[str]:
@@ -225,23 +267,35 @@ def summary_lines(explored: Mapping[str, ExploredSauce], plan: Plan) -> list[str
     for s in explored.values():
         p = s.prediction.properties
 
-        def fmt(key: str, unit: str, spec: str = ".3g") -> str:
+        def fmt(key: str, unit: str, spec: str = ".3g", p: Mapping[str, float | None] = p) -> str:
             v = p.get(key)
             return "?" if v is None else f"{v:{spec}} {unit}"
 
-        lines.append(f"{s.name}: viscosity ≈ {fmt('viscosity_cp_at_10_per_s', 'cP')} at 10 1/s, yield stress "
-                     f"{fmt('yield_stress_pa', 'Pa')}, fill ≈ {fmt('fill_ml', 'ml', '.0f')}, "
-                     f"feature distance {s.distance:.2f}")
-    lines.append(f"plan: {len(plan.strokes)} squeeze cycle(s), {plan.duration_s:.0f} s of drawing, "
-                 f"{len(plan.warnings)} warning(s)")
+        lines.append(
+            f"{s.name}: viscosity ≈ {fmt('viscosity_cp_at_10_per_s', 'cP')} at 10 1/s, yield stress "
+            f"{fmt('yield_stress_pa', 'Pa')}, fill ≈ {fmt('fill_ml', 'ml', '.0f')}, "
+            f"feature distance {s.distance:.2f}"
+        )
+    lines.append(
+        f"plan: {len(plan.strokes)} squeeze cycle(s), {plan.duration_s:.0f} s of drawing, "
+        f"{len(plan.warnings)} warning(s)"
+    )
     lines += [f"warning: {w}" for w in plan.warnings]
     return lines
 
 
 # -- drawing -------------------------------------------------------------------------------
 
-def draw_cycles(cell: Cell, plan: Plan, record: RunRecord, *, dry_run: bool, done: Sequence[int] = (),
-                current_sauce: str | None = None) -> None:
+
+def draw_cycles(
+    cell: Cell,
+    plan: Plan,
+    record: RunRecord,
+    *,
+    dry_run: bool,
+    done: Sequence[int] = (),
+    current_sauce: str | None = None,
+) -> None:
     """Draw every cycle not in ``done``, in order: travel to the start, squeeze while moving,
     mark the cycle done. Swaps the bottle (an operator step) when the sauce changes."""
     travel_after = {tr.after_stroke: tr for tr in plan.travel}
@@ -256,8 +310,10 @@ def draw_cycles(cell: Cell, plan: Plan, record: RunRecord, *, dry_run: bool, don
             tr = travel_after[i - 1]
             cell.travel(np.asarray(tr.x_mm), np.asarray(tr.y_mm), np.asarray(tr.z_mm))
         motion = stroke.motion()
-        record.log(f"cycle {i}: {stroke.sauce}, {stroke.target_width_mm:.1f} mm, {motion.t_s[-1]:.1f} s"
-                   + (" (dry run)" if dry_run else ""))
+        record.log(
+            f"cycle {i}: {stroke.sauce}, {stroke.target_width_mm:.1f} mm, {motion.t_s[-1]:.1f} s"
+            + (" (dry run)" if dry_run else "")
+        )
         squeeze = cell.squeeze(motion, dispense=not dry_run)
         record.write_cycle(i, motion, squeeze)
         record.mark_cycle_done(i)
@@ -273,6 +329,7 @@ def safe_stop(cell: Cell, record: RunRecord, reason: str) -> None:
 
 
 # -- the whole procedure ----------------------------------------------------------------------
+
 
 @dataclasses.dataclass
 class Hooks:
@@ -302,8 +359,9 @@ def _predictions_doc(model, explored: Mapping[str, ExploredSauce]) -> dict:
     return predictions_document(name, list(explored), [s.prediction for s in explored.values()])
 
 
-def prepare(cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: RunRecord,
-            hooks: Hooks) -> tuple[dict[str, ExploredSauce], Plan]:
+def prepare(
+    cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: RunRecord, hooks: Hooks
+) -> tuple[dict[str, ExploredSauce], Plan]:
     """Everything before the first drawing motion: explore each sauce, predict, plan, check,
     preview. Raises RunRefused, SafetyError, CellFault or a planning error."""
     from ka.preview import write_preview
@@ -316,13 +374,23 @@ def prepare(cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: Ru
         cell.load_bottle(sauce, request.fill_ml)
         explored[sauce] = s = explore_sauce(cell, model, cfg, sauce, record, allow_unseen=request.allow_unseen)
         if request.calibrate:
-            rho = (hooks.true_density_g_ml(sauce) if hooks.true_density_g_ml
-                   else s.prediction.properties.get("density_g_ml"))
+            rho = (
+                hooks.true_density_g_ml(sauce)
+                if hooks.true_density_g_ml
+                else s.prediction.properties.get("density_g_ml")
+            )
             trial = calibration_trial(cell, cfg, s, rho, request.fill_ml)
             record.log(f"{sauce}: calibration squeeze saved to {save_calibration(record, cfg, trial, rho).name}")
             # Explored again at the fill the calibration left (kept beside the first, never over it).
-            explored[sauce] = s = explore_sauce(cell, model, cfg, sauce, record, allow_unseen=request.allow_unseen,
-                                                record_name=f"{sauce}_after_calibration")
+            explored[sauce] = s = explore_sauce(
+                cell,
+                model,
+                cfg,
+                sauce,
+                record,
+                allow_unseen=request.allow_unseen,
+                record_name=f"{sauce}_after_calibration",
+            )
         cell.clear_plate()
     record.write_json("predictions.json", _predictions_doc(model, explored))
     plan = build_plan(request, explored, cfg, model)
@@ -333,8 +401,17 @@ def prepare(cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: Ru
     return explored, plan
 
 
-def execute(cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: RunRecord, hooks: Hooks,
-            *, resume_plan: Plan | None = None, say: Callable[[str], None] = print) -> int:
+def execute(
+    cell: Cell,
+    cfg: CellConfig,
+    model,
+    request: DrawRequest,
+    record: RunRecord,
+    hooks: Hooks,
+    *,
+    resume_plan: Plan | None = None,
+    say: Callable[[str], None] = print,
+) -> int:
     """The whole run on a connected cell; returns the exit status. Never raises for a
     fault, a refusal or Ctrl-C: each ends with the cell stopped and ``outcome.json``."""
     status, reason, code = "completed", "drawing finished", EXIT_OK

@@ -7,9 +7,10 @@ profile's range (never closer than the profile's tightest separation, never wide
 open), the grip force limit within what the gripper can apply, and every pose reachable by
 the arm's inverse kinematics.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -34,27 +35,39 @@ def _first(mask: np.ndarray, t_s: np.ndarray | None = None) -> str:
     return f"sample {i}" + (f" (t = {t_s[i]:.2f} s)" if t_s is not None else "")
 
 
-def _check_points(name: str, x: np.ndarray, y: np.ndarray, z: np.ndarray, cfg: CellConfig,
-                  reachable: Reachable | None, t_s: np.ndarray | None = None) -> list[str]:
+def _check_points(
+    name: str,
+    x: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
+    cfg: CellConfig,
+    reachable: Reachable | None,
+    t_s: np.ndarray | None = None,
+) -> list[str]:
     problems = []
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and np.all(np.isfinite(z))):
         return [f"{name}: non-finite positions"]
     outside = ~cfg.limits.inside(x, y, z)
     if outside.any():
-        problems.append(f"{name}: {int(outside.sum())} samples outside the workspace box "
-                        f"{cfg.limits.workspace_min_mm}..{cfg.limits.workspace_max_mm} mm, first at "
-                        f"{_first(outside, t_s)}: ({x[outside][0]:.1f}, {y[outside][0]:.1f}, {z[outside][0]:.1f}) mm")
+        problems.append(
+            f"{name}: {int(outside.sum())} samples outside the workspace box "
+            f"{cfg.limits.workspace_min_mm}..{cfg.limits.workspace_max_mm} mm, first at "
+            f"{_first(outside, t_s)}: ({x[outside][0]:.1f}, {y[outside][0]:.1f}, {z[outside][0]:.1f}) mm"
+        )
     if reachable is not None:
         unreachable = ~np.asarray(reachable(x, y, z), bool)
         if unreachable.any():
-            problems.append(f"{name}: {int(unreachable.sum())} poses not reachable by the arm, first at "
-                            f"{_first(unreachable, t_s)}: ({x[unreachable][0]:.1f}, {y[unreachable][0]:.1f}, "
-                            f"{z[unreachable][0]:.1f}) mm")
+            problems.append(
+                f"{name}: {int(unreachable.sum())} poses not reachable by the arm, first at "
+                f"{_first(unreachable, t_s)}: ({x[unreachable][0]:.1f}, {y[unreachable][0]:.1f}, "
+                f"{z[unreachable][0]:.1f}) mm"
+            )
     return problems
 
 
-def _kinematic_limits(name: str, t: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray,
-                      cfg: CellConfig) -> list[str]:
+def _kinematic_limits(
+    name: str, t: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray, cfg: CellConfig
+) -> list[str]:
     """Speed and acceleration from the sampled positions themselves (not the plan's own
     speed column, which could disagree with the path)."""
     if np.any(np.diff(t) <= 0):
@@ -64,14 +77,17 @@ def _kinematic_limits(name: str, t: np.ndarray, x: np.ndarray, y: np.ndarray, z:
     problems = []
     vmax = cfg.limits.speed_mm_s * LIMIT_SLACK
     if np.any(speed > vmax):
-        problems.append(f"{name}: nozzle speed {speed.max():.0f} mm/s exceeds the cell's limit "
-                        f"{cfg.limits.speed_mm_s:.0f} mm/s")
+        problems.append(
+            f"{name}: nozzle speed {speed.max():.0f} mm/s exceeds the cell's limit {cfg.limits.speed_mm_s:.0f} mm/s"
+        )
     # The same reading of the sampled positions as the planner's corner limit; a 100 Hz plan
     # differentiated twice: allow one sample's rounding at the corners.
     accel = sampled_acceleration_mm_s2(t, pos)
     if np.any(accel > cfg.limits.accel_mm_s2 * 1.05):
-        problems.append(f"{name}: nozzle acceleration {accel.max():.0f} mm/s² exceeds the cell's limit "
-                        f"{cfg.limits.accel_mm_s2:.0f} mm/s²")
+        problems.append(
+            f"{name}: nozzle acceleration {accel.max():.0f} mm/s² exceeds the cell's limit "
+            f"{cfg.limits.accel_mm_s2:.0f} mm/s²"
+        )
     return problems
 
 
@@ -81,11 +97,14 @@ def _gripper_limits(name: str, gripper_mm: np.ndarray, cfg: CellConfig) -> list[
         return [f"{name}: non-finite gripper commands"]
     problems = []
     if gripper_mm.min() < closest - 1e-6:
-        problems.append(f"{name}: gripper closes to {gripper_mm.min():.2f} mm, tighter than the squeeze "
-                        f"profile's {closest:.2f} mm (it would crush the bottle)")
+        problems.append(
+            f"{name}: gripper closes to {gripper_mm.min():.2f} mm, tighter than the squeeze "
+            f"profile's {closest:.2f} mm (it would crush the bottle)"
+        )
     if gripper_mm.max() > cfg.gripper.open_mm + 1e-6:
-        problems.append(f"{name}: gripper opens to {gripper_mm.max():.2f} mm, wider than open "
-                        f"({cfg.gripper.open_mm:.2f} mm)")
+        problems.append(
+            f"{name}: gripper opens to {gripper_mm.max():.2f} mm, wider than open ({cfg.gripper.open_mm:.2f} mm)"
+        )
     return problems
 
 
@@ -102,16 +121,20 @@ def check_plan(plan: Plan, cfg: CellConfig, reachable: Reachable | None = None) 
     if not plan.strokes:
         problems.append("the plan has no strokes")
     if cfg.limits.gripper_force_n > WSG50_MAX_FORCE_N:
-        problems.append(f"grip force limit {cfg.limits.gripper_force_n:.0f} N exceeds the WSG50's "
-                        f"{WSG50_MAX_FORCE_N:.0f} N; lower [limits] gripper_force_n")
+        problems.append(
+            f"grip force limit {cfg.limits.gripper_force_n:.0f} N exceeds the WSG50's "
+            f"{WSG50_MAX_FORCE_N:.0f} N; lower [limits] gripper_force_n"
+        )
     for i, s in enumerate(plan.strokes):
         name = f"stroke {i} ({s.sauce})"
         t, x, y, z = (np.asarray(a, float) for a in (s.t_s, s.x_mm, s.y_mm, s.z_mm))
         problems += _check_points(name, x, y, z, cfg, reachable, t)
         off_plate = ~cfg.plate.contains(x, y)
         if off_plate.any():
-            problems.append(f"{name}: {int(off_plate.sum())} samples off the plate (margin "
-                            f"{cfg.plate.margin_mm:.0f} mm), first at {_first(off_plate, t)}")
+            problems.append(
+                f"{name}: {int(off_plate.sum())} samples off the plate (margin "
+                f"{cfg.plate.margin_mm:.0f} mm), first at {_first(off_plate, t)}"
+            )
         problems += _kinematic_limits(name, t, x, y, z, cfg)
         problems += _gripper_limits(name, np.asarray(s.gripper_mm, float), cfg)
     for j, tr in enumerate(plan.travel):

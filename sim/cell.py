@@ -6,6 +6,7 @@ comes out the same whatever order (or process) collects it. Each liquid gets one
 per cell seed (batch-to-batch variation of yield stress and consistency, ``batch_cv``),
 and each load a small temperature change.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,7 +28,7 @@ G_M_S2 = 9.81
 # Temperature sensitivity of consistency, 1/K: an Arrhenius slope typical of sugar
 # syrups and sauces near 20 °C (estimated; honey is ~0.1/K, water 0.02/K).
 K_PER_KELVIN = 0.04
-LABEL_DELAY_S = 30.0        # an operator reads the widths this long after the stroke
+LABEL_DELAY_S = 30.0  # an operator reads the widths this long after the stroke
 
 
 def _stable_hash(text: str) -> int:
@@ -58,16 +59,23 @@ class SimCell:
       ft_saturation_nm: the F/T range, N·m (a saturated reading is pegged there).
     """
 
-    def __init__(self, seed: int = 0, bottle: Bottle = DEFAULT_BOTTLE,
-                 squeeze_profile: SqueezeProfile = DEFAULT_SQUEEZE,
-                 explore_rig: ExploreRig = ExploreRig(), squeeze_rig: SqueezeRig = SqueezeRig(),
-                 deposit_rig: DepositRig = DepositRig(), loop: PeriodicLoop | None = None,
-                 faults: Faults | None = None, ft_saturation_nm: float = 10.0) -> None:
+    def __init__(
+        self,
+        seed: int = 0,
+        bottle: Bottle = DEFAULT_BOTTLE,
+        squeeze_profile: SqueezeProfile = DEFAULT_SQUEEZE,
+        explore_rig: ExploreRig = ExploreRig(),
+        squeeze_rig: SqueezeRig = SqueezeRig(),
+        deposit_rig: DepositRig = DepositRig(),
+        loop: PeriodicLoop | None = None,
+        faults: Faults | None = None,
+        ft_saturation_nm: float = 10.0,
+    ) -> None:
         self.seed = seed
         self.loop = loop if loop is not None else PeriodicLoop()
         self.faults = faults
         self.ft_saturation_nm = ft_saturation_nm
-        self._motions = 0           # squeeze cycles run so far (fault timing)
+        self._motions = 0  # squeeze cycles run so far (fault timing)
         self.bottle = bottle
         self.squeeze_profile = squeeze_profile
         self.explore_rig = explore_rig
@@ -75,14 +83,14 @@ class SimCell:
         self.deposit_rig = deposit_rig
         self._loads: dict[tuple[str, float], int] = {}
         self._state: BottleState | None = None
-        self._rack: dict[str, BottleState] = {}    # bottles taken out of the gripper
+        self._rack: dict[str, BottleState] = {}  # bottles taken out of the gripper
         self._rng = np.random.default_rng(seed)
         self._scale_g = 0.0
         self._gripper_mm = float(squeeze_profile.gripper_mm[0])
         self._last_stroke: tuple[Stroke, float] | None = None
-        self.last_true_flow: tuple[np.ndarray, np.ndarray] | None = None   # (t_s, ml/s) of the last squeeze
+        self.last_true_flow: tuple[np.ndarray, np.ndarray] | None = None  # (t_s, ml/s) of the last squeeze
         self.strokes: list[tuple[Stroke, float, BeadLiquid]] = []
-        self.stroke_liquids: list[str] = []       # the liquid of each entry of ``strokes``
+        self.stroke_liquids: list[str] = []  # the liquid of each entry of ``strokes``
 
     # -- batches ---------------------------------------------------------------------
     def batch_factors(self, liquid: str) -> tuple[float, float, float]:
@@ -124,16 +132,19 @@ class SimCell:
         key = (liquid, round(float(fill_ml), 3))
         count = self._loads.get(key, 0)
         self._loads[key] = count + 1
-        self._rng = np.random.default_rng(
-            [self.seed, _stable_hash(liquid), int(round(fill_ml * 1000)), count, 3])
+        self._rng = np.random.default_rng([self.seed, _stable_hash(liquid), int(round(fill_ml * 1000)), count, 3])
         tau_f, k_f, _ = self.batch_factors(liquid)
         kelvin = 1.5 * self._rng.standard_normal()
         temp_f = math.exp(-K_PER_KELVIN * kelvin)
         # Shaken before the trial (PAPER.md): the structure is mostly broken down.
         structure = float(self._rng.uniform(0.1, 0.3)) if s.thixotropy > 0 else 0.0
-        self._state = BottleState(sauce=s, yield_stress_pa=s.yield_stress_pa * tau_f * temp_f,
-                                  consistency_pa_sn=s.consistency_pa_sn * k_f * temp_f,
-                                  fill_ml=float(fill_ml), structure=structure)
+        self._state = BottleState(
+            sauce=s,
+            yield_stress_pa=s.yield_stress_pa * tau_f * temp_f,
+            consistency_pa_sn=s.consistency_pa_sn * k_f * temp_f,
+            fill_ml=float(fill_ml),
+            structure=structure,
+        )
 
     def _require_bottle(self) -> BottleState:
         if self._state is None:
@@ -149,11 +160,19 @@ class SimCell:
         st = self._require_bottle()
         rise = 1.0 + st.sauce.thixotropy * st.structure
         record = simulate_exploration(
-            LiquidState(fill_ml=st.fill_ml, density_g_ml=self.density_g_ml(st.sauce.name),
-                        yield_stress_pa=st.yield_stress_pa * rise,
-                        consistency_pa_sn=st.consistency_pa_sn * rise, flow_index=st.sauce.flow_index),
-            radius_m=self.bottle.inner_diameter_mm / 2000.0, length_m=self.bottle.height_mm / 1000.0,
-            bottle_mass_kg=self.bottle.mass_empty_g / 1000.0, rng=self._rng, rig=self.explore_rig)
+            LiquidState(
+                fill_ml=st.fill_ml,
+                density_g_ml=self.density_g_ml(st.sauce.name),
+                yield_stress_pa=st.yield_stress_pa * rise,
+                consistency_pa_sn=st.consistency_pa_sn * rise,
+                flow_index=st.sauce.flow_index,
+            ),
+            radius_m=self.bottle.inner_diameter_mm / 2000.0,
+            length_m=self.bottle.height_mm / 1000.0,
+            bottle_mass_kg=self.bottle.mass_empty_g / 1000.0,
+            rng=self._rng,
+            rig=self.explore_rig,
+        )
         record = self._explore_through_loop(record)
         # 11 s at rest rebuild some structure.
         rebuilt = 1.0 - math.exp(-record.t_s[-1] / st.sauce.thixotropy_time_s)
@@ -199,11 +218,14 @@ class SimCell:
         return dataclasses.replace(record, torque_nm=torque)
 
     def _bead_liquid(self, st: BottleState) -> BeadLiquid:
-        return BeadLiquid(density_g_ml=self.density_g_ml(st.sauce.name),
-                          surface_tension_n_m=st.sauce.surface_tension_n_m,
-                          contact_angle_deg=st.sauce.contact_angle_deg,
-                          yield_stress_pa=st.yield_stress_pa, consistency_pa_sn=st.consistency_pa_sn,
-                          flow_index=st.sauce.flow_index)
+        return BeadLiquid(
+            density_g_ml=self.density_g_ml(st.sauce.name),
+            surface_tension_n_m=st.sauce.surface_tension_n_m,
+            contact_angle_deg=st.sauce.contact_angle_deg,
+            yield_stress_pa=st.yield_stress_pa,
+            consistency_pa_sn=st.consistency_pa_sn,
+            flow_index=st.sauce.flow_index,
+        )
 
     def squeeze(self, motion: Motion, *, dispense: bool = True) -> Squeeze:
         st = self._require_bottle()
@@ -229,11 +251,23 @@ class SimCell:
             motion = Motion(motion.t_s, x, y, z, None)
         rho = self.density_g_ml(st.sauce.name)
         out = simulate_squeeze(
-            FlowLiquid(fill_ml=st.fill_ml, density_g_ml=rho, yield_stress_pa=st.yield_stress_pa,
-                       consistency_pa_sn=st.consistency_pa_sn, flow_index=st.sauce.flow_index,
-                       thixotropy=st.sauce.thixotropy, thixotropy_time_s=st.sauce.thixotropy_time_s,
-                       structure=st.structure, surface_tension_n_m=st.sauce.surface_tension_n_m),
-            self.bottle, cmd_t, cmd_d, self._rng, self.squeeze_rig)
+            FlowLiquid(
+                fill_ml=st.fill_ml,
+                density_g_ml=rho,
+                yield_stress_pa=st.yield_stress_pa,
+                consistency_pa_sn=st.consistency_pa_sn,
+                flow_index=st.sauce.flow_index,
+                thixotropy=st.sauce.thixotropy,
+                thixotropy_time_s=st.sauce.thixotropy_time_s,
+                structure=st.structure,
+                surface_tension_n_m=st.sauce.surface_tension_n_m,
+            ),
+            self.bottle,
+            cmd_t,
+            cmd_d,
+            self._rng,
+            self.squeeze_rig,
+        )
         self.last_true_flow = (out.t_s, out.flow_ml_s)
         # The nozzle follows the motion (the arm's own tracking error is small at these speeds).
         x, y, z = motion.position_at(out.t_s)
@@ -243,10 +277,14 @@ class SimCell:
         self._last_stroke = (stroke, float(out.t_s[-1]))
         self.strokes.append((stroke, float(out.t_s[-1]), bead))
         self.stroke_liquids.append(st.sauce.name)
-        self._state = dataclasses.replace(st, fill_ml=st.fill_ml - float(out.dispensed_ml[-1]),
-                                          structure=out.structure)
-        record = Squeeze(t_s=out.t_s, gripper_mm=out.gripper_mm, wrist_force_n=out.wrist_force_n,
-                         scale_t_s=out.scale_t_s, scale_mass_g=out.scale_mass_g + self._scale_g)
+        self._state = dataclasses.replace(st, fill_ml=st.fill_ml - float(out.dispensed_ml[-1]), structure=out.structure)
+        record = Squeeze(
+            t_s=out.t_s,
+            gripper_mm=out.gripper_mm,
+            wrist_force_n=out.wrist_force_n,
+            scale_t_s=out.scale_t_s,
+            scale_mass_g=out.scale_mass_g + self._scale_g,
+        )
         self._scale_g += float(out.dispensed_ml[-1] * rho)
         self._gripper_mm = float(out.gripper_mm[-1])
         if abort_s is not None:
@@ -277,7 +315,9 @@ class SimCell:
         s_query = np.arange(0.0, np.floor(length) + 1.0)
         widths = np.interp(s_query, stroke.s_mm, true)
         rig = self.deposit_rig
-        bias = rig.label_bias_mm * self._rng.standard_normal() + rig.label_relative * self._rng.standard_normal() * widths
+        bias = (
+            rig.label_bias_mm * self._rng.standard_normal() + rig.label_relative * self._rng.standard_normal() * widths
+        )
         noisy = widths + bias + rig.label_noise_mm * self._rng.standard_normal(widths.size)
         return np.where(widths > 0, np.maximum(noisy, 0.0), 0.0)
 

@@ -12,6 +12,7 @@ than the grey-box stacking law of ``physics/bead.py``:
 - the extruded bead as a floor; redistribution along the line; along-line
   irregularity (contact-line pinning, surface roughness) with a correlation length.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -19,7 +20,7 @@ import dataclasses
 import numpy as np
 
 G_M_S2 = 9.81
-ML_CM_TO_MM2 = 100.0   # 1 ml/cm = 1000 mm³ / 10 mm
+ML_CM_TO_MM2 = 100.0  # 1 ml/cm = 1000 mm³ / 10 mm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,22 +40,23 @@ class BeadLiquid:
 class DepositRig:
     """Spreading and measurement details of the simulated plate (estimated)."""
 
-    gravity_prefactor: float = 1.13          # 1.411 / 3^(1/5), Huppert's planar current
-    blend_power: float = 4.0                 # sharpness of the smooth min/max between regimes
-    along_line_smoothing_mm: float = 2.0     # the bead redistributes along the line
-    irregularity: float = 0.04               # relative width ripple along the line
+    gravity_prefactor: float = 1.13  # 1.411 / 3^(1/5), Huppert's planar current
+    blend_power: float = 4.0  # sharpness of the smooth min/max between regimes
+    along_line_smoothing_mm: float = 2.0  # the bead redistributes along the line
+    irregularity: float = 0.04  # relative width ripple along the line
     irregularity_length_mm: float = 8.0
-    label_bias_mm: float = 0.3               # an operator's systematic misreading, per stroke
+    label_bias_mm: float = 0.3  # an operator's systematic misreading, per stroke
     label_relative: float = 0.03
-    label_noise_mm: float = 0.25             # per reading
+    label_noise_mm: float = 0.25  # per reading
 
 
 def _smooth_min(a: np.ndarray, b: np.ndarray, p: float) -> np.ndarray:
-    return (a ** -p + b ** -p) ** (-1.0 / p)
+    return (a**-p + b**-p) ** (-1.0 / p)
 
 
-def bead_width_mm(area_mm2: np.ndarray, age_s: np.ndarray, liquid: BeadLiquid,
-                  rig: DepositRig = DepositRig()) -> np.ndarray:
+def bead_width_mm(
+    area_mm2: np.ndarray, age_s: np.ndarray, liquid: BeadLiquid, rig: DepositRig = DepositRig()
+) -> np.ndarray:
     """Width of a straight bead of cross-section ``area_mm2`` after ``age_s``, mm.
 
     Args:
@@ -63,14 +65,19 @@ def bead_width_mm(area_mm2: np.ndarray, age_s: np.ndarray, liquid: BeadLiquid,
     Returns:
       width, mm, same shape.
     """
-    area = np.maximum(np.asarray(area_mm2, dtype=float), 1e-6) * 1e-6          # m²
+    area = np.maximum(np.asarray(area_mm2, dtype=float), 1e-6) * 1e-6  # m²
     age = np.maximum(np.asarray(age_s, dtype=float), 0.05)
     rho = liquid.density_g_ml * 1000.0
     n = liquid.flow_index
     extruded = np.sqrt(4.0 * area / np.pi)
     half_area = area / 2.0
-    gravity = 2.0 * rig.gravity_prefactor * (rho * G_M_S2 / liquid.consistency_pa_sn) ** (1 / (2 * n + 3)) \
-        * half_area ** ((n + 2) / (2 * n + 3)) * age ** (n / (2 * n + 3))
+    gravity = (
+        2.0
+        * rig.gravity_prefactor
+        * (rho * G_M_S2 / liquid.consistency_pa_sn) ** (1 / (2 * n + 3))
+        * half_area ** ((n + 2) / (2 * n + 3))
+        * age ** (n / (2 * n + 3))
+    )
     theta = np.radians(liquid.contact_angle_deg)
     cap_length = np.sqrt(liquid.surface_tension_n_m / (rho * G_M_S2))
     puddle = area / (2.0 * cap_length * np.sin(theta / 2.0))
@@ -81,7 +88,7 @@ def bead_width_mm(area_mm2: np.ndarray, age_s: np.ndarray, liquid: BeadLiquid,
         yield_length = liquid.yield_stress_pa / (rho * G_M_S2)
         arrested = 2.0 * (3.0 * area / (4.0 * np.sqrt(2.0 * yield_length))) ** (2.0 / 3.0)
         width = _smooth_min(width, arrested, rig.blend_power)
-    width = (width ** rig.blend_power + extruded ** rig.blend_power) ** (1.0 / rig.blend_power)
+    width = (width**rig.blend_power + extruded**rig.blend_power) ** (1.0 / rig.blend_power)
     return width * 1000.0
 
 
@@ -116,8 +123,15 @@ class Stroke:
     ripple: np.ndarray
 
 
-def lay_stream(t_s: np.ndarray, flow_ml_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray,
-               fall_s: float, rng: np.random.Generator, rig: DepositRig = DepositRig()) -> Stroke:
+def lay_stream(
+    t_s: np.ndarray,
+    flow_ml_s: np.ndarray,
+    x_mm: np.ndarray,
+    y_mm: np.ndarray,
+    fall_s: float,
+    rng: np.random.Generator,
+    rig: DepositRig = DepositRig(),
+) -> Stroke:
     """Lay the flow ``flow_ml_s(t)`` along the nozzle track ``(x_mm, y_mm)(t)``.
 
     Liquid leaving the nozzle at t lands under the nozzle's position at t (the stream
@@ -139,14 +153,19 @@ def lay_stream(t_s: np.ndarray, flow_ml_s: np.ndarray, x_mm: np.ndarray, y_mm: n
     vol_s = np.convolve(np.pad(vol, half, mode="reflect"), kernel, mode="valid")
     landed = np.divide(when, vol, out=np.full(n_bins, t_s[-1]), where=vol > 0)
     s_mm = np.arange(n_bins, dtype=float)
-    return Stroke(s_mm=s_mm, x_mm=np.interp(s_mm, s_track, x_mm), y_mm=np.interp(s_mm, s_track, y_mm),
-                  volume_per_length_ml_cm=vol_s * 10.0,   # ml per mm -> ml per cm
-                  landed_s=landed,
-                  ripple=rig.irregularity * _correlated_noise(n_bins, rig.irregularity_length_mm, rng))
+    return Stroke(
+        s_mm=s_mm,
+        x_mm=np.interp(s_mm, s_track, x_mm),
+        y_mm=np.interp(s_mm, s_track, y_mm),
+        volume_per_length_ml_cm=vol_s * 10.0,  # ml per mm -> ml per cm
+        landed_s=landed,
+        ripple=rig.irregularity * _correlated_noise(n_bins, rig.irregularity_length_mm, rng),
+    )
 
 
-def stroke_widths_mm(stroke: Stroke, read_at_s: float, liquid: BeadLiquid,
-                     rig: DepositRig = DepositRig()) -> np.ndarray:
+def stroke_widths_mm(
+    stroke: Stroke, read_at_s: float, liquid: BeadLiquid, rig: DepositRig = DepositRig()
+) -> np.ndarray:
     """True width of ``stroke`` along its arc length when read at ``read_at_s`` (stroke
     clock), mm; 0 where nothing landed. Shape [B]."""
     area = stroke.volume_per_length_ml_cm * ML_CM_TO_MM2

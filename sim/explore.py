@@ -16,6 +16,7 @@ Deliberately richer than the grey-box torque model of ``physics/slosh.py``:
   gripper/bottle/liquid gravity moments, rig inertia, F/T white noise, motor vibration
   during the rotation, a standing arm vibration and a slow sensor drift.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -43,17 +44,17 @@ class ExploreRig:
     """
 
     gripper_mass_kg: float = 1.25
-    gripper_com_x_m: float = -0.007      # lateral offset of the gripper's centre of mass
-    gripper_com_y_m: float = -0.016      # along the bottle axis, towards the nozzle
-    grip_xi_m: float = 0.145             # axial position of the rotation axis on the bottle
-    bottle_offset_m: float = -0.006      # lateral offset of the bottle axis from the rotation axis
-    rig_inertia_kg_m2: float = 0.0045    # gripper + holder + bottle about the wrist axis
-    servo_omega_rad_s: float = 45.0      # joint position loop bandwidth
-    servo_zeta: float = 0.55             # < 1: a small overshoot at the end of the turn
-    noise_nm: float = 0.003              # F/T white noise at 1000 Hz (PAPER.md / issue 2)
-    motor_vibration_nm: float = 0.004    # 24 Hz ripple while the joint moves
+    gripper_com_x_m: float = -0.007  # lateral offset of the gripper's centre of mass
+    gripper_com_y_m: float = -0.016  # along the bottle axis, towards the nozzle
+    grip_xi_m: float = 0.145  # axial position of the rotation axis on the bottle
+    bottle_offset_m: float = -0.006  # lateral offset of the bottle axis from the rotation axis
+    rig_inertia_kg_m2: float = 0.0045  # gripper + holder + bottle about the wrist axis
+    servo_omega_rad_s: float = 45.0  # joint position loop bandwidth
+    servo_zeta: float = 0.55  # < 1: a small overshoot at the end of the turn
+    noise_nm: float = 0.003  # F/T white noise at 1000 Hz (PAPER.md / issue 2)
+    motor_vibration_nm: float = 0.004  # 24 Hz ripple while the joint moves
     standing_vibration_nm: float = 0.0015  # arm holding still
-    drift_nm: float = 0.002              # slow thermal drift over the record
+    drift_nm: float = 0.002  # slow thermal drift over the record
     sample_hz: float = 1000.0
 
 
@@ -106,9 +107,14 @@ def _apparent_viscosity(liquid: LiquidState, shear_rate_1_s: float) -> float:
     return liquid.consistency_pa_sn * shear_rate_1_s ** (liquid.flow_index - 1.0)
 
 
-def simulate_exploration(liquid: LiquidState, radius_m: float, length_m: float,
-                         bottle_mass_kg: float, rng: np.random.Generator,
-                         rig: ExploreRig = ExploreRig()) -> Exploration:
+def simulate_exploration(
+    liquid: LiquidState,
+    radius_m: float,
+    length_m: float,
+    bottle_mass_kg: float,
+    rng: np.random.Generator,
+    rig: ExploreRig = ExploreRig(),
+) -> Exploration:
     """Torque record of one exploration.
 
     Args:
@@ -141,13 +147,14 @@ def simulate_exploration(liquid: LiquidState, radius_m: float, length_m: float,
     # Yield: residual slope tau_y/(rho g h) of a layer of mean depth h gives a centre-of-mass
     # offset slope L²/(12 h) (linear depth profile), held by a Coulomb-like friction.
     yield_offset_m = liquid.yield_stress_pa * length_m**2 / (12.0 * rho * G_M_S2 * mean_depth**2)
-    friction_vel_m_s = 3e-4   # regularisation of sign(v): creep below yield is ~ mm over 10 s
+    friction_vel_m_s = 3e-4  # regularisation of sign(v): creep below yield is ~ mm over 10 s
 
     def rhs(t: float, y: np.ndarray) -> list[float]:
         theta, dtheta = y[0], y[1]
         cmd, dcmd = min_jerk(t, ROTATION_S, ROTATION_RAD)
-        ddtheta = (rig.servo_omega_rad_s**2 * (cmd - theta)
-                   + 2 * rig.servo_zeta * rig.servo_omega_rad_s * (dcmd - dtheta))
+        ddtheta = rig.servo_omega_rad_s**2 * (cmd - theta) + 2 * rig.servo_zeta * rig.servo_omega_rad_s * (
+            dcmd - dtheta
+        )
         xi_eq, u_eq = liquid_com_at(fill_fraction, theta, table)
         xi_c = y[2] + y[4]
         c2, s2 = math.cos(theta) ** 2, math.sin(theta) ** 2
@@ -160,19 +167,20 @@ def simulate_exploration(liquid: LiquidState, radius_m: float, length_m: float,
             omega = math.sqrt(omega2)
             shear = max(abs(vel) / mean_depth, 0.05)
             nu = _apparent_viscosity(liquid, shear) / rho
-            zeta = (0.003 + 0.83 * math.sqrt(nu / math.sqrt(G_M_S2 * radius_m**3)) * depth_factor
-                    + 3.0 * nu * omega / (2.0 * G_M_S2 * mean_depth**3 * k_modes[n] ** 2))
+            zeta = (
+                0.003
+                + 0.83 * math.sqrt(nu / math.sqrt(G_M_S2 * radius_m**3)) * depth_factor
+                + 3.0 * nu * omega / (2.0 * G_M_S2 * mean_depth**3 * k_modes[n] ** 2)
+            )
             friction = share[n] * omega2 * yield_offset_m * math.tanh(vel / friction_vel_m_s)
-            acc = (-omega2 * (pos - share[n] * xi_eq) - 2 * zeta * omega * vel - friction
-                   + share[n] * pseudo)
+            acc = -omega2 * (pos - share[n] * xi_eq) - 2 * zeta * omega * vel - friction + share[n] * pseudo
             out += [vel, acc]
         return out
 
     xi0, _ = liquid_com_at(fill_fraction, 0.0, table)
     y0 = [0.0, 0.0, share[0] * xi0, 0.0, share[1] * xi0, 0.0]
     t = np.arange(int(round((ROTATION_S + PAUSE_S) * rig.sample_hz)) + 1) / rig.sample_hz
-    sol = solve_ivp(rhs, (0.0, t[-1]), y0, method="LSODA", t_eval=t, rtol=1e-6, atol=1e-9,
-                    max_step=0.02)
+    sol = solve_ivp(rhs, (0.0, t[-1]), y0, method="LSODA", t_eval=t, rtol=1e-6, atol=1e-9, max_step=0.02)
     if not sol.success:
         raise RuntimeError(f"exploration ODE failed: {sol.message}")
     theta, dtheta = sol.y[0], sol.y[1]
@@ -187,17 +195,21 @@ def simulate_exploration(liquid: LiquidState, radius_m: float, length_m: float,
         return (rig.bottle_offset_m + lateral) * np.cos(theta) - (xi - rig.grip_xi_m) * np.sin(theta)
 
     gripper_x = rig.gripper_com_x_m * np.cos(theta) - rig.gripper_com_y_m * np.sin(theta)
-    torque = -G_M_S2 * (rig.gripper_mass_kg * gripper_x
-                        + bottle_mass_kg * lever_x(length_m / 2, 0.0)
-                        + liquid_mass_kg * lever_x(xi_c, u_c))
+    torque = -G_M_S2 * (
+        rig.gripper_mass_kg * gripper_x
+        + bottle_mass_kg * lever_x(length_m / 2, 0.0)
+        + liquid_mass_kg * lever_x(xi_c, u_c)
+    )
     torque = torque + rig.rig_inertia_kg_m2 * ddtheta - liquid_mass_kg * ddxi * (rig.bottle_offset_m + u_c)
 
     # Sensor and arm: white noise, motor ripple while moving, standing vibration, drift.
     speed = np.abs(dtheta) / (1.875 * ROTATION_RAD / ROTATION_S)  # 1.875 = min-jerk peak speed factor
-    torque = (torque
-              + rig.noise_nm * rng.standard_normal(t.size)
-              + rig.motor_vibration_nm * speed * np.sin(2 * np.pi * 24.0 * t + rng.uniform(0, 2 * np.pi))
-              + rig.standing_vibration_nm * np.sin(2 * np.pi * 9.7 * t + rng.uniform(0, 2 * np.pi))
-              + rig.drift_nm * np.sin(2 * np.pi * 0.04 * t + rng.uniform(0, 2 * np.pi)))
+    torque = (
+        torque
+        + rig.noise_nm * rng.standard_normal(t.size)
+        + rig.motor_vibration_nm * speed * np.sin(2 * np.pi * 24.0 * t + rng.uniform(0, 2 * np.pi))
+        + rig.standing_vibration_nm * np.sin(2 * np.pi * 9.7 * t + rng.uniform(0, 2 * np.pi))
+        + rig.drift_nm * np.sin(2 * np.pi * 0.04 * t + rng.uniform(0, 2 * np.pi))
+    )
     angle = theta + 2e-5 * rng.standard_normal(t.size)  # encoder resolution
     return Exploration(t_s=t, angle_rad=angle, torque_nm=torque)

@@ -5,6 +5,7 @@ Bottle frame: axial coordinate ``xi`` (m) from the nozzle end (0) to the base (L
 lateral coordinate ``u`` (m) in the rotation plane, from the bottle axis. At tilt angle
 ``theta`` = 0 the bottle hangs nozzle down (the drawing pose); at pi/2 it lies on its side.
 """
+
 from __future__ import annotations
 
 import functools
@@ -58,8 +59,7 @@ def liquid_com_table(radius_m: float, length_m: float) -> tuple[np.ndarray, np.n
     return xi_com, u_com
 
 
-def liquid_com_at(fill_fraction: float, theta_rad: float, table: tuple[np.ndarray, np.ndarray]
-                  ) -> tuple[float, float]:
+def liquid_com_at(fill_fraction: float, theta_rad: float, table: tuple[np.ndarray, np.ndarray]) -> tuple[float, float]:
     """Bilinear read of :func:`liquid_com_table` at one fill fraction and tilt, m."""
     f = min(max(fill_fraction, 0.0), 1.0) * (FILL_GRID.size - 1)
     th = min(max(theta_rad, 0.0), np.pi / 2) / (np.pi / 2) * (THETA_GRID_RAD.size - 1)
@@ -67,8 +67,12 @@ def liquid_com_at(fill_fraction: float, theta_rad: float, table: tuple[np.ndarra
     a, b = f - i0, th - j0
     out = []
     for tab in table:
-        out.append((1 - a) * (1 - b) * tab[i0, j0] + a * (1 - b) * tab[i0 + 1, j0]
-                   + (1 - a) * b * tab[i0, j0 + 1] + a * b * tab[i0 + 1, j0 + 1])
+        out.append(
+            (1 - a) * (1 - b) * tab[i0, j0]
+            + a * (1 - b) * tab[i0 + 1, j0]
+            + (1 - a) * b * tab[i0, j0 + 1]
+            + a * b * tab[i0 + 1, j0 + 1]
+        )
     return out[0], out[1]
 
 

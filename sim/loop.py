@@ -8,6 +8,7 @@ CPU allows (tests). The period statistics are what the README's loop benchmark r
 :class:`Faults` injects the failures the runner must survive — raised from inside the loop
 at a chosen time, exactly where the hardware adapters raise them.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -71,7 +72,7 @@ class PeriodicLoop:
         now = time.perf_counter()
         if now - self._next > self.period_s:
             self.overruns += 1
-            self._next = now                 # re-phase instead of bursting to catch up
+            self._next = now  # re-phase instead of bursting to catch up
         else:
             while (wait := self._next - time.perf_counter()) > 0.0003:
                 time.sleep(wait - 0.0003)
@@ -88,9 +89,15 @@ class PeriodicLoop:
         if not self.periods_s:
             return {"realtime": self.realtime, "frequency_hz": self.frequency_hz, "ticks": 0}
         p = np.asarray(self.periods_s) * 1000.0
-        return {"realtime": self.realtime, "frequency_hz": self.frequency_hz, "ticks": int(p.size + 1),
-                "period_p50_ms": float(np.percentile(p, 50)), "period_p99_ms": float(np.percentile(p, 99)),
-                "period_max_ms": float(p.max()), "overruns": int(self.overruns)}
+        return {
+            "realtime": self.realtime,
+            "frequency_hz": self.frequency_hz,
+            "ticks": int(p.size + 1),
+            "period_p50_ms": float(np.percentile(p, 50)),
+            "period_p99_ms": float(np.percentile(p, 99)),
+            "period_max_ms": float(p.max()),
+            "overruns": int(self.overruns),
+        }
 
 
 @dataclasses.dataclass
@@ -111,7 +118,7 @@ class Faults:
             self.motion = 0
 
     @classmethod
-    def parse(cls, text: str) -> "Faults":
+    def parse(cls, text: str) -> Faults:
         """``KIND`` or ``KIND@MOTION:SECONDS`` (e.g. ``protective-stop@2:4.5``)."""
         kind, _, where = text.partition("@")
         if not where:

@@ -14,6 +14,7 @@ Strokes planned with these curves are the *oracle* of the evaluation: their widt
 the floor that the cell's noise (bubbles, ripple, thixotropy during the stroke, labelling)
 leaves, which no model can beat.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -50,15 +51,20 @@ def flow_liquid(cell: SimCell) -> FlowLiquid:
     """The squeeze model's view of the bottle loaded in ``cell`` now (as ``SimCell.squeeze``
     builds it; keep the two in step)."""
     st = cell._require_bottle()
-    return FlowLiquid(fill_ml=st.fill_ml, density_g_ml=cell.density_g_ml(st.sauce.name),
-                      yield_stress_pa=st.yield_stress_pa, consistency_pa_sn=st.consistency_pa_sn,
-                      flow_index=st.sauce.flow_index, thixotropy=st.sauce.thixotropy,
-                      thixotropy_time_s=st.sauce.thixotropy_time_s, structure=st.structure,
-                      surface_tension_n_m=st.sauce.surface_tension_n_m)
+    return FlowLiquid(
+        fill_ml=st.fill_ml,
+        density_g_ml=cell.density_g_ml(st.sauce.name),
+        yield_stress_pa=st.yield_stress_pa,
+        consistency_pa_sn=st.consistency_pa_sn,
+        flow_index=st.sauce.flow_index,
+        thixotropy=st.sauce.thixotropy,
+        thixotropy_time_s=st.sauce.thixotropy_time_s,
+        structure=st.structure,
+        surface_tension_n_m=st.sauce.surface_tension_n_m,
+    )
 
 
-def true_flow_ml_s(cell: SimCell, profile: SqueezeProfile | None = None,
-                   t_s: np.ndarray = FLOW_T_S) -> np.ndarray:
+def true_flow_ml_s(cell: SimCell, profile: SqueezeProfile | None = None, t_s: np.ndarray = FLOW_T_S) -> np.ndarray:
     """Noiseless outflow of the bottle in ``cell`` under ``profile`` (default: the cell's
     fixed one, followed by its release), ml/s at ``t_s``. Does not change the cell."""
     cmd_t, cmd_d = profile_command(profile or cell.squeeze_profile, cell.squeeze_rig)

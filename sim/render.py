@@ -1,5 +1,6 @@
 """A picture of the simulated plate after drawing: every stream as laid by the deposit
 physics, at the width it has when the operator reads it (``SimCell.measure_widths_mm``)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,8 +28,7 @@ def ribbon_xy(x_mm: np.ndarray, y_mm: np.ndarray, width_mm: np.ndarray) -> np.nd
     return np.concatenate([left, right[::-1]])
 
 
-def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "",
-                 colours: dict[str, str] | None = None) -> Figure:
+def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "", colours: dict[str, str] | None = None) -> Figure:
     """The plate (plate frame, mm) with every stroke the cell has laid since the last
     ``clear_plate``; ``colours`` (liquid → colour, e.g. the drawing's stroke colours) for the
     liquids it names, the palette for the others."""
@@ -39,8 +39,11 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "",
         ax.add_patch(Circle((0, 0), plate.diameter_mm / 2, fc="#f4f1ea", ec="#999"))
         half = (plate.diameter_mm / 2,) * 2
     else:
-        ax.add_patch(Rectangle((-plate.width_mm / 2, -plate.height_mm / 2), plate.width_mm, plate.height_mm,
-                               fc="#f4f1ea", ec="#999"))
+        ax.add_patch(
+            Rectangle(
+                (-plate.width_mm / 2, -plate.height_mm / 2), plate.width_mm, plate.height_mm, fc="#f4f1ea", ec="#999"
+            )
+        )
         half = (plate.width_mm / 2, plate.height_mm / 2)
     colours = dict(colours or {})
     palette = [c for c in SAUCE_COLOURS if c not in colours.values()]
@@ -50,8 +53,11 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "",
         wet = width > 0
         if wet.sum() < 2:
             continue
-        ax.add_patch(Polygon(ribbon_xy(stroke.x_mm[wet], stroke.y_mm[wet], width[wet]), closed=True,
-                             fc=colour, ec="none", alpha=0.9))
+        ax.add_patch(
+            Polygon(
+                ribbon_xy(stroke.x_mm[wet], stroke.y_mm[wet], width[wet]), closed=True, fc=colour, ec="none", alpha=0.9
+            )
+        )
     for liquid, colour in colours.items():
         if liquid not in cell.stroke_liquids:
             continue
@@ -67,7 +73,8 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "",
     return fig
 
 
-def write_plate_image(cell: SimCell, cfg: CellConfig, path, title: str = "",
-                      colours: dict[str, str] | None = None) -> None:
+def write_plate_image(
+    cell: SimCell, cfg: CellConfig, path, title: str = "", colours: dict[str, str] | None = None
+) -> None:
     """Render :func:`plate_figure` to a PNG at ``path``, atomically."""
     save_figure_atomic(plate_figure(cell, cfg, title, colours), path)

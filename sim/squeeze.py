@@ -17,6 +17,7 @@ Richer than the grey-box flow model of ``physics/nozzle.py`` on purpose:
 - a 5 Hz scale with a first-order response, stream impact force, noise and 0.1 g
   quantisation; a wrist force with ~10 g noise and motor vibration.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -38,28 +39,28 @@ class SqueezeRig:
     tuned so the flow magnitudes match PAPER.md: maple syrup ≈ 2.6 ml/s peak near 2 s at
     500 ml settling near 0.4 ml/s; horseradish ≈ 0.5 ml/s)."""
 
-    wall_mm: float = 1.0                    # LDPE wall thickness
-    finger_length_m: float = 0.040          # finger pad length along the bottle axis
-    spread_per_indent: float = 2.0          # extra squeezed length per m of indentation
-    creep_fraction: float = 0.08            # plastic creep of the indented volume
+    wall_mm: float = 1.0  # LDPE wall thickness
+    finger_length_m: float = 0.040  # finger pad length along the bottle axis
+    spread_per_indent: float = 2.0  # extra squeezed length per m of indentation
+    creep_fraction: float = 0.08  # plastic creep of the indented volume
     creep_time_s: float = 8.0
-    wall_fast_m3_pa: float = 1.0e-9         # wall bulging under pressure, fast part
+    wall_fast_m3_pa: float = 1.0e-9  # wall bulging under pressure, fast part
     wall_fast_s: float = 0.04
-    wall_slow_m3_pa: float = 1.5e-9         # viscoelastic part
+    wall_slow_m3_pa: float = 1.5e-9  # viscoelastic part
     wall_slow_s: float = 3.0
     polytropic: float = 1.2
-    tip_length_m: float = 0.012            # slender tip of a 16 oz squeeze bottle
+    tip_length_m: float = 0.012  # slender tip of a 16 oz squeeze bottle
     cone_inlet_radius_m: float = 0.004
     cone_half_angle_rad: float = math.radians(20.0)
-    entry_yield_factor: float = 2.0         # entry/exit yield losses, in units of tau_y
+    entry_yield_factor: float = 2.0  # entry/exit yield losses, in units of tau_y
     orifice_discharge: float = 0.7
-    neck_length_m: float = 0.025            # shoulder + nozzle below the body
-    gripper_time_s: float = 0.06            # finger position loop
-    release_s: float = 0.3                  # fingers open after the profile
-    record_after_s: float = 2.0             # keep recording the drip
-    air_inflow_m3_s_pa: float = 2e-9        # air sucked back through the orifice
+    neck_length_m: float = 0.025  # shoulder + nozzle below the body
+    gripper_time_s: float = 0.06  # finger position loop
+    release_s: float = 0.3  # fingers open after the profile
+    record_after_s: float = 2.0  # keep recording the drip
+    air_inflow_m3_s_pa: float = 2e-9  # air sucked back through the orifice
     structure_breakdown_per_ml: float = 0.8  # 1/s per ml/s of flow
-    bubble_rate_hz: float = 0.35            # at an empty, very thick bottle
+    bubble_rate_hz: float = 0.35  # at an empty, very thick bottle
     scale_hz: float = 5.0
     scale_time_s: float = 0.15
     scale_noise_g: float = 0.03
@@ -67,10 +68,10 @@ class SqueezeRig:
     nozzle_height_m: float = 0.02
     record_hz: float = 100.0
     gripper_noise_mm: float = 0.02
-    force_noise_n: float = 0.098            # 10 g (PAPER.md)
+    force_noise_n: float = 0.098  # 10 g (PAPER.md)
     force_vibration_n: float = 0.08
     gripper_mass_kg: float = 1.25
-    release_open_mm: float = 4.0            # fingers open this far past the profile's start
+    release_open_mm: float = 4.0  # fingers open this far past the profile's start
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,8 +138,9 @@ def nozzle_factors(orifice_radius_m: float, flow_index: float, rig: SqueezeRig) 
     return g_y, tip + cone
 
 
-def nozzle_flow_m3_s(dp_pa: float, tau_y: float, k: float, n: float, rho: float, r: float,
-                     g_y: float, g_k: float, rig: SqueezeRig) -> float:
+def nozzle_flow_m3_s(
+    dp_pa: float, tau_y: float, k: float, n: float, rho: float, r: float, g_y: float, g_k: float, rig: SqueezeRig
+) -> float:
     """Liquid flow through the nozzle for a driving pressure ``dp_pa`` >= 0, m³/s: the
     viscous/yield law blended with the orifice (Bernoulli) limit, 1/Q² = 1/Qv² + 1/Qk²."""
     excess = dp_pa - tau_y * g_y
@@ -149,16 +151,18 @@ def nozzle_flow_m3_s(dp_pa: float, tau_y: float, k: float, n: float, rho: float,
     return q_visc * q_orifice / math.sqrt(q_visc**2 + q_orifice**2)
 
 
-def _bubbles(liquid: FlowLiquid, fill_fraction: float, duration_s: float, rng: np.random.Generator,
-             rig: SqueezeRig) -> list[tuple[float, float, float, float]]:
+def _bubbles(
+    liquid: FlowLiquid, fill_fraction: float, duration_s: float, rng: np.random.Generator, rig: SqueezeRig
+) -> list[tuple[float, float, float, float]]:
     """Random bubble events (start s, duration s, flow blockage -, escaping air m³):
     trapped air is likelier in a thick sauce and a low bottle."""
     thickness = min(1.0, (liquid.consistency_pa_sn + liquid.yield_stress_pa / 10.0) / 5.0)
     rate = rig.bubble_rate_hz * thickness * (1.0 - fill_fraction)
     events = []
     for _ in range(rng.poisson(rate * duration_s)):
-        events.append((rng.uniform(0.5, duration_s), rng.uniform(0.1, 0.35), rng.uniform(0.4, 0.9),
-                       rng.uniform(0.05e-6, 0.4e-6)))
+        events.append(
+            (rng.uniform(0.5, duration_s), rng.uniform(0.1, 0.35), rng.uniform(0.4, 0.9), rng.uniform(0.05e-6, 0.4e-6))
+        )
     return events
 
 
@@ -169,17 +173,21 @@ def _bump(t: float, start: float, width: float) -> float:
     return 0.5 * (1.0 - math.cos(2 * math.pi * (t - start) / width))
 
 
-def profile_command(profile: SqueezeProfile, rig: SqueezeRig = SqueezeRig()
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def profile_command(profile: SqueezeProfile, rig: SqueezeRig = SqueezeRig()) -> tuple[np.ndarray, np.ndarray]:
     """The fixed profile followed by the release: (t_s [K+1], gripper_mm [K+1])."""
     t = np.append(profile.t_s, profile.duration_s + rig.release_s)
     d = np.append(profile.gripper_mm, profile.gripper_mm[0] + rig.release_open_mm)
     return t, d
 
 
-def simulate_squeeze(liquid: FlowLiquid, bottle: Bottle, command_t_s: np.ndarray,
-                     command_mm: np.ndarray, rng: np.random.Generator,
-                     rig: SqueezeRig = SqueezeRig()) -> SqueezeOutcome:
+def simulate_squeeze(
+    liquid: FlowLiquid,
+    bottle: Bottle,
+    command_t_s: np.ndarray,
+    command_mm: np.ndarray,
+    rng: np.random.Generator,
+    rig: SqueezeRig = SqueezeRig(),
+) -> SqueezeOutcome:
     """One squeeze cycle: the commanded finger separation (piecewise linear, held after
     its last sample), recorded until ``rig.record_after_s`` after the command ends.
 
@@ -221,15 +229,14 @@ def simulate_squeeze(liquid: FlowLiquid, bottle: Bottle, command_t_s: np.ndarray
     # less what the yield plug and the meniscus hold.
     p0_gauge = -rho * G_M_S2 * column0 + hold * rng.uniform(0.6, 1.0)
     # The wall already bulges (inwards: p0 < 0) at the start, consistent with p0.
-    v_air0 = (capacity - squeezed_m3(d_start) - v_fill
-              + (rig.wall_fast_m3_pa + rig.wall_slow_m3_pa) * p0_gauge)
-    gas0 = (P_ATM_PA + p0_gauge) * v_air0 ** rig.polytropic   # p V^kappa, with the amount folded in
+    v_air0 = capacity - squeezed_m3(d_start) - v_fill + (rig.wall_fast_m3_pa + rig.wall_slow_m3_pa) * p0_gauge
+    gas0 = (P_ATM_PA + p0_gauge) * v_air0**rig.polytropic  # p V^kappa, with the amount folded in
 
     def state_pressure(y: np.ndarray, d_mm: float) -> tuple[float, float]:
         v_out, v_fast, v_slow, v_creep, _, gas_scale = y[0], y[1], y[2], y[3], y[4], y[5]
         v_bottle = capacity - squeezed_m3(d_mm) - v_creep + v_fast + v_slow
         v_air = max(v_bottle - (v_fill - v_out), 1e-7)
-        p_abs = gas0 * gas_scale / v_air ** rig.polytropic
+        p_abs = gas0 * gas_scale / v_air**rig.polytropic
         return p_abs - P_ATM_PA, v_air
 
     def rhs(t: float, y: np.ndarray) -> list[float]:
@@ -241,8 +248,9 @@ def simulate_squeeze(liquid: FlowLiquid, bottle: Bottle, command_t_s: np.ndarray
         block = sum(depth * _bump(t, start, width) for start, width, depth, _ in bubbles)
         q = 0.0
         if drive > 0.0:
-            q = nozzle_flow_m3_s(drive, liquid.yield_stress_pa * rise, liquid.consistency_pa_sn * rise,
-                                 n, rho, orifice, g_y, g_k, rig) * (1.0 - min(block, 0.95))
+            q = nozzle_flow_m3_s(
+                drive, liquid.yield_stress_pa * rise, liquid.consistency_pa_sn * rise, n, rho, orifice, g_y, g_k, rig
+            ) * (1.0 - min(block, 0.95))
         # Escaping bubble air, and air sucked back in once the pressure falls below the head.
         d_gas = -sum(v / width * _bump(t, start, width) * 2.0 for start, width, _, v in bubbles) / max(v_air, 1e-7)
         suck = -drive - (liquid.yield_stress_pa * rise * g_y + 2 * p_capillary)
@@ -261,11 +269,18 @@ def simulate_squeeze(liquid: FlowLiquid, bottle: Bottle, command_t_s: np.ndarray
         ]
 
     t = np.arange(int(round(t_end * rig.record_hz)) + 1) / rig.record_hz
-    y0 = [0.0, rig.wall_fast_m3_pa * p0_gauge, rig.wall_slow_m3_pa * p0_gauge, 0.0,
-          liquid.structure, 1.0, d_start]
+    y0 = [0.0, rig.wall_fast_m3_pa * p0_gauge, rig.wall_slow_m3_pa * p0_gauge, 0.0, liquid.structure, 1.0, d_start]
     # The record's last sample may round past t_end (a stroke ending at 4.4399999 s).
-    sol = solve_ivp(rhs, (0.0, max(t_end, float(t[-1]))), y0, method="LSODA", t_eval=t, rtol=1e-6,
-                    atol=[1e-11, 1e-13, 1e-13, 1e-12, 1e-6, 1e-8, 1e-6], max_step=0.05)
+    sol = solve_ivp(
+        rhs,
+        (0.0, max(t_end, float(t[-1]))),
+        y0,
+        method="LSODA",
+        t_eval=t,
+        rtol=1e-6,
+        atol=[1e-11, 1e-13, 1e-13, 1e-12, 1e-6, 1e-8, 1e-6],
+        max_step=0.05,
+    )
     if not sol.success:
         raise RuntimeError(f"squeeze ODE failed: {sol.message}")
     v_out = np.maximum.accumulate(sol.y[0])
@@ -277,12 +292,15 @@ def simulate_squeeze(liquid: FlowLiquid, bottle: Bottle, command_t_s: np.ndarray
     # the falling stream adds a force, then noise and 0.1 g steps, at 5 Hz.
     fall_s = math.sqrt(2 * rig.nozzle_height_m / G_M_S2)
     landed_g = np.interp(t - fall_s, t, dispensed_ml * liquid.density_g_ml, left=0.0)
-    impact_g = liquid.density_g_ml * np.interp(t - fall_s, t, flow, left=0.0) * (
-        math.sqrt(2 * G_M_S2 * rig.nozzle_height_m) / G_M_S2)
+    impact_g = (
+        liquid.density_g_ml
+        * np.interp(t - fall_s, t, flow, left=0.0)
+        * (math.sqrt(2 * G_M_S2 * rig.nozzle_height_m) / G_M_S2)
+    )
     alpha = 1.0 - math.exp(-1.0 / (rig.record_hz * rig.scale_time_s))
     load = np.empty_like(t)
     acc = 0.0
-    for i, target in enumerate(landed_g + impact_g):   # first-order load-cell response
+    for i, target in enumerate(landed_g + impact_g):  # first-order load-cell response
         acc += alpha * (target - acc)
         load[i] = acc
     phase = rng.uniform(0.0, 1.0 / rig.scale_hz)
@@ -293,8 +311,18 @@ def simulate_squeeze(liquid: FlowLiquid, bottle: Bottle, command_t_s: np.ndarray
     remaining_kg = (v_fill * 1e6 - dispensed_ml) * liquid.density_g_ml / 1000.0
     force = G_M_S2 * (rig.gripper_mass_kg + bottle.mass_empty_g / 1000.0 + remaining_kg)
     vib_f = rng.uniform(7.0, 12.0)
-    force = (force + rig.force_noise_n * rng.standard_normal(t.size)
-             + rig.force_vibration_n * np.sin(2 * np.pi * vib_f * t + rng.uniform(0, 2 * np.pi)))
-    return SqueezeOutcome(t_s=t, gripper_mm=gripper, wrist_force_n=force, flow_ml_s=flow,
-                          dispensed_ml=dispensed_ml, scale_t_s=scale_t, scale_mass_g=scale_mass,
-                          structure=float(sol.y[4, -1]))
+    force = (
+        force
+        + rig.force_noise_n * rng.standard_normal(t.size)
+        + rig.force_vibration_n * np.sin(2 * np.pi * vib_f * t + rng.uniform(0, 2 * np.pi))
+    )
+    return SqueezeOutcome(
+        t_s=t,
+        gripper_mm=gripper,
+        wrist_force_n=force,
+        flow_ml_s=flow,
+        dispensed_ml=dispensed_ml,
+        scale_t_s=scale_t,
+        scale_mass_g=scale_mass,
+        structure=float(sol.y[4, -1]),
+    )

@@ -8,24 +8,33 @@ Exactly as published (paper.tex §IV-A.4): hidden layers (128, 32), Adam, 500 ep
 batch 32, learning rate 0.005 decayed by 0.9 every 15 epochs, L1 loss, inputs and outputs
 normalised. The activation is not stated; ReLU (PyTorch's usual choice) is used.
 """
+
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-
-from pathlib import Path
-
 from flax import serialization
 
 from fit.data import Normaliser, TrialArrays
-from fit.model import (ModelError, Prediction, check_cell_matches, check_finite, common_config,
-                       config_bottle_profile, config_json, needs_more_than_features, no_properties,
-                       on_flow_grid)
+from fit.model import (
+    ModelError,
+    Prediction,
+    check_cell_matches,
+    check_finite,
+    common_config,
+    config_bottle_profile,
+    config_json,
+    needs_more_than_features,
+    no_properties,
+    on_flow_grid,
+    rms_z_score,
+)
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import Liquid, Trial
@@ -67,8 +76,9 @@ class FittedMLP:
 
 def learning_rate_schedule(steps_per_epoch: int) -> optax.Schedule:
     """0.005 × 0.9^(epoch // 15), as published."""
-    return optax.exponential_decay(LEARNING_RATE, transition_steps=DECAY_EVERY_EPOCHS * steps_per_epoch,
-                                   decay_rate=DECAY_RATE, staircase=True)
+    return optax.exponential_decay(
+        LEARNING_RATE, transition_steps=DECAY_EVERY_EPOCHS * steps_per_epoch, decay_rate=DECAY_RATE, staircase=True
+    )
 
 
 def fit_mlp(x: np.ndarray, y: np.ndarray, seed: int = 0, epochs: int = EPOCHS) -> FittedMLP:
@@ -126,19 +136,29 @@ class PaperModel:
         return q, lam
 
 
-def fit_paper_model(features: np.ndarray, flow: np.ndarray, stacking: np.ndarray, has_stacking: np.ndarray,
-                    seed: int = 0, epochs: int = EPOCHS) -> PaperModel:
+def fit_paper_model(
+    features: np.ndarray,
+    flow: np.ndarray,
+    stacking: np.ndarray,
+    has_stacking: np.ndarray,
+    seed: int = 0,
+    epochs: int = EPOCHS,
+) -> PaperModel:
     """Fit both MLPs: the flow MLP on every trial, the stacking MLP on the trials of
     liquids with stacking data."""
     flow_mlp = fit_mlp(features, flow, seed, epochs)
-    stack_mlp = fit_mlp(features[has_stacking], stacking[has_stacking], seed + 1, epochs) if has_stacking.sum() >= 2 else None
+    stack_mlp = (
+        fit_mlp(features[has_stacking], stacking[has_stacking], seed + 1, epochs) if has_stacking.sum() >= 2 else None
+    )
     return PaperModel(flow_mlp, stack_mlp)
 
 
 # -- MODEL_DIR (paper-mlp and pp) ---------------------------------------------------------
 
-INPUTS = {"paper-mlp": "the 33-D exploration feature (DATA_FORMAT.md §4)",
-          "pp": "log10 of the viscometer reading (cP) and the true fill volume (ml)"}
+INPUTS = {
+    "paper-mlp": "the 33-D exploration feature (DATA_FORMAT.md §4)",
+    "pp": "log10 of the viscometer reading (cP) and the true fill volume (ml)",
+}
 
 
 def pp_inputs(viscosity_cp: np.ndarray, fill_ml: np.ndarray) -> np.ndarray:
@@ -151,8 +171,10 @@ def method_inputs(method: str, arrays: TrialArrays) -> np.ndarray:
     if method == "paper-mlp":
         return arrays.feature
     if not np.all(np.isfinite(arrays.viscosity_cp) & (arrays.viscosity_cp > 0)):
-        raise ModelError("method pp needs a viscometer reading (viscosity_cp > 0) for every train "
-                         "liquid; record it in /liquids/<name> or use --method paper-mlp")
+        raise ModelError(
+            "method pp needs a viscometer reading (viscosity_cp > 0) for every train "
+            "liquid; record it in /liquids/<name> or use --method paper-mlp"
+        )
     return pp_inputs(arrays.viscosity_cp, arrays.fill_ml)
 
 
@@ -169,7 +191,9 @@ class MLPModel:
 
     @property
     def description(self) -> str:
-        what = "the paper's two MLPs" if self.method == "paper-mlp" else "PP: the paper's MLPs on true viscosity and fill"
+        what = (
+            "the paper's two MLPs" if self.method == "paper-mlp" else "PP: the paper's MLPs on true viscosity and fill"
+        )
         return f"{self.method} ({what}, kitchen-artist {self.config.get('version')})"
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
@@ -177,8 +201,16 @@ class MLPModel:
 
     def _predict_inputs(self, x: np.ndarray) -> list[Prediction]:
         q, lam = self.mlps.predict(np.atleast_2d(np.asarray(x, float)))
-        return [Prediction(FLOW_T_S.copy(), q[i], STACKING_WIDTHS_MM.copy(), lam[i], no_properties())
-                for i in range(q.shape[0])]
+        return [
+            Prediction(FLOW_T_S.copy(), q[i], STACKING_WIDTHS_MM.copy(), lam[i], no_properties())
+            for i in range(q.shape[0])
+        ]
+
+    def feature_distance(self, features: np.ndarray) -> np.ndarray:
+        if self.method != "paper-mlp":
+            raise needs_more_than_features(self.method, "the liquid's viscometer reading and the true fill")
+        # The flow MLP's input normaliser was learned on the train trials' 33-D features.
+        return rms_z_score(self.mlps.flow.x_norm, features)
 
     def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         if self.method != "paper-mlp":
@@ -193,31 +225,52 @@ class MLPModel:
                 raise ModelError(f"trial {trial.id}: {exc}") from None
             return self._predict_inputs(x[None])[0]
         if liquid is None or not np.isfinite(liquid.viscosity_cp) or liquid.viscosity_cp <= 0:
-            raise ModelError(f"trial {trial.id}: method pp needs the liquid's viscometer reading "
-                             f"(viscosity_cp > 0); pass its dataset record with one")
+            raise ModelError(
+                f"trial {trial.id}: method pp needs the liquid's viscometer reading "
+                f"(viscosity_cp > 0); pass its dataset record with one"
+            )
         return self._predict_inputs(pp_inputs([liquid.viscosity_cp], [trial.fill_ml]))[0]
 
 
 def _mlp_state(m: FittedMLP | None) -> dict | None:
-    return None if m is None else {"params": m.params, "x_norm": m.x_norm.to_json(), "y_norm": m.y_norm.to_json(),
-                                   "out": m.out}
+    return (
+        None
+        if m is None
+        else {"params": m.params, "x_norm": m.x_norm.to_json(), "y_norm": m.y_norm.to_json(), "out": m.out}
+    )
 
 
-def mlp_files(method: str, mlps: PaperModel, bottle: Bottle, profile: SqueezeProfile, seed: int,
-              **extra) -> tuple[dict, dict[str, bytes | str]]:
+def mlp_files(
+    method: str, mlps: PaperModel, bottle: Bottle, profile: SqueezeProfile, seed: int, **extra
+) -> tuple[dict, dict[str, bytes | str]]:
     """(config, files) of a paper-mlp or pp MODEL_DIR."""
     state = {"flow": _mlp_state(mlps.flow), "stacking": _mlp_state(mlps.stacking)}
-    config = common_config(method, bottle, profile, seed, inputs=INPUTS[method],
-                           input_dim=int(mlps.flow.x_norm.mean.size),
-                           has_stacking_mlp=mlps.stacking is not None,
-                           recipe={"hidden": list(HIDDEN), "epochs": extra.pop("epochs", EPOCHS),
-                                   "batch_size": BATCH_SIZE, "learning_rate": LEARNING_RATE,
-                                   "decay_rate": DECAY_RATE, "decay_every_epochs": DECAY_EVERY_EPOCHS,
-                                   "loss": "L1", "activation": "relu"}, **extra)
+    config = common_config(
+        method,
+        bottle,
+        profile,
+        seed,
+        inputs=INPUTS[method],
+        input_dim=int(mlps.flow.x_norm.mean.size),
+        has_stacking_mlp=mlps.stacking is not None,
+        recipe={
+            "hidden": list(HIDDEN),
+            "epochs": extra.pop("epochs", EPOCHS),
+            "batch_size": BATCH_SIZE,
+            "learning_rate": LEARNING_RATE,
+            "decay_rate": DECAY_RATE,
+            "decay_every_epochs": DECAY_EVERY_EPOCHS,
+            "loss": "L1",
+            "activation": "relu",
+        },
+        **extra,
+    )
     params = {k: (None if v is None else v["params"]) for k, v in state.items()}
     config["normalisers"] = {k: (None if v is None else {"x": v["x_norm"], "y": v["y_norm"]}) for k, v in state.items()}
-    return config, {"config.json": config_json(config),
-                    "params.msgpack": serialization.to_bytes({k: v for k, v in params.items() if v is not None})}
+    return config, {
+        "config.json": config_json(config),
+        "params.msgpack": serialization.to_bytes({k: v for k, v in params.items() if v is not None}),
+    }
 
 
 def _template(input_dim: int, out: int) -> dict:
@@ -235,22 +288,31 @@ def load_mlp_model(path: Path, config: dict) -> MLPModel:
         params = serialization.from_bytes(template, (path / "params.msgpack").read_bytes())
 
         def fitted(name: str, out: int) -> FittedMLP:
-            return FittedMLP(params[name], Normaliser.from_json(norms[name]["x"]),
-                             Normaliser.from_json(norms[name]["y"]), out)
+            return FittedMLP(
+                params[name], Normaliser.from_json(norms[name]["x"]), Normaliser.from_json(norms[name]["y"]), out
+            )
 
-        mlps = PaperModel(fitted("flow", FLOW_T_S.size),
-                          fitted("stacking", STACKING_WIDTHS_MM.size) if config["has_stacking_mlp"] else None)
+        mlps = PaperModel(
+            fitted("flow", FLOW_T_S.size),
+            fitted("stacking", STACKING_WIDTHS_MM.size) if config["has_stacking_mlp"] else None,
+        )
     except Exception as exc:  # noqa: BLE001 — msgpack/flax raise many types on a damaged file
         raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
     check_finite(path, params)
     return MLPModel(config["method"], mlps, config, path)
 
 
-def fit_mlp_method(method: str, arrays: TrialArrays, bottle: Bottle, profile: SqueezeProfile, seed: int = 0,
-                   epochs: int = EPOCHS, **extra) -> tuple[MLPModel, dict[str, bytes | str]]:
+def fit_mlp_method(
+    method: str,
+    arrays: TrialArrays,
+    bottle: Bottle,
+    profile: SqueezeProfile,
+    seed: int = 0,
+    epochs: int = EPOCHS,
+    **extra,
+) -> tuple[MLPModel, dict[str, bytes | str]]:
     """Fit ``paper-mlp`` or ``pp`` on the train trials: (model, MODEL_DIR files)."""
     x = method_inputs(method, arrays)
-    mlps = fit_paper_model(x, arrays.flow_ml_s, np.nan_to_num(arrays.stacking_ml_cm), arrays.has_stacking,
-                           seed, epochs)
+    mlps = fit_paper_model(x, arrays.flow_ml_s, np.nan_to_num(arrays.stacking_ml_cm), arrays.has_stacking, seed, epochs)
     config, files = mlp_files(method, mlps, bottle, profile, seed, epochs=epochs, **extra)
     return MLPModel(method, mlps, config), files

@@ -18,6 +18,7 @@ Here:
   trial's liquid (``fit.model.stacking_or_nan``), NaN (null in ``ka.predictions/1``)
   for a liquid without stacking measurements.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -25,8 +26,17 @@ from pathlib import Path
 import numpy as np
 
 from fit.data import TrialArrays
-from fit.model import (ModelError, Prediction, check_cell_matches, common_config, config_bottle_profile,
-                       config_json, needs_more_than_features, no_properties, stacking_or_nan)
+from fit.model import (
+    ModelError,
+    Prediction,
+    check_cell_matches,
+    common_config,
+    config_bottle_profile,
+    config_json,
+    needs_more_than_features,
+    no_properties,
+    stacking_or_nan,
+)
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import Liquid, Trial
@@ -52,13 +62,15 @@ def squeezed_ml(separation_mm: np.ndarray, bottle: Bottle, squeezed_length_m: fl
     """Volume the fingers take from the bottle at each separation, ml (shape of the input)."""
     from physics import nozzle
 
-    v = nozzle.squeezed_volume_m3(np.asarray(separation_mm, float), bottle.inner_diameter_mm / 2000.0,
-                                  squeezed_length_m, 0.0, wall_mm())
+    v = nozzle.squeezed_volume_m3(
+        np.asarray(separation_mm, float), bottle.inner_diameter_mm / 2000.0, squeezed_length_m, 0.0, wall_mm()
+    )
     return np.asarray(v, dtype=float) * 1e6
 
 
-def volume_loss_flow_ml_s(profile: SqueezeProfile, bottle: Bottle, squeezed_length_m: float,
-                          t_s: np.ndarray = FLOW_T_S) -> np.ndarray:
+def volume_loss_flow_ml_s(
+    profile: SqueezeProfile, bottle: Bottle, squeezed_length_m: float, t_s: np.ndarray = FLOW_T_S
+) -> np.ndarray:
     """Rate of bottle-volume reduction under ``profile`` at ``t_s``, ml/s (Simple's flow)."""
     t = np.arange(0.0, profile.duration_s + _DT_S / 2, _DT_S)
     rate = np.gradient(squeezed_ml(profile.gripper_at(t), bottle, squeezed_length_m), t)
@@ -69,11 +81,15 @@ def fit_squeezed_length_m(arrays: TrialArrays, profile: SqueezeProfile, bottle: 
     """The effective squeezed length, m, that makes a cycle's volume loss the train trials'
     mean dispensed volume (trapezoid integral of the measured flow over the cycle)."""
     dispensed_ml = float(np.mean(np.trapezoid(arrays.flow_ml_s, FLOW_T_S, axis=1)))
-    per_metre = float(squeezed_ml(np.array([profile.gripper_mm[-1]]), bottle, 1.0)[0]
-                      - squeezed_ml(np.array([profile.gripper_mm[0]]), bottle, 1.0)[0])
+    per_metre = float(
+        squeezed_ml(np.array([profile.gripper_mm[-1]]), bottle, 1.0)[0]
+        - squeezed_ml(np.array([profile.gripper_mm[0]]), bottle, 1.0)[0]
+    )
     if per_metre <= 0.0 or dispensed_ml <= 0.0:
-        raise ModelError("method simple: the squeeze profile does not press the bottle (or the train "
-                         "trials dispensed nothing), so there is no volume reduction to fit")
+        raise ModelError(
+            "method simple: the squeeze profile does not press the bottle (or the train "
+            "trials dispensed nothing), so there is no volume reduction to fit"
+        )
     return dispensed_ml / per_metre
 
 
@@ -81,7 +97,7 @@ class SimpleModel:
     """A loaded Simple model (the ``fit.model.Model`` protocol)."""
 
     method = "simple"
-    from_exploration = False       # its strokes need the ground-truth stacking curve
+    from_exploration = False  # its strokes need the ground-truth stacking curve
 
     def __init__(self, config: dict, path: Path | str = "<memory>") -> None:
         self.config = config
@@ -96,33 +112,47 @@ class SimpleModel:
         self.flow_ml_s = volume_loss_flow_ml_s(self.squeeze_profile, self.bottle, self.squeezed_length_m)
 
     @classmethod
-    def from_config(cls, path: Path, config: dict) -> "SimpleModel":
+    def from_config(cls, path: Path, config: dict) -> SimpleModel:
         return cls(config, path)
 
     @property
     def description(self) -> str:
-        return (f"simple (bottle volume reduction under a constant-speed squeeze, +GT stacking: the "
-                f"dataset's measured curve; kitchen-artist {self.config.get('version')})")
+        return (
+            f"simple (bottle volume reduction under a constant-speed squeeze, +GT stacking: the "
+            f"dataset's measured curve; kitchen-artist {self.config.get('version')})"
+        )
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
         """The cell must have the bottle and the profile this model was derived from; the
         planner then commands ``self.squeeze_profile`` (the constant-speed ramp)."""
         check_cell_matches(self.bottle, self.cell_profile, bottle, profile, allow_mismatch)
 
-    def predict_features(self, features: np.ndarray) -> list[Prediction]:
+    def feature_distance(self, features: np.ndarray) -> np.ndarray:
+        raise needs_more_than_features("simple", "the liquid's measured stacking curve (Simple+GT)")
+
+    def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         raise needs_more_than_features("simple", "the liquid's measured stacking curve (Simple+GT)")
 
     def predict(self, trial: Trial, liquid: Liquid | None = None) -> Prediction:
         """The same flow curve for every trial; the stacking curve of ``liquid`` (NaN without)."""
-        return Prediction(FLOW_T_S.copy(), self.flow_ml_s.copy(), STACKING_WIDTHS_MM.copy(),
-                          stacking_or_nan(liquid), no_properties())
+        return Prediction(
+            FLOW_T_S.copy(), self.flow_ml_s.copy(), STACKING_WIDTHS_MM.copy(), stacking_or_nan(liquid), no_properties()
+        )
 
 
-def fit_simple(arrays: TrialArrays, bottle: Bottle, profile: SqueezeProfile, seed: int = 0,
-               **extra) -> tuple[SimpleModel, dict[str, str]]:
+def fit_simple(
+    arrays: TrialArrays, bottle: Bottle, profile: SqueezeProfile, seed: int = 0, **extra
+) -> tuple[SimpleModel, dict[str, str]]:
     """Fit Simple's one constant on the train trials: (model, MODEL_DIR files)."""
     length = fit_squeezed_length_m(arrays, profile, bottle)
-    config = common_config("simple", bottle, constant_speed_profile(profile), seed,
-                           cell_profile={"t_s": list(profile.t_s), "gripper_mm": list(profile.gripper_mm)},
-                           squeezed_length_m=length, wall_mm=wall_mm(), **extra)
+    config = common_config(
+        "simple",
+        bottle,
+        constant_speed_profile(profile),
+        seed,
+        cell_profile={"t_s": list(profile.t_s), "gripper_mm": list(profile.gripper_mm)},
+        squeezed_length_m=length,
+        wall_mm=wall_mm(),
+        **extra,
+    )
     return SimpleModel(config), {"config.json": config_json(config)}

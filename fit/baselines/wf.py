@@ -17,6 +17,7 @@ at once, so the evaluation plans a WF stroke with the flow this filter read from
 trial's own recorded squeeze (same bottle, same fill, same profile) — the best a
 feedback loop could know, with its lag.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -24,8 +25,17 @@ from pathlib import Path
 import numpy as np
 from scipy import linalg, signal
 
-from fit.model import (ModelError, Prediction, check_cell_matches, common_config, config_bottle_profile,
-                       config_json, needs_more_than_features, no_properties, stacking_or_nan)
+from fit.model import (
+    ModelError,
+    Prediction,
+    check_cell_matches,
+    common_config,
+    config_bottle_profile,
+    config_json,
+    needs_more_than_features,
+    no_properties,
+    stacking_or_nan,
+)
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, curve_error
 from ka.dataset import Dataset, Liquid, Squeeze, Trial
@@ -41,7 +51,7 @@ def steady_gain(q_over_r: float, dt_s: float) -> np.ndarray:
     f = np.array([[1.0, dt_s], [0.0, 1.0]])
     h = np.array([[1.0, 0.0]])
     q = q_over_r * np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
-    p = linalg.solve_discrete_are(f.T, h.T, q, np.array([[1.0]]))     # prior covariance
+    p = linalg.solve_discrete_are(f.T, h.T, q, np.array([[1.0]]))  # prior covariance
     return (p @ h.T / (h @ p @ h.T + 1.0)).ravel()
 
 
@@ -62,8 +72,9 @@ def filtered_rate_g_s(t_s: np.ndarray, mass_g: np.ndarray, q_over_r: float) -> n
     return signal.lfilter(num.ravel(), den, z - z[0])
 
 
-def flow_from_wrist_force(squeeze: Squeeze, density_g_ml: float, q_over_r: float,
-                          t_s: np.ndarray = FLOW_T_S) -> np.ndarray:
+def flow_from_wrist_force(
+    squeeze: Squeeze, density_g_ml: float, q_over_r: float, t_s: np.ndarray = FLOW_T_S
+) -> np.ndarray:
     """WF's flow curve at ``t_s``, ml/s: the held mass (wrist force / g) falls as liquid leaves."""
     if squeeze.t_s.size < 10 or np.any(np.diff(squeeze.t_s) <= 0):
         raise ModelError("method wf needs a wrist-force record of at least 10 increasing samples")
@@ -77,8 +88,12 @@ def fit_q_over_r(ds: Dataset, ids: list[str], flow_ml_s: np.ndarray) -> tuple[fl
     train trials (their measured flow curves [n, 18]); also the error of every grid value."""
     log = []
     for ratio in Q_OVER_R_GRID:
-        est = np.array([flow_from_wrist_force(ds.trials[i].squeeze, ds.liquids[ds.trials[i].liquid].density_g_ml,
-                                              ratio) for i in ids])
+        est = np.array(
+            [
+                flow_from_wrist_force(ds.trials[i].squeeze, ds.liquids[ds.trials[i].liquid].density_g_ml, ratio)
+                for i in ids
+            ]
+        )
         log.append({"q_over_r": float(ratio), "flow_error_ml_s": float(curve_error(est, flow_ml_s, FLOW_T_S).mean())})
     best = min(log, key=lambda e: e["flow_error_ml_s"])
     return best["q_over_r"], log
@@ -99,18 +114,23 @@ class WeightFeedbackModel:
         self.q_over_r = float(ratio)
 
     @classmethod
-    def from_config(cls, path: Path, config: dict) -> "WeightFeedbackModel":
+    def from_config(cls, path: Path, config: dict) -> WeightFeedbackModel:
         return cls(config, path)
 
     @property
     def description(self) -> str:
-        return (f"wf (Kalman-filtered wrist force / true density, q/r = {self.q_over_r:.3g} 1/s³; +GT stacking: "
-                f"the dataset's measured curve; kitchen-artist {self.config.get('version')})")
+        return (
+            f"wf (Kalman-filtered wrist force / true density, q/r = {self.q_over_r:.3g} 1/s³; +GT stacking: "
+            f"the dataset's measured curve; kitchen-artist {self.config.get('version')})"
+        )
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
         check_cell_matches(self.bottle, self.squeeze_profile, bottle, profile, allow_mismatch)
 
-    def predict_features(self, features: np.ndarray) -> list[Prediction]:
+    def feature_distance(self, features: np.ndarray) -> np.ndarray:
+        raise needs_more_than_features("wf", "the squeeze's wrist-force record and the liquid's true density")
+
+    def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         raise needs_more_than_features("wf", "the squeeze's wrist-force record and the liquid's true density")
 
     def predict(self, trial: Trial, liquid: Liquid | None = None) -> Prediction:
@@ -120,8 +140,9 @@ class WeightFeedbackModel:
         return Prediction(FLOW_T_S.copy(), q, STACKING_WIDTHS_MM.copy(), stacking_or_nan(liquid), no_properties())
 
 
-def fit_wf(ds: Dataset, ids: list[str], flow_ml_s: np.ndarray, seed: int = 0,
-           **extra) -> tuple[WeightFeedbackModel, dict[str, str]]:
+def fit_wf(
+    ds: Dataset, ids: list[str], flow_ml_s: np.ndarray, seed: int = 0, **extra
+) -> tuple[WeightFeedbackModel, dict[str, str]]:
     """Fit WF's q/r on the train trials ``ids`` with measured flows [n, 18]: (model, files)."""
     ratio, log = fit_q_over_r(ds, ids, flow_ml_s)
     config = common_config("wf", ds.bottle, ds.squeeze_profile, seed, q_over_r=ratio, grid_errors=log, **extra)

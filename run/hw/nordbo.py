@@ -18,6 +18,7 @@ Faults: no frame for ``dropout_s`` or a closed socket -> :class:`ka.cell.Connect
 for the socket, :class:`ka.cell.SensorFault` for a silent stream; NaN/inf or a torque
 beyond the saturation limit -> :class:`ka.cell.SensorFault`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,9 +36,9 @@ from run.hw.tcp import Connection, close_tcp, connect_tcp, start_reader
 LOG = logging.getLogger("ka.hw.nordbo")
 
 NORDBO_PORT = 2001
-FRAME = struct.Struct(">6d")          # Fx Fy Fz Tx Ty Tz, big-endian doubles (48 bytes)
+FRAME = struct.Struct(">6d")  # Fx Fy Fz Tx Ty Tz, big-endian doubles (48 bytes)
 DEFAULT_RATE_HZ = 1000
-DROPOUT_S = 0.05                      # 50 frames missing at 1000 Hz
+DROPOUT_S = 0.05  # 50 frames missing at 1000 Hz
 CONNECT_TIMEOUT_S = 2.0
 
 
@@ -58,19 +59,23 @@ def decode_frames(buffer: bytes) -> tuple[np.ndarray, bytes]:
     n = len(buffer) // FRAME.size
     if n == 0:
         return np.zeros((0, 6)), buffer
-    values = np.frombuffer(buffer[:n * FRAME.size], dtype=">f8").astype(float).reshape(n, 6)
-    return values, buffer[n * FRAME.size:]
+    values = np.frombuffer(buffer[: n * FRAME.size], dtype=">f8").astype(float).reshape(n, 6)
+    return values, buffer[n * FRAME.size :]
 
 
 def check_wrench(wrench: np.ndarray, saturation_nm: float, source: str = "F/T sensor") -> None:
     """Raise SensorFault for a NaN/inf component or a torque beyond ``saturation_nm``."""
     w = np.asarray(wrench, dtype=float)
     if not np.all(np.isfinite(w)):
-        raise SensorFault(f"{source}: non-finite reading {np.array2string(w, precision=3)}; "
-                          f"check the sensor cable and restart the sensor")
+        raise SensorFault(
+            f"{source}: non-finite reading {np.array2string(w, precision=3)}; "
+            f"check the sensor cable and restart the sensor"
+        )
     if np.max(np.abs(w[3:])) >= saturation_nm:
-        raise SensorFault(f"{source}: torque {np.max(np.abs(w[3:])):.2f} N·m at or beyond the "
-                          f"saturation limit {saturation_nm} N·m; the reading is not trustworthy")
+        raise SensorFault(
+            f"{source}: torque {np.max(np.abs(w[3:])):.2f} N·m at or beyond the "
+            f"saturation limit {saturation_nm} N·m; the reading is not trustworthy"
+        )
 
 
 class NordboFT(Connection):
@@ -85,9 +90,16 @@ class NordboFT(Connection):
       protocol: the command bytes.
     """
 
-    def __init__(self, host: str, port: int = NORDBO_PORT, *, rate_hz: int = DEFAULT_RATE_HZ,
-                 saturation_nm: float = 10.0, dropout_s: float = DROPOUT_S,
-                 protocol: NordboProtocol = NordboProtocol()) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int = NORDBO_PORT,
+        *,
+        rate_hz: int = DEFAULT_RATE_HZ,
+        saturation_nm: float = 10.0,
+        dropout_s: float = DROPOUT_S,
+        protocol: NordboProtocol = NordboProtocol(),
+    ) -> None:
         self.host, self.port = host, port
         self.rate_hz = rate_hz
         self.saturation_nm = saturation_nm
@@ -104,8 +116,9 @@ class NordboFT(Connection):
         self._stopping = False
 
     def connect(self) -> None:
-        self._sock = connect_tcp(self.host, self.port, CONNECT_TIMEOUT_S, "F/T sensor (Nordbo)",
-                                 "check its power, cable and IP address")
+        self._sock = connect_tcp(
+            self.host, self.port, CONNECT_TIMEOUT_S, "F/T sensor (Nordbo)", "check its power, cable and IP address"
+        )
         self._stopping = False
         self._buffer = b""
         self._reader = start_reader(self._sock, "nordbo-reader", self._on_data, self._on_closed)
@@ -161,8 +174,9 @@ class NordboFT(Connection):
             latest, at = self._latest.copy(), self._latest_host_s
         age = time.monotonic() - at if np.isfinite(at) else float("inf")
         if age > self.dropout_s:
-            raise SensorFault(f"F/T sensor: no data for {age:.3f} s (dropout limit {self.dropout_s} s); "
-                              f"check the sensor's stream")
+            raise SensorFault(
+                f"F/T sensor: no data for {age:.3f} s (dropout limit {self.dropout_s} s); check the sensor's stream"
+            )
         check_wrench(latest, self.saturation_nm, "F/T sensor")
         return latest
 
@@ -188,6 +202,8 @@ class NordboFT(Connection):
             if self._closed_reason is not None:
                 raise ConnectionLost(f"F/T sensor: connection lost ({self._closed_reason})")
             if time.monotonic() > end:
-                raise SensorFault(f"F/T sensor: no frame within {timeout_s} s of starting the stream; "
-                                  f"check the start command (run/hw/nordbo.py NordboProtocol)")
+                raise SensorFault(
+                    f"F/T sensor: no frame within {timeout_s} s of starting the stream; "
+                    f"check the start command (run/hw/nordbo.py NordboProtocol)"
+                )
             time.sleep(0.001)

@@ -1,12 +1,13 @@
 """The TCP plumbing the device clients share (WSG50 GCL, Nordbo stream): connect with a
 clear error, a reader thread that hands every received chunk to the client and reports
 why the stream ended, and an orderly close."""
+
 from __future__ import annotations
 
 import socket
 import threading
+from collections.abc import Callable
 from types import TracebackType
-from typing import Callable
 
 from ka.cell import ConnectionLost
 
@@ -25,8 +26,9 @@ class Connection:
         self.connect()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -42,8 +44,13 @@ def connect_tcp(host: str, port: int, timeout_s: float, what: str, fix: str) -> 
     return sock
 
 
-def start_reader(sock: socket.socket, name: str, on_data: Callable[[bytes], None],
-                 on_closed: Callable[[str], None], chunk_bytes: int = 65536) -> threading.Thread:
+def start_reader(
+    sock: socket.socket,
+    name: str,
+    on_data: Callable[[bytes], None],
+    on_closed: Callable[[str], None],
+    chunk_bytes: int = 65536,
+) -> threading.Thread:
     """A daemon thread that passes every chunk read from ``sock`` to ``on_data`` and, when
     the stream ends, calls ``on_closed`` once with the reason (the device closed it, or a
     socket error)."""

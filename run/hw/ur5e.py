@@ -19,11 +19,13 @@ What the adapter guarantees:
 ``actual_TCP_force``); :func:`torque_about_axis_nm` turns it into the torque about a
 joint's rotation axis, and :func:`wrench_in_tool_frame` rotates it into the tool frame.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import logging
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -34,20 +36,39 @@ LOG = logging.getLogger("ka.hw.ur5e")
 
 # Output variables of RTDE (UR "Real-Time Data Exchange (RTDE) Guide"); the receive side
 # subscribes to exactly these.
-RECEIVE_VARIABLES = ("timestamp", "actual_q", "actual_TCP_pose", "actual_TCP_force",
-                     "safety_mode", "safety_status_bits", "robot_mode", "runtime_state")
+RECEIVE_VARIABLES = (
+    "timestamp",
+    "actual_q",
+    "actual_TCP_pose",
+    "actual_TCP_force",
+    "safety_mode",
+    "safety_status_bits",
+    "robot_mode",
+    "runtime_state",
+)
 # safety_mode values (RTDE guide): 1 normal, 2 reduced; everything else stops us
 # (3 protective stop, 4 recovery, 5 safeguard stop, 6/7 system/robot emergency stop,
 # 8 violation, 9 fault, ...).
 SAFETY_MODES_OK = (1, 2)
-SAFETY_MODE_NAMES = {1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery", 5: "safeguard stop",
-                     6: "system emergency stop", 7: "robot emergency stop", 8: "violation", 9: "fault",
-                     10: "validate joint id", 11: "undefined", 12: "automatic mode safeguard stop",
-                     13: "three-position enabling stop"}
-SERVO_LOOKAHEAD_S = 0.1          # servoJ lookahead, s (ur_rtde range 0.03..0.2): smooth, ~0.1 s lag
-SERVO_GAIN = 300.0               # servoJ proportional gain (range 100..2000); the ur_rtde examples' value
-STALE_CYCLES = 25                # robot timestamp unchanged this many cycles (50 ms at 500 Hz): data lost
-MOVE_SPEED_RAD_S = 0.5           # moveJ to a start or home pose
+SAFETY_MODE_NAMES = {
+    1: "normal",
+    2: "reduced",
+    3: "protective stop",
+    4: "recovery",
+    5: "safeguard stop",
+    6: "system emergency stop",
+    7: "robot emergency stop",
+    8: "violation",
+    9: "fault",
+    10: "validate joint id",
+    11: "undefined",
+    12: "automatic mode safeguard stop",
+    13: "three-position enabling stop",
+}
+SERVO_LOOKAHEAD_S = 0.1  # servoJ lookahead, s (ur_rtde range 0.03..0.2): smooth, ~0.1 s lag
+SERVO_GAIN = 300.0  # servoJ proportional gain (range 100..2000); the ur_rtde examples' value
+STALE_CYCLES = 25  # robot timestamp unchanged this many cycles (50 ms at 500 Hz): data lost
+MOVE_SPEED_RAD_S = 0.5  # moveJ to a start or home pose
 MOVE_ACCEL_RAD_S2 = 0.8
 
 
@@ -80,16 +101,18 @@ class Arm(Protocol):
     def cycle_start(self) -> Any: ...
     def cycle_end(self, token: Any) -> None: ...
     def servo_j(self, q_rad: np.ndarray, dt_s: float) -> None: ...
-    def move_j(self, q_rad: np.ndarray, speed_rad_s: float = MOVE_SPEED_RAD_S,
-               accel_rad_s2: float = MOVE_ACCEL_RAD_S2) -> None: ...
+    def move_j(
+        self, q_rad: np.ndarray, speed_rad_s: float = MOVE_SPEED_RAD_S, accel_rad_s2: float = MOVE_ACCEL_RAD_S2
+    ) -> None: ...
     def servo_stop(self) -> None: ...
     def inverse_kinematics(self, pose: np.ndarray, q_near_rad: np.ndarray) -> np.ndarray: ...
     def zero_ft(self) -> None: ...
     def stop(self) -> None: ...
 
 
-def torque_about_axis_nm(wrench_base: np.ndarray, tcp_base_m: np.ndarray, axis_base: np.ndarray,
-                         axis_point_base_m: np.ndarray) -> np.ndarray:
+def torque_about_axis_nm(
+    wrench_base: np.ndarray, tcp_base_m: np.ndarray, axis_base: np.ndarray, axis_point_base_m: np.ndarray
+) -> np.ndarray:
     """Torque about a rotation axis from a wrench measured at the TCP (base frame).
 
     The moment about a point J is M_J = M_TCP + (p_TCP - J) x F, and its component along
@@ -130,11 +153,18 @@ class UR5e(Connection):
         tests pass fakes.
     """
 
-    def __init__(self, host: str, *, frequency_hz: float = 500.0,
-                 tcp_offset_m_rad: tuple[float, ...] = (0.0,) * 6, payload_kg: float = 0.0,
-                 payload_cog_m: tuple[float, float, float] = (0.0, 0.0, 0.0), watchdog_hz: float = 50.0,
-                 control_factory: Callable[..., Any] | None = None,
-                 receive_factory: Callable[..., Any] | None = None) -> None:
+    def __init__(
+        self,
+        host: str,
+        *,
+        frequency_hz: float = 500.0,
+        tcp_offset_m_rad: tuple[float, ...] = (0.0,) * 6,
+        payload_kg: float = 0.0,
+        payload_cog_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        watchdog_hz: float = 50.0,
+        control_factory: Callable[..., Any] | None = None,
+        receive_factory: Callable[..., Any] | None = None,
+    ) -> None:
         self.host = host
         self.frequency_hz = frequency_hz
         self.tcp_offset_m_rad = tuple(float(v) for v in tcp_offset_m_rad)
@@ -163,8 +193,10 @@ class UR5e(Connection):
             self.control = control_factory(self.host, self.frequency_hz)
         except RuntimeError as exc:
             self.close()
-            raise ConnectionLost(f"arm: cannot connect to the UR5e at {self.host} ({exc}); check that the "
-                                 f"robot is on, in remote control mode, and reachable") from None
+            raise ConnectionLost(
+                f"arm: cannot connect to the UR5e at {self.host} ({exc}); check that the "
+                f"robot is on, in remote control mode, and reachable"
+            ) from None
         try:
             if self.watchdog_hz > 0:
                 self._call("setWatchdog", self.watchdog_hz)
@@ -181,7 +213,7 @@ class UR5e(Connection):
             for name in ("servoStop", "stopScript", "disconnect"):
                 try:
                     getattr(self.control, name)()
-                except Exception as exc:               # keep closing the rest
+                except Exception as exc:  # keep closing the rest
                     LOG.error("UR5e %s on close failed: %s", name, exc)
             self.control = None
         if self.receive is not None:
@@ -219,8 +251,9 @@ class UR5e(Connection):
             raise ProtectiveStop("arm: emergency stop pressed; release it and re-enable the arm")
         mode = int(self._read("getSafetyMode"))
         if mode not in SAFETY_MODES_OK:
-            raise ProtectiveStop(f"arm: safety mode {mode} ({SAFETY_MODE_NAMES.get(mode, 'unknown')}); "
-                                 f"clear it on the teach pendant")
+            raise ProtectiveStop(
+                f"arm: safety mode {mode} ({SAFETY_MODE_NAMES.get(mode, 'unknown')}); clear it on the teach pendant"
+            )
         return mode
 
     def state(self) -> ArmState:
@@ -232,15 +265,19 @@ class UR5e(Connection):
         if ts == self._last_timestamp:
             self._stale += 1
             if self._stale >= STALE_CYCLES:
-                raise ConnectionLost(f"arm: no new RTDE data for {self._stale} cycles "
-                                     f"({self._stale / self.frequency_hz * 1000:.0f} ms)")
+                raise ConnectionLost(
+                    f"arm: no new RTDE data for {self._stale} cycles ({self._stale / self.frequency_hz * 1000:.0f} ms)"
+                )
         else:
             self._stale = 0
         self._last_timestamp = ts
-        return ArmState(timestamp_s=ts, q_rad=np.asarray(self._read("getActualQ"), dtype=float),
-                        tcp_pose=np.asarray(self._read("getActualTCPPose"), dtype=float),
-                        tcp_wrench=np.asarray(self._read("getActualTCPForce"), dtype=float),
-                        safety_mode=mode)
+        return ArmState(
+            timestamp_s=ts,
+            q_rad=np.asarray(self._read("getActualQ"), dtype=float),
+            tcp_pose=np.asarray(self._read("getActualTCPPose"), dtype=float),
+            tcp_wrench=np.asarray(self._read("getActualTCPForce"), dtype=float),
+            safety_mode=mode,
+        )
 
     # -- the fixed-period loop -------------------------------------------------------------
     def cycle_start(self) -> Any:
@@ -257,13 +294,13 @@ class UR5e(Connection):
     def servo_j(self, q_rad: np.ndarray, dt_s: float) -> None:
         """Servo to joint target ``q_rad`` [6] over ``dt_s`` (``servoJ``; speed and
         acceleration are unused by ur_rtde's servoJ)."""
-        if not self._call("servoJ", [float(v) for v in q_rad], 0.0, 0.0, float(dt_s),
-                          SERVO_LOOKAHEAD_S, SERVO_GAIN):
+        if not self._call("servoJ", [float(v) for v in q_rad], 0.0, 0.0, float(dt_s), SERVO_LOOKAHEAD_S, SERVO_GAIN):
             self.check_safety()
             raise ConnectionLost("arm: servoJ was refused by the controller (control script not running)")
 
-    def move_j(self, q_rad: np.ndarray, speed_rad_s: float = MOVE_SPEED_RAD_S,
-               accel_rad_s2: float = MOVE_ACCEL_RAD_S2) -> None:
+    def move_j(
+        self, q_rad: np.ndarray, speed_rad_s: float = MOVE_SPEED_RAD_S, accel_rad_s2: float = MOVE_ACCEL_RAD_S2
+    ) -> None:
         """Blocking ``moveJ`` to ``q_rad`` [6]; a refused or interrupted move raises."""
         ok = self._call("moveJ", [float(v) for v in q_rad], float(speed_rad_s), float(accel_rad_s2), False)
         self.check_safety()

@@ -28,6 +28,7 @@ the gripper's minimum finger speed (the 15 s gradual phase: 51 -> 48 mm is 0.2 m
 below a WSG50's few mm/s), each command is a small step of the target at the minimum
 speed, so the fingers follow the profile as a fine staircase.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -44,12 +45,12 @@ from run.hw.tcp import Connection, close_tcp, connect_tcp, start_reader
 LOG = logging.getLogger("ka.hw.wsg50")
 
 GCL_PORT = 1000
-REPLY_TIMEOUT_S = 2.0         # an ACK or a query reply takes a few ms on the LAN
-MOTION_TIMEOUT_S = 10.0       # HOME and full-stroke moves take ~1-2 s at 100 mm/s
-MAX_SPEED_MM_S = 420.0        # WSG50 maximum finger speed (datasheet)
-COMMAND_RATE_HZ = 10.0        # MOVE commands while streaming a profile
-POSITION_POLL_HZ = 50.0       # POS? queries while streaming (the finger log's rate)
-SPEED_MARGIN = 1.25           # each step runs this much faster than needed, so it ends before the next
+REPLY_TIMEOUT_S = 2.0  # an ACK or a query reply takes a few ms on the LAN
+MOTION_TIMEOUT_S = 10.0  # HOME and full-stroke moves take ~1-2 s at 100 mm/s
+MAX_SPEED_MM_S = 420.0  # WSG50 maximum finger speed (datasheet)
+COMMAND_RATE_HZ = 10.0  # MOVE commands while streaming a profile
+POSITION_POLL_HZ = 50.0  # POS? queries while streaming (the finger log's rate)
+SPEED_MARGIN = 1.25  # each step runs this much faster than needed, so it ends before the next
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,9 +62,13 @@ class MoveCommand:
     speed_mm_s: float
 
 
-def profile_commands(t_s: np.ndarray, gripper_mm: np.ndarray, min_speed_mm_s: float,
-                     rate_hz: float = COMMAND_RATE_HZ, max_speed_mm_s: float = MAX_SPEED_MM_S
-                     ) -> list[MoveCommand]:
+def profile_commands(
+    t_s: np.ndarray,
+    gripper_mm: np.ndarray,
+    min_speed_mm_s: float,
+    rate_hz: float = COMMAND_RATE_HZ,
+    max_speed_mm_s: float = MAX_SPEED_MM_S,
+) -> list[MoveCommand]:
     """``MOVE`` commands that make the fingers follow a piecewise-linear profile.
 
     At every tick ``t_k = k / rate_hz`` the target is the profile one tick ahead,
@@ -93,7 +98,7 @@ def profile_commands(t_s: np.ndarray, gripper_mm: np.ndarray, min_speed_mm_s: fl
     last_target = None
     for tk in ticks:
         now_mm = float(np.interp(tk, t, d))
-        target = round(float(np.interp(tk + dt, t, d)), 3)     # the WSG resolves ~0.1 mm; 1 um is plenty
+        target = round(float(np.interp(tk + dt, t, d)), 3)  # the WSG resolves ~0.1 mm; 1 um is plenty
         if last_target is not None and abs(target - last_target) < 1e-9:
             continue
         needed = abs(target - (now_mm if last_target is None else last_target)) / dt * SPEED_MARGIN
@@ -117,9 +122,18 @@ class WSG50(Connection):
       timeout_s: how long a reply may take before the connection counts as lost, s.
     """
 
-    def __init__(self, host: str, port: int = GCL_PORT, *, force_limit_n: float, open_mm: float,
-                 open_speed_mm_s: float = 60.0, min_speed_mm_s: float = 5.0, home: bool = False,
-                 timeout_s: float = REPLY_TIMEOUT_S) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int = GCL_PORT,
+        *,
+        force_limit_n: float,
+        open_mm: float,
+        open_speed_mm_s: float = 60.0,
+        min_speed_mm_s: float = 5.0,
+        home: bool = False,
+        timeout_s: float = REPLY_TIMEOUT_S,
+    ) -> None:
         self.host, self.port = host, port
         self.force_limit_n = force_limit_n
         self.open_mm = open_mm
@@ -130,8 +144,8 @@ class WSG50(Connection):
         self._sock: socket.socket | None = None
         self._reader: threading.Thread | None = None
         self._cond = threading.Condition()
-        self._lines: list[str] = []            # replies not yet claimed by a waiter
-        self._errors: list[str] = []           # ERR lines seen while streaming
+        self._lines: list[str] = []  # replies not yet claimed by a waiter
+        self._errors: list[str] = []  # ERR lines seen while streaming
         self._closed_reason: str | None = None
         self._position_mm = float("nan")
         self._position_host_s = float("nan")
@@ -143,8 +157,9 @@ class WSG50(Connection):
     # -- connection ----------------------------------------------------------------------
     def connect(self) -> None:
         """Open the socket, start the reader, FSACK, set the force limit (and HOME)."""
-        self._sock = connect_tcp(self.host, self.port, self.timeout_s, "gripper (WSG50)",
-                                 "check the gripper's power, cable and IP address")
+        self._sock = connect_tcp(
+            self.host, self.port, self.timeout_s, "gripper (WSG50)", "check the gripper's power, cable and IP address"
+        )
         self._closed_reason = None
         self._buffer = b""
         self._reader = start_reader(self._sock, "wsg50-reader", self._on_data, self._on_closed, 4096)
@@ -162,9 +177,12 @@ class WSG50(Connection):
             if self._closed_reason is None:
                 # Wait no longer than a full-stroke opening plus a reply: a gripper that
                 # stopped answering must not hold up the shutdown for MOTION_TIMEOUT_S.
-                self.command(f"MOVE({self.open_mm:.3f}, {self.open_speed_mm_s:.3f})", done="FIN",
-                             timeout_s=self.timeout_s + self.open_mm / self.open_speed_mm_s)
-        except Exception as exc:                    # still say BYE and close
+                self.command(
+                    f"MOVE({self.open_mm:.3f}, {self.open_speed_mm_s:.3f})",
+                    done="FIN",
+                    timeout_s=self.timeout_s + self.open_mm / self.open_speed_mm_s,
+                )
+        except Exception as exc:  # still say BYE and close
             LOG.error("could not open the fingers on close: %s", exc)
         try:
             if self._closed_reason is None:
@@ -200,7 +218,7 @@ class WSG50(Connection):
             if line.startswith("ERR"):
                 self._errors.append(line)
             self._lines.append(line)
-            del self._lines[:-200]                  # unclaimed ACK/FIN of streamed MOVEs
+            del self._lines[:-200]  # unclaimed ACK/FIN of streamed MOVEs
             self._cond.notify_all()
 
     def _send(self, text: str) -> None:
@@ -225,12 +243,14 @@ class WSG50(Connection):
                             raise GripperFault(f"gripper: {what} failed: {line}")
                         return line
                 if self._closed_reason is not None:
-                    raise ConnectionLost(f"gripper: connection to WSG50 lost while waiting for {what} "
-                                         f"({self._closed_reason})")
+                    raise ConnectionLost(
+                        f"gripper: connection to WSG50 lost while waiting for {what} ({self._closed_reason})"
+                    )
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise ConnectionLost(f"gripper: no reply to {what} within {timeout_s:.1f} s; "
-                                         f"check the gripper's network connection")
+                    raise ConnectionLost(
+                        f"gripper: no reply to {what} within {timeout_s:.1f} s; check the gripper's network connection"
+                    )
                 self._cond.wait(left)
 
     def _request(self, text: str, match, what: str, timeout_s: float) -> str:
@@ -246,21 +266,32 @@ class WSG50(Connection):
         """Send an action command (``NAME(args)``) and wait for its ``ACK NAME`` or
         ``FIN NAME`` (``done``); returns that line."""
         name = text.split("(", 1)[0].strip().upper()
-        return self._request(text, lambda ln: ln.upper() == f"{done} {name}" or ln.upper().startswith(f"ERR {name}"),
-                             name, self.timeout_s if timeout_s is None else timeout_s)
+        return self._request(
+            text,
+            lambda ln: ln.upper() == f"{done} {name}" or ln.upper().startswith(f"ERR {name}"),
+            name,
+            self.timeout_s if timeout_s is None else timeout_s,
+        )
 
     def query(self, key: str) -> str:
         """``KEY?`` -> the value of ``KEY=value``."""
-        line = self._request(f"{key}?", lambda ln: ln.upper().startswith(f"{key}=") or ln.upper().startswith(f"ERR {key}"),
-                             f"{key}?", self.timeout_s)
+        line = self._request(
+            f"{key}?",
+            lambda ln: ln.upper().startswith(f"{key}=") or ln.upper().startswith(f"ERR {key}"),
+            f"{key}?",
+            self.timeout_s,
+        )
         return line.split("=", 1)[1]
 
     # -- gripper API ---------------------------------------------------------------------
     def set_force_limit(self, force_n: float) -> None:
         """Grip force limit, N (``FORCELIMIT=``, see the module docstring)."""
-        self._request(f"FORCELIMIT={force_n:.1f}",
-                      lambda ln: ln.upper().startswith("FORCELIMIT") or ln.upper().startswith("ERR FORCELIMIT"),
-                      "FORCELIMIT", self.timeout_s)
+        self._request(
+            f"FORCELIMIT={force_n:.1f}",
+            lambda ln: ln.upper().startswith("FORCELIMIT") or ln.upper().startswith("ERR FORCELIMIT"),
+            "FORCELIMIT",
+            self.timeout_s,
+        )
 
     def move(self, pos_mm: float, speed_mm_s: float, *, wait: bool = True) -> None:
         """``MOVE(pos, speed)``; with ``wait`` until ``FIN MOVE``."""
@@ -309,8 +340,9 @@ class WSG50(Connection):
             pending = self._poll_pending_since
         now = time.monotonic()
         if pending is not None and now - pending > self.timeout_s:
-            raise ConnectionLost(f"gripper: no position reply for {now - pending:.1f} s; "
-                                 f"check the gripper's network connection")
+            raise ConnectionLost(
+                f"gripper: no position reply for {now - pending:.1f} s; check the gripper's network connection"
+            )
         while self._stream_next < len(self._stream) and self._stream[self._stream_next].t_s <= t_s:
             c = self._stream[self._stream_next]
             self._send(f"MOVE({c.target_mm:.3f}, {c.speed_mm_s:.3f})")

@@ -1,6 +1,7 @@
 """The paper's baselines: each fits a reduced dataset and beats the train-set mean curve;
 MODEL_DIRs round-trip through the one loader; bad input gives the clear error and writes
 nothing."""
+
 from __future__ import annotations
 
 import json
@@ -21,8 +22,22 @@ def bench(tmp_path_factory):
     from run.collect import main, parse_args
 
     out = tmp_path_factory.mktemp("data") / "bench.h5"
-    rc = main(parse_args(["--sim", "--out", str(out), "--quick", "--jobs", "2", "--figure", "none", "--liquids",
-                          "maple_syrup,sriracha,ketchup,honey_bbq,kefir,corn_oil"]))
+    rc = main(
+        parse_args(
+            [
+                "--sim",
+                "--out",
+                str(out),
+                "--quick",
+                "--jobs",
+                "2",
+                "--figure",
+                "none",
+                "--liquids",
+                "maple_syrup,sriracha,ketchup,honey_bbq,kefir,corn_oil",
+            ]
+        )
+    )
     assert rc == 0
     return out
 
@@ -57,9 +72,9 @@ def test_wf_recovers_a_known_flow_from_a_noisy_wrist_force():
     The fitted Kalman filter's flow curves beat the mean curve by far, and the fit picks
     an interior q/r (not the grid's ends)."""
     from fit.baselines import wf
+    from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
     from ka.curves import FLOW_T_S
     from ka.dataset import Dataset, Exploration, Liquid, Squeeze, Trial
-    from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
 
     rng = np.random.default_rng(0)
     t = np.arange(0.0, 19.0, 0.01)
@@ -105,10 +120,11 @@ def test_simple_is_the_volume_loss_of_a_constant_speed_squeeze(data):
     assert model.squeeze_profile.gripper_mm == (ds.squeeze_profile.gripper_mm[0], ds.squeeze_profile.gripper_mm[-1])
     p = model.predict(ds.trials[test.ids[0]], ds.liquids[test.liquid_names[0]])
     # The knots are 1 s apart: the trapezoid of the knots is within 3 % of the exact volume loss.
-    assert np.trapezoid(p.flow_ml_s, FLOW_T_S) == pytest.approx(np.trapezoid(train.flow_ml_s, FLOW_T_S, axis=1).mean(),
-                                                                 rel=0.03)
+    assert np.trapezoid(p.flow_ml_s, FLOW_T_S) == pytest.approx(
+        np.trapezoid(train.flow_ml_s, FLOW_T_S, axis=1).mean(), rel=0.03
+    )
     np.testing.assert_allclose(p.stacking_ml_cm, test.stacking_ml_cm[0])
-    model.check_cell(ds.bottle, ds.squeeze_profile)      # derived from the dataset's cell: accepted
+    model.check_cell(ds.bottle, ds.squeeze_profile)  # derived from the dataset's cell: accepted
 
 
 @pytest.mark.parametrize("method", ["paper-mlp", "pp", "simple", "wf"])
@@ -126,10 +142,11 @@ def test_model_dir_round_trip_and_protocol(method, data, tmp_path):
     a, b = model.predict(trial, liquid), loaded.predict(trial, liquid)
     np.testing.assert_allclose(a.flow_ml_s, b.flow_ml_s, rtol=1e-6)
     np.testing.assert_allclose(a.stacking_ml_cm, b.stacking_ml_cm, rtol=1e-6)
-    assert set(a.properties.values()) == {None}            # no interpretable estimates
+    assert set(a.properties.values()) == {None}  # no interpretable estimates
     assert loaded.from_exploration == (method == "paper-mlp")
     if loaded.from_exploration:
         from ka.features import features_of
+
         np.testing.assert_allclose(loaded.predict_features(features_of([trial]))[0].flow_ml_s, a.flow_ml_s, rtol=1e-6)
     else:
         with pytest.raises(ModelError, match=f"method {method} needs .*call model.predict\\(trial, liquid\\)"):
@@ -138,7 +155,8 @@ def test_model_dir_round_trip_and_protocol(method, data, tmp_path):
 
 def test_predict_cli_for_a_baseline_writes_the_contract(data, bench, tmp_path):
     from fit.predict import main, parse_args
-    from fit.train import main as train_main, parse_args as train_args
+    from fit.train import main as train_main
+    from fit.train import parse_args as train_args
 
     out = tmp_path / "simple"
     assert train_main(train_args(["--data", str(bench), "--out", str(out), "--method", "simple"])) == 0
@@ -169,9 +187,13 @@ def test_bad_input_gives_the_error_and_writes_nothing(bench, tmp_path, capsys):
     assert "invalid choice: 'magic'" in capsys.readouterr().err
 
     ds = load_dataset(bench)
-    only_test = Dataset(ds.bottle, ds.squeeze_profile, ds.source,
-                        {k: v for k, v in ds.liquids.items() if v.split == "test"},
-                        {k: v for k, v in ds.trials.items() if ds.liquids[v.liquid].split == "test"})
+    only_test = Dataset(
+        ds.bottle,
+        ds.squeeze_profile,
+        ds.source,
+        {k: v for k, v in ds.liquids.items() if v.split == "test"},
+        {k: v for k, v in ds.trials.items() if ds.liquids[v.liquid].split == "test"},
+    )
     path = tmp_path / "test_only.h5"
     save_dataset(only_test, path)
     for method in ("paper-mlp", "simple", "wf"):

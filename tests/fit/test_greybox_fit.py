@@ -1,5 +1,6 @@
 """Fitting the grey-box model: it learns, it recovers a known liquid, the step compiles
 once, models round-trip through MODEL_DIR, and the CLIs follow the contract."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -30,8 +31,22 @@ def mini_dataset(tmp_path_factory):
     from run.collect import main, parse_args
 
     out = tmp_path_factory.mktemp("data") / "mini.h5"
-    rc = main(parse_args(["--sim", "--out", str(out), "--quick", "--jobs", "1", "--figure", "none",
-                          "--liquids", "maple_syrup,ketchup,honey_bbq"]))
+    rc = main(
+        parse_args(
+            [
+                "--sim",
+                "--out",
+                str(out),
+                "--quick",
+                "--jobs",
+                "1",
+                "--figure",
+                "none",
+                "--liquids",
+                "maple_syrup,ketchup,honey_bbq",
+            ]
+        )
+    )
     assert rc == 0
     return out
 
@@ -64,12 +79,18 @@ def test_stages_share_one_loss_and_train_what_they_say():
     batch = gf.Batch.of(arrays, norm)
     table = jnp.asarray(gf._initial_raw()[None], jnp.float32)
     idx = jnp.arange(batch.size)
-    for stage, moved, still in ((gf.Stage.for_system_identification(), ("table",), ("encoder", "flow_residual")),
-                                (gf.Stage.for_end_to_end(FAST), ("encoder", "flow_residual"), ("table",))):
+    for stage, moved, still in (
+        (gf.Stage.for_system_identification(), ("table",), ("encoder", "flow_residual")),
+        (gf.Stage.for_end_to_end(FAST), ("encoder", "flow_residual"), ("table",)),
+    ):
         (g_table, g_model), _ = jax.grad(loss, has_aux=True)((table, params), batch, idx, stage)
-        norms = {"table": float(jnp.abs(g_table).sum()),
-                 **{k: float(sum(jnp.abs(x).sum() for x in jax.tree_util.tree_leaves(getattr(g_model, k))))
-                    for k in ("encoder", "flow_residual")}}
+        norms = {
+            "table": float(jnp.abs(g_table).sum()),
+            **{
+                k: float(sum(jnp.abs(x).sum() for x in jax.tree_util.tree_leaves(getattr(g_model, k))))
+                for k in ("encoder", "flow_residual")
+            },
+        }
         assert all(norms[k] > 0.0 for k in moved), (stage, norms)
         assert all(norms[k] == 0.0 for k in still), (stage, norms)
 
@@ -79,8 +100,10 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch):
     """Stages 1 and 3 of a whole fit run one compiled step, also when the end-to-end
     stage has fewer trials than a minibatch (held-out liquid, small dataset)."""
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    truth = [Liquid(f(ty), f(k), f(0.6), f(1.1), f(0.0), f(2.0)) for ty, k in ((0.01, 0.01), (1.0, 0.5), (5.0, 3.0),
-                                                                              (20.0, 8.0))]
+    truth = [
+        Liquid(f(ty), f(k), f(0.6), f(1.1), f(0.0), f(2.0))
+        for ty, k in ((0.01, 0.01), (1.0, 0.5), (5.0, 3.0), (20.0, 8.0))
+    ]
     arrays = _synthetic_arrays(truth)
     traces = {"n": 0}
     original = gf.stage_loss
@@ -91,6 +114,7 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch):
         def counted(*a):
             traces["n"] += 1
             return loss(*a)
+
         return counted
 
     monkeypatch.setattr(gf, "stage_loss", counting_stage_loss)
@@ -117,20 +141,30 @@ def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
             rows.append((li, np.asarray(q), np.asarray(lam), np.asarray(feat), mass, fill))
     n = len(rows)
     return TrialArrays(
-        ids=[f"s{i}" for i in range(n)], liquid_names=[f"liq{r[0]}" for r in rows],
-        liquid_index=np.array([r[0] for r in rows]), liquids=[f"liq{i}" for i in range(len(truth))],
-        feature=np.array([r[3] for r in rows]), liquid_mass_g=np.array([r[4] for r in rows]),
-        flow_ml_s=np.array([r[1] for r in rows]), stacking_ml_cm=np.array([r[2] for r in rows]),
-        has_stacking=np.ones(n, bool), angle_rad=np.tile(angle, (n, 1)), torque_nm=np.zeros((n, t.size)),
-        fill_ml=np.array([r[5] for r in rows]), density_g_ml=np.array([float(truth[r[0]].density_g_ml) for r in rows]),
-        viscosity_cp=np.full(n, np.nan))
+        ids=[f"s{i}" for i in range(n)],
+        liquid_names=[f"liq{r[0]}" for r in rows],
+        liquid_index=np.array([r[0] for r in rows]),
+        liquids=[f"liq{i}" for i in range(len(truth))],
+        feature=np.array([r[3] for r in rows]),
+        liquid_mass_g=np.array([r[4] for r in rows]),
+        flow_ml_s=np.array([r[1] for r in rows]),
+        stacking_ml_cm=np.array([r[2] for r in rows]),
+        has_stacking=np.ones(n, bool),
+        angle_rad=np.tile(angle, (n, 1)),
+        torque_nm=np.zeros((n, t.size)),
+        fill_ml=np.array([r[5] for r in rows]),
+        density_g_ml=np.array([float(truth[r[0]].density_g_ml) for r in rows]),
+        viscosity_cp=np.full(n, np.nan),
+    )
 
 
 @pytest.mark.slow
 def test_system_identification_recovers_a_known_liquid():
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    truth = [Liquid(f(8.0), f(12.0), f(0.4), f(1.10), f(0.0), f(1.5)),
-             Liquid(f(1e-2), f(0.3), f(1.0), f(1.30), f(0.0), f(2.0))]
+    truth = [
+        Liquid(f(8.0), f(12.0), f(0.4), f(1.10), f(0.0), f(1.5)),
+        Liquid(f(1e-2), f(0.3), f(1.0), f(1.30), f(0.0), f(2.0)),
+    ]
     arrays = _synthetic_arrays(truth)
     norm = Normaliser.fit(arrays.feature)
     physics = gf.Physics(GEOM, norm)
@@ -174,11 +208,12 @@ def test_reduced_fit_learns_and_round_trips(mini_dataset, tmp_path):
     np.testing.assert_array_equal(a.flow_ml_s, b.flow_ml_s)
     np.testing.assert_array_equal(a.stacking_ml_cm, b.stacking_ml_cm)
     assert a.flow_ml_s.shape == (18,) and a.stacking_ml_cm.shape == (10,)
-    assert np.all(np.diff(a.stacking_ml_cm) > 0)          # wider lines need more sauce
+    assert np.all(np.diff(a.stacking_ml_cm) > 0)  # wider lines need more sauce
     assert set(json.loads((out / "sysid.json").read_text())) == {"ketchup", "honey_bbq"}
 
     # fit.predict writes ka.predictions/1 for every trial.
-    from fit.predict import main as predict_main, parse_args as predict_args
+    from fit.predict import main as predict_main
+    from fit.predict import parse_args as predict_args
 
     pred_path = tmp_path / "pred.json"
     assert predict_main(predict_args(["--model", str(out), "--data", str(mini_dataset), "--out", str(pred_path)])) == 0
@@ -188,14 +223,24 @@ def test_reduced_fit_learns_and_round_trips(mini_dataset, tmp_path):
     assert set(doc["trials"]) == set(ds.trials)
     entry = doc["trials"][trial.id]
     assert len(entry["flow_ml_s"]) == 18 and len(entry["stacking_volume_per_length_ml_cm"]) == 10
-    assert set(entry["properties"]) == {"viscosity_cp_at_10_per_s", "yield_stress_pa", "consistency_pa_sn",
-                                        "flow_index", "fill_ml", "density_g_ml"}
+    assert set(entry["properties"]) == {
+        "viscosity_cp_at_10_per_s",
+        "yield_stress_pa",
+        "consistency_pa_sn",
+        "flow_index",
+        "fill_ml",
+        "density_g_ml",
+    }
     assert entry["flow_ml_s"] == pytest.approx(a.flow_ml_s.tolist(), rel=1e-5)
     assert "encoder only" in doc["model"]
     # With --refine the output says so, and every estimate is still a finite number.
     refined_path = tmp_path / "refined.json"
-    assert predict_main(predict_args(["--model", str(out), "--data", str(mini_dataset), "--out",
-                                      str(refined_path), "--refine"])) == 0
+    assert (
+        predict_main(
+            predict_args(["--model", str(out), "--data", str(mini_dataset), "--out", str(refined_path), "--refine"])
+        )
+        == 0
+    )
     refined = json.loads(refined_path.read_text())
     assert "test-time refinement" in refined["model"]
     assert all(np.isfinite(v) for t in refined["trials"].values() for v in t["properties"].values())
@@ -212,10 +257,17 @@ def test_missing_or_corrupt_model_dir(tmp_path):
     (d / "params.msgpack").write_bytes(b"\x00")
     with pytest.raises(ModelError, match="config.json: unreadable"):
         load_model(d)
-    (d / "config.json").write_text(json.dumps({"format": "ka.model/1", "method": "greybox",
-                                               "normaliser": {"mean": [0.0] * 33, "std": [1.0] * 33},
-                                               "bottle": json.loads(DEFAULT_BOTTLE.to_json()),
-                                               "squeeze_profile": json.loads(DEFAULT_SQUEEZE.to_json())}))
+    (d / "config.json").write_text(
+        json.dumps(
+            {
+                "format": "ka.model/1",
+                "method": "greybox",
+                "normaliser": {"mean": [0.0] * 33, "std": [1.0] * 33},
+                "bottle": json.loads(DEFAULT_BOTTLE.to_json()),
+                "squeeze_profile": json.loads(DEFAULT_SQUEEZE.to_json()),
+            }
+        )
+    )
     with pytest.raises(ModelError, match="corrupt model"):
         load_model(d)
     # A model of an older version whose parameters no longer fit says so.
@@ -231,8 +283,9 @@ def test_train_cli_errors_write_nothing(tmp_path, capsys):
     assert main(parse_args(["--data", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "m")])) == 2
     assert "file not found" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
-    assert main(parse_args(["--data", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "m"),
-                            "--method", "wf"])) == 2
+    assert (
+        main(parse_args(["--data", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "m"), "--method", "wf"])) == 2
+    )
     assert "file not found" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
 
@@ -271,8 +324,10 @@ def test_fits_a_dataset_from_another_source(mini_dataset, tmp_path):
     """Another cell's recording: explorations at 500 Hz ending at 10.6 s, the scale at
     10 Hz, a different bottle and profile in the attributes. It must fit and predict with
     no code change, and the model must carry that bottle and profile."""
-    from fit.predict import main as predict_main, parse_args as predict_args
-    from fit.train import main as train_main, parse_args as train_args
+    from fit.predict import main as predict_main
+    from fit.predict import parse_args as predict_args
+    from fit.train import main as train_main
+    from fit.train import parse_args as train_args
     from ka.config import Bottle, SqueezeProfile
     from ka.dataset import Dataset, Exploration, Squeeze, save_dataset
 
@@ -285,9 +340,13 @@ def test_fits_a_dataset_from_another_source(mini_dataset, tmp_path):
         scale_t = np.arange(0.05, sq.scale_t_s[-1], 0.1)
         s = Squeeze(sq.t_s, sq.gripper_mm, sq.wrist_force_n, scale_t, np.interp(scale_t, sq.scale_t_s, sq.scale_mass_g))
         trials[tid] = dataclasses.replace(t, explore=e, squeeze=s)
-    other = Dataset(bottle=Bottle(45.0, 600.0, 64.0, 195.0, 3.0),
-                    squeeze_profile=SqueezeProfile((0.0, 2.5, 17.0), (66.0, 52.0, 48.0)),
-                    source="another simulator", liquids=ds.liquids, trials=trials)
+    other = Dataset(
+        bottle=Bottle(45.0, 600.0, 64.0, 195.0, 3.0),
+        squeeze_profile=SqueezeProfile((0.0, 2.5, 17.0), (66.0, 52.0, 48.0)),
+        source="another simulator",
+        liquids=ds.liquids,
+        trials=trials,
+    )
     path = tmp_path / "other.h5"
     save_dataset(other, path)
     out = tmp_path / "model"
@@ -300,15 +359,20 @@ def test_fits_a_dataset_from_another_source(mini_dataset, tmp_path):
     doc = json.loads(pred.read_text())
     assert all(np.all(np.isfinite(v["flow_ml_s"])) for v in doc["trials"].values())
     # The model is tied to its cell: the original dataset (other bottle) is refused.
-    assert predict_main(predict_args(["--model", str(out), "--data", str(mini_dataset),
-                                      "--out", str(tmp_path / "refused.json")])) == 2
+    assert (
+        predict_main(
+            predict_args(["--model", str(out), "--data", str(mini_dataset), "--out", str(tmp_path / "refused.json")])
+        )
+        == 2
+    )
     assert not (tmp_path / "refused.json").exists()
 
 
 def test_stacking_loss_ignores_extrapolated_widths():
     from fit.data import labelled_widths
     from ka.curves import STACKING_WIDTHS_MM
-    from ka.dataset import Liquid as DatasetLiquid, Stacking
+    from ka.dataset import Liquid as DatasetLiquid
+    from ka.dataset import Stacking
 
     # Streams labelled 7–14 mm: 5 mm and the widths past 14 mm are the curve's straight-line guess.
     st = Stacking(volume_per_length_ml_cm=np.array([0.1, 0.2, 0.3, 0.4]), thickness_mm=np.array([7.0, 9.0, 12.0, 14.0]))
@@ -316,9 +380,10 @@ def test_stacking_loss_ignores_extrapolated_widths():
     inside = labelled_widths(liquid)
     np.testing.assert_array_equal(inside, (STACKING_WIDTHS_MM >= 7.0) & (STACKING_WIDTHS_MM <= 14.0))
     lam = jnp.zeros(10)
-    target = jnp.where(jnp.asarray(inside), 0.02, 5.0)       # wildly off outside the labels
-    _, stack = gf._curve_losses(jnp.zeros(18), lam, jnp.zeros(18), target, jnp.asarray(1.0),
-                                jnp.asarray(inside, jnp.float32))
+    target = jnp.where(jnp.asarray(inside), 0.02, 5.0)  # wildly off outside the labels
+    _, stack = gf._curve_losses(
+        jnp.zeros(18), lam, jnp.zeros(18), target, jnp.asarray(1.0), jnp.asarray(inside, jnp.float32)
+    )
     assert float(stack) == pytest.approx(0.02 / gf.STACKING_SCALE_ML_CM)
 
 
@@ -327,8 +392,10 @@ def test_each_liquid_starts_from_the_candidate_that_explains_it():
     gradient cannot reach a sloshing liquid (an overdamped slosh has no gradient towards
     the peak it should show)."""
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    truth = [Liquid(f(1e-2), f(2e-3), f(0.6), f(1.0), f(0.0), f(2.0)),       # water-like
-             Liquid(f(30.0), f(10.0), f(0.6), f(1.1), f(0.0), f(2.0))]       # a paste
+    truth = [
+        Liquid(f(1e-2), f(2e-3), f(0.6), f(1.0), f(0.0), f(2.0)),  # water-like
+        Liquid(f(30.0), f(10.0), f(0.6), f(1.1), f(0.0), f(2.0)),
+    ]  # a paste
     arrays = _synthetic_arrays(truth)
     norm = Normaliser.fit(arrays.feature)
     physics = gf.Physics(GEOM, norm)

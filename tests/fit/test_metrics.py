@@ -1,4 +1,5 @@
 """The paper's metrics against hand-computed cases."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,7 +11,7 @@ from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 
 def test_flow_curve_error_of_a_constant_offset_and_a_ramp():
     true = np.zeros((2, 18))
-    pred = np.stack([np.full(18, 0.2), FLOW_T_S / 17.0])     # offset 0.2; a ramp 0..1 over 0..17 s
+    pred = np.stack([np.full(18, 0.2), FLOW_T_S / 17.0])  # offset 0.2; a ramp 0..1 over 0..17 s
     # A ramp read at 0, 4.25, 8.5, 12.75, 17 s: 0, .25, .5, .75, 1 -> mean 0.5 (PCHIP is exact on a line).
     np.testing.assert_allclose(metrics.flow_curve_errors(pred, true), [0.2, 0.5], atol=1e-12)
 
@@ -38,8 +39,9 @@ def test_width_score_skips_the_line_ends():
 
 
 def test_property_errors():
-    np.testing.assert_allclose(metrics.log10_errors([200.0, 10.0, np.nan], [100.0, 1000.0, 5.0]),
-                               [np.log10(2), 2.0, np.nan])
+    np.testing.assert_allclose(
+        metrics.log10_errors([200.0, 10.0, np.nan], [100.0, 1000.0, 5.0]), [np.log10(2), 2.0, np.nan]
+    )
     np.testing.assert_allclose(metrics.relative_errors_pct([110.0, 90.0], [100.0, 100.0]), [10.0, 10.0])
 
 

@@ -1,4 +1,5 @@
 """The paper's MLP baseline: the published recipe, and that it learns."""
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -13,8 +14,8 @@ def test_hyperparameters_are_the_published_ones():
     assert (paper_mlp.EPOCHS, paper_mlp.BATCH_SIZE) == (500, 32)
     schedule = paper_mlp.learning_rate_schedule(steps_per_epoch=10)
     assert np.isclose(float(schedule(0)), 0.005)
-    assert np.isclose(float(schedule(149)), 0.005)           # still epoch 14
-    assert np.isclose(float(schedule(150)), 0.005 * 0.9)     # epoch 15
+    assert np.isclose(float(schedule(149)), 0.005)  # still epoch 14
+    assert np.isclose(float(schedule(150)), 0.005 * 0.9)  # epoch 15
     assert np.isclose(float(schedule(300)), 0.005 * 0.81)
 
 

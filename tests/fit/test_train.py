@@ -1,4 +1,5 @@
 """``fit.train.subsample``: the data-efficiency studies' fraction of the train trials."""
+
 import collections
 
 import numpy as np
@@ -15,12 +16,22 @@ def arrays_of(counts: dict[str, int]) -> TrialArrays:
     liquids = sorted(counts)
     n = len(names)
     zeros = np.zeros(n)
-    return TrialArrays(ids=[f"t{i:03d}" for i in range(n)], liquid_names=names,
-                       liquid_index=np.array([liquids.index(x) for x in names]), liquids=liquids,
-                       feature=np.zeros((n, 33)), liquid_mass_g=zeros, flow_ml_s=np.zeros((n, 18)),
-                       stacking_ml_cm=np.zeros((n, 10)), has_stacking=np.zeros(n, bool),
-                       angle_rad=np.zeros((n, 4)), torque_nm=np.zeros((n, 4)), fill_ml=zeros,
-                       density_g_ml=zeros, viscosity_cp=zeros)
+    return TrialArrays(
+        ids=[f"t{i:03d}" for i in range(n)],
+        liquid_names=names,
+        liquid_index=np.array([liquids.index(x) for x in names]),
+        liquids=liquids,
+        feature=np.zeros((n, 33)),
+        liquid_mass_g=zeros,
+        flow_ml_s=np.zeros((n, 18)),
+        stacking_ml_cm=np.zeros((n, 10)),
+        has_stacking=np.zeros(n, bool),
+        angle_rad=np.zeros((n, 4)),
+        torque_nm=np.zeros((n, 4)),
+        fill_ml=zeros,
+        density_g_ml=zeros,
+        viscosity_cp=zeros,
+    )
 
 
 def test_subsample_keeps_every_liquid_and_the_quota():

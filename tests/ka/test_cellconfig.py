@@ -1,5 +1,6 @@
 """Cell config: the shipped TOML files load, and each kind of mistake gives an error that
 names the file, the key and the fix."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,18 +22,23 @@ def test_example_robot_cell_loads_with_its_addresses():
     assert cfg.bottle == SIM_CELL.bottle and cfg.squeeze_profile == SIM_CELL.squeeze_profile
 
 
-@pytest.mark.parametrize("edit, message", [
-    (("speed_mm_s = 250.0", "speed_mm_s = -1.0"), "[limits]: 'speed_mm_s' must be positive"),
-    (("shape = \"circle\"", "shape = \"oval\""), "'shape' must be one of circle, rectangle"),
-    (("yaw_deg = 0.0", "yaw_deg = 0.0\ncolour = 1"), "unknown key(s) colour"),
-    (("travel_height_mm = 40.0", "travel_height_mm = 10.0"), "'travel_height_mm' (10.0) must be above"),
-    (("workspace_min_mm = [-200.0, -200.0, 2.0]", "workspace_min_mm = [-200.0, -200.0, 20.0]"),
-     "'nozzle_height_mm' = 15.0 mm is outside the workspace z range"),
-    (("open_mm = 68.0", "open_mm = 60.0"), "'open_mm' must be wider than the squeeze profile"),
-    (("frequency_hz = 500.0", "frequency_hz = \"fast\""), "'frequency_hz' must be a finite number"),
-    (("nozzle_diameter_mm = 3.2", ""), "missing key 'nozzle_diameter_mm'"),
-    (("margin_mm = 15.0", "margin_mm = 200.0"), "the margin leaves no drawable area"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (("speed_mm_s = 250.0", "speed_mm_s = -1.0"), "[limits]: 'speed_mm_s' must be positive"),
+        (('shape = "circle"', 'shape = "oval"'), "'shape' must be one of circle, rectangle"),
+        (("yaw_deg = 0.0", "yaw_deg = 0.0\ncolour = 1"), "unknown key(s) colour"),
+        (("travel_height_mm = 40.0", "travel_height_mm = 10.0"), "'travel_height_mm' (10.0) must be above"),
+        (
+            ("workspace_min_mm = [-200.0, -200.0, 2.0]", "workspace_min_mm = [-200.0, -200.0, 20.0]"),
+            "'nozzle_height_mm' = 15.0 mm is outside the workspace z range",
+        ),
+        (("open_mm = 68.0", "open_mm = 60.0"), "'open_mm' must be wider than the squeeze profile"),
+        (("frequency_hz = 500.0", 'frequency_hz = "fast"'), "'frequency_hz' must be a finite number"),
+        (("nozzle_diameter_mm = 3.2", ""), "missing key 'nozzle_diameter_mm'"),
+        (("margin_mm = 15.0", "margin_mm = 200.0"), "the margin leaves no drawable area"),
+    ],
+)
 def test_bad_values_are_named(tmp_path, edit, message):
     path = tmp_path / "cell.toml"
     path.write_text(SIM_TOML.replace(*edit, 1))

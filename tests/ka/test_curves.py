@@ -1,4 +1,5 @@
 """Measured and predicted curves against cases whose answer is known."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -112,8 +113,7 @@ def test_flow_ends_are_held_then_refused():
     inner = measured_flow_curve(t, mass, DENSITY_G_ML, t_s=np.array([0.2, 16.8]))
     assert flow[0] == inner[0] and flow[-1] == inner[1]  # held at the end samples
     short = np.arange(0.0, 15.0 + 1e-9, 0.2)
-    with pytest.raises(ValueError,
-                       match=r"flow wanted at 16…17 s but the scale record covers 0…15 s"):
+    with pytest.raises(ValueError, match=r"flow wanted at 16…17 s but the scale record covers 0…15 s"):
         measured_flow_curve(short, _scale(_mass(short), short), DENSITY_G_ML)
     held = measured_flow_curve(short, _scale(_mass(short), short), DENSITY_G_ML, max_hold_s=2.0)
     assert held[16] == held[15] == held[17]
@@ -124,8 +124,7 @@ def test_flow_ends_are_held_then_refused():
     [
         (np.arange(4.0), np.zeros(4), 1.0, r"scale_t_s must be a 1-D array of at least 5 values"),
         (np.arange(20.0), np.zeros(19), 1.0, r"scale_mass_g has 19 samples but scale_t_s has 20"),
-        (np.r_[0.0, 0.0, np.arange(2.0, 20.0)], np.zeros(20), 1.0,
-         r"scale_t_s must increase strictly"),
+        (np.r_[0.0, 0.0, np.arange(2.0, 20.0)], np.zeros(20), 1.0, r"scale_t_s must increase strictly"),
         (np.arange(20.0), np.zeros(20), 0.0, r"density_g_ml must be a finite positive number"),
         (np.arange(20.0), np.r_[np.nan, np.zeros(19)], 1.0, r"scale_mass_g contains NaN"),
     ],
@@ -189,12 +188,10 @@ def test_stacking_bad_input(vpl, thick, message):
 def test_width_inverts_volume_per_length():
     vpl_curve = _vpl_power(STACKING_WIDTHS_MM)
     w = np.linspace(5.0, 20.0, 301)
-    back = width_at(volume_per_length_at(w, STACKING_WIDTHS_MM, vpl_curve),
-                    STACKING_WIDTHS_MM, vpl_curve)
+    back = width_at(volume_per_length_at(w, STACKING_WIDTHS_MM, vpl_curve), STACKING_WIDTHS_MM, vpl_curve)
     # Bisection to float resolution on a strictly increasing PCHIP: 1e-9 mm.
     np.testing.assert_allclose(back, w, atol=1e-9)
-    np.testing.assert_allclose(width_at(vpl_curve, STACKING_WIDTHS_MM, vpl_curve),
-                               STACKING_WIDTHS_MM, atol=1e-9)
+    np.testing.assert_allclose(width_at(vpl_curve, STACKING_WIDTHS_MM, vpl_curve), STACKING_WIDTHS_MM, atol=1e-9)
     w_out = np.array([2.0, 3.5, 22.0, 30.0])
     lam_out = volume_per_length_at(w_out, STACKING_WIDTHS_MM, vpl_curve, extrapolate=True)
     back_out = width_at(lam_out, STACKING_WIDTHS_MM, vpl_curve, extrapolate=True)
@@ -203,8 +200,11 @@ def test_width_inverts_volume_per_length():
 
 def test_stacking_helpers_refuse_out_of_range_and_non_monotone():
     vpl_curve = _vpl_power(STACKING_WIDTHS_MM)
-    with pytest.raises(ValueError, match=r"width 30…30 mm is outside the curve's range 5–20 mm; "
-                                         r"pass extrapolate=True"):
+    with pytest.raises(
+        ValueError,
+        match=r"width 30…30 mm is outside the curve's range 5–20 mm; "
+        r"pass extrapolate=True",
+    ):
         volume_per_length_at(30.0, STACKING_WIDTHS_MM, vpl_curve)
     with pytest.raises(ValueError, match=r"volume per length 1…1 ml/cm is outside"):
         width_at(1.0, STACKING_WIDTHS_MM, vpl_curve)
@@ -215,8 +215,7 @@ def test_stacking_helpers_refuse_out_of_range_and_non_monotone():
 
 
 def test_flow_at_interpolates_without_undershoot():
-    knots = np.array([0.0, 0.0, 3.0, 0.2, 0.0, 0.0, 1.0, 1.0, 0.5, 0.0, 0.0, 0.0,
-                      0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    knots = np.array([0.0, 0.0, 3.0, 0.2, 0.0, 0.0, 1.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(flow_at(FLOW_T_S, FLOW_T_S, knots), knots, atol=EXACT)
     dense = flow_at(np.linspace(0.0, 17.0, 1701), FLOW_T_S, knots)
     assert dense.min() >= 0.0  # PCHIP stays between neighbouring knots
@@ -252,7 +251,7 @@ def test_stacking_extrapolation_is_robust_to_one_misread_end_label():
     vpl = 0.03 * thickness
     true_20 = 0.03 * 20.0
     misread = thickness.copy()
-    misread[-2] += 0.4          # the 11 mm stream labelled 11.4 mm
+    misread[-2] += 0.4  # the 11 mm stream labelled 11.4 mm
     got_20 = measured_stacking_curve(vpl, misread, np.array([20.0]))[0]
     secant_slope = (vpl[-1] - vpl[-2]) / (misread[-1] - misread[-2])
     secant_20 = vpl[-1] + secant_slope * (20.0 - misread[-1])

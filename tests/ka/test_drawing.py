@@ -1,4 +1,5 @@
 """Drawings: SVG and line-art loading, placement, ordering, resampling."""
+
 from __future__ import annotations
 
 import math
@@ -10,11 +11,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ka.cellconfig import Plate
-from ka.drawing import (Drawing, DrawingError, DrawingStroke, load_drawing, order_strokes, place_on_plate,
-                        resample_polyline, travel_length_mm)
+from ka.drawing import (
+    Drawing,
+    DrawingError,
+    DrawingStroke,
+    load_drawing,
+    order_strokes,
+    place_on_plate,
+    resample_polyline,
+    travel_length_mm,
+)
 
 DRAWINGS = Path(__file__).resolve().parents[2] / "data" / "drawings"
-PLATE = Plate()                               # 270 mm circle, 15 mm margin: radius 120 mm drawable
+PLATE = Plate()  # 270 mm circle, 15 mm margin: radius 120 mm drawable
 RECT = Plate(shape="rectangle", width_mm=300.0, height_mm=200.0, margin_mm=10.0)
 
 
@@ -30,8 +39,9 @@ def circle_points(xy: np.ndarray, centre, radius) -> np.ndarray:
 
 # -- resampling ---------------------------------------------------------------------------
 
+
 def test_resampling_a_line_is_exact():
-    xy = np.array([[0.0, 0.0], [30.0, 40.0]])                  # 50 mm
+    xy = np.array([[0.0, 0.0], [30.0, 40.0]])  # 50 mm
     out = resample_polyline(xy, 2.0)
     assert out.shape == (26, 2)
     np.testing.assert_allclose(out, np.linspace(0, 1, 26)[:, None] * [30.0, 40.0], atol=1e-12)
@@ -58,6 +68,7 @@ def test_resampling_a_circle_keeps_arc_length_and_stays_on_it():
 
 # -- SVG ----------------------------------------------------------------------------------
 
+
 def test_svg_circle_is_flattened_within_tolerance_in_mm(tmp_path):
     path = svg(tmp_path, '<circle cx="50" cy="50" r="30" fill="none" stroke="red" stroke-width="6"/>')
     for tol in (0.5, 0.05):
@@ -72,8 +83,10 @@ def test_svg_circle_is_flattened_within_tolerance_in_mm(tmp_path):
 
 
 def test_svg_transforms_arcs_and_beziers(tmp_path):
-    body = ('<g transform="translate(10 20) scale(2)">'
-            '<path d="M 0 0 L 10 0 A 5 5 0 0 1 10 10 C 5 15, 0 15, 0 10" stroke="#00f" fill="none"/></g>')
+    body = (
+        '<g transform="translate(10 20) scale(2)">'
+        '<path d="M 0 0 L 10 0 A 5 5 0 0 1 10 10 C 5 15, 0 15, 0 10" stroke="#00f" fill="none"/></g>'
+    )
     (s,) = load_drawing(svg(tmp_path, body), tolerance_mm=0.01).strokes
     # Line: (10, -20) -> (30, -20); arc radius 10 mm (scaled) centred (30, -30); ends at (30, -40).
     np.testing.assert_allclose(s.xy_mm[0], [10.0, -20.0], atol=1e-6)
@@ -82,24 +95,33 @@ def test_svg_transforms_arcs_and_beziers(tmp_path):
     np.testing.assert_allclose(s.xy_mm[-1], [10.0, -40.0], atol=1e-6)
     # The cubic's length: quadrature of its speed (x = 30 − 30t..., scaled by 2).
     t = np.linspace(0, 1, 20001)
-    p = np.stack([(1 - t)**3 * 10 + 3 * (1 - t)**2 * t * 5, (1 - t)**3 * 10 + 3 * (1 - t)**2 * t * 15
-                  + 3 * (1 - t) * t**2 * 15 + t**3 * 10], -1) * 2
+    p = (
+        np.stack(
+            [
+                (1 - t) ** 3 * 10 + 3 * (1 - t) ** 2 * t * 5,
+                (1 - t) ** 3 * 10 + 3 * (1 - t) ** 2 * t * 15 + 3 * (1 - t) * t**2 * 15 + t**3 * 10,
+            ],
+            -1,
+        )
+        * 2
+    )
     cubic = float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
     assert s.length_mm == pytest.approx(20.0 + np.pi * 10.0 + cubic, abs=0.05)
-    assert s.width_mm is None                 # no explicit stroke-width
+    assert s.width_mm is None  # no explicit stroke-width
 
 
 def test_colour_map_chooses_the_sauce_and_subpaths_split(tmp_path):
-    body = ('<path d="M 0 0 L 10 0 M 20 0 L 30 0" stroke="red" fill="none"/>'
-            '<line x1="0" y1="50" x2="50" y2="50" stroke="#5c3317"/>'
-            '<rect x="0" y="0" width="10" height="10" fill="black"/>')   # fill only: not drawn
+    body = (
+        '<path d="M 0 0 L 10 0 M 20 0 L 30 0" stroke="red" fill="none"/>'
+        '<line x1="0" y1="50" x2="50" y2="50" stroke="#5c3317"/>'
+        '<rect x="0" y="0" width="10" height="10" fill="black"/>'
+    )  # fill only: not drawn
     d = load_drawing(svg(tmp_path, body), colour_to_sauce={"red": "ketchup", "#5C3317": "chocolate"})
     assert [s.sauce for s in d.strokes] == ["ketchup", "ketchup", "chocolate"]
 
 
 def test_example_drawings_load_and_fit():
-    two = load_drawing(DRAWINGS / "two_sauce.svg",
-                       colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"})
+    two = load_drawing(DRAWINGS / "two_sauce.svg", colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"})
     assert {s.sauce for s in two.strokes} == {"ketchup", "chocolate_syrup"}
     for name in ("heart.svg", "spiral.svg", "wave_border.svg", "star.png"):
         d = load_drawing(DRAWINGS / name, default_sauce="ketchup")
@@ -115,8 +137,8 @@ def test_line_art_is_traced_with_its_thickness(tmp_path):
     img = np.full((120, 160), 255, np.uint8)
     rows, cols = np.mgrid[:120, :160]
     r = np.hypot(rows - 60, cols - 80)
-    img[(r >= 42.5) & (r < 47.5)] = 0                            # a ring of radius 45 px, 5 px thick
-    img[40:49, 20:141] = 0                                      # a 9-px bar across it, 121 px long
+    img[(r >= 42.5) & (r < 47.5)] = 0  # a ring of radius 45 px, 5 px thick
+    img[40:49, 20:141] = 0  # a 9-px bar across it, 121 px long
     io.imsave(tmp_path / "art.png", img, check_contrast=False)
     d = load_drawing(tmp_path / "art.png", default_sauce="s")
     widths = sorted(s.width_mm for s in d.strokes)
@@ -129,12 +151,15 @@ def test_line_art_is_traced_with_its_thickness(tmp_path):
 
 # -- bad input ----------------------------------------------------------------------------
 
+
 def test_svg_without_drawable_paths(tmp_path):
     path = svg(tmp_path, '<rect x="0" y="0" width="10" height="10" fill="black"/>')
     with pytest.raises(DrawingError) as exc:
         load_drawing(path)
-    assert str(exc.value) == (f"{path}: no drawable stroked paths (fill-only shapes are not drawn); "
-                              f"give a drawing with at least one stroked line")
+    assert str(exc.value) == (
+        f"{path}: no drawable stroked paths (fill-only shapes are not drawn); "
+        f"give a drawing with at least one stroked line"
+    )
 
 
 def test_unreadable_image(tmp_path):
@@ -159,8 +184,10 @@ def test_unknown_colour(tmp_path):
     path = svg(tmp_path, '<line x1="0" y1="0" x2="50" y2="0" stroke="#00ff00"/>')
     with pytest.raises(DrawingError) as exc:
         load_drawing(path, colour_to_sauce={"red": "ketchup"})
-    assert str(exc.value) == (f"{path}: stroke 0 has colour #00ff00, which the colour map (#ff0000=ketchup) "
-                              f"does not name; add it (--colour '#00ff00=SAUCE') or give a default sauce")
+    assert str(exc.value) == (
+        f"{path}: stroke 0 has colour #00ff00, which the colour map (#ff0000=ketchup) "
+        f"does not name; add it (--colour '#00ff00=SAUCE') or give a default sauce"
+    )
     assert load_drawing(path, colour_to_sauce={"red": "ketchup"}, default_sauce="mayo").strokes[0].sauce == "mayo"
     with pytest.raises(DrawingError, match="'reddish' is not a colour"):
         load_drawing(path, colour_to_sauce={"reddish": "ketchup"})
@@ -170,19 +197,22 @@ def test_drawing_that_cannot_fit_the_plate():
     d = Drawing((DrawingStroke(np.array([[0.0, 0.0], [100.0, 0.0]]), width_mm=5.0),))
     with pytest.raises(DrawingError) as exc:
         place_on_plate(d, PLATE, scale=3.0)
-    assert str(exc.value) == ("the drawing does not fit the plate at scale 3: stroke 0 reaches (-150, 0) mm, "
-                              "outside the drawable radius 120 mm; choose a smaller --scale, another --offset, "
-                              "or leave --scale out to fit it automatically")
+    assert str(exc.value) == (
+        "the drawing does not fit the plate at scale 3: stroke 0 reaches (-150, 0) mm, "
+        "outside the drawable radius 120 mm; choose a smaller --scale, another --offset, "
+        "or leave --scale out to fit it automatically"
+    )
 
 
 # -- placement ----------------------------------------------------------------------------
+
 
 def test_fit_keeps_aspect_ratio_and_touches_the_drawable_edge():
     d = Drawing((DrawingStroke(np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 20.0]]), width_mm=2.0),))
     placed = place_on_plate(d, PLATE)
     s = placed.strokes[0]
     # The bounding-box centre (20, 10) goes to the plate centre; corners at radius √(20²+10²)·k.
-    k = 120.0 / (math.hypot(20.0, 10.0) + 1.0)                  # + half the width
+    k = 120.0 / (math.hypot(20.0, 10.0) + 1.0)  # + half the width
     np.testing.assert_allclose(s.xy_mm, (np.array([[0, 0], [40, 0], [40, 20]]) - [20, 10]) * k, rtol=1e-9)
     assert s.width_mm == pytest.approx(2.0 * k)
     rect = place_on_plate(d, RECT, offset_mm=(20.0, 0.0)).strokes[0]
@@ -192,6 +222,7 @@ def test_fit_keeps_aspect_ratio_and_touches_the_drawable_edge():
 
 
 # -- ordering -----------------------------------------------------------------------------
+
 
 def _random_drawing(rng, n: int) -> Drawing:
     strokes = []

@@ -1,4 +1,5 @@
 """The 33-D liquid feature against signals whose feature is known by hand."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -147,18 +148,25 @@ def test_matrix_form_matches_reference():
     t[0] = 0.0
     tau = rng.normal(size=t.size) + np.sin(2 * np.pi * 0.9 * t)
     ops = feature_matrices(t)
-    np.testing.assert_allclose(apply_feature_matrices(ops, tau, 250.0),
-                               liquid_feature(t, tau, 250.0), atol=EXACT)
+    np.testing.assert_allclose(apply_feature_matrices(ops, tau, 250.0), liquid_feature(t, tau, 250.0), atol=EXACT)
 
 
 def _trial(trial_id: str, t: np.ndarray, tau: np.ndarray, mass: float) -> Trial:
-    squeeze = Squeeze(t_s=np.array([0.0, 17.0]),
-                      gripper_mm=np.array(DEFAULT_SQUEEZE.gripper_mm[:2]),
-                      wrist_force_n=np.zeros(2), scale_t_s=np.array([0.0, 17.0]),
-                      scale_mass_g=np.zeros(2))
-    return Trial(id=trial_id, liquid="water", fill_ml=300.0, total_mass_g=mass,
-                 explore=Exploration(t_s=t, angle_rad=np.zeros_like(t), torque_nm=tau),
-                 squeeze=squeeze)
+    squeeze = Squeeze(
+        t_s=np.array([0.0, 17.0]),
+        gripper_mm=np.array(DEFAULT_SQUEEZE.gripper_mm[:2]),
+        wrist_force_n=np.zeros(2),
+        scale_t_s=np.array([0.0, 17.0]),
+        scale_mass_g=np.zeros(2),
+    )
+    return Trial(
+        id=trial_id,
+        liquid="water",
+        fill_ml=300.0,
+        total_mass_g=mass,
+        explore=Exploration(t_s=t, angle_rad=np.zeros_like(t), torque_nm=tau),
+        squeeze=squeeze,
+    )
 
 
 def test_trials_helpers():
@@ -177,10 +185,12 @@ def test_trials_helpers():
 @pytest.mark.parametrize(
     ("t", "tau", "message"),
     [
-        (np.arange(900) / 1000.0, np.zeros(900),
-         r"ends at 0\.899 s, before the end of the 1 s rotation"),
-        (np.arange(2500) / 1000.0, np.zeros(2500),
-         r"ends at 2\.499 s: the pause after the rotation must cover at least 2\.0 s"),
+        (np.arange(900) / 1000.0, np.zeros(900), r"ends at 0\.899 s, before the end of the 1 s rotation"),
+        (
+            np.arange(2500) / 1000.0,
+            np.zeros(2500),
+            r"ends at 2\.499 s: the pause after the rotation must cover at least 2\.0 s",
+        ),
         (T_1000, np.zeros(10999), r"torque_nm has shape \(10999,\) but t_s has shape \(11000,\)"),
         (T_1000 + 0.2, np.zeros(11000), r"starts at 0\.200 s, after the first feature window"),
         (T_1000[::-1], np.zeros(11000), r"t_s must increase strictly"),

@@ -1,4 +1,5 @@
 """``ka.jax_cache``: the persistent compilation cache the user commands turn on."""
+
 import os
 import subprocess
 import sys
@@ -36,8 +37,12 @@ def test_enable_leaves_jax_alone_when_off_overridden_or_unwritable(tmp_path, res
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     assert enable_compilation_cache({"KA_JAX_CACHE_DIR": "off"}) is None
-    assert enable_compilation_cache({"KA_JAX_CACHE_DIR": str(tmp_path / "x"),
-                                     "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax")}) is None
+    assert (
+        enable_compilation_cache(
+            {"KA_JAX_CACHE_DIR": str(tmp_path / "x"), "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax")}
+        )
+        is None
+    )
     assert enable_compilation_cache({"KA_JAX_CACHE_DIR": str(blocker / "cache")}) is None
     assert jax.config.jax_compilation_cache_dir == before
     assert not (tmp_path / "x").exists()
@@ -48,13 +53,21 @@ def test_a_compiled_program_lands_in_the_folder(tmp_path):
     compiling a program writes an entry. JAX's one-second threshold is lowered so that a
     tiny program counts."""
     folder = tmp_path / "cache"
-    code = ("import jax; jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0);"
-            "from ka.jax_cache import enable_compilation_cache; enable_compilation_cache();"
-            "print(jax.jit(lambda x: x * 2.0)(1.5))")
+    code = (
+        "import jax; jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0);"
+        "from ka.jax_cache import enable_compilation_cache; enable_compilation_cache();"
+        "print(jax.jit(lambda x: x * 2.0)(1.5))"
+    )
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["KA_JAX_CACHE_DIR"] = str(folder)
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
-                         cwd=Path(__file__).resolve().parents[2])
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[2],
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().endswith("3.0")
     assert any(folder.iterdir())

@@ -1,4 +1,5 @@
 """The planner: squeeze-cycle schedule, splitting, fill tracking, plans and their JSON."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -11,8 +12,19 @@ from hypothesis import strategies as st
 
 from ka.cellconfig import CellConfig, Limits
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at, width_at
-from ka.planner import (START_VOLUME_ML, WIDTH_TOLERANCE_MM, Plan, PlanError, SauceCurves, choose_break_mm, plan_drawing, plan_line,
-                        read_plan, squeeze_schedule, write_plan)
+from ka.planner import (
+    START_VOLUME_ML,
+    WIDTH_TOLERANCE_MM,
+    Plan,
+    PlanError,
+    SauceCurves,
+    choose_break_mm,
+    plan_drawing,
+    plan_line,
+    read_plan,
+    squeeze_schedule,
+    write_plan,
+)
 
 CELL = CellConfig()
 # A cell whose acceleration limit never binds: the schedule is then v = 10 q / λ exactly.
@@ -33,11 +45,21 @@ def curves(peak_ml_s: float = 1.2, fill_ml: float | None = 400.0) -> SauceCurves
 
 # -- one cycle ----------------------------------------------------------------------------
 
+
 def test_schedule_integrates_to_length_and_volume_per_length():
     c = curves()
     lam = c.vpl_for_width(10.0)
-    sched = squeeze_schedule(c.flow_t_s, c.flow_ml_s, lam, 120.0, CELL.squeeze_profile,
-                             speed_max_mm_s=1e4, accel_max_mm_s2=1e7, open_mm=68.0, release_speed_mm_s=60.0)
+    sched = squeeze_schedule(
+        c.flow_t_s,
+        c.flow_ml_s,
+        lam,
+        120.0,
+        CELL.squeeze_profile,
+        speed_max_mm_s=1e4,
+        accel_max_mm_s2=1e7,
+        open_mm=68.0,
+        release_speed_mm_s=60.0,
+    )
     # Path: the trapezoid of the speeds is the arc length, and it ends exactly at 120 mm.
     assert sched.s_mm[-1] == pytest.approx(120.0, abs=1e-9)
     ds = 0.5 * (sched.speed_mm_s[1:] + sched.speed_mm_s[:-1]) * DT_S
@@ -53,8 +75,17 @@ def test_schedule_integrates_to_length_and_volume_per_length():
 
 def test_schedule_waits_for_the_flow_and_releases_at_the_end():
     c = curves()
-    sched = squeeze_schedule(c.flow_t_s, c.flow_ml_s, c.vpl_for_width(8.0), 60.0, CELL.squeeze_profile,
-                             speed_max_mm_s=250.0, accel_max_mm_s2=2000.0, open_mm=68.0, release_speed_mm_s=60.0)
+    sched = squeeze_schedule(
+        c.flow_t_s,
+        c.flow_ml_s,
+        c.vpl_for_width(8.0),
+        60.0,
+        CELL.squeeze_profile,
+        speed_max_mm_s=250.0,
+        accel_max_mm_s2=2000.0,
+        open_mm=68.0,
+        release_speed_mm_s=60.0,
+    )
     volume = np.concatenate([[0.0], np.cumsum(0.5 * (sched.flow_ml_s[1:] + sched.flow_ml_s[:-1]) * DT_S)])
     first_move = int(np.argmax(sched.speed_mm_s > 0))
     # No motion before START_VOLUME_ML has flowed (at the sample before the first moving one).
@@ -83,13 +114,13 @@ def test_schedule_respects_speed_and_acceleration_limits(peak_ml_s, width_mm):
 
 
 def test_speed_clipping_is_reported_with_the_resulting_width():
-    c = curves(peak_ml_s=4.0)         # 4 ml/s at 5 mm (0.0875 ml/cm) wants ~450 mm/s
+    c = curves(peak_ml_s=4.0)  # 4 ml/s at 5 mm (0.0875 ml/cm) wants ~450 mm/s
     plan = plan_line(c, CELL, length_mm=200.0, width_mm=5.0, sauce="s")
     warns = [w for s in plan.strokes for w in s.warnings]
     assert any("clipped at the cell's 250 mm/s" in w for w in warns)
     s = plan.strokes[0]
     # Where clipped, the laid width is the width of 10 q / 250 mm/s.
-    i = int(np.flatnonzero(s.speed_mm_s >= 250.0 - 1e-9)[-1])     # the last, most clipped sample
+    i = int(np.flatnonzero(s.speed_mm_s >= 250.0 - 1e-9)[-1])  # the last, most clipped sample
     t = s.t_s[i]
     q = flow_at(t, FLOW_T_S, c.flow_ml_s)
     expected = width_at(10 * q / 250.0, c.widths_mm, c.stacking_ml_cm)
@@ -102,7 +133,7 @@ def test_reachable_width_gives_no_warning_and_predicts_the_target():
     plan = plan_line(curves(), CELL, length_mm=100.0, width_mm=10.0, sauce="s")
     s = plan.strokes[0]
     assert plan.warnings == []
-    along = s.x_mm + 50.0                  # the line runs along x from -50 to 50 mm
+    along = s.x_mm + 50.0  # the line runs along x from -50 to 50 mm
     # More than one width (10 mm) from the ends the laid volume per length is exactly λ(w);
     # nearer, the start from rest and the braking move it, but within the 0.5 mm tolerance.
     inner = (along > 10.0) & (along < 90.0)
@@ -112,8 +143,9 @@ def test_reachable_width_gives_no_warning_and_predicts_the_target():
 
 # -- splitting ----------------------------------------------------------------------------
 
+
 def test_long_line_is_split_into_cycles_each_within_its_squeeze():
-    c = curves(peak_ml_s=0.25)        # slow: one squeeze covers ~60 mm at 12 mm
+    c = curves(peak_ml_s=0.25)  # slow: one squeeze covers ~60 mm at 12 mm
     plan = plan_line(c, CELL, length_mm=230.0, width_mm=12.0, sauce="s")
     assert len(plan.strokes) >= 3
     duration = CELL.squeeze_profile.duration_s
@@ -148,8 +180,12 @@ def test_break_avoids_the_change_of_curvature():
     # A straight 60 mm, then an arc of radius 20 mm: curvature jumps at s = 60. The break in
     # [~45, 90] must not be within 2 mm of that jump (smooth parts either side are fine).
     arc = np.linspace(0, np.pi, 200)
-    xy = np.concatenate([np.stack([np.linspace(0, 60, 61), np.zeros(61)], -1),
-                         np.stack([60 + 20 * np.sin(arc[1:]), 20 - 20 * np.cos(arc[1:])], -1)])
+    xy = np.concatenate(
+        [
+            np.stack([np.linspace(0, 60, 61), np.zeros(61)], -1),
+            np.stack([60 + 20 * np.sin(arc[1:]), 20 - 20 * np.cos(arc[1:])], -1),
+        ]
+    )
     s_v = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
     cut = choose_break_mm(xy, s_v, 0.0, 90.0)
     assert 45.0 <= cut <= 90.0 and abs(cut - 60.0) > 2.0
@@ -157,13 +193,14 @@ def test_break_avoids_the_change_of_curvature():
 
 # -- fill tracking ------------------------------------------------------------------------
 
+
 def test_fill_tracking_lowers_the_fill_and_repredicts_the_flow():
     c = curves(peak_ml_s=0.25, fill_ml=300.0)
     asked = []
 
     def flow_for_fill(fill_ml: float) -> np.ndarray:
         asked.append(fill_ml)
-        return smooth_flow(0.25 * fill_ml / 300.0)          # less flow as it empties
+        return smooth_flow(0.25 * fill_ml / 300.0)  # less flow as it empties
 
     plan = plan_line(c, CELL, length_mm=230.0, width_mm=12.0, sauce="s", flow_for_fill=flow_for_fill)
     fills = [s.fill_before_ml for s in plan.strokes]
@@ -171,7 +208,7 @@ def test_fill_tracking_lowers_the_fill_and_repredicts_the_flow():
     for a, b in zip(plan.strokes, plan.strokes[1:]):
         assert b.fill_before_ml == pytest.approx(a.fill_before_ml - a.dispensed_ml)
         assert a.dispensed_ml > START_VOLUME_ML
-    assert asked[:len(fills) - 1] == pytest.approx(fills[1:])
+    assert asked[: len(fills) - 1] == pytest.approx(fills[1:])
 
 
 def test_running_out_of_sauce_is_an_error():
@@ -181,11 +218,14 @@ def test_running_out_of_sauce_is_an_error():
 
 # -- bad input ----------------------------------------------------------------------------
 
+
 def test_width_outside_the_range_is_refused_unless_allowed():
     with pytest.raises(PlanError) as exc:
         plan_line(curves(), CELL, length_mm=100.0, width_mm=30.0, sauce="ketchup")
-    assert str(exc.value) == ("width 30 mm is outside the model's range 5–20 mm for ketchup; pass "
-                              "--allow-extrapolation or choose a width inside it")
+    assert str(exc.value) == (
+        "width 30 mm is outside the model's range 5–20 mm for ketchup; pass "
+        "--allow-extrapolation or choose a width inside it"
+    )
     plan = plan_line(curves(), CELL, length_mm=100.0, width_mm=22.0, sauce="ketchup", allow_extrapolation=True)
     assert any("outside the stacking curve's 5–20 mm" in w for w in plan.warnings)
 
@@ -207,6 +247,7 @@ def test_curves_must_be_invertible():
 
 
 # -- plans and files ----------------------------------------------------------------------
+
 
 def test_plan_json_round_trip_follows_the_contract(tmp_path):
     plan = plan_line(curves(peak_ml_s=0.25), CELL, length_mm=200.0, width_mm=12.0, sauce="ketchup")
@@ -238,17 +279,22 @@ def test_write_plan_refuses_to_overwrite(tmp_path):
     assert json.loads(path.read_text())["format"] == "ka.plan/1"
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda d: d.update(format="ka.plan/2"), "'format' must be 'ka.plan/1'"),
-    (lambda d: d.update(sample_hz=-1), "'sample_hz' must be a positive number"),
-    (lambda d: d.update(strokes=[]), "'strokes' must be a non-empty list"),
-    (lambda d: d["strokes"][0].update(x_mm=[0.0]), "'x_mm' has 1 values for"),
-    (lambda d: d["strokes"][0].update(t_s=d["strokes"][0]["t_s"][::-1]), "'t_s' must have >= 2 samples"),
-    (lambda d: d["strokes"][0].update(t_s=[2 * t for t in d["strokes"][0]["t_s"]]), "not on the plan clock"),
-    (lambda d: d["strokes"][0].pop("sauce"), "'sauce' must be a non-empty string"),
-    (lambda d: d["travel"].append({"after_stroke": 5, "x_mm": [0], "y_mm": [0], "z_mm": [40]}),
-     "'after_stroke' must be a stroke index"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda d: d.update(format="ka.plan/2"), "'format' must be 'ka.plan/1'"),
+        (lambda d: d.update(sample_hz=-1), "'sample_hz' must be a positive number"),
+        (lambda d: d.update(strokes=[]), "'strokes' must be a non-empty list"),
+        (lambda d: d["strokes"][0].update(x_mm=[0.0]), "'x_mm' has 1 values for"),
+        (lambda d: d["strokes"][0].update(t_s=d["strokes"][0]["t_s"][::-1]), "'t_s' must have >= 2 samples"),
+        (lambda d: d["strokes"][0].update(t_s=[2 * t for t in d["strokes"][0]["t_s"]]), "not on the plan clock"),
+        (lambda d: d["strokes"][0].pop("sauce"), "'sauce' must be a non-empty string"),
+        (
+            lambda d: d["travel"].append({"after_stroke": 5, "x_mm": [0], "y_mm": [0], "z_mm": [40]}),
+            "'after_stroke' must be a stroke index",
+        ),
+    ],
+)
 def test_bad_plan_documents_are_refused(tmp_path, mutate, message):
     doc = plan_line(curves(), CELL, length_mm=50.0, width_mm=10.0, sauce="s").to_json()
     mutate(doc)
@@ -265,9 +311,11 @@ def test_unreadable_plan_file(tmp_path):
 
 # -- properties ---------------------------------------------------------------------------
 
+
 @settings(max_examples=25, deadline=None)
-@given(length=st.floats(5.0, 230.0), width=st.floats(5.0, 20.0), angle=st.floats(-180.0, 180.0),
-       peak=st.floats(0.2, 5.0))
+@given(
+    length=st.floats(5.0, 230.0), width=st.floats(5.0, 20.0), angle=st.floats(-180.0, 180.0), peak=st.floats(0.2, 5.0)
+)
 def test_every_line_sample_is_inside_plate_and_workspace(length, width, angle, peak):
     plan = plan_line(curves(peak), CELL, length_mm=length, width_mm=width, sauce="s", angle_deg=angle)
     for s in plan.strokes:
@@ -280,6 +328,7 @@ def test_every_line_sample_is_inside_plate_and_workspace(length, width, angle, p
 
 
 # -- drawings -----------------------------------------------------------------------------
+
 
 def _square(side_mm: float, centre=(0.0, 0.0), sauce: str | None = None, width: float | None = None):
     from ka.drawing import DrawingStroke
@@ -299,8 +348,8 @@ def test_plan_drawing_two_sauces_with_separate_fills():
     first = [s for s in plan.strokes if s.source_stroke == 0]
     second = [s for s in plan.strokes if s.source_stroke == 1]
     assert {s.sauce for s in first} == {"ketchup"} and {s.sauce for s in second} == {"mustard"}
-    assert len(first) == 4 and len(second) == 1           # the fewest cycles: ceil(480 / ~140)
-    assert second[0].fill_before_ml == 200.0          # its own bottle, untouched by the ketchup
+    assert len(first) == 4 and len(second) == 1  # the fewest cycles: ceil(480 / ~140)
+    assert second[0].fill_before_ml == 200.0  # its own bottle, untouched by the ketchup
     # The 480 mm square splits at its corners (x or y = ±60 mm at every break).
     for s in first[1:]:
         assert np.isclose(abs(s.x_mm[0]), 60.0) and np.isclose(abs(s.y_mm[0]), 60.0)
@@ -314,10 +363,13 @@ def test_plan_drawing_errors():
     c = {"ketchup": curves(), "mustard": curves()}
     with pytest.raises(PlanError) as exc:
         plan_drawing(Drawing((_square(50.0, sauce="ketchup", width=25.0),)), c, CELL)
-    assert str(exc.value) == ("drawing stroke 0: width 25 mm is outside the model's range 5–20 mm for ketchup; "
-                              "pass --allow-extrapolation or choose a width inside it")
-    with pytest.raises(PlanError, match="drawing stroke 0 uses sauce 'mayo' but there are curves only for "
-                                        "ketchup, mustard"):
+    assert str(exc.value) == (
+        "drawing stroke 0: width 25 mm is outside the model's range 5–20 mm for ketchup; "
+        "pass --allow-extrapolation or choose a width inside it"
+    )
+    with pytest.raises(
+        PlanError, match="drawing stroke 0 uses sauce 'mayo' but there are curves only for ketchup, mustard"
+    ):
         plan_drawing(Drawing((_square(50.0, sauce="mayo", width=10.0),)), c, CELL)
     with pytest.raises(PlanError, match="drawing stroke 0 has no width; pass --width-mm"):
         plan_drawing(Drawing((_square(50.0, sauce="ketchup"),)), c, CELL)
@@ -392,10 +444,12 @@ def test_drawing_file_pipeline_plans_the_examples(tmp_path):
 
     drawings = Path(__file__).resolve().parents[2] / "data" / "drawings"
     c = {"ketchup": curves(1.0), "chocolate_syrup": curves(0.6)}
-    plan = plan_drawing_file(drawings / "two_sauce.svg", c, CELL,
-                             colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"})
-    assert [s.sauce for s in plan.strokes] == sorted((s.sauce for s in plan.strokes), key=["ketchup",
-                                                     "chocolate_syrup"].index)      # one bottle change
+    plan = plan_drawing_file(
+        drawings / "two_sauce.svg", c, CELL, colour_to_sauce={"#d62828": "ketchup", "#5c3317": "chocolate_syrup"}
+    )
+    assert [s.sauce for s in plan.strokes] == sorted(
+        (s.sauce for s in plan.strokes), key=["ketchup", "chocolate_syrup"].index
+    )  # one bottle change
     write_plan(plan, tmp_path / "p.json")
     assert len(read_plan(tmp_path / "p.json").strokes) == len(plan.strokes)
     # Too large a scale: the placement error, and nothing written.

@@ -1,4 +1,5 @@
 """The preview: plate PNG with predicted widths, and the speed/flow plot."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -41,12 +42,12 @@ def test_preview_lists_warnings_and_writes_the_speed_plot(tmp_path):
     for name in ("p.png", "speed.png"):
         png = imread(tmp_path / name)
         assert png.ndim == 3 and png.shape[0] > 200
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.png", "speed.png"]   # no temporary left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.png", "speed.png"]  # no temporary left
 
 
 def test_failed_preview_writes_nothing(tmp_path):
     plan = plan_line(curves(), CELL, length_mm=50.0, width_mm=10.0, sauce="s")
-    (tmp_path / "p.png").mkdir()                 # the target cannot be replaced
+    (tmp_path / "p.png").mkdir()  # the target cannot be replaced
     with pytest.raises(OSError):
         write_preview(plan, CELL, tmp_path / "p.png")
     assert [p.name for p in tmp_path.iterdir()] == ["p.png"] and not any((tmp_path / "p.png").iterdir())

@@ -1,4 +1,5 @@
 """The stacking block against its limiting laws, its inverse, its gradients and jit."""
+
 from __future__ import annotations
 
 import math
@@ -58,12 +59,18 @@ def _float64():
         yield
 
 
-def _liquid(yield_stress_pa=0.0, consistency_pa_sn=1.0, flow_index=1.0, density_g_ml=1.1,
-            wetting_height_mm=1.0, fill_ml=300.0) -> Liquid:
-    f = lambda v: jnp.asarray(v, dtype=jnp.float64)   # noqa: E731
-    return Liquid(yield_stress_pa=f(yield_stress_pa), consistency_pa_sn=f(consistency_pa_sn),
-                  flow_index=f(flow_index), density_g_ml=f(density_g_ml), fill_ml=f(fill_ml),
-                  wetting_height_mm=f(wetting_height_mm))
+def _liquid(
+    yield_stress_pa=0.0, consistency_pa_sn=1.0, flow_index=1.0, density_g_ml=1.1, wetting_height_mm=1.0, fill_ml=300.0
+) -> Liquid:
+    f = lambda v: jnp.asarray(v, dtype=jnp.float64)  # noqa: E731
+    return Liquid(
+        yield_stress_pa=f(yield_stress_pa),
+        consistency_pa_sn=f(consistency_pa_sn),
+        flow_index=f(flow_index),
+        density_g_ml=f(density_g_ml),
+        fill_ml=f(fill_ml),
+        wetting_height_mm=f(wetting_height_mm),
+    )
 
 
 def _cell(**physical) -> BeadCell:
@@ -88,8 +95,13 @@ def _huppert_width_mm(liquid: Liquid, area_mm2, read_time_s, c=DEFAULT_SPREAD_PR
     rho_g = float(liquid.density_g_ml) * 1000.0 * G_M_S2
     k = float(liquid.consistency_pa_sn)
     a = np.asarray(area_mm2) * 1e-6
-    w = (2.0 * c * (rho_g / k) ** (1 / (2 * n + 3)) * (a / 2.0) ** ((n + 2) / (2 * n + 3))
-         * read_time_s ** (n / (2 * n + 3)))
+    w = (
+        2.0
+        * c
+        * (rho_g / k) ** (1 / (2 * n + 3))
+        * (a / 2.0) ** ((n + 2) / (2 * n + 3))
+        * read_time_s ** (n / (2 * n + 3))
+    )
     return w * 1e3
 
 
@@ -102,21 +114,21 @@ def _round_cap_factor(area_mm2, width_mm, p=DEFAULT_SMOOTHNESS):
 def test_cell_defaults_map_back():
     const = bead_constants(_cell())
     np.testing.assert_allclose(const.read_time_s, DEFAULT_READ_TIME_S, rtol=EXACT)
-    np.testing.assert_allclose(const.spread_prefactor, 1.411 / 3 ** 0.2, rtol=EXACT)
+    np.testing.assert_allclose(const.spread_prefactor, 1.411 / 3**0.2, rtol=EXACT)
     np.testing.assert_allclose(const.smoothness, DEFAULT_SMOOTHNESS, rtol=EXACT)
     # Extreme raw values stay inside the physical ranges.
     for raw in (-1e3, 1e3):
         c = bead_constants(BeadCell(*(jnp.asarray(raw),) * 3))
-        for value, (lo, hi) in zip((c.read_time_s, c.spread_prefactor, c.smoothness),
-                                   (READ_TIME_S, SPREAD_PREFACTOR, SMOOTHNESS)):
+        for value, (lo, hi) in zip(
+            (c.read_time_s, c.spread_prefactor, c.smoothness), (READ_TIME_S, SPREAD_PREFACTOR, SMOOTHNESS)
+        ):
             assert lo * (1 - EXACT) <= float(value) <= hi * (1 + EXACT)
 
 
 def test_pure_yield_limit_is_balmforth():
     # Fully wetting (h_c -> 0) and nearly inviscid (K = 1e-9: A_v ~ 3e-3 mm² at 20 mm,
     # 1e-4 of A_y): only the arrest law and the round-thread cap are left.
-    liquid = _liquid(yield_stress_pa=10.0, consistency_pa_sn=1e-9, flow_index=0.5,
-                     wetting_height_mm=1e-9)
+    liquid = _liquid(yield_stress_pa=10.0, consistency_pa_sn=1e-9, flow_index=0.5, wetting_height_mm=1e-9)
     w = _widths()
     area = np.asarray(area_for_width_mm2(_cell(), liquid, w))
     a_y = _balmforth_mm2(liquid, w)
@@ -170,16 +182,16 @@ def test_pure_capillary_limit_is_cap_then_puddle():
 @pytest.mark.parametrize("flow_index", [0.35, 0.6, 1.0])
 def test_viscous_limit_is_huppert(flow_index):
     # No yield stress (exactly 0: the double where), fully wetting: gravity spreading only.
-    liquid = _liquid(yield_stress_pa=0.0, consistency_pa_sn=2.0, flow_index=flow_index,
-                     density_g_ml=1.2, wetting_height_mm=1e-9)
+    liquid = _liquid(
+        yield_stress_pa=0.0, consistency_pa_sn=2.0, flow_index=flow_index, density_g_ml=1.2, wetting_height_mm=1e-9
+    )
     area_mm2 = jnp.asarray([2.0, 5.0, 10.0])
     # The round-thread cap: A_v / A_round <= 0.13 here (widths 4.5-22 mm), so the area is
     # off by (1 + 0.13^4)^(-1/4) - 1 > -6e-5 and the width by ~0.6 of that (w ~ A^0.6).
     round_cap_deficit = 1e-4
     for read_time_s in (10.0, 30.0, 120.0):
         width = np.asarray(width_mm_for(_cell(read_time_s=read_time_s), liquid, area_mm2 / 100.0))
-        np.testing.assert_allclose(width, _huppert_width_mm(liquid, area_mm2, read_time_s),
-                                   rtol=round_cap_deficit)
+        np.testing.assert_allclose(width, _huppert_width_mm(liquid, area_mm2, read_time_s), rtol=round_cap_deficit)
     # Doubling the read time widens the bead by 2^(n/(2n+3)).
     w1, w2 = (np.asarray(width_mm_for(_cell(read_time_s=t), liquid, area_mm2 / 100.0)) for t in (20.0, 40.0))
     np.testing.assert_allclose(w2 / w1, 2.0 ** (flow_index / (2 * flow_index + 3)), rtol=round_cap_deficit)
@@ -187,14 +199,18 @@ def test_viscous_limit_is_huppert(flow_index):
 
 def _random_liquids(rng: np.random.Generator, count: int) -> Liquid:
     """Liquids drawn over the model's ranges (log-uniform where the range is), shape [count, 1]."""
+
     def log_uniform(lo_hi):
         return np.exp(rng.uniform(np.log(lo_hi[0]), np.log(lo_hi[1]), (count, 1)))
-    return _liquid(yield_stress_pa=log_uniform(YIELD_STRESS_PA),
-                   consistency_pa_sn=log_uniform(CONSISTENCY_PA_SN),
-                   flow_index=rng.uniform(*FLOW_INDEX, (count, 1)),
-                   density_g_ml=rng.uniform(*DENSITY_G_ML, (count, 1)),
-                   wetting_height_mm=log_uniform(WETTING_HEIGHT_MM),
-                   fill_ml=rng.uniform(10.0, 500.0, (count, 1)))
+
+    return _liquid(
+        yield_stress_pa=log_uniform(YIELD_STRESS_PA),
+        consistency_pa_sn=log_uniform(CONSISTENCY_PA_SN),
+        flow_index=rng.uniform(*FLOW_INDEX, (count, 1)),
+        density_g_ml=rng.uniform(*DENSITY_G_ML, (count, 1)),
+        wetting_height_mm=log_uniform(WETTING_HEIGHT_MM),
+        fill_ml=rng.uniform(10.0, 500.0, (count, 1)),
+    )
 
 
 def _random_cells(rng: np.random.Generator, count: int) -> BeadCell:
@@ -223,7 +239,7 @@ def test_monotone_in_width_and_yield_stress():
     a_y = 4.0 * np.sqrt(2.0 * l_y_mm) / 3.0 * (np.asarray(w) / 2.0) ** 1.5
     area = 100.0 * lam
     matters = (a_y >= 0.1 * area) & (area <= 0.5 * math.pi * np.asarray(w) ** 2 / 4.0)
-    assert matters.mean() > 0.2        # the draw does exercise the yield regime
+    assert matters.mean() > 0.2  # the draw does exercise the yield regime
     assert np.all(lam2[matters] > lam[matters])
 
 
@@ -260,14 +276,16 @@ def test_inverse_rejects_an_empty_bracket():
 # consistency (0 exactly, outside the raw ranges: the double where keeps the gradient
 # finite, 0 by convention).
 GRAD_LIQUIDS = {
-    "tau_y_1e-3": dict(yield_stress_pa=1e-3, consistency_pa_sn=0.5, flow_index=0.7, density_g_ml=1.05,
-                       wetting_height_mm=0.8),
-    "sriracha": dict(yield_stress_pa=8.0, consistency_pa_sn=5.0, flow_index=0.4, density_g_ml=1.1,
-                     wetting_height_mm=1.5),
-    "maple": dict(yield_stress_pa=0.0, consistency_pa_sn=0.15, flow_index=1.0, density_g_ml=1.33,
-                  wetting_height_mm=2.0),
-    "bare": dict(yield_stress_pa=0.0, consistency_pa_sn=0.0, flow_index=0.8, density_g_ml=1.0,
-                 wetting_height_mm=1.0),
+    "tau_y_1e-3": dict(
+        yield_stress_pa=1e-3, consistency_pa_sn=0.5, flow_index=0.7, density_g_ml=1.05, wetting_height_mm=0.8
+    ),
+    "sriracha": dict(
+        yield_stress_pa=8.0, consistency_pa_sn=5.0, flow_index=0.4, density_g_ml=1.1, wetting_height_mm=1.5
+    ),
+    "maple": dict(
+        yield_stress_pa=0.0, consistency_pa_sn=0.15, flow_index=1.0, density_g_ml=1.33, wetting_height_mm=2.0
+    ),
+    "bare": dict(yield_stress_pa=0.0, consistency_pa_sn=0.0, flow_index=0.8, density_g_ml=1.0, wetting_height_mm=1.0),
 }
 
 
@@ -302,7 +320,7 @@ def _check_gradients(losses, args: tuple, raw: tuple[bool, ...]):
                 continue
             h = FD_STEP * (max(abs(x), 1.0) if r else max(abs(x), 1e-3))
 
-            def at(v):
+            def at(v, i=i, leaf=leaf, idx=idx):
                 new = list(flat)
                 new[i] = jnp.asarray(leaf.copy()).at[idx].set(v)
                 return np.asarray(f(*jax.tree.unflatten(treedef, new)))
@@ -310,8 +328,7 @@ def _check_gradients(losses, args: tuple, raw: tuple[bool, ...]):
             row = idx[0] if leaf.ndim else slice(None)
             fd = float(np.sum((at(x + h) - at(x - h))[row]) / (2.0 * h))
             rounding = FD_ROUNDING_ULPS * np.finfo(np.float64).eps * float(np.sum(base[row])) / h
-            np.testing.assert_allclose(float(g[idx]), fd, rtol=FD_RTOL, atol=rounding,
-                                       err_msg=f"leaf {i} {idx}")
+            np.testing.assert_allclose(float(g[idx]), fd, rtol=FD_RTOL, atol=rounding, err_msg=f"leaf {i} {idx}")
     return grads
 
 
@@ -324,9 +341,9 @@ def _curve_losses(cell, liquids):
 
 
 def test_gradients_match_finite_differences():
-    cell = jax.tree.map(lambda x: x + 0.3, _cell())   # away from the defaults' round numbers
+    cell = jax.tree.map(lambda x: x + 0.3, _cell())  # away from the defaults' round numbers
     _, g_liquid = _check_gradients(_curve_losses, (cell, _grad_liquids()), raw=(True, False))
-    assert np.all(np.asarray(g_liquid.fill_ml) == 0.0)   # the bead does not know the fill
+    assert np.all(np.asarray(g_liquid.fill_ml) == 0.0)  # the bead does not know the fill
 
 
 def test_inverse_gradients_match_finite_differences():
@@ -348,7 +365,7 @@ def test_jit_compiles_once():
 
     for k in range(3):
         liquid = _liquid(yield_stress_pa=5.0 + k, consistency_pa_sn=2.0 + k, flow_index=0.5)
-        cell = jax.tree.map(lambda x: x + 0.1 * k, _cell())
+        cell = jax.tree.map(lambda x, k=k: x + 0.1 * k, _cell())
         lam, w = curve_and_inverse(cell, liquid, _widths() + k)
         np.testing.assert_allclose(w, _widths() + k, atol=ROUND_TRIP_MM)
     assert len(traces) == 1
@@ -376,12 +393,20 @@ def test_vmap_over_liquids_equals_single_calls():
     # The paper's stacking curves at 20 mm. The rheology is a guess inside PHYSICS_NOTES §1
     # (maple: K 0.15 Pa·s, rho 1.33; sriracha: tau_y 8 Pa; horseradish: tau_y 12 Pa,
     # rho 1.02) with puddle heights of 2 / 1.5 / 1.5 mm [G].
-    [(dict(yield_stress_pa=0.0, consistency_pa_sn=0.15, flow_index=1.0, density_g_ml=1.33,
-           wetting_height_mm=2.0), 0.4),
-     (dict(yield_stress_pa=8.0, consistency_pa_sn=5.0, flow_index=0.4, density_g_ml=1.1,
-           wetting_height_mm=1.5), 0.5),
-     (dict(yield_stress_pa=12.0, consistency_pa_sn=8.0, flow_index=0.4, density_g_ml=1.02,
-           wetting_height_mm=1.5), 0.62)],
+    [
+        (
+            dict(yield_stress_pa=0.0, consistency_pa_sn=0.15, flow_index=1.0, density_g_ml=1.33, wetting_height_mm=2.0),
+            0.4,
+        ),
+        (
+            dict(yield_stress_pa=8.0, consistency_pa_sn=5.0, flow_index=0.4, density_g_ml=1.1, wetting_height_mm=1.5),
+            0.5,
+        ),
+        (
+            dict(yield_stress_pa=12.0, consistency_pa_sn=8.0, flow_index=0.4, density_g_ml=1.02, wetting_height_mm=1.5),
+            0.62,
+        ),
+    ],
 )
 def test_magnitudes_at_20_mm(liquid, paper_ml_cm):
     # Untrained defaults against a guessed rheology: agreement to 15 % is what the law can

@@ -1,5 +1,6 @@
 """The grey-box composition: the bounded residuals start at the physics and never break
 the stacking curve's monotonicity (the planner inverts it)."""
+
 from __future__ import annotations
 
 import jax
@@ -19,7 +20,7 @@ def _randomised(params: greybox.GreyBoxParams, key: jax.Array, scale: float) -> 
 
 def test_residuals_start_at_the_physics_and_keep_stacking_increasing():
     params = greybox.init_params(jax.random.PRNGKey(0), 33)
-    lam_phys = jnp.asarray(np.geomspace(0.05, 1.2, 10), jnp.float32)     # an increasing bead law
+    lam_phys = jnp.asarray(np.geomspace(0.05, 1.2, 10), jnp.float32)  # an increasing bead law
     q_phys = jnp.linspace(0.0, 2.0, 18)
     x = jnp.asarray(np.random.default_rng(0).normal(size=33), jnp.float32)
     q, lam = greybox.with_residuals(params, x, q_phys, lam_phys)
@@ -35,4 +36,4 @@ def test_residuals_start_at_the_physics_and_keep_stacking_increasing():
         # Bounded: the level by e^±0.25 and each increment likewise.
         assert np.all(np.abs(np.log(ratio)) < 0.25 + (np.exp(0.25) - 1.0) * np.log(1.2 / 0.05) + 1e-5)
         moved += np.max(np.abs(np.log(ratio))) > 0.05
-    assert moved >= 15                      # the random residuals did change the curve
+    assert moved >= 15  # the random residuals did change the curve

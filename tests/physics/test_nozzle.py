@@ -1,4 +1,5 @@
 """The squeeze → flow block against analytic limits, conservation and its gradients."""
+
 from __future__ import annotations
 
 import jax
@@ -54,8 +55,9 @@ def test_no_flow_below_the_yield_pressure():
     assert float(nozzle.hb_tube_flow_m3_s(1.01 * threshold, R, L, tau, 10.0, 0.4)) > 0.0
     # In the squeeze: a gentle profile never reaches it, so nothing flows.
     gentle = geometry_of(DEFAULT_BOTTLE, SqueezeProfile((0.0, 2.0, 17.0), (64.0, 62.0, 61.5)))
-    out = nozzle.simulate_flow(CELL, liquid(tau=100.0, k=20.0, n=0.4), gentle,
-                               jnp.asarray(nozzle.command_on_grid(gentle)))
+    out = nozzle.simulate_flow(
+        CELL, liquid(tau=100.0, k=20.0, n=0.4), gentle, jnp.asarray(nozzle.command_on_grid(gentle))
+    )
     assert float(out["dispensed_ml"][-1]) == 0.0
 
 
@@ -70,7 +72,11 @@ def test_volume_balance_of_a_runny_liquid():
     ds = float(squeezed(d_end) - squeezed(float(cmd[0]))) * 1e6
     dp = float(out["pressure_pa"][-1] - out["pressure_pa"][0])
     air = float(out["air_ml"][-1]) * 1e-6
-    stored = (air / (float(c["polytropic"]) * (nozzle.P_ATM_PA + float(out["pressure_pa"][-1]))) + float(c["compliance"])) * dp * 1e6
+    stored = (
+        (air / (float(c["polytropic"]) * (nozzle.P_ATM_PA + float(out["pressure_pa"][-1]))) + float(c["compliance"]))
+        * dp
+        * 1e6
+    )
     # 1 % of the squeezed volume: the Euler step's and the linearisation's error.
     assert float(out["dispensed_ml"][-1]) == pytest.approx(ds - stored, rel=0.01, abs=0.01 * ds)
 
@@ -78,9 +84,10 @@ def test_volume_balance_of_a_runny_liquid():
 def test_air_follows_the_gas_law_when_the_nozzle_is_blocked():
     # A paste that cannot flow: all the squeeze compresses air (and bulges the wall).
     cell = nozzle.init_nozzle_cell(compliance=1e-12)
-    out = nozzle.simulate_flow(cell, liquid(tau=250.0, k=400.0, n=0.3, fill=300.0), GEOM,
-                               jnp.asarray(nozzle.command_on_grid(GEOM)))
-    assert float(out["dispensed_ml"][-1]) < 1e-3      # a trace: 1e-3 ml of ~250 ml of air
+    out = nozzle.simulate_flow(
+        cell, liquid(tau=250.0, k=400.0, n=0.3, fill=300.0), GEOM, jnp.asarray(nozzle.command_on_grid(GEOM))
+    )
+    assert float(out["dispensed_ml"][-1]) < 1e-3  # a trace: 1e-3 ml of ~250 ml of air
     kappa = float(nozzle.nozzle_physical(cell)["polytropic"])
     p_abs = nozzle.P_ATM_PA + np.asarray(out["pressure_pa"])
     air = np.asarray(out["air_ml"])
@@ -100,8 +107,9 @@ def test_step_size_converged():
     liq = liquid(tau=5.0, k=5.0, n=0.5)
     coarse = nozzle.flow_curve_ml_s(CELL, liq, GEOM, jnp.asarray(nozzle.command_on_grid(GEOM)), np.arange(18.0))
     fine_dt = 0.005
-    fine = nozzle.flow_curve_ml_s(CELL, liq, GEOM, jnp.asarray(nozzle.command_on_grid(GEOM, fine_dt)),
-                                  np.arange(18.0), dt_s=fine_dt)
+    fine = nozzle.flow_curve_ml_s(
+        CELL, liq, GEOM, jnp.asarray(nozzle.command_on_grid(GEOM, fine_dt)), np.arange(18.0), dt_s=fine_dt
+    )
     # The 20 ms grid the model trains on is within 0.03 ml/s (3 % of the peak) of a 5 ms grid;
     # the largest difference sits at the kink of the profile at 2 s.
     assert np.max(np.abs(np.asarray(coarse) - np.asarray(fine))) < 0.03
@@ -119,8 +127,11 @@ def test_gradients_match_finite_differences():
     grads = jax.grad(_loss, argnums=(0, 1))(cell, liq)
     eps = 1e-6
     for which, tree, g in (("cell", cell, grads[0]), ("liquid", liq, grads[1])):
-        for name in ("nozzle_length", "compliance", "squeezed_length") if which == "cell" else (
-                "yield_stress_pa", "consistency_pa_sn", "flow_index", "fill_ml"):
+        for name in (
+            ("nozzle_length", "compliance", "squeezed_length")
+            if which == "cell"
+            else ("yield_stress_pa", "consistency_pa_sn", "flow_index", "fill_ml")
+        ):
             base = getattr(tree, name)
             step = eps * max(1.0, abs(float(base)))
             up = tree.replace(**{name: base + step})

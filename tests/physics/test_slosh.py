@@ -2,6 +2,7 @@
 damped oscillator (under- and overdamped), statics by hand, the strip statics by brute
 force, yield arrest against the quasi-static creep law, orderings by fill and viscosity,
 gradients against finite differences, jit/vmap hygiene and the 33-D feature."""
+
 from __future__ import annotations
 
 import math
@@ -76,8 +77,14 @@ def x64():
 
 
 def water(**kw) -> Liquid:
-    base = dict(yield_stress_pa=0.0, consistency_pa_sn=1e-3, flow_index=1.0, density_g_ml=1.0,
-                fill_ml=300.0, wetting_height_mm=3.0)
+    base = dict(
+        yield_stress_pa=0.0,
+        consistency_pa_sn=1e-3,
+        flow_index=1.0,
+        density_g_ml=1.0,
+        fill_ml=300.0,
+        wetting_height_mm=3.0,
+    )
     base.update(kw)
     return Liquid(**{k: jnp.asarray(v) for k, v in base.items()})
 
@@ -99,16 +106,21 @@ def hold_angle(dt_s: float, duration_s: float, angle: float = np.pi / 2) -> jax.
     return jnp.full(int(round(duration_s / dt_s)) + 1, angle)
 
 
-def static_torque_by_hand(cell: slosh.SloshCell, liquid: Liquid, xi_liquid_m: float,
-                          u_liquid_m: float, theta: float) -> float:
+def static_torque_by_hand(
+    cell: slosh.SloshCell, liquid: Liquid, xi_liquid_m: float, u_liquid_m: float, theta: float
+) -> float:
     """Rigid + gravity torque with the liquid at rest at (ξ, u), N·m (module docstring)."""
     p = slosh.slosh_cell_physical(cell)
     e, xi_g = float(p.lateral_offset_m), float(p.grip_xi_m)
     m_l = float(liquid.density_g_ml) * float(liquid.fill_ml) * 1e-3
     c, s = math.cos(theta), math.sin(theta)
-    return (float(p.torque_bias_nm) + float(p.gripper_cos_nm) * c + float(p.gripper_sin_nm) * s
-            - G * GEOM.bottle_mass_kg * (e * c - (GEOM.length_m / 2 - xi_g) * s)
-            - G * m_l * ((e + u_liquid_m) * c - (xi_liquid_m - xi_g) * s))
+    return (
+        float(p.torque_bias_nm)
+        + float(p.gripper_cos_nm) * c
+        + float(p.gripper_sin_nm) * s
+        - G * GEOM.bottle_mass_kg * (e * c - (GEOM.length_m / 2 - xi_g) * s)
+        - G * m_l * ((e + u_liquid_m) * c - (xi_liquid_m - xi_g) * s)
+    )
 
 
 def deviation_m(cell, liquid, dt_s, duration_s, offset_m) -> tuple[np.ndarray, np.ndarray]:
@@ -137,10 +149,10 @@ def _frequency_and_decay(t: np.ndarray, x: np.ndarray) -> tuple[float, float]:
 
 def test_linear_slosh_matches_underdamped_oscillator(x64):
     cell = slosh.init_slosh_cell()
-    liquid = water(consistency_pa_sn=0.03)          # corn-oil-like: ζ ≈ 0.05, no yield
+    liquid = water(consistency_pa_sn=0.03)  # corn-oil-like: ζ ≈ 0.05, no yield
     modes = slosh.slosh_modes(cell, liquid, GEOM)
     omega, zeta = float(modes.omega_hor_rad_s), float(modes.zeta_hor)
-    assert 0.02 < zeta < 0.2 and 2 * np.pi * 1.1 < omega < 2 * np.pi * 1.7   # PHYSICS_NOTES §4
+    assert 0.02 < zeta < 0.2 and 2 * np.pi * 1.1 < omega < 2 * np.pi * 1.7  # PHYSICS_NOTES §4
     delta, dt = 1e-3, 1e-3
     t, x = deviation_m(cell, liquid, dt, 6.0, delta)
     sigma, omega_d = zeta * omega, omega * math.sqrt(1 - zeta**2)
@@ -168,7 +180,7 @@ def test_integrator_frequency_error_is_second_order(x64):
 
 def test_overdamped_slosh_matches_analytic_creep(x64):
     cell = slosh.init_slosh_cell()
-    liquid = water(consistency_pa_sn=30.0, density_g_ml=1.4)      # thick honey: ζ ≫ 1
+    liquid = water(consistency_pa_sn=30.0, density_g_ml=1.4)  # thick honey: ζ ≫ 1
     modes = slosh.slosh_modes(cell, liquid, GEOM)
     omega, zeta = float(modes.omega_hor_rad_s), float(modes.zeta_hor)
     assert zeta > 3.0
@@ -178,7 +190,7 @@ def test_overdamped_slosh_matches_analytic_creep(x64):
     slow, fast = omega * (zeta - root), omega * (zeta + root)
     ref = delta * (fast * np.exp(-slow * t) - slow * np.exp(-fast * t)) / (fast - slow)
     assert np.max(np.abs(x - ref)) < OVERDAMPED_WAVEFORM_TOL * delta
-    assert np.all(np.diff(x) <= 0.0)                 # creeps back, never overshoots
+    assert np.all(np.diff(x) <= 0.0)  # creeps back, never overshoots
 
 
 def test_stable_at_huge_damping_and_coarse_grid():
@@ -201,14 +213,13 @@ def test_strip_statics_regimes_match_cylinder_and_brute_force():
     for theta in (0.0, 0.3, 0.9):
         xi, u = slosh.liquid_com_static(GEOM, f, theta)
         assert float(xi) == pytest.approx(h / 2 + R**2 * math.tan(theta) ** 2 / (8 * h), rel=1e-6)
-        assert float(u) == pytest.approx(-R**2 * math.tan(theta) / (4 * h), abs=1e-9)
+        assert float(u) == pytest.approx(-(R**2) * math.tan(theta) / (4 * h), abs=1e-9)
     xi, _ = slosh.liquid_com_static(GEOM, f, np.pi / 2)
     assert float(xi) == pytest.approx(L / 2, rel=1e-6)
     # Every regime against a brute-force centroid of the strip below the tilted surface.
     W = slosh.STRIP_WIDTH_PER_RADIUS * R
     n_xi, n_u = 1600, 400
-    gx, gu = np.meshgrid((np.arange(n_xi) + 0.5) / n_xi * L, (np.arange(n_u) + 0.5) / n_u * W - W / 2,
-                         indexing="ij")
+    gx, gu = np.meshgrid((np.arange(n_xi) + 0.5) / n_xi * L, (np.arange(n_u) + 0.5) / n_u * W - W / 2, indexing="ij")
     gx, gu = gx.ravel(), gu.ravel()
     for f in (0.08, 0.3, 0.5, 0.7, 0.93):
         for theta in (0.5, 1.0, 1.3, 1.5):
@@ -220,7 +231,7 @@ def test_strip_statics_regimes_match_cylinder_and_brute_force():
 
 
 def test_strip_statics_continuous_across_regimes():
-    theta = np.linspace(-0.05, np.pi / 2 + 0.05, 20001)   # 8e-5 rad steps
+    theta = np.linspace(-0.05, np.pi / 2 + 0.05, 20001)  # 8e-5 rad steps
     for f in (0.05, 0.25, 0.5, 0.75, 0.95):
         xi, u = slosh.liquid_com_static(GEOM, f, jnp.asarray(theta))
         # |dξ/dθ| ≤ L/2 per rad (roughly), so one step moves ≤ 1e-5 m; a regime seam would jump.
@@ -230,7 +241,7 @@ def test_strip_statics_continuous_across_regimes():
 
 def test_torque_settles_to_statics_by_hand(x64):
     cell = slosh.init_slosh_cell()
-    liquid = water(consistency_pa_sn=1.0)       # ζ ≈ 0.55: the slosh decays as e^{-ζωt} ~ e^{-49}
+    liquid = water(consistency_pa_sn=1.0)  # ζ ≈ 0.55: the slosh decays as e^{-ζωt} ~ e^{-49}
     dt = 5e-3
     angle = jnp.asarray(min_jerk_angle(dt))
     tau = torque(cell, liquid, GEOM, angle, dt_s=dt)
@@ -248,8 +259,10 @@ def test_fuller_bottle_larger_plateau():
     dt = 5e-3
     angle = jnp.asarray(min_jerk_angle(dt))
     cell = slosh.init_slosh_cell()
-    plateaus = [float(jnp.mean(torque(cell, water(fill_ml=v), GEOM, angle, dt_s=dt)[-200:]))
-                for v in (130.0, 250.0, 380.0, 500.0)]
+    plateaus = [
+        float(jnp.mean(torque(cell, water(fill_ml=v), GEOM, angle, dt_s=dt)[-200:]))
+        for v in (130.0, 250.0, 380.0, 500.0)
+    ]
     assert np.all(np.diff(np.abs(plateaus)) > 0.02)
 
 
@@ -267,7 +280,7 @@ def test_viscosity_slows_relaxation():
         gap = np.abs(tau[end] - final)
         t63.append(t[end][np.argmax(gap <= math.exp(-1) * gap[0])] - 1.0)
     assert t63[0] < t63[1] < t63[2]
-    assert t63[2] > 3 * t63[1]          # creep: the relaxation time grows ~ with ν
+    assert t63[2] > 3 * t63[1]  # creep: the relaxation time grows ~ with ν
 
 
 # --- yield ------------------------------------------------------------------------------
@@ -284,7 +297,7 @@ def _yield_liquid(cell, target_offset_m: float, consistency: float) -> tuple[Liq
 def test_yield_stress_stops_short(x64):
     cell = slosh.init_slosh_cell()
     dt, duration, start = 2e-3, 3.0, 0.03
-    liquid, modes = _yield_liquid(cell, 0.01, consistency=3.0)    # ζ ≈ 1.3: no overshoot
+    liquid, modes = _yield_liquid(cell, 0.01, consistency=3.0)  # ζ ≈ 1.3: no overshoot
     angle = hold_angle(dt, duration)
     traj = rollout(cell, liquid, GEOM, angle, dt_s=dt, initial_offset_m=start)
     offset = np.asarray(traj.xi_m - traj.xi_eq_m)
@@ -301,21 +314,20 @@ def test_yield_arrest_follows_quasi_static_creep(x64):
     """Overdamped limit: v solves F_y tanh(v/v_ε) + 2ζω v = ω²δ; dδ/dt = −v."""
     cell = slosh.init_slosh_cell()
     dt, duration, start = 2e-3, 3.0, 0.03
-    liquid, modes = _yield_liquid(cell, 0.01, consistency=10.0)   # ζ ≈ 3.7
-    traj = rollout(cell, liquid, GEOM, hold_angle(dt, duration), dt_s=dt,
-                         initial_offset_m=start)
+    liquid, modes = _yield_liquid(cell, 0.01, consistency=10.0)  # ζ ≈ 3.7
+    traj = rollout(cell, liquid, GEOM, hold_angle(dt, duration), dt_s=dt, initial_offset_m=start)
     offset = np.asarray(traj.xi_m - traj.xi_eq_m)
     omega, zeta = float(modes.omega_hor_rad_s), float(modes.zeta_hor)
     friction, c, v_eps = omega**2 * float(modes.yield_offset_m), 2 * zeta * omega, slosh.FRICTION_VELOCITY_M_S
 
     def creep_speed(d: float) -> float:
         bound = omega**2 * abs(d) / c + 1e-15
-        return brentq(lambda v: friction * math.tanh(v / v_eps) + c * v - omega**2 * d, -bound, bound,
-                      xtol=1e-16)
+        return brentq(lambda v: friction * math.tanh(v / v_eps) + c * v - omega**2 * d, -bound, bound, xtol=1e-16)
 
     t = np.arange(offset.size) * dt
-    ref = solve_ivp(lambda _, y: [-creep_speed(y[0])], (0.0, duration), [start], t_eval=t[::50],
-                    rtol=1e-10, atol=1e-13).y[0]
+    ref = solve_ivp(
+        lambda _, y: [-creep_speed(y[0])], (0.0, duration), [start], t_eval=t[::50], rtol=1e-10, atol=1e-13
+    ).y[0]
     assert np.max(np.abs(offset[::50] - ref)) < QUASI_STATIC_TOL_M
 
 
@@ -323,10 +335,10 @@ def test_yield_arrest_follows_quasi_static_creep(x64):
 
 
 GRAD_LIQUIDS = {
-    "ketchup": dict(yield_stress_pa=20.0, consistency_pa_sn=10.0, flow_index=0.3, density_g_ml=1.12,
-                    fill_ml=300.0),
-    "tiny_yield_newtonian": dict(yield_stress_pa=1e-3, consistency_pa_sn=0.05, flow_index=1.0,
-                                 density_g_ml=1.0, fill_ml=250.0),
+    "ketchup": dict(yield_stress_pa=20.0, consistency_pa_sn=10.0, flow_index=0.3, density_g_ml=1.12, fill_ml=300.0),
+    "tiny_yield_newtonian": dict(
+        yield_stress_pa=1e-3, consistency_pa_sn=0.05, flow_index=1.0, density_g_ml=1.0, fill_ml=250.0
+    ),
 }
 
 
@@ -353,27 +365,32 @@ def test_gradients_match_finite_differences(x64, name):
     for field in slosh.SloshCell.__dataclass_fields__:
         h = 1e-5
         v = getattr(cell, field)
-        fd = (loss(cell.replace(**{field: v + h}), liquid)
-              - loss(cell.replace(**{field: v - h}), liquid)) / (2 * h)
-        np.testing.assert_allclose(getattr(grad_cell, field), fd, rtol=GRAD_REL_TOL,
-                                   atol=GRAD_ABS_TOL, err_msg=f"cell.{field}")
+        fd = (loss(cell.replace(**{field: v + h}), liquid) - loss(cell.replace(**{field: v - h}), liquid)) / (2 * h)
+        np.testing.assert_allclose(
+            getattr(grad_cell, field), fd, rtol=GRAD_REL_TOL, atol=GRAD_ABS_TOL, err_msg=f"cell.{field}"
+        )
     for field in Liquid.__dataclass_fields__:
         v = getattr(liquid, field)
         h = 1e-5 * max(abs(float(v)), 1e-3)
-        fd = (loss(cell, liquid.replace(**{field: v + h}))
-              - loss(cell, liquid.replace(**{field: v - h}))) / (2 * h)
-        np.testing.assert_allclose(getattr(grad_liquid, field), fd, rtol=GRAD_REL_TOL,
-                                   atol=GRAD_ABS_TOL, err_msg=f"liquid.{field}")
+        fd = (loss(cell, liquid.replace(**{field: v + h})) - loss(cell, liquid.replace(**{field: v - h}))) / (2 * h)
+        np.testing.assert_allclose(
+            getattr(grad_liquid, field), fd, rtol=GRAD_REL_TOL, atol=GRAD_ABS_TOL, err_msg=f"liquid.{field}"
+        )
 
 
-_sum_sq_grad = jax.jit(jax.grad(
-    lambda c, lq, a: jnp.sum(slosh.torque_nm(c, lq, GEOM, a, 0.02) ** 2), argnums=(0, 1)))
+_sum_sq_grad = jax.jit(jax.grad(lambda c, lq, a: jnp.sum(slosh.torque_nm(c, lq, GEOM, a, 0.02) ** 2), argnums=(0, 1)))
 
 
-@pytest.mark.parametrize("override", [
-    dict(fill_ml=0.0), dict(fill_ml=1e-3), dict(consistency_pa_sn=0.0),
-    dict(yield_stress_pa=0.0, flow_index=1.0), dict(fill_ml=600.0),
-])
+@pytest.mark.parametrize(
+    "override",
+    [
+        dict(fill_ml=0.0),
+        dict(fill_ml=1e-3),
+        dict(consistency_pa_sn=0.0),
+        dict(yield_stress_pa=0.0, flow_index=1.0),
+        dict(fill_ml=600.0),
+    ],
+)
 def test_finite_at_singular_points(override):
     dt = 0.02
     angle = jnp.asarray(min_jerk_angle(dt))
@@ -408,13 +425,14 @@ def test_jit_traces_once():
 
     @jax.jit
     def run(cell, liquid, angle):
-        traces.append(1)          # Python side effect: runs only while tracing
+        traces.append(1)  # Python side effect: runs only while tracing
         return slosh.torque_nm(cell, liquid, GEOM, angle, dt)
 
     angle = min_jerk_angle(dt)
     a = run(slosh.init_slosh_cell(), water(), jnp.asarray(angle))
-    b = run(slosh.init_slosh_cell(inertia_kg_m2=0.01, grip_xi_m=0.12), ketchup(fill_ml=420.0),
-            jnp.asarray(angle * 1.02))
+    b = run(
+        slosh.init_slosh_cell(inertia_kg_m2=0.01, grip_xi_m=0.12), ketchup(fill_ml=420.0), jnp.asarray(angle * 1.02)
+    )
     b.block_until_ready()
     assert len(traces) == 1 and not np.allclose(a, b)
 
@@ -452,15 +470,24 @@ def test_cell_defaults_round_trip_and_bounds():
     default = slosh.SloshCellPhysical()
     for field in slosh.SloshCellPhysical.__dataclass_fields__:
         assert float(getattr(phys, field)) == pytest.approx(getattr(default, field), rel=1e-5, abs=1e-7)
-    ranges = dict(torque_bias_nm=slosh.TORQUE_BIAS_NM, gripper_cos_nm=slosh.GRIPPER_MOMENT_NM,
-                  gripper_sin_nm=slosh.GRIPPER_MOMENT_NM, grip_xi_m=slosh.GRIP_XI_M,
-                  lateral_offset_m=slosh.LATERAL_OFFSET_M, inertia_kg_m2=slosh.INERTIA_KG_M2,
-                  damping_scale=slosh.DAMPING_SCALE, shear_rate_1_s=slosh.SHEAR_RATE_1_S,
-                  base_damping=slosh.BASE_DAMPING, creep_shear=slosh.CREEP_SHEAR,
-                  noise_nm=slosh.SENSOR_NOISE_NM, yield_scale=slosh.YIELD_SCALE)
-    for raw in (-60.0, 60.0):      # far into the saturation of every transform
+    ranges = dict(
+        torque_bias_nm=slosh.TORQUE_BIAS_NM,
+        gripper_cos_nm=slosh.GRIPPER_MOMENT_NM,
+        gripper_sin_nm=slosh.GRIPPER_MOMENT_NM,
+        grip_xi_m=slosh.GRIP_XI_M,
+        lateral_offset_m=slosh.LATERAL_OFFSET_M,
+        inertia_kg_m2=slosh.INERTIA_KG_M2,
+        damping_scale=slosh.DAMPING_SCALE,
+        shear_rate_1_s=slosh.SHEAR_RATE_1_S,
+        base_damping=slosh.BASE_DAMPING,
+        creep_shear=slosh.CREEP_SHEAR,
+        noise_nm=slosh.SENSOR_NOISE_NM,
+        yield_scale=slosh.YIELD_SCALE,
+    )
+    for raw in (-60.0, 60.0):  # far into the saturation of every transform
         extreme = slosh.slosh_cell_physical(
-            jax.tree.map(lambda a: jnp.full_like(a, raw), slosh.init_slosh_cell()))
+            jax.tree.map(lambda a, raw=raw: jnp.full_like(a, raw), slosh.init_slosh_cell())
+        )
         for field, (lo, hi) in ranges.items():
             value = float(getattr(extreme, field))
             # float32 exp(log(lo)) may round to lo·(1 ± 1e-7).
@@ -482,8 +509,7 @@ def test_modes_magnitudes():
     honey = slosh.slosh_modes(cell, water(consistency_pa_sn=10.0, density_g_ml=1.42), GEOM)
     assert float(honey.zeta_hor) > 1.0
     half = math.pi * GEOM.radius_m**2 * GEOM.length_m * 1e6 / 2
-    assert float(slosh.slosh_modes(cell, water(fill_ml=half), GEOM).depth_m) == pytest.approx(
-        GEOM.radius_m, rel=1e-5)
+    assert float(slosh.slosh_modes(cell, water(fill_ml=half), GEOM).depth_m) == pytest.approx(GEOM.radius_m, rel=1e-5)
 
 
 def test_rejects_non_vector_angle():
@@ -498,13 +524,13 @@ def test_rejects_non_vector_angle():
 def test_resample_uniform(clock):
     rng = np.random.default_rng(3)
     if clock == "1000hz":
-        t = np.arange(11000) / 1000.0                 # ends at 10.999 s
+        t = np.arange(11000) / 1000.0  # ends at 10.999 s
     elif clock == "500hz":
         t = np.arange(5501) / 500.0
     else:
         t = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, 12000))
         t = t[t <= 11.0005] - t[0]
-    values = 0.3 - 0.05 * t                           # linear: interpolation is exact
+    values = 0.3 - 0.05 * t  # linear: interpolation is exact
     grid, out = slosh.resample_uniform(t, values, 5e-3)
     assert grid.shape == (2201,) and grid[-1] == pytest.approx(11.0)
     inside = grid <= t[-1]
@@ -529,7 +555,7 @@ def test_feature_jax_equals_liquid_feature(x64):
     signal = 0.1 * rng.standard_normal(grid.size) + 0.05 * np.sin(2 * np.pi * 1.37 * grid)
     ops = feature_matrices(grid)
     ref = liquid_feature(grid, signal, 412.5)
-    direct = slosh.feature_jax(ops, jnp.asarray(signal), 412.5)        # numpy operators
+    direct = slosh.feature_jax(ops, jnp.asarray(signal), 412.5)  # numpy operators
     jitted = jax.jit(slosh.feature_jax)(slosh.feature_ops_jax(ops), jnp.asarray(signal), 412.5)
     for got in (direct, jitted):
         np.testing.assert_allclose(np.asarray(got), ref, rtol=FEATURE_REL_TOL, atol=1e-12)
@@ -548,12 +574,11 @@ def test_torque_feature_composes(x64):
     ops = feature_matrices(grid)
     cell, liquid = slosh.init_slosh_cell(), ketchup()
     angle = jnp.asarray(min_jerk_angle(dt))
-    feature = jax.jit(lambda c, lq, a: slosh.torque_feature(c, lq, GEOM, a, dt, ops, 374.0))(
-        cell, liquid, angle)
+    feature = jax.jit(lambda c, lq, a: slosh.torque_feature(c, lq, GEOM, a, dt, ops, 374.0))(cell, liquid, angle)
     tau = np.asarray(torque(cell, liquid, GEOM, angle, dt_s=dt))
     expected = liquid_feature(grid, tau, 374.0)
     noise = float(slosh.slosh_cell_physical(cell).noise_nm)
-    expected[11:32] = np.sqrt(expected[11:32] ** 2 + noise**2)      # the sensor's noise floor
+    expected[11:32] = np.sqrt(expected[11:32] ** 2 + noise**2)  # the sensor's noise floor
     np.testing.assert_allclose(feature, expected, rtol=FEATURE_REL_TOL, atol=1e-12)
 
 
@@ -574,7 +599,7 @@ def test_shear_thinning_liquid_runs_thin_while_it_moves():
     Newtonian liquid; so a shear-thinning liquid's creep slows down as it comes to rest,
     more than an exponential (a Newtonian liquid of the same rest viscosity) would."""
     cell = slosh.init_slosh_cell()
-    thinning = water(consistency_pa_sn=20.0, flow_index=0.4, density_g_ml=1.1)    # overdamped
+    thinning = water(consistency_pa_sn=20.0, flow_index=0.4, density_g_ml=1.1)  # overdamped
     newtonian = water(consistency_pa_sn=1.0, density_g_ml=1.1)
     m_thin, m_newt = slosh.slosh_modes(cell, thinning, GEOM), slosh.slosh_modes(cell, newtonian, GEOM)
     omega = float(m_thin.omega_hor_rad_s)
@@ -582,7 +607,7 @@ def test_shear_thinning_liquid_runs_thin_while_it_moves():
     assert float(m_newt.zeta(omega, 0.01)) == pytest.approx(float(m_newt.zeta(omega, 0.0)), rel=1e-6)
     dt = 0.01
     _, x = deviation_m(cell, thinning, dt, 10.0, 0.02)
-    assert np.all(x > 0.0) and np.all(np.diff(x) <= 0.0)        # creeps back, no overshoot
+    assert np.all(x > 0.0) and np.all(np.diff(x) <= 0.0)  # creeps back, no overshoot
     # Decay rate of the offset early (0.2–1 s) and late (6–9 s): slower late.
     t = np.arange(x.size) * dt
     early, late = ((t > 0.2) & (t < 1.0)), ((t > 6.0) & (t < 9.0))

@@ -1,4 +1,5 @@
 """The collection procedure and ``python -m run.collect`` on the simulated cell."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -17,20 +18,25 @@ def test_benchmark_plan_is_the_papers_protocol():
     trials = [t for t in tasks if isinstance(t, TrialTask)]
     stacking = [t for t in tasks if isinstance(t, StackingTask)]
     train = [t for t in trials if t.split == "train"]
-    assert len(train) == 420                           # 20 liquids x 21 fills
+    assert len(train) == 420  # 20 liquids x 21 fills
     assert min(t.fill_ml for t in train) == 130.0 and max(t.fill_ml for t in train) == 500.0
-    assert len([t for t in trials if t.split == "test"]) == 20   # 5 x 4 fills
+    assert len([t for t in trials if t.split == "test"]) == 20  # 5 x 4 fills
     assert len({t.id for t in trials}) == len(trials)
     assert sorted(t.liquid for t in stacking if t.split == "train") == sorted(
-        s.name for s in TRAIN_SAUCES if s.name not in WATERY_SAUCES)
+        s.name for s in TRAIN_SAUCES if s.name not in WATERY_SAUCES
+    )
     assert len([t for t in stacking if t.split == "train"]) == 14
-    assert all(len(t.volume_per_length_ml_cm) == 12 and t.volume_per_length_ml_cm[0] == 0.08
-               and t.volume_per_length_ml_cm[-1] == 0.5 for t in stacking)
+    assert all(
+        len(t.volume_per_length_ml_cm) == 12
+        and t.volume_per_length_ml_cm[0] == 0.08
+        and t.volume_per_length_ml_cm[-1] == 0.5
+        for t in stacking
+    )
 
 
 def test_stream_motion_follows_q_over_lambda():
     t = np.arange(0.0, 17.05, 0.05)
-    q = np.where(t < 0.5, 0.0, 1.0)                     # 1 ml/s once it starts
+    q = np.where(t < 0.5, 0.0, 1.0)  # 1 ml/s once it starts
     motion, t_start, t_stop = collect.stream_motion(t, q, 0.25, 68.0, (0.0, 2.0, 17.0), (64.0, 51.0, 48.0))
     # It waits for the flow, then moves at q/lambda = 1/0.25 cm/s = 40 mm/s for 100 mm.
     assert 0.5 < t_start < 0.6
@@ -45,8 +51,21 @@ def test_stream_motion_follows_q_over_lambda():
 
 def _run(tmp_path, *extra):
     out = tmp_path / "mini.h5"
-    args = parse_args(["--sim", "--out", str(out), "--quick", "--jobs", "1", "--figure", "none",
-                       "--liquids", "maple_syrup,ketchup", *extra])
+    args = parse_args(
+        [
+            "--sim",
+            "--out",
+            str(out),
+            "--quick",
+            "--jobs",
+            "1",
+            "--figure",
+            "none",
+            "--liquids",
+            "maple_syrup,ketchup",
+            *extra,
+        ]
+    )
     return out, main(args)
 
 
@@ -56,7 +75,7 @@ def test_collect_writes_a_contract_dataset(tmp_path):
     ds = load_dataset(out)
     assert set(ds.liquids) == {"maple_syrup", "ketchup"}
     assert ds.liquids["maple_syrup"].split == "test" and ds.liquids["ketchup"].split == "train"
-    assert len(ds.trials) == 3 + 2                     # quick: 3 train fills, 2 test fills
+    assert len(ds.trials) == 3 + 2  # quick: 3 train fills, 2 test fills
     for liquid in ds.liquids.values():
         st = liquid.stacking
         assert st is not None and st.thickness_mm.size >= 4
@@ -65,7 +84,7 @@ def test_collect_writes_a_contract_dataset(tmp_path):
         assert np.corrcoef(st.volume_per_length_ml_cm[order], st.thickness_mm[order])[0, 1] > 0.9
     for trial in ds.trials.values():
         assert liquid_feature(trial.explore.t_s, trial.explore.torque_nm, trial.total_mass_g).shape == (33,)
-        assert trial.squeeze.scale_mass_g[-1] > 0.5   # something flowed onto the scale
+        assert trial.squeeze.scale_mass_g[-1] > 0.5  # something flowed onto the scale
 
 
 def test_collect_refuses_to_overwrite(tmp_path, capsys):
@@ -108,7 +127,7 @@ def test_interrupted_collection_resumes_without_loss(tmp_path, monkeypatch):
     assert rc == 0
     ds = load_dataset(out)
     assert kept <= set(ds.trials) and len(ds.trials) == 5
-    for trial_id, torque in kept_torque.items():   # the recorded trials are untouched
+    for trial_id, torque in kept_torque.items():  # the recorded trials are untouched
         np.testing.assert_array_equal(ds.trials[trial_id].explore.torque_nm, torque)
     assert not (tmp_path / "mini.h5.partial").exists()
 
@@ -121,5 +140,8 @@ def _cell_args():
 
 
 def _trial_arrays(journal: TrialJournal) -> dict[str, np.ndarray]:
-    return {trial_id: trial.explore.torque_nm
-            for _, part in journal._load_parts() for trial_id, trial in part.trials.items()}
+    return {
+        trial_id: trial.explore.torque_nm
+        for _, part in journal._load_parts()
+        for trial_id, trial in part.trials.items()
+    }

@@ -3,6 +3,7 @@
 These run the shipped model (data/models/greybox-sim) and the simulated cell with its loop
 unpaced (the default; ``--realtime`` paces it): the same procedure, without the waiting.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,9 +34,13 @@ def recorded(tmp_path_factory):
     """A one-trial dataset of a test sauce the model has never seen."""
     cell = SimCell(seed=5)
     trial = collect_trial(cell, TrialTask("t00001", "maple_syrup", "test", 350.0))
-    ds = Dataset(SIM_CELL.bottle, SIM_CELL.squeeze_profile, "test", {
-        "maple_syrup": Liquid("maple_syrup", "test", cell.density_g_ml("maple_syrup"), float("nan"))},
-        {trial.id: trial})
+    ds = Dataset(
+        SIM_CELL.bottle,
+        SIM_CELL.squeeze_profile,
+        "test",
+        {"maple_syrup": Liquid("maple_syrup", "test", cell.density_g_ml("maple_syrup"), float("nan"))},
+        {trial.id: trial},
+    )
     path = tmp_path_factory.mktemp("data") / "one.h5"
     save_dataset(ds, path)
     return path
@@ -47,10 +52,22 @@ def _draw(argv):
 
 # -- plan only ------------------------------------------------------------------------------
 
+
 def test_plan_only_writes_a_checked_plan_and_its_preview(recorded, tmp_path):
     out = tmp_path / "plan.json"
-    rc = _draw(["--explore-from", f"{recorded}:t00001", "--line-mm", "100", "--width-mm", "10",
-                "--plan-only", "--out", str(out)])
+    rc = _draw(
+        [
+            "--explore-from",
+            f"{recorded}:t00001",
+            "--line-mm",
+            "100",
+            "--width-mm",
+            "10",
+            "--plan-only",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     doc = json.loads(out.read_text())
     assert doc["format"] == "ka.plan/1" and doc["strokes"][0]["sauce"] == "maple_syrup"
@@ -60,12 +77,15 @@ def test_plan_only_writes_a_checked_plan_and_its_preview(recorded, tmp_path):
     assert (tmp_path / "plan.png").stat().st_size > 10_000 and (tmp_path / "plan_speed.png").is_file()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--explore-from", "{data}:t99999"], "no trial 't99999'"),
-    (["--explore-from", "{data}"], "write DATA.h5:TRIAL_ID"),
-    (["--explore-from", "{data}:t00001", "--width-mm", "-3"], "give a positive width in mm"),
-    (["--explore-from", "{data}:t00001", "--width-mm", "60", "--sauces", "maple_syrup"], "width"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--explore-from", "{data}:t99999"], "no trial 't99999'"),
+        (["--explore-from", "{data}"], "write DATA.h5:TRIAL_ID"),
+        (["--explore-from", "{data}:t00001", "--width-mm", "-3"], "give a positive width in mm"),
+        (["--explore-from", "{data}:t00001", "--width-mm", "60", "--sauces", "maple_syrup"], "width"),
+    ],
+)
 def test_plan_only_bad_input_writes_nothing(recorded, tmp_path, capsys, argv, message):
     out = tmp_path / "plan.json"
     argv = [a.replace("{data}", str(recorded)) for a in argv]
@@ -80,13 +100,25 @@ def test_plan_only_bad_input_writes_nothing(recorded, tmp_path, capsys, argv, me
 def test_plan_only_never_overwrites(recorded, tmp_path, capsys):
     out = tmp_path / "plan.json"
     out.write_text("keep me")
-    rc = _draw(["--explore-from", f"{recorded}:t00001", "--line-mm", "100", "--width-mm", "10",
-                "--plan-only", "--out", str(out)])
+    rc = _draw(
+        [
+            "--explore-from",
+            f"{recorded}:t00001",
+            "--line-mm",
+            "100",
+            "--width-mm",
+            "10",
+            "--plan-only",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == runner.EXIT_BAD_INPUT and "pass --overwrite" in capsys.readouterr().err
     assert out.read_text() == "keep me"
 
 
 # -- on the simulated cell ----------------------------------------------------------------------
+
 
 def _execute(model, tmp_path, cell, request, *, confirm=True):
     record = RunRecord.create(tmp_path / "runs")
@@ -108,8 +140,10 @@ class TrueCurves:
         from sim.oracle import true_flow_ml_s, true_stacking_ml_cm
 
         t = FLOW_T_S if flow_t_s is None else flow_t_s
-        return [Prediction(t, true_flow_ml_s(self.cell, t_s=t), STACKING_WIDTHS_MM, true_stacking_ml_cm(self.cell), {})
-                for _ in range(len(features))]
+        return [
+            Prediction(t, true_flow_ml_s(self.cell, t_s=t), STACKING_WIDTHS_MM, true_stacking_ml_cm(self.cell), {})
+            for _ in range(len(features))
+        ]
 
 
 def _line_width_mm(model_for, tmp_path, sauce, width_mm=10.0, seed=11):
@@ -120,7 +154,7 @@ def _line_width_mm(model_for, tmp_path, sauce, width_mm=10.0, seed=11):
     plan = read_plan(record.path / "plan.json")
     assert outcome["cycles_done"] == list(range(len(plan.strokes)))
     widths = cell.measure_widths_mm(plan.strokes[-1].motion())
-    return float(np.mean(widths[len(widths) // 5: -len(widths) // 5])), record
+    return float(np.mean(widths[len(widths) // 5 : -len(widths) // 5])), record
 
 
 @pytest.mark.parametrize("sauce", ["ketchup", "honey_bbq", "chocolate_syrup"])
@@ -139,11 +173,17 @@ def test_sim_run_with_the_shipped_model(model, tmp_path):
     # The model's own error is larger (the report: ~40 % on unseen sauces over all widths);
     # a broken planner or unit error is off by a factor of several.
     assert np.mean(np.abs(np.array(widths) - 10.0)) < 3.0
-    for name in ("events.log", "predictions.json", "preview.png", "exploration_chocolate_syrup.npz",
-                 "cycles/cycle_000.npz", "progress.json"):
+    for name in (
+        "events.log",
+        "predictions.json",
+        "preview.png",
+        "exploration_chocolate_syrup.npz",
+        "cycles/cycle_000.npz",
+        "progress.json",
+    ):
         assert (record.path / name).is_file(), name
     doc = json.loads((record.path / "predictions.json").read_text())
-    assert len(doc["trials"]["chocolate_syrup"]["flow_ml_s"]) == 18      # the contract's knots
+    assert len(doc["trials"]["chocolate_syrup"]["flow_ml_s"]) == 18  # the contract's knots
 
 
 def test_not_confirmed_moves_nothing(model, tmp_path):
@@ -154,11 +194,20 @@ def test_not_confirmed_moves_nothing(model, tmp_path):
     assert cell.strokes == [] and outcome["cycles_done"] == []
 
 
-@pytest.mark.parametrize("fault, error", [
-    ("protective-stop", "ProtectiveStop"), ("arm-lost", "ConnectionLost"), ("gripper-lost", "ConnectionLost"),
-    ("gripper-error", "GripperFault"), ("interrupt", "Ctrl-C"),
-    ("ft-dropout", "SensorFault"), ("ft-nan", "NaN"), ("ft-saturation", "saturated"), ("slip", "slipped"),
-])
+@pytest.mark.parametrize(
+    "fault, error",
+    [
+        ("protective-stop", "ProtectiveStop"),
+        ("arm-lost", "ConnectionLost"),
+        ("gripper-lost", "ConnectionLost"),
+        ("gripper-error", "GripperFault"),
+        ("interrupt", "Ctrl-C"),
+        ("ft-dropout", "SensorFault"),
+        ("ft-nan", "NaN"),
+        ("ft-saturation", "saturated"),
+        ("slip", "slipped"),
+    ],
+)
 def test_faults_stop_the_cell_and_keep_the_record(model, tmp_path, fault, error):
     cell = SimCell(seed=11, faults=Faults(fault, motion=1, at_s=2.0))
     request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
@@ -185,12 +234,15 @@ def test_unseen_sauce_is_refused_unless_allowed(model, tmp_path, monkeypatch):
 def test_unsafe_plan_never_moves(model, tmp_path):
     import dataclasses
 
-    small = dataclasses.replace(SIM_CELL, limits=dataclasses.replace(SIM_CELL.limits, workspace_max_mm=(20.0, 200.0, 150.0)))
+    small = dataclasses.replace(
+        SIM_CELL, limits=dataclasses.replace(SIM_CELL.limits, workspace_max_mm=(20.0, 200.0, 150.0))
+    )
     cell = SimCell(seed=11)
     record = RunRecord.create(tmp_path / "runs")
     request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
-    rc = runner.execute(cell, small, model, request, record, runner.Hooks(confirm=lambda lines: True),
-                        say=lambda line: None)
+    rc = runner.execute(
+        cell, small, model, request, record, runner.Hooks(confirm=lambda lines: True), say=lambda line: None
+    )
     outcome = json.loads((record.path / "outcome.json").read_text())
     assert rc == runner.EXIT_REFUSED and "workspace box" in outcome["reason"]
     assert cell.strokes == []
@@ -198,12 +250,11 @@ def test_unsafe_plan_never_moves(model, tmp_path):
 
 def test_resume_finishes_an_aborted_run(model, tmp_path):
     runs = tmp_path / "runs"
-    argv = ["--sim", "--yes", "--line-mm", "220", "--width-mm", "20", "--sauces", "ketchup",
-            "--runs-dir", str(runs)]
+    argv = ["--sim", "--yes", "--line-mm", "220", "--width-mm", "20", "--sauces", "ketchup", "--runs-dir", str(runs)]
     assert _draw(argv + ["--inject-fault", "protective-stop@2:3"]) == runner.EXIT_ABORTED
     (run_dir,) = runs.iterdir()
     plan = read_plan(run_dir / "plan.json")
-    assert len(plan.strokes) >= 2                  # 220 mm of 20 mm ketchup needs two squeezes
+    assert len(plan.strokes) >= 2  # 220 mm of 20 mm ketchup needs two squeezes
     assert RunRecord.open(run_dir).cycles_done() == [0]
     assert _draw(["--sim", "--yes", "--resume", str(run_dir)]) == 0
     assert RunRecord.open(run_dir).cycles_done() == list(range(len(plan.strokes)))
@@ -248,8 +299,20 @@ def test_dry_run_moves_without_squeezing(model, tmp_path):
 
 def test_robot_that_does_not_answer_is_a_clean_abort(tmp_path, capfd):
     # Nothing listens on the loopback RTDE port: the arm adapter cannot connect.
-    rc = _draw(["--robot", "127.0.0.1", "--line-mm", "100", "--width-mm", "10", "--sauces", "ketchup",
-                "--runs-dir", str(tmp_path)])
+    rc = _draw(
+        [
+            "--robot",
+            "127.0.0.1",
+            "--line-mm",
+            "100",
+            "--width-mm",
+            "10",
+            "--sauces",
+            "ketchup",
+            "--runs-dir",
+            str(tmp_path),
+        ]
+    )
     assert rc == runner.EXIT_ABORTED
     assert "error: arm: cannot connect to the UR5e at 127.0.0.1" in capfd.readouterr().err
     (run_dir,) = tmp_path.iterdir()
@@ -259,9 +322,14 @@ def test_robot_that_does_not_answer_is_a_clean_abort(tmp_path, capfd):
 def test_two_sauce_drawing_explores_both_bottles_and_draws_each(model, tmp_path):
     from ka.drawing import load_drawing, order_strokes, place_on_plate
 
-    drawing = order_strokes(place_on_plate(load_drawing(
-        "data/drawings/two_sauce.svg", colour_to_sauce={"#d62828": "sriracha", "#5c3317": "chocolate_syrup"}),
-        SIM_CELL.plate))
+    drawing = order_strokes(
+        place_on_plate(
+            load_drawing(
+                "data/drawings/two_sauce.svg", colour_to_sauce={"#d62828": "sriracha", "#5c3317": "chocolate_syrup"}
+            ),
+            SIM_CELL.plate,
+        )
+    )
     cell = SimCell(seed=4)
     request = runner.DrawRequest(sauces=("sriracha", "chocolate_syrup"), drawing=drawing)
     rc, record, outcome = _execute(model, tmp_path, cell, request)

@@ -1,4 +1,5 @@
 """UR5e kinematics: reference poses, FK∘IK identity, reachability, frames."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -83,7 +84,7 @@ def test_reachable_nozzle_points_are_where_fk_puts_the_nozzle_and_it_points_down
 def test_reachable_is_fast_on_a_2000_sample_plan():
     t = np.linspace(0, 2 * np.pi, 2000)
     x, y, z = 100 * np.cos(t), 100 * np.sin(t), np.full(2000, 15.0)
-    kin.reachable(x[:10], y[:10], z[:10], SIM_CELL)          # warm-up
+    kin.reachable(x[:10], y[:10], z[:10], SIM_CELL)  # warm-up
     start = time.perf_counter()
     ok, _ = kin.reachable(x, y, z, SIM_CELL)
     elapsed = time.perf_counter() - start
@@ -94,7 +95,7 @@ def test_reachable_is_fast_on_a_2000_sample_plan():
 def test_plate_frame_round_trip_and_yaw():
     plate = dataclasses.replace(Plate(), origin_m=(0.4, 0.1, 0.02), yaw_deg=90.0)
     p = kin.plate_to_base_m(np.array([100.0]), np.array([0.0]), np.array([15.0]), plate)
-    np.testing.assert_allclose(p[0], [0.4, 0.2, 0.035], atol=1e-12)      # plate x = base y at 90 deg
+    np.testing.assert_allclose(p[0], [0.4, 0.2, 0.035], atol=1e-12)  # plate x = base y at 90 deg
     pts = np.random.default_rng(2).uniform(-100, 100, (20, 3))
     back = kin.base_to_plate_mm(kin.plate_to_base_m(pts[:, 0], pts[:, 1], pts[:, 2], plate), plate)
     np.testing.assert_allclose(back, pts, atol=1e-9)

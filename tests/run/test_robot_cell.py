@@ -1,7 +1,7 @@
 """RobotCell driven by in-process fakes of the arm, gripper, scale and operator: a full
 collect_trial, a squeeze along a path, and the fault paths."""
-from __future__ import annotations
 
+from __future__ import annotations
 
 import numpy as np
 import pytest
@@ -14,8 +14,8 @@ from run.collect import TrialTask, collect_trial
 from run.hw.ur5e import ArmState
 from run.robot_cell import MissingDevice, RobotCell, connect_robot_cell
 
-BOTTLE_G = 450.0                 # what the fake wrist feels after the bottle goes in
-LEVER_M = 0.02                   # the fake liquid's lever about the explore axis at 90 deg
+BOTTLE_G = 450.0  # what the fake wrist feels after the bottle goes in
+LEVER_M = 0.02  # the fake liquid's lever about the explore axis at 90 deg
 
 
 class FakeArm:
@@ -135,7 +135,7 @@ class FakeScale:
         self.tared_at = arm.t
 
     def read_g(self) -> float:
-        return 0.5 * (self.arm.t - self.tared_at)      # 0.5 g/s landing
+        return 0.5 * (self.arm.t - self.tared_at)  # 0.5 g/s landing
 
     def tare(self) -> None:
         self.tared_at = self.arm.t
@@ -159,15 +159,16 @@ class FakeOperator:
 
 def _cell(**kw):
     arm, gripper = FakeArm(), FakeGripper()
-    cell = RobotCell(SIM_CELL, arm, gripper, scale=kw.pop("scale", None) or FakeScale(arm),
-                     operator=FakeOperator(arm), **kw)
+    cell = RobotCell(
+        SIM_CELL, arm, gripper, scale=kw.pop("scale", None) or FakeScale(arm), operator=FakeOperator(arm), **kw
+    )
     return cell, arm, gripper
 
 
 def test_a_full_trial_of_the_collection_protocol():
     cell, arm, gripper = _cell()
     trial = collect_trial(cell, TrialTask("t00000", "ketchup", "train", 300.0))
-    assert arm.zeroed                                   # tared with the fingers empty
+    assert arm.zeroed  # tared with the fingers empty
     assert trial.total_mass_g == pytest.approx(BOTTLE_G, abs=0.05)
     ex = trial.explore
     # 1 s turn + 10 s hold at 500 Hz on robot time from 0.
@@ -189,15 +190,21 @@ def test_a_full_trial_of_the_collection_protocol():
     assert sq.scale_mass_g[-1] > sq.scale_mass_g[0]
     # The nozzle held still over the scale at the nozzle height.
     tcp = kin.forward_kinematics(np.array(arm.servo_targets[-100:]), np.asarray(SIM_CELL.robot.tcp_offset_m_rad))
-    np.testing.assert_allclose(kin.base_to_plate_mm(tcp[:, :3, 3], SIM_CELL.plate), [[-150.0, 0.0, 15.0]] * 100,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        kin.base_to_plate_mm(tcp[:, :3, 3], SIM_CELL.plate), [[-150.0, 0.0, 15.0]] * 100, atol=1e-6
+    )
 
 
 def test_a_squeeze_follows_the_motion_and_the_commanded_fingers():
     cell, arm, gripper = _cell()
     t = np.linspace(0.0, 2.0, 201)
-    motion = Motion(t, -50.0 + 40.0 * t, 10.0 * np.sin(t), np.full(t.size, 15.0),
-                    gripper_mm=np.interp(t, [0, 1.5, 2.0], [64.0, 60.0, 68.0]))
+    motion = Motion(
+        t,
+        -50.0 + 40.0 * t,
+        10.0 * np.sin(t),
+        np.full(t.size, 15.0),
+        gripper_mm=np.interp(t, [0, 1.5, 2.0], [64.0, 60.0, 68.0]),
+    )
     rec = cell.squeeze(motion)
     assert rec.t_s[-1] == pytest.approx(4.0, abs=0.003)
     q = np.array(arm.servo_targets)
@@ -252,7 +259,7 @@ def test_nan_torque_during_exploration_is_a_sensor_fault_and_stops_the_arm():
 def test_an_implausible_weight_is_a_sensor_fault():
     cell, arm, gripper = _cell()
     cell.load_bottle("ketchup", 300.0)
-    arm.loaded_g = -450.0                          # e.g. the force sign convention is wrong
+    arm.loaded_g = -450.0  # e.g. the force sign convention is wrong
     with pytest.raises(SensorFault, match="plausible"):
         cell.weigh_bottle_g()
 
@@ -277,8 +284,11 @@ def test_without_a_scale_or_an_operator_the_cell_says_what_is_missing():
 def test_connect_robot_cell_stops_and_closes_everything_whatever_happens():
     import dataclasses
 
-    cfg = dataclasses.replace(SIM_CELL, robot=dataclasses.replace(SIM_CELL.robot, host="10.0.0.1"),
-                              gripper=dataclasses.replace(SIM_CELL.gripper, host="10.0.0.2"))
+    cfg = dataclasses.replace(
+        SIM_CELL,
+        robot=dataclasses.replace(SIM_CELL.robot, host="10.0.0.1"),
+        gripper=dataclasses.replace(SIM_CELL.gripper, host="10.0.0.2"),
+    )
     arm, gripper = FakeArm(cfg), FakeGripper()
     with pytest.raises(RuntimeError, match="boom"):
         with connect_robot_cell(cfg, arm_factory=lambda c: arm, gripper_factory=lambda c: gripper) as cell:

@@ -1,5 +1,6 @@
 """Physical sanity of the simulated cell: conservation, yield, ordering by viscosity and
 fill, magnitudes from the paper, determinism."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -80,18 +81,36 @@ def test_flow_magnitudes_near_the_papers():
 
     s = sauce("maple_syrup")
     t_cmd, d_cmd = profile_command(cell.squeeze_profile)
-    out = simulate_squeeze(FlowLiquid(500.0, s.density_g_ml, 0.0, s.consistency_pa_sn, 1.0, 0.0, 1.0, 0.0,
-                                      s.surface_tension_n_m), cell.bottle, t_cmd, d_cmd,
-                           np.random.default_rng(0))
+    out = simulate_squeeze(
+        FlowLiquid(500.0, s.density_g_ml, 0.0, s.consistency_pa_sn, 1.0, 0.0, 1.0, 0.0, s.surface_tension_n_m),
+        cell.bottle,
+        t_cmd,
+        d_cmd,
+        np.random.default_rng(0),
+    )
     q = out.flow_ml_s
     assert 1.5 < q.max() < 5.0
     assert 1.5 <= out.t_s[np.argmax(q)] <= 3.0
     settled = q[(out.t_s > 10) & (out.t_s < 16)].mean()
     assert 0.2 < settled < 0.8
     s = sauce("horseradish_sauce")
-    out = simulate_squeeze(FlowLiquid(450.0, s.density_g_ml, s.yield_stress_pa, s.consistency_pa_sn, s.flow_index,
-                                      s.thixotropy, s.thixotropy_time_s, 0.2, s.surface_tension_n_m),
-                           cell.bottle, t_cmd, d_cmd, np.random.default_rng(0))
+    out = simulate_squeeze(
+        FlowLiquid(
+            450.0,
+            s.density_g_ml,
+            s.yield_stress_pa,
+            s.consistency_pa_sn,
+            s.flow_index,
+            s.thixotropy,
+            s.thixotropy_time_s,
+            0.2,
+            s.surface_tension_n_m,
+        ),
+        cell.bottle,
+        t_cmd,
+        d_cmd,
+        np.random.default_rng(0),
+    )
     mean_q = out.flow_ml_s[(out.t_s > 3) & (out.t_s < 17)].mean()
     assert 0.2 < mean_q < 1.0
 
@@ -121,7 +140,7 @@ def test_water_sloshes_in_the_feature_band_and_thick_sauce_does_not():
     f, amp_w = pause_spectrum(explore_once("water", 300.0))
     band = (f > 0.5) & (f < 2.5)
     peak = f[band][np.argmax(amp_w[band])]
-    assert 0.9 < peak < 1.8            # lengthwise mode of a bottle on its side (PAPER.md)
+    assert 0.9 < peak < 1.8  # lengthwise mode of a bottle on its side (PAPER.md)
     _, amp_s = pause_spectrum(explore_once("sour_cream", 300.0))
     assert amp_s[band].max() < 0.2 * amp_w[band].max()
 
@@ -136,8 +155,11 @@ def test_yield_stress_stops_relevelling_short():
     kw = dict(radius_m=0.031, length_m=0.19, bottle_mass_kg=0.038)
 
     def relevelled(yield_stress_pa: float) -> tuple[float, float]:
-        rec = simulate_exploration(LiquidState(250.0, s.density_g_ml, yield_stress_pa, s.consistency_pa_sn,
-                                               s.flow_index), rng=np.random.default_rng(0), **kw)
+        rec = simulate_exploration(
+            LiquidState(250.0, s.density_g_ml, yield_stress_pa, s.consistency_pa_sn, s.flow_index),
+            rng=np.random.default_rng(0),
+            **kw,
+        )
         after_turn = rec.torque_nm[(rec.t_s > 1.1) & (rec.t_s < 1.3)].mean()
         final = rec.torque_nm[-500:].mean()
         return final - after_turn, final
@@ -154,16 +176,23 @@ def test_yield_stress_stops_relevelling_short():
 def test_widths_grow_with_volume_per_length():
     area = np.linspace(5.0, 60.0, 40)
     for s in SAUCES:
-        bead = BeadLiquid(s.density_g_ml, s.surface_tension_n_m, s.contact_angle_deg, s.yield_stress_pa,
-                          s.consistency_pa_sn, s.flow_index)
+        bead = BeadLiquid(
+            s.density_g_ml,
+            s.surface_tension_n_m,
+            s.contact_angle_deg,
+            s.yield_stress_pa,
+            s.consistency_pa_sn,
+            s.flow_index,
+        )
         widths = bead_width_mm(area, 30.0, bead)
         assert np.all(np.diff(widths) > 0), s.name
 
 
 def test_slower_drawing_gives_a_wider_line():
     s = sauce("sriracha")
-    bead = BeadLiquid(s.density_g_ml, s.surface_tension_n_m, s.contact_angle_deg, s.yield_stress_pa,
-                      s.consistency_pa_sn, s.flow_index)
+    bead = BeadLiquid(
+        s.density_g_ml, s.surface_tension_n_m, s.contact_angle_deg, s.yield_stress_pa, s.consistency_pa_sn, s.flow_index
+    )
     t = np.linspace(0.0, 10.0, 1001)
     flow = np.full_like(t, 0.5)
     widths = []

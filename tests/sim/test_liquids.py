@@ -1,4 +1,5 @@
 """Tests of the liquid table against the paper's facts and the Herschel–Bulkley law."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,15 +13,37 @@ from sim.liquids import SAUCES, TEST_SAUCES, TRAIN_SAUCES, SauceRheology, sauce
 
 # The paper's Table: training liquids and test liquids, each least to most viscous.
 PAPER_TRAIN = (
-    "water", "soy_sauce", "blueberry_syrup", "corn_oil", "heavy_cream", "strawberry_syrup",
-    "butter_syrup", "kefir", "orange_sauce", "katsu_sauce", "french_sauce", "fry_sauce",
-    "oyster_sauce", "ranch", "ketchup", "honey_bbq", "hoisin_sauce", "sour_cream",
-    "char_shiu_sauce", "sweet_bean_sauce",
+    "water",
+    "soy_sauce",
+    "blueberry_syrup",
+    "corn_oil",
+    "heavy_cream",
+    "strawberry_syrup",
+    "butter_syrup",
+    "kefir",
+    "orange_sauce",
+    "katsu_sauce",
+    "french_sauce",
+    "fry_sauce",
+    "oyster_sauce",
+    "ranch",
+    "ketchup",
+    "honey_bbq",
+    "hoisin_sauce",
+    "sour_cream",
+    "char_shiu_sauce",
+    "sweet_bean_sauce",
 )
 PAPER_TEST = ("maple_syrup", "chocolate_syrup", "sriracha", "honey_mustard", "horseradish_sauce")
 NEWTONIAN = (
-    "water", "soy_sauce", "blueberry_syrup", "corn_oil", "heavy_cream", "strawberry_syrup",
-    "butter_syrup", "maple_syrup",
+    "water",
+    "soy_sauce",
+    "blueberry_syrup",
+    "corn_oil",
+    "heavy_cream",
+    "strawberry_syrup",
+    "butter_syrup",
+    "maple_syrup",
 )
 YIELD_STRESS_TEST_SAUCES = ("sriracha", "honey_mustard", "horseradish_sauce")
 
@@ -108,9 +131,7 @@ def test_shape_holding_split():
     watery, stacking = TRAIN_SAUCES[:6], TRAIN_SAUCES[6:]
     assert all(s.yield_stress_pa == 0.0 for s in watery)
     assert all(s.yield_stress_pa > 0.0 for s in stacking if s.name != "butter_syrup")
-    assert max(s.viscosity_cp_at_10_per_s for s in watery) < min(
-        s.viscosity_cp_at_10_per_s for s in stacking
-    )
+    assert max(s.viscosity_cp_at_10_per_s for s in watery) < min(s.viscosity_cp_at_10_per_s for s in stacking)
     for name in YIELD_STRESS_TEST_SAUCES:
         assert sauce(name).yield_stress_pa > 0.0, name
 
@@ -144,13 +165,12 @@ def test_apparent_viscosity_equals_hand_computed_hb():
     rates = np.array([[1.0, 100.0], [100.0, 1.0]])
     eta = k.apparent_viscosity_pa_s(rates)
     assert eta.shape == rates.shape
-    np.testing.assert_allclose(eta, [[35.0, 0.6743416490252569], [0.6743416490252569, 35.0]],
-                               rtol=HB_REL_TOL)
+    np.testing.assert_allclose(eta, [[35.0, 0.6743416490252569], [0.6743416490252569, 35.0]], rtol=HB_REL_TOL)
     # A Newtonian row is K at every rate, including rest.
-    np.testing.assert_allclose(sauce("corn_oil").apparent_viscosity_pa_s([0.0, 3.0, 300.0]),
-                               0.030, rtol=HB_REL_TOL)
+    np.testing.assert_allclose(sauce("corn_oil").apparent_viscosity_pa_s([0.0, 3.0, 300.0]), 0.030, rtol=HB_REL_TOL)
     assert sauce("ketchup").viscosity_cp_at_10_per_s == pytest.approx(
-        (20.0 / 10.0 + 15.0 * 10.0 ** -0.75) * 1e3, rel=HB_REL_TOL)
+        (20.0 / 10.0 + 15.0 * 10.0**-0.75) * 1e3, rel=HB_REL_TOL
+    )
 
 
 def test_apparent_viscosity_at_rest_and_bad_input():

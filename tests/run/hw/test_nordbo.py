@@ -1,4 +1,5 @@
 """Nordbo NRS-6050 client against a fake sensor streaming six big-endian doubles."""
+
 from __future__ import annotations
 
 import socket
@@ -41,7 +42,7 @@ class FakeNordbo:
                     break
                 self.received += chunk
                 self.streaming = self.received.rfind(self.protocol.start) > self.received.rfind(self.protocol.stop)
-            except socket.timeout:
+            except TimeoutError:
                 pass
             except OSError:
                 break
@@ -77,7 +78,7 @@ def test_streams_the_served_wrench_and_stops_on_close(fake):
         ft.wait_for_data()
         np.testing.assert_array_equal(ft.raw_wrench(), WRENCH)
         offset = ft.tare(duration_s=0.05)
-        np.testing.assert_allclose(offset, WRENCH, rtol=1e-12)   # the mean of identical frames
+        np.testing.assert_allclose(offset, WRENCH, rtol=1e-12)  # the mean of identical frames
         np.testing.assert_allclose(ft.wrench(), 0.0, atol=1e-12)
         # A loaded CI machine may be slow to serve: poll (up to 2 s) rather than sleep.
         deadline = time.monotonic() + 2.0

@@ -7,6 +7,7 @@ over the primary/secondary interface (port 30002/30003), checks the dashboard se
 (29999) for remote-control mode and then talks RTDE input registers to that script, so
 a fake would have to run URScript. It is checked by signature instead.
 """
+
 from __future__ import annotations
 
 import multiprocessing
@@ -27,11 +28,12 @@ rtde_receive = pytest.importorskip("rtde_receive")
 
 # -- signatures of the installed ur_rtde ------------------------------------------------
 
+
 def _split_params(text: str) -> list[str]:
     """Split a pybind11 parameter list at top-level commas."""
     params, depth, cur = [], 0, ""
     for ch in text:
-        depth += ch in "[(<" 
+        depth += ch in "[(<"
         depth -= ch in "])>"
         if ch == "," and depth == 0:
             params.append(cur.strip())
@@ -66,10 +68,18 @@ def test_the_signature_parser_reads_overloads_and_defaults():
 class Recorder:
     """Stands in for a ur_rtde interface: records every call, returns plausible values."""
 
-    RETURNS = {"initPeriod": "token", "getInverseKinematics": [0.1] * 6, "getTimestamp": 1.0,
-               "getActualQ": [0.0] * 6, "getActualTCPPose": [0.0] * 6, "getActualTCPForce": [0.0] * 6,
-               "getSafetyMode": 1, "isProtectiveStopped": False, "isEmergencyStopped": False,
-               "isConnected": True}
+    RETURNS = {
+        "initPeriod": "token",
+        "getInverseKinematics": [0.1] * 6,
+        "getTimestamp": 1.0,
+        "getActualQ": [0.0] * 6,
+        "getActualTCPPose": [0.0] * 6,
+        "getActualTCPForce": [0.0] * 6,
+        "getSafetyMode": 1,
+        "isProtectiveStopped": False,
+        "isEmergencyStopped": False,
+        "isConnected": True,
+    }
 
     def __init__(self, *args) -> None:
         self.calls: list[tuple[str, tuple]] = [("__init__", args)]
@@ -78,6 +88,7 @@ class Recorder:
         def call(*args):
             self.calls.append((name, args))
             return self.RETURNS.get(name, True)
+
         return call
 
 
@@ -88,10 +99,17 @@ def test_every_call_the_adapter_makes_matches_the_installed_ur_rtde():
         def build(*args):
             made[kind] = Recorder(*args)
             return made[kind]
+
         return build
 
-    arm = UR5e("10.0.0.1", tcp_offset_m_rad=(0, 0, 0.21, 0, 0, 0), payload_kg=1.4, payload_cog_m=(0, 0, 0.09),
-               control_factory=factory("control"), receive_factory=factory("receive"))
+    arm = UR5e(
+        "10.0.0.1",
+        tcp_offset_m_rad=(0, 0, 0.21, 0, 0, 0),
+        payload_kg=1.4,
+        payload_cog_m=(0, 0, 0.09),
+        control_factory=factory("control"),
+        receive_factory=factory("receive"),
+    )
     with arm:
         token = arm.cycle_start()
         arm.state()
@@ -108,15 +126,31 @@ def test_every_call_the_adapter_makes_matches_the_installed_ur_rtde():
             assert hasattr(cls, name), f"{cls.__name__} has no method {name}"
             sigs = signatures(cls, name)
             assert sigs, f"no signature parsed for {cls.__name__}.{name}"
-            assert any(lo <= len(args) <= hi for lo, hi in sigs), \
+            assert any(lo <= len(args) <= hi for lo, hi in sigs), (
                 f"{cls.__name__}.{name} called with {len(args)} arguments; accepts {sigs}"
+            )
             checked.add(f"{kind}.{name}")
     # The safety-relevant calls were all made (and so all checked).
-    for name in ("control.setWatchdog", "control.kickWatchdog", "control.setTcp", "control.setPayload",
-                 "control.initPeriod", "control.waitPeriod", "control.servoJ", "control.servoStop",
-                 "control.stopScript", "control.disconnect", "control.getInverseKinematics", "control.zeroFtSensor",
-                 "receive.isProtectiveStopped", "receive.isEmergencyStopped", "receive.getSafetyMode",
-                 "receive.getActualTCPForce", "receive.getTimestamp", "receive.disconnect"):
+    for name in (
+        "control.setWatchdog",
+        "control.kickWatchdog",
+        "control.setTcp",
+        "control.setPayload",
+        "control.initPeriod",
+        "control.waitPeriod",
+        "control.servoJ",
+        "control.servoStop",
+        "control.stopScript",
+        "control.disconnect",
+        "control.getInverseKinematics",
+        "control.zeroFtSensor",
+        "receive.isProtectiveStopped",
+        "receive.isEmergencyStopped",
+        "receive.getSafetyMode",
+        "receive.getActualTCPForce",
+        "receive.getTimestamp",
+        "receive.disconnect",
+    ):
         assert name in checked, name
     assert made["control"].calls[-3:] == [("servoStop", ()), ("stopScript", ()), ("disconnect", ())]
     assert ("setTcp", ([0.0, 0.0, 0.21, 0.0, 0.0, 0.0],)) in made["control"].calls
@@ -134,17 +168,30 @@ def test_a_protective_stop_reported_by_the_controller_raises():
 
 # -- the RTDE receive side on the wire ---------------------------------------------------
 
-RTDE_PORT = 30004          # fixed in ur_rtde's RTDEReceiveInterface
-TYPES = {"timestamp": "DOUBLE", "actual_q": "VECTOR6D", "actual_TCP_pose": "VECTOR6D",
-         "actual_TCP_force": "VECTOR6D", "safety_mode": "INT32", "robot_mode": "INT32",
-         "safety_status_bits": "UINT32", "runtime_state": "UINT32"}
+RTDE_PORT = 30004  # fixed in ur_rtde's RTDEReceiveInterface
+TYPES = {
+    "timestamp": "DOUBLE",
+    "actual_q": "VECTOR6D",
+    "actual_TCP_pose": "VECTOR6D",
+    "actual_TCP_force": "VECTOR6D",
+    "safety_mode": "INT32",
+    "robot_mode": "INT32",
+    "safety_status_bits": "UINT32",
+    "runtime_state": "UINT32",
+}
 PACK = {"DOUBLE": ">d", "VECTOR6D": ">6d", "INT32": ">i", "UINT32": ">I"}
 
 
-INITIAL = {"timestamp": 100.0, "actual_q": [0.1, -1.2, 1.3, -1.6, -1.5, 0.2],
-           "actual_TCP_pose": [0.45, 0.0, 0.2, 3.14, 0.0, 0.0],
-           "actual_TCP_force": [0.5, -0.25, -13.0, 0.01, 0.02, -0.31],
-           "safety_mode": 1, "robot_mode": 7, "safety_status_bits": 1, "runtime_state": 2}
+INITIAL = {
+    "timestamp": 100.0,
+    "actual_q": [0.1, -1.2, 1.3, -1.6, -1.5, 0.2],
+    "actual_TCP_pose": [0.45, 0.0, 0.2, 3.14, 0.0, 0.0],
+    "actual_TCP_force": [0.5, -0.25, -13.0, 0.01, 0.02, -0.31],
+    "safety_mode": 1,
+    "robot_mode": 7,
+    "safety_status_bits": 1,
+    "runtime_state": 2,
+}
 
 
 def _send(conn, kind: str, payload: bytes) -> None:
@@ -185,7 +232,7 @@ def serve_rtde(commands, reports, ready) -> None:
                 if not chunk:
                     break
                 buf += chunk
-            except socket.timeout:
+            except TimeoutError:
                 pass
             except OSError:
                 break
@@ -207,8 +254,7 @@ def serve_rtde(commands, reports, ready) -> None:
             if started:
                 if not frozen:
                     values["timestamp"] += 0.002
-                payload = b"\x01" + b"".join(struct.pack(PACK[TYPES[n]], *np.atleast_1d(values[n]))
-                                             for n in requested)
+                payload = b"\x01" + b"".join(struct.pack(PACK[TYPES[n]], *np.atleast_1d(values[n])) for n in requested)
                 try:
                     _send(conn, "U", payload)
                 except OSError:
@@ -266,11 +312,12 @@ def test_ur_rtde_receives_the_fake_controllers_data_through_the_adapter(controll
         assert st.safety_mode == 1
         t1 = arm.state().timestamp_s
         time.sleep(0.02)
-        assert arm.state().timestamp_s > t1          # robot time advances
+        assert arm.state().timestamp_s > t1  # robot time advances
 
 
-@pytest.mark.parametrize("bits,mode,match", [(1 << 2, 3, "protective stop"), (1 << 7, 7, "emergency stop"),
-                                             (1, 5, "safeguard stop")])
+@pytest.mark.parametrize(
+    "bits,mode,match", [(1 << 2, 3, "protective stop"), (1 << 7, 7, "emergency stop"), (1, 5, "safeguard stop")]
+)
 def test_safety_states_from_the_controller_raise_protective_stop(controller, bits, mode, match):
     with _arm_on_loopback() as arm:
         time.sleep(0.05)
@@ -295,6 +342,7 @@ def test_rtde_data_that_stops_advancing_is_a_lost_connection(controller):
 
 # -- torque maths -------------------------------------------------------------------------
 
+
 def test_torque_about_an_axis_moves_the_moment_to_the_axis():
     # A pure 10 N force along y at a TCP 0.2 m out along x from a z axis: tau_z = 2 N·m.
     w = np.array([0.0, 10.0, 0.0, 0.0, 0.0, 0.0])
@@ -306,6 +354,6 @@ def test_torque_about_an_axis_moves_the_moment_to_the_axis():
 
 
 def test_a_wrench_rotated_into_the_tool_frame():
-    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])      # tool x = base y
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # tool x = base y
     w = wrench_in_tool_frame(np.array([0.0, 5.0, 0.0, 0.0, 0.0, 1.0]), R)
     np.testing.assert_allclose(w, [5.0, 0.0, 0.0, 0.0, 0.0, 1.0], atol=1e-12)

@@ -1,4 +1,5 @@
 """WSG50 GCL client against a fake gripper on loopback that speaks GCL."""
+
 from __future__ import annotations
 
 import re
@@ -50,7 +51,7 @@ class FakeWSG:
                 self.move_done_sent = True
             try:
                 chunk = conn.recv(4096)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 break
@@ -99,8 +100,9 @@ def fake():
 
 
 def _client(fake: FakeWSG, **kw) -> WSG50:
-    return WSG50("127.0.0.1", fake.port, force_limit_n=60.0, open_mm=68.0, open_speed_mm_s=200.0,
-                 min_speed_mm_s=MIN_SPEED, **kw)
+    return WSG50(
+        "127.0.0.1", fake.port, force_limit_n=60.0, open_mm=68.0, open_speed_mm_s=200.0, min_speed_mm_s=MIN_SPEED, **kw
+    )
 
 
 def _follow(commands, t_end_s, dt_s=1e-3, start_mm=64.0):
@@ -159,7 +161,7 @@ def test_connect_acknowledges_fast_stop_sets_the_force_limit_and_closes_safely(f
     with _client(fake) as g:
         g.move(50.0, 100.0)
         assert g.position_mm() == pytest.approx(50.0, abs=0.01)
-    fake.thread.join(timeout=2.0)          # the fake has read everything once the socket closed
+    fake.thread.join(timeout=2.0)  # the fake has read everything once the socket closed
     assert fake.received[:2] == ["FSACK()", "FORCELIMIT=60.0"]
     # finally: the fingers open, then BYE.
     assert fake.received[-2:] == ["MOVE(68.000, 200.000)", "BYE()"]
@@ -169,7 +171,7 @@ def test_an_error_reply_raises_gripper_fault_with_the_code(fake):
     with _client(fake) as g:
         with pytest.raises(GripperFault, match="E_RANGE_ERROR"):
             g.move(150.0, 50.0)
-        g.move(60.0, 100.0)          # still usable afterwards
+        g.move(60.0, 100.0)  # still usable afterwards
 
 
 def test_a_silent_gripper_is_a_lost_connection(fake):
@@ -190,7 +192,7 @@ def test_streaming_a_profile_sends_the_planned_commands_and_logs_the_fingers(fak
         while (t := time.monotonic() - start) < 1.0:
             log.append((t, g.update(t)))
             time.sleep(0.002)
-        streamed = [ln for ln in fake.received if ln.startswith("MOVE")][1:]   # without the pre-position
+        streamed = [ln for ln in fake.received if ln.startswith("MOVE")][1:]  # without the pre-position
         final_mm = g.position_mm()
     expected = [f"MOVE({c.target_mm:.3f}, {c.speed_mm_s:.3f})" for c in profile_commands(t_s, mm, MIN_SPEED)]
     assert streamed == expected
@@ -211,7 +213,7 @@ def test_a_dropped_connection_during_streaming_raises_connection_lost(fake):
         for k in range(500):
             g.update(0.01 * k)
             time.sleep(0.002)
-    g.close()                                       # best effort, must not raise
+    g.close()  # best effort, must not raise
 
 
 def test_a_gripper_that_is_not_there_is_a_lost_connection():
