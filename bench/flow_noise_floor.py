@@ -6,13 +6,15 @@ that no model can beat when it is scored against measured curves.
 For each test sauce at the benchmark's test fills, one trial on the simulated cell: the
 paper's metric between the measured curve (smoothed derivative of the 5 Hz scale ÷
 density, ``ka.curves.measured_flow_curve``) and the true outflow, read at each second
-(and averaged over ±0.5 s, what a 1 s curve can hold).
+(and averaged over ±0.5 s, what a 1 s curve can hold). Writes
+``bench/results/flow_noise_floor.json`` (``bench/benchmeta.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 
+import benchmeta
 import numpy as np
 
 from ka.cell import Motion
@@ -26,6 +28,13 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
+    header = benchmeta.start(
+        "flow_noise_floor",
+        "The measurement floor of the flow curve",
+        "How far the measured flow-rate curve (smoothed derivative of the 5 Hz scale / density) is from "
+        "the simulated cell's true outflow, in the paper's curve metric: no model scored against measured "
+        "curves can be expected to beat it.",
+    )
     rows = []
     for s in TEST_SAUCES:
         errs = []
@@ -44,6 +53,18 @@ def main() -> None:
         print(f"{s.name:18s} measured vs true: {e[0]:.3f} ml/s (point), {e[1]:.3f} ml/s (1 s window)")
     e = np.mean([x for r in rows for x in r], axis=0)
     print(f"{'all':18s} measured vs true: {e[0]:.3f} ml/s (point), {e[1]:.3f} ml/s (1 s window)")
+    table_rows = [[s.name, *(round(float(v), 3) for v in np.mean(r, axis=0))] for s, r in zip(TEST_SAUCES, rows)]
+    table_rows.append(["all test trials", round(float(e[0]), 3), round(float(e[1]), 3)])
+    benchmeta.write(
+        header,
+        [
+            benchmeta.table(
+                f"Test sauces at fills {', '.join(f'{f:g}' for f in TEST_FILLS_ML)} ml, cell seed {args.seed}",
+                ["sauce", "measured vs true outflow, ml/s", "measured vs 1 s window mean, ml/s"],
+                table_rows,
+            )
+        ],
+    )
 
 
 if __name__ == "__main__":

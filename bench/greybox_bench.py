@@ -1,22 +1,23 @@
 """Benchmark of the grey-box model on a dataset's test liquids (issue 3's targets).
 
-    python bench/greybox_bench.py --data data/bench.h5 [--out bench/greybox.json]
+    python bench/greybox_bench.py --data data/bench.h5 [--seed 0] [--out bench/results/greybox_bench.json]
 
 Fits on the train liquids (all trials, then 10 % of them), predicts every test trial and
 reports, in the paper's metric: flow-curve error (ml/s), stacking-curve error (ml/cm),
 viscosity estimates (median |log10 error| against the dataset's viscometer readings),
-fill error (%), fit wall time and prediction time per trial after compilation.
+fill error (%), fit wall time (cold: no compilation cache) and prediction time per trial
+after compilation; the paper's MLP on the same trials for reference. Writes
+``bench/results/greybox_bench.json`` (``bench/benchmeta.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import platform
 import time
 from pathlib import Path
 
+import benchmeta
 import numpy as np
 
 from fit.data import trial_arrays
@@ -94,7 +95,7 @@ def fit_and_score(ds, train, test, cfg: FitConfig, label: str) -> dict:
     t0 = time.perf_counter()
     result = fit_greybox(train, geom, cfg)
     fit_s = time.perf_counter() - t0
-    model = GreyBoxModel(result["params"], base_config(ds.bottle, ds.squeeze_profile, result["normaliser"], cfg.seed))
+    model = GreyBoxModel(result.params, base_config(ds.bottle, ds.squeeze_profile, result.normaliser, cfg.seed))
     scores = evaluate(model, test)
     model.predict_features(test.feature[:1])  # compile for batch size 1
     t1 = time.perf_counter()
@@ -111,10 +112,71 @@ def fit_and_score(ds, train, test, cfg: FitConfig, label: str) -> dict:
     }
 
 
+def result_tables(runs: list[dict], reference: list[dict], source: str) -> list[dict]:
+    """The summary table (grey-box and paper-MLP runs) and the per-sauce table of the first
+    grey-box run, as ``benchmeta`` tables."""
+    rows = [
+        [
+            f"grey-box, {r['label']}",
+            r["train_trials"],
+            round(r["flow_error_ml_s"], 3),
+            round(r["stacking_error_ml_cm"], 3),
+            round(r["viscosity_median_abs_log10_error"], 2),
+            round(r["fill_mean_abs_error_pct"], 1),
+            r["fit_seconds"],
+            r["predict_ms_per_trial"],
+        ]
+        for r in runs
+    ]
+    rows += [
+        [
+            r["label"],
+            r["train_trials"],
+            round(r["flow_error_ml_s"], 3),
+            round(r["stacking_error_ml_cm"], 3),
+            None,
+            None,
+            r["fit_seconds"],
+            None,
+        ]
+        for r in reference
+    ]
+    summary = benchmeta.table(
+        f"Test sauces of {source}",
+        [
+            "model",
+            "train trials",
+            "flow error, ml/s",
+            "stacking error, ml/cm",
+            "viscosity, median |log10 error|",
+            "fill error, %",
+            "fit, s",
+            "predict, ms/trial",
+        ],
+        rows,
+    )
+    first = runs[0]
+    per_sauce = benchmeta.table(
+        f"Per test sauce, grey-box, {first['label']}",
+        ["sauce", "flow error, ml/s", "stacking error, ml/cm", "viscosity true / predicted, cP", "fill error, %"],
+        [
+            [
+                name,
+                round(s["flow_error_ml_s"], 3),
+                None if s["stacking_error_ml_cm"] is None else round(s["stacking_error_ml_cm"], 3),
+                f"{s['viscosity_true_cp']:.0f} / {s['viscosity_pred_cp']:.0f}",
+                round(s["fill_error_pct"], 1),
+            ]
+            for name, s in first["per_liquid"].items()
+        ],
+    )
+    return [summary, per_sauce]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=Path("data/bench.h5"))
-    p.add_argument("--out", type=Path, default=Path("bench/greybox.json"))
+    p.add_argument("--out", type=Path, default=benchmeta.RESULTS_DIR / "greybox_bench.json")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--full-only", action="store_true", help="skip the 10 %% data-efficiency run")
     p.add_argument("--feature-weight", type=float, default=FitConfig.feature_weight)
@@ -126,6 +188,13 @@ def main() -> None:
     )
     p.add_argument("--no-paper-mlp", action="store_true", help="skip the paper-MLP reference runs")
     args = p.parse_args()
+    header = benchmeta.start(
+        "greybox_bench",
+        "Grey-box model on the test sauces",
+        "Fit on the dataset's train liquids (all trials, then 10 % spread over the liquids), predict "
+        "the 5 test sauces x 4 fills never seen in training; the paper's curve metric (mean |pred - true| "
+        "at five evenly spaced points). Fit times are cold (the benchmarks keep no compilation cache).",
+    )
     ds = load_dataset(args.data)
     train, test = trial_arrays(ds, "train"), trial_arrays(ds, "test")
     cfg = FitConfig(
@@ -141,17 +210,14 @@ def main() -> None:
         reference.append(
             paper_mlp_run(subsample(train, 0.1, args.seed), test, args.seed, "paper MLP, 10 % of train trials")
         )
-    doc = {
+    details = {
         "data": str(args.data),
         "source": ds.source,
-        "machine": f"{platform.machine()}, "
-        f"{platform.processor() or 'cpu'}, {__import__('os').cpu_count()} cores, Python {platform.python_version()}",
         "config": dataclasses.asdict(cfg),
         "runs": runs,
         "paper_mlp": reference,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    benchmeta.write(header, result_tables(runs, reference, ds.source), details, out=args.out)
     for r in runs:
         print(
             f"{r['label']:>22}: {r['train_trials']} trials, fit {r['fit_seconds']} s, "

@@ -7,13 +7,15 @@ The same right-hand side (``physics.nozzle``'s laws: stadium squeeze, polytropic
 wall compliance, Herschel–Bulkley tube flow) integrated three ways: the model's
 Rosenbrock–Euler ``lax.scan`` at 20 ms, diffrax Kvaerno5 (implicit, adaptive) at
 rtol 1e-4, and a tight diffrax reference (rtol 1e-8). Reports the largest flow error at
-0..17 s against the reference and the time of a jitted forward and gradient call.
+0..17 s against the reference and the time of a jitted forward and gradient call, and
+writes them to ``bench/results/ode_compare.json`` (``bench/benchmeta.py``).
 """
 
 from __future__ import annotations
 
 import time
 
+import benchmeta
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -99,6 +101,13 @@ def timed(fn, *args, reps: int = 20) -> float:
 
 
 def main() -> None:
+    header = benchmeta.start(
+        "ode_compare",
+        "Squeeze ODE: hand-written scan vs diffrax",
+        "The squeeze ODE (physics.nozzle) integrated by the model's linearly implicit lax.scan at 20 ms "
+        "and by diffrax Kvaerno5 at rtol 1e-4, against a diffrax reference at rtol 1e-8 (float64): largest "
+        "flow error over 0..17 s and the time of one jitted forward and gradient call.",
+    )
     cases = {
         "water": liquid(1e-3, 1e-3, 1.0, 1.0),
         "maple syrup": liquid(1e-3, 0.15, 1.0, 1.33),
@@ -107,6 +116,7 @@ def main() -> None:
     print(
         f"{'liquid':>18} | {'scan 20 ms err':>14} | {'diffrax 1e-4 err':>16} | scan fwd/grad ms | diffrax fwd/grad ms"
     )
+    rows = []
     for name, liq in cases.items():
         ref = np.asarray(diffrax_flow(liq, 1e-8))
         scan_f = jax.jit(scan_flow)
@@ -115,10 +125,29 @@ def main() -> None:
         err_dfx = np.max(np.abs(np.asarray(dfx_f(liq)) - ref))
         scan_g = jax.jit(jax.grad(lambda l: jnp.sum(scan_flow(l) ** 2)))
         dfx_g = jax.jit(jax.grad(lambda l: jnp.sum(diffrax_flow(l, 1e-4) ** 2)))
+        ms = [timed(scan_f, liq), timed(scan_g, liq), timed(dfx_f, liq), timed(dfx_g, liq)]
         print(
-            f"{name:>18} | {err_scan:14.4f} | {err_dfx:16.4f} | {timed(scan_f, liq):6.2f} / {timed(scan_g, liq):6.2f} "
-            f"| {timed(dfx_f, liq):7.2f} / {timed(dfx_g, liq):7.2f}"
+            f"{name:>18} | {err_scan:14.4f} | {err_dfx:16.4f} | {ms[0]:6.2f} / {ms[1]:6.2f} | {ms[2]:7.2f} / {ms[3]:7.2f}"
         )
+        rows.append([name, round(float(err_scan), 4), round(float(err_dfx), 4), *(round(m, 2) for m in ms)])
+    benchmeta.write(
+        header,
+        [
+            benchmeta.table(
+                "Largest flow error against the reference, ml/s, and time per jitted call, ms",
+                [
+                    "liquid",
+                    "scan (20 ms) error",
+                    "diffrax (1e-4) error",
+                    "scan forward",
+                    "scan gradient",
+                    "diffrax forward",
+                    "diffrax gradient",
+                ],
+                rows,
+            )
+        ],
+    )
 
 
 if __name__ == "__main__":

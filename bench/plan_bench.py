@@ -3,7 +3,8 @@
 Builds a drawing of 20 strokes (the two-sauce example's four, plus 16 wavy lines and
 arcs), places and orders it, and plans it with synthetic sauce curves of the shape the
 grey-box model predicts (a flow rising over ~2 s then easing, a convex stacking curve).
-Prints the median and the worst of repeated runs of each stage.
+Prints the median and the worst of repeated runs of each stage and writes them to
+``bench/results/plan_bench.json`` (``bench/benchmeta.py``).
 
     python bench/plan_bench.py [--repeat 5]
 """
@@ -15,6 +16,7 @@ import statistics
 import time
 from pathlib import Path
 
+import benchmeta
 import numpy as np
 
 from ka.cellconfig import CellConfig
@@ -49,6 +51,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeat", type=int, default=5)
     args = p.parse_args()
+    header = benchmeta.start(
+        "plan_bench",
+        "Planning a 20-stroke drawing",
+        "Place, order and plan a 20-stroke, two-sauce drawing with fill tracking, from synthetic sauce "
+        "curves (the planner alone: no model, no start-up). Issue 5's target: plan <= 1 s.",
+    )
     cell = CellConfig()
     curves = {"ketchup": bench_curves(0.5, 450.0), "chocolate_syrup": bench_curves(0.3, 450.0)}
     fff = {name: (lambda fill, c=c: c.flow_ml_s * fill / 450.0) for name, c in curves.items()}
@@ -68,6 +76,19 @@ def main() -> None:
     )
     for name, t in times.items():
         print(f"{name}: median {statistics.median(t):.3f} s, worst {max(t):.3f} s over {args.repeat} runs")
+    length_mm = sum(s.length_mm for s in drawing.strokes)
+    rows = [[name, round(statistics.median(t), 3), round(max(t), 3), args.repeat] for name, t in times.items()]
+    benchmeta.write(
+        header,
+        [
+            benchmeta.table(
+                f"{len(raw.strokes)} strokes, {length_mm:.0f} mm, {len(plan.strokes)} squeeze cycles, "
+                f"{len(plan.warnings)} warnings",
+                ["stage", "median, s", "worst, s", "runs"],
+                rows,
+            )
+        ],
+    )
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ For each grey-box MODEL_DIR trained on ``--data`` (``python -m fit.train``, any 
 ``--fraction``): the encoder alone (steps 0) and refinement at each (steps, prior
 weight), as flow error ml/s / stacking error ml/cm / viscosity median |log10 error| /
 fill error %, on the liquids the fit held out for early stopping (the selection set)
-and on the test liquids (the report).
+and on the test liquids (the report). Prints the table and writes it to
+``bench/results/refine_bench.json`` (``bench/benchmeta.py``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
+import benchmeta
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -68,14 +70,21 @@ def main() -> None:
     p.add_argument("--data", type=Path, default=Path("data/bench.h5"))
     p.add_argument("models", type=Path, nargs="+")
     args = p.parse_args()
+    header = benchmeta.start(
+        "refine_bench",
+        "Test-time refinement settings",
+        "For each grey-box model: the encoder alone and refinement (fit the sauce's parameters to its own "
+        "exploration through the torque model, held near the encoder's estimate) at each (steps, prior "
+        "weight), on the liquids the fit held out for early stopping (how the settings were chosen) and "
+        "on the test liquids. Each cell: flow error ml/s / stacking error ml/cm / viscosity median "
+        "|log10 error| / fill error %.",
+    )
     ds = load_dataset(args.data)
     train, test = trial_arrays(ds, "train"), trial_arrays(ds, "test")
-    print(
-        "| model | liquids | "
-        + " | ".join(f"steps {s}, prior {w:g}" if s else "encoder only" for s, w in SETTINGS)
-        + " |"
-    )
+    columns = ["model", "liquids", *(f"steps {s}, prior {w:g}" if s else "encoder only" for s, w in SETTINGS)]
+    print("| " + " | ".join(columns) + " |")
     print("|---|---|" + "---|" * len(SETTINGS))
+    rows = []
     for path in args.models:
         model = load_model(path)
         held = json.loads((path / "config.json").read_text())["holdout_liquids"]
@@ -86,6 +95,8 @@ def main() -> None:
         ):
             row = [scores(model, physics, arrays, s, w) for s, w in SETTINGS]
             print(f"| {path} | {label} | " + " | ".join(row) + " |", flush=True)
+            rows.append([str(path), label, *row])
+    benchmeta.write(header, [benchmeta.table(f"Models fitted on {args.data}", columns, rows)])
 
 
 if __name__ == "__main__":

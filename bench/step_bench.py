@@ -5,7 +5,8 @@ end-to-end stage repeat, 300 times each).
     python bench/step_bench.py --data data/bench.h5 [--batch 64] [--repeats 30]
 
 Prints the compilation (with the first call) and the min / median step time over
-``repeats`` random minibatches of the dataset's train trials.
+``repeats`` random minibatches of the dataset's train trials, and writes them to
+``bench/results/step_bench.json`` (``bench/benchmeta.py``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import benchmeta
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,6 +32,12 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=FitConfig.batch_size)
     ap.add_argument("--repeats", type=int, default=30)
     args = ap.parse_args()
+    header = benchmeta.start(
+        "step_bench",
+        "One training step of the grey-box fit",
+        "Loss, gradient and Adam update of the squeeze, stacking and torque models on a minibatch of "
+        "train trials: the step that system identification and the end-to-end stage repeat.",
+    )
 
     ds = load_dataset(args.data)
     arrays = trial_arrays(ds, "train")
@@ -62,6 +70,16 @@ def main() -> None:
     print(
         f"batch {size}: compile + first call {compile_s:.2f} s; step min {min(times) * 1e3:.1f} ms, "
         f"median {np.median(times) * 1e3:.1f} ms over {args.repeats}"
+    )
+    benchmeta.write(
+        header,
+        [
+            benchmeta.table(
+                f"{args.data}, batch of {size} trials, {args.repeats} steps",
+                ["compile + first call, s", "step min, ms", "step median, ms"],
+                [[round(compile_s, 2), round(min(times) * 1e3, 1), round(float(np.median(times)) * 1e3, 1)]],
+            )
+        ],
     )
 
 

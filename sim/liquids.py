@@ -9,7 +9,7 @@ batch-to-batch spread of tau_y and K.
 "Kitchen Artist"): the 20 training liquids from least to most viscous, then the 5 test
 liquids from least to most viscous. The order is a fact of the paper; the numbers are
 ours. Each row's ``source`` says which values come from a named source and which are
-estimates; estimates were chosen inside literature ranges (``shared/PHYSICS_NOTES.md``)
+estimates; estimates were chosen inside literature ranges (``docs/physics-notes.md``)
 so that ``viscosity_cp_at_10_per_s`` is non-decreasing in the paper's order within each
 split, and so that the test sauces reproduce magnitudes read off the paper's figures.
 
