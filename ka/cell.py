@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from ka.config import Bottle, SqueezeProfile
-from ka.dataset import Exploration, Squeeze
+from ka.dataset_records import Exploration, Squeeze
 
 
 class CellFault(RuntimeError):

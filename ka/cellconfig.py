@@ -198,6 +198,18 @@ def _vector(table: dict, key: str, where: str, default: tuple, size: int) -> tup
     return tuple(float(v) for v in value)
 
 
+def _xyz(table: dict, key: str, where: str, default: tuple[float, float, float]) -> tuple[float, float, float]:
+    """A vector of 3 finite numbers (:func:`_vector`)."""
+    x, y, z = _vector(table, key, where, default, 3)
+    return x, y, z
+
+
+def _xy(table: dict, key: str, where: str, default: tuple[float, float]) -> tuple[float, float]:
+    """A vector of 2 finite numbers (:func:`_vector`)."""
+    x, y = _vector(table, key, where, default, 2)
+    return x, y
+
+
 def _text(table: dict, key: str, where: str, default: str, choices: tuple[str, ...] = ()) -> str:
     value = table.get(key, default)
     if not isinstance(value, str):
@@ -233,7 +245,7 @@ def _plate(t: dict, w: str, d: Plate) -> Plate:
         width_mm=_number(t, "width_mm", w, d.width_mm),
         height_mm=_number(t, "height_mm", w, d.height_mm),
         margin_mm=_number(t, "margin_mm", w, d.margin_mm),
-        origin_m=_vector(t, "origin_m", w, d.origin_m, 3),
+        origin_m=_xyz(t, "origin_m", w, d.origin_m),
         yaw_deg=_number(t, "yaw_deg", w, d.yaw_deg),
     )
     hx, hy = plate.drawable_half_extent_mm()
@@ -249,8 +261,8 @@ def _limits(t: dict, w: str, d: Limits) -> Limits:
         speed_mm_s=_number(t, "speed_mm_s", w, d.speed_mm_s, positive=True),
         accel_mm_s2=_number(t, "accel_mm_s2", w, d.accel_mm_s2, positive=True),
         gripper_force_n=_number(t, "gripper_force_n", w, d.gripper_force_n, positive=True),
-        workspace_min_mm=_vector(t, "workspace_min_mm", w, d.workspace_min_mm, 3),
-        workspace_max_mm=_vector(t, "workspace_max_mm", w, d.workspace_max_mm, 3),
+        workspace_min_mm=_xyz(t, "workspace_min_mm", w, d.workspace_min_mm),
+        workspace_max_mm=_xyz(t, "workspace_max_mm", w, d.workspace_max_mm),
     )
     if any(lo >= hi for lo, hi in zip(lim.workspace_min_mm, lim.workspace_max_mm)):
         raise ConfigError(f"{w}: 'workspace_min_mm' must be below 'workspace_max_mm' on every axis")
@@ -266,7 +278,7 @@ def _robot(t: dict, w: str, d: Robot) -> Robot:
         frequency_hz=_number(t, "frequency_hz", w, d.frequency_hz, positive=True),
         tcp_offset_m_rad=_vector(t, "tcp_offset_m_rad", w, d.tcp_offset_m_rad, 6),
         payload_kg=_number(t, "payload_kg", w, d.payload_kg, positive=True),
-        payload_cog_m=_vector(t, "payload_cog_m", w, d.payload_cog_m, 3),
+        payload_cog_m=_xyz(t, "payload_cog_m", w, d.payload_cog_m),
         home_joints_rad=_vector(t, "home_joints_rad", w, d.home_joints_rad, 6),
         explore_joint=joint,
         explore_angle_deg=_number(t, "explore_angle_deg", w, d.explore_angle_deg, positive=True),
@@ -338,7 +350,7 @@ def cell_config_from_dict(doc: dict, where: str = "cell config", name: str = "ce
         squeeze_profile=profile,
         nozzle_height_mm=_number(doc, "nozzle_height_mm", where, d.nozzle_height_mm, positive=True),
         travel_height_mm=_number(doc, "travel_height_mm", where, d.travel_height_mm, positive=True),
-        scale_xy_mm=_vector(doc, "scale_xy_mm", where, d.scale_xy_mm, 2),
+        scale_xy_mm=_xy(doc, "scale_xy_mm", where, d.scale_xy_mm),
     )
     if cfg.travel_height_mm <= cfg.nozzle_height_mm:
         raise ConfigError(

@@ -31,11 +31,9 @@ STACKING_END_FIT_KNOTS = 3
 
 # Smallest smoothing of the scale-mass spline, as the bandwidth h of its equivalent kernel,
 # s (Silverman 1984: h = (λ·Δt)^¼ for Σ(y − f)² + λ∫f''², samples Δt apart). Generalised
-# cross-validation picks h ≈ 0.12–0.2 s on sharp synthetic flow rises and ≈ 0.25–1 s on
-# smooth ones, but collapses to h ≈ 0.02 s (it interpolates the quantisation staircase)
-# when a slow flow is read at 20–50 Hz by a quiet scale; 0.15 s cuts that error five- to
-# sevenfold (0.25–0.40 -> 0.05 ml/s RMS) and moves the sharp-rise curves by at most about
-# 0.03 ml/s RMS (prototype: 4 flow shapes x 1/5/20/50 Hz x 3 noise levels, 30 seeds each).
+# cross-validation alone can collapse to a tiny bandwidth and interpolate the scale's
+# quantisation staircase when a slow flow is read at 20–50 Hz by a quiet scale; the floor
+# stops that while staying below the bandwidth GCV picks on sharp flow rises.
 FLOW_MIN_BANDWIDTH_S = 0.15
 # How far past the first/last scale sample a flow value may be held, s: a 5 Hz record
 # that starts at 0.2 s or ends at 16.8 s still gives 0 s and 17 s.
@@ -96,8 +94,7 @@ def measured_flow_curve(
     A spline rather than a fixed Savitzky–Golay / local-regression window because (a) GCV
     sets the smoothing from the record itself, so the same call works from 1 Hz to 50 Hz
     and for quiet or noisy scales, (b) it follows the fast rise of the first squeeze
-    seconds that a fixed 1 s window smears (on a synthetic 0.4 s rise a ±1 s local
-    quadratic was 0.5 ml/s off at 0 s, the spline 0.03 ml/s), and (c) a spline's slope at
+    seconds that a fixed 1 s window smears, and (c) a spline's slope at
     the record's ends is far less noisy than a one-sided local polynomial's — and the
     curve metric reads the curve at 0 s and 17 s.
 

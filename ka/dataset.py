@@ -1,10 +1,12 @@
-"""Typed records and HDF5 I/O of the ``ka.dataset/1`` contract (``DATA_FORMAT.md`` §1).
+"""HDF5 reading and writing of ``ka.dataset/1`` files (``DATA_FORMAT.md`` §1), the conflict
+rules for combining them, and the crash-safe journal of a long collection.
 
-Records are frozen dataclasses of numpy arrays; :func:`load_dataset` validates every
-group and attribute and raises :class:`DatasetError` naming the file, the group and the
-problem. Writing is atomic (temporary file in the same folder, then ``os.replace``) and
-never overwrites an existing file unless asked; :func:`append_to_dataset` keeps every
-trial already present. :class:`TrialJournal` records a long collection one small file
+The records are :mod:`ka.dataset_records` (frozen dataclasses of numpy arrays) and their
+rules :mod:`ka.dataset_validate`: :func:`load_dataset` validates every group and attribute
+and raises :class:`~ka.dataset_records.DatasetError` naming the file, the group and the
+problem, and :func:`save_dataset` validates before it writes. Writing is atomic
+(temporary file in the same folder, then ``os.replace``) and never overwrites an existing
+file unless asked; :func:`append_to_dataset` keeps every trial already present. :class:`TrialJournal` records a long collection one small file
 per call, so that an interrupted collection loses at most the trial in flight.
 
 Public API::
@@ -24,180 +26,46 @@ import math
 import os
 import re
 import shutil
-from collections.abc import Callable, Collection, Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from typing import Any
 
 import h5py
 import numpy as np
 
 from ka.config import Bottle, ConfigError, SqueezeProfile
+from ka.dataset_records import (
+    EXPLORE_KEYS,
+    FORMAT,
+    SQUEEZE_KEYS,
+    STACKING_KEYS,
+    Dataset,
+    DatasetError,
+    Exploration,
+    Liquid,
+    Squeeze,
+    Stacking,
+    Trial,
+)
+from ka.dataset_validate import (
+    FIX_LIQUID,
+    FIX_ROOT,
+    FIX_TRIAL,
+    dataset_error,
+    is_real_number,
+    one_line,
+    validate_dataset,
+)
 from ka.files import atomic_write
-
-FORMAT = "ka.dataset/1"
-
-
-class DatasetError(ValueError):
-    """A dataset file that does not follow ``ka.dataset/1``, or a write that was refused."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Stacking:
-    """Labelled stacking measurements of one liquid (``/liquids/<name>/stacking``).
-
-    Attributes:
-      volume_per_length_ml_cm: dispensed volume per length of each stream, ml/cm. Shape [k].
-      thickness_mm: labelled stream width of each stream, mm. Shape [k].
-    """
-
-    volume_per_length_ml_cm: np.ndarray
-    thickness_mm: np.ndarray
-
-
-@dataclasses.dataclass(frozen=True)
-class Liquid:
-    """One liquid (``/liquids/<name>``).
-
-    Attributes:
-      name: lowercase, ``_`` for spaces.
-      split: ``"train"`` or ``"test"``.
-      density_g_ml: true density, g/ml.
-      viscosity_cp: viscometer reading, cP, or NaN when unknown.
-      stacking: labelled streams, or None for liquids that do not hold a shape.
-    """
-
-    name: str
-    split: str
-    density_g_ml: float
-    viscosity_cp: float
-    stacking: Stacking | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class Exploration:
-    """The exploration record (``/trials/<id>/explore``): 0 s at the start of the 90°
-    rotation (1 s), then a 10 s pause.
-
-    Attributes:
-      t_s: time, s, strictly increasing. Shape [N].
-      angle_rad: measured wrist rotation angle, rad. Shape [N].
-      torque_nm: wrist torque about the rotation axis, N·m. Shape [N].
-    """
-
-    t_s: np.ndarray
-    angle_rad: np.ndarray
-    torque_nm: np.ndarray
-
-
-@dataclasses.dataclass(frozen=True)
-class Squeeze:
-    """The squeeze record (``/trials/<id>/squeeze``): 0 s at the start of the profile.
-
-    Attributes:
-      t_s: time, s. Shape [M].
-      gripper_mm: measured finger separation, mm. Shape [M].
-      wrist_force_n: wrist force along gravity, N, same clock as ``t_s``. Shape [M].
-      scale_t_s: scale sample times, s. Shape [S].
-      scale_mass_g: dispensed mass on the scale, g. Shape [S].
-    """
-
-    t_s: np.ndarray
-    gripper_mm: np.ndarray
-    wrist_force_n: np.ndarray
-    scale_t_s: np.ndarray
-    scale_mass_g: np.ndarray
-
-
-@dataclasses.dataclass(frozen=True)
-class Trial:
-    """One exploration + squeeze trial (``/trials/<id>``).
-
-    Attributes:
-      id: group name, like ``t00042``.
-      liquid: a name under ``/liquids``.
-      fill_ml: true fill volume, ml (scoring and the PP baseline only).
-      total_mass_g: bottle + liquid measured before the trial, g (an input feature).
-      explore: the exploration record.
-      squeeze: the squeeze record.
-    """
-
-    id: str
-    liquid: str
-    fill_ml: float
-    total_mass_g: float
-    explore: Exploration
-    squeeze: Squeeze
-
-
-@dataclasses.dataclass(frozen=True)
-class Dataset:
-    """A whole ``ka.dataset/1`` file.
-
-    Attributes:
-      bottle: root attribute ``bottle``.
-      squeeze_profile: root attribute ``squeeze_profile``.
-      source: root attribute ``source`` (free text).
-      liquids: by name.
-      trials: by id, in file order (sorted ids).
-    """
-
-    bottle: Bottle
-    squeeze_profile: SqueezeProfile
-    source: str
-    liquids: dict[str, Liquid]
-    trials: dict[str, Trial]
-
-
-# --------------------------------------------------------------------------------------
-# Names, messages and small value checks
-# --------------------------------------------------------------------------------------
-
-SPLITS = ("train", "test")
-
-# DATA_FORMAT.md §1: "<name> is lowercase, _ for spaces". Digits are allowed ("sauce_2");
-# anything else (spaces, capitals, '-', '/') is refused so that names stay CLI-safe.
-_LIQUID_NAME = re.compile(r"[a-z0-9]+(?:_[a-z0-9]+)*")
 
 # Arrays longer than this are written with gzip + shuffle: an exploration record is about
 # 11000 samples at 1000 Hz (DATA_FORMAT.md §1); short records gain nothing from chunking.
 _COMPRESS_MIN_SAMPLES = 1000
 _GZIP_LEVEL = 4
 
-# Fixes appended to messages, one per kind of record.
-_FIX_TRIAL = "re-record the trial or drop it"
-_FIX_LIQUID = "fix the liquid's record"
-_FIX_ROOT = "write the file with ka.dataset.save_dataset"
 
-_EXPLORE_KEYS = ("t_s", "angle_rad", "torque_nm")
-_SQUEEZE_KEYS = ("t_s", "gripper_mm", "wrist_force_n", "scale_t_s", "scale_mass_g")
-_STACKING_KEYS = ("volume_per_length_ml_cm", "thickness_mm")
-
-
-def _one_line(text: object) -> str:
-    """``str(text)`` with newlines folded into spaces, for one-line error messages."""
-    return " ".join(str(text).split())
-
-
-def _error(file: str, group: str | None, problem: str, fix: str | None = None) -> DatasetError:
-    """``DatasetError("<file>: <group>: <problem>; <fix>")``; ``group`` None for file-level."""
-    parts = [file] + ([group] if group else []) + [problem]
-    message = ": ".join(parts) + (f"; {fix}" if fix else "")
-    return DatasetError(_one_line(message))
-
-
-def suggest_liquid_name(name: str) -> str:
-    """A valid liquid name close to ``name``: lowercase, ``_`` for spaces and dashes."""
-    cleaned = re.sub(r"[^a-z0-9]+", "_", name.strip().lower()).strip("_")
-    return cleaned or "liquid"
-
-
-def is_valid_liquid_name(name: object) -> bool:
-    """True when ``name`` is lowercase letters/digits with single ``_`` between words."""
-    return isinstance(name, str) and _LIQUID_NAME.fullmatch(name) is not None
-
-
-def is_valid_trial_id(trial_id: object) -> bool:
-    """True when ``trial_id`` can be one HDF5 group name: non-empty, no '/', no NUL, not '.'."""
-    return isinstance(trial_id, str) and trial_id not in ("", ".") and "/" not in trial_id and "\0" not in trial_id
+# --------------------------------------------------------------------------------------
+# Comparing records
+# --------------------------------------------------------------------------------------
 
 
 def _same_float(a: float, b: float) -> bool:
@@ -228,171 +96,6 @@ def _cell_difference(
 
 
 # --------------------------------------------------------------------------------------
-# Validation of in-memory records (shared by load and save)
-# --------------------------------------------------------------------------------------
-
-
-def _check_array(values: Any, key: str, min_samples: int, file: str, group: str, fix: str) -> np.ndarray:
-    """``values`` as a finite 1-D float64 array of at least ``min_samples`` samples.
-
-    Raises DatasetError naming ``file``, ``group`` and the dataset ``key``.
-    """
-    try:
-        arr = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise _error(file, group, f"'{key}' is not an array of numbers", fix) from None
-    if arr.ndim != 1:
-        raise _error(file, group, f"'{key}' must be 1-D, got shape {arr.shape}", fix)
-    if arr.size < min_samples:
-        raise _error(file, group, f"'{key}' has {arr.size} samples, fewer than {min_samples}", fix)
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if bad.size:
-        i = int(bad[0])
-        raise _error(file, group, f"'{key}' has a non-finite value ({arr[i]}) at index {i}", fix)
-    return arr
-
-
-def _check_increasing(arr: np.ndarray, key: str, file: str, group: str, fix: str) -> None:
-    """Raise unless ``arr`` (1-D) is strictly increasing; names the first bad index."""
-    bad = np.flatnonzero(np.diff(arr) <= 0.0)
-    if bad.size:
-        raise _error(file, group, f"'{key}' is not strictly increasing at index {int(bad[0]) + 1}", fix)
-
-
-def _check_same_length(arrays: Mapping[str, np.ndarray], file: str, group: str, fix: str) -> None:
-    """Raise unless every array in ``arrays`` (key -> 1-D array) has the same length."""
-    (first, ref), *rest = arrays.items()
-    for key, arr in rest:
-        if arr.size != ref.size:
-            raise _error(
-                file, group, f"mismatched lengths: '{first}' has {ref.size} samples but '{key}' has {arr.size}", fix
-            )
-
-
-def _is_real_number(value: Any) -> bool:
-    """True for Python/numpy ints and floats (bool and complex are not numbers here)."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-
-
-def _check_number(
-    value: Any,
-    key: str,
-    file: str,
-    group: str,
-    fix: str,
-    *,
-    positive: bool = False,
-    nonnegative: bool = False,
-    allow_nan: bool = False,
-) -> float:
-    """``value`` as a float; finite (or NaN if ``allow_nan``), and > 0 / >= 0 if asked."""
-    if not _is_real_number(value):
-        raise _error(file, group, f"'{key}' must be a number, got {value!r}", fix)
-    x = float(value)
-    if allow_nan and math.isnan(x):
-        return x
-    what = "a finite positive number" if positive else "a finite number >= 0" if nonnegative else "a finite number"
-    what += " or NaN" if allow_nan else ""
-    if not math.isfinite(x) or (positive and x <= 0.0) or (nonnegative and x < 0.0):
-        raise _error(file, group, f"'{key}' must be {what}, got {x}", fix)
-    return x
-
-
-def _validate_stacking(stacking: Stacking, file: str, group: str) -> None:
-    if not isinstance(stacking, Stacking):
-        raise _error(file, group, f"stacking must be a Stacking record, got {type(stacking).__name__}", _FIX_LIQUID)
-    arrays = {key: _check_array(getattr(stacking, key), key, 1, file, group, _FIX_LIQUID) for key in _STACKING_KEYS}
-    _check_same_length(arrays, file, group, _FIX_LIQUID)
-    if np.any(arrays["volume_per_length_ml_cm"] <= 0.0):
-        raise _error(file, group, "'volume_per_length_ml_cm' must be positive", _FIX_LIQUID)
-
-
-def _validate_liquid(key: str, liquid: Liquid, file: str) -> None:
-    """Check one ``/liquids/<key>`` record (name, split, density, viscosity, stacking)."""
-    group = f"/liquids/{key}"
-    if not isinstance(liquid, Liquid):
-        raise _error(file, group, f"expected a Liquid record, got {type(liquid).__name__}")
-    if not is_valid_liquid_name(key):
-        raise _error(
-            file,
-            group,
-            f"liquid name {key!r} is not lowercase with '_' for spaces",
-            f"rename it, e.g. to {suggest_liquid_name(str(key))!r}",
-        )
-    if liquid.name != key:
-        raise _error(
-            file, group, f"the record's name is {liquid.name!r}, not {key!r}", "key the liquids dict by Liquid.name"
-        )
-    if liquid.split not in SPLITS:
-        raise _error(file, group, f"'split' must be 'train' or 'test', got {liquid.split!r}", _FIX_LIQUID)
-    _check_number(liquid.density_g_ml, "density_g_ml", file, group, _FIX_LIQUID, positive=True)
-    _check_number(liquid.viscosity_cp, "viscosity_cp", file, group, _FIX_LIQUID, positive=True, allow_nan=True)
-    if liquid.stacking is not None:
-        _validate_stacking(liquid.stacking, file, f"{group}/stacking")
-
-
-def _validate_trial(key: str, trial: Trial, liquids: Mapping[str, Liquid], file: str) -> None:
-    """Check one ``/trials/<key>`` record: attributes, references and every array."""
-    group = f"/trials/{key}"
-    if not isinstance(trial, Trial):
-        raise _error(file, group, f"expected a Trial record, got {type(trial).__name__}")
-    if not is_valid_trial_id(key):
-        raise _error(
-            file,
-            group,
-            f"trial id {key!r} is not a valid HDF5 name (empty, '.', or contains '/')",
-            "choose an id like 't00042'",
-        )
-    if trial.id != key:
-        raise _error(file, group, f"the record's id is {trial.id!r}, not {key!r}", "key the trials dict by Trial.id")
-    if trial.liquid not in liquids:
-        raise _error(
-            file,
-            group,
-            f"unknown liquid {trial.liquid!r} (not under /liquids)",
-            "add the liquid or fix the trial's 'liquid' attribute",
-        )
-    _check_number(trial.fill_ml, "fill_ml", file, group, _FIX_TRIAL, nonnegative=True)
-    _check_number(trial.total_mass_g, "total_mass_g", file, group, _FIX_TRIAL, positive=True)
-
-    explore_group = f"{group}/explore"
-    if not isinstance(trial.explore, Exploration):
-        raise _error(file, explore_group, "expected an Exploration record", _FIX_TRIAL)
-    explore = {k: _check_array(getattr(trial.explore, k), k, 2, file, explore_group, _FIX_TRIAL) for k in _EXPLORE_KEYS}
-    _check_same_length(explore, file, explore_group, _FIX_TRIAL)
-    _check_increasing(explore["t_s"], "t_s", file, explore_group, _FIX_TRIAL)
-
-    squeeze_group = f"{group}/squeeze"
-    if not isinstance(trial.squeeze, Squeeze):
-        raise _error(file, squeeze_group, "expected a Squeeze record", _FIX_TRIAL)
-    squeeze = {k: _check_array(getattr(trial.squeeze, k), k, 2, file, squeeze_group, _FIX_TRIAL) for k in _SQUEEZE_KEYS}
-    _check_same_length({k: squeeze[k] for k in ("t_s", "gripper_mm", "wrist_force_n")}, file, squeeze_group, _FIX_TRIAL)
-    _check_same_length({k: squeeze[k] for k in ("scale_t_s", "scale_mass_g")}, file, squeeze_group, _FIX_TRIAL)
-    _check_increasing(squeeze["t_s"], "t_s", file, squeeze_group, _FIX_TRIAL)
-    _check_increasing(squeeze["scale_t_s"], "scale_t_s", file, squeeze_group, _FIX_TRIAL)
-
-
-def validate_dataset(ds: Dataset, file: str = "<dataset>") -> None:
-    """Check ``ds`` against every rule of ``ka.dataset/1``; ``file`` labels the messages.
-
-    The same rules apply to a file being loaded and to a dataset about to be saved.
-    Raises DatasetError on the first problem.
-    """
-    if not isinstance(ds, Dataset):
-        raise _error(file, None, f"expected a Dataset, got {type(ds).__name__}")
-    if not isinstance(ds.bottle, Bottle):
-        raise _error(file, "/", "'bottle' must be a ka.config.Bottle")
-    if not isinstance(ds.squeeze_profile, SqueezeProfile):
-        raise _error(file, "/", "'squeeze_profile' must be a ka.config.SqueezeProfile")
-    if not isinstance(ds.source, str):
-        raise _error(file, "/", f"'source' must be text, got {type(ds.source).__name__}")
-    for key, liquid in ds.liquids.items():
-        _validate_liquid(key, liquid, file)
-    for key, trial in ds.trials.items():
-        _validate_trial(key, trial, ds.liquids, file)
-
-
-# --------------------------------------------------------------------------------------
 # Reading
 # --------------------------------------------------------------------------------------
 
@@ -400,7 +103,7 @@ def validate_dataset(ds: Dataset, file: str = "<dataset>") -> None:
 def _attr_value(attrs: h5py.AttributeManager, key: str, file: str, group: str, fix: str) -> Any:
     """The attribute ``key``, a 0-d array unwrapped to its scalar; missing is an error."""
     if key not in attrs:
-        raise _error(file, group, f"missing attribute '{key}'", fix)
+        raise dataset_error(file, group, f"missing attribute '{key}'", fix)
     value = attrs[key]
     if isinstance(value, np.ndarray) and value.shape == ():
         value = value[()]
@@ -414,17 +117,17 @@ def _attr_text(attrs: h5py.AttributeManager, key: str, file: str, group: str, fi
         try:
             return bytes(value).decode("utf-8")
         except UnicodeDecodeError:
-            raise _error(file, group, f"attribute '{key}' is not UTF-8 text", fix) from None
+            raise dataset_error(file, group, f"attribute '{key}' is not UTF-8 text", fix) from None
     if isinstance(value, str):
         return str(value)
-    raise _error(file, group, f"attribute '{key}' must be text, got {value!r}", fix)
+    raise dataset_error(file, group, f"attribute '{key}' must be text, got {value!r}", fix)
 
 
 def _attr_number(attrs: h5py.AttributeManager, key: str, file: str, group: str, fix: str) -> float:
     """A numeric attribute as ``float`` (range checks are left to validation)."""
     value = _attr_value(attrs, key, file, group, fix)
-    if not _is_real_number(value):
-        raise _error(file, group, f"attribute '{key}' must be a number, got {value!r}", fix)
+    if not is_real_number(value):
+        raise dataset_error(file, group, f"attribute '{key}' must be a number, got {value!r}", fix)
     return float(value)
 
 
@@ -435,11 +138,11 @@ def _child(parent: h5py.Group, key: str, kind: type, file: str, fix: str, requir
         if not required:
             return None
         noun = "group" if kind is h5py.Group else "dataset"
-        raise _error(file, group, f"missing {noun} '{key}'", fix)
+        raise dataset_error(file, group, f"missing {noun} '{key}'", fix)
     obj = parent[key]
     if not isinstance(obj, kind):
         noun = "a group" if kind is h5py.Group else "a dataset"
-        raise _error(file, group, f"'{key}' must be {noun}", fix)
+        raise dataset_error(file, group, f"'{key}' must be {noun}", fix)
     return obj
 
 
@@ -447,49 +150,49 @@ def _read_array(parent: h5py.Group, key: str, file: str, fix: str) -> np.ndarray
     """Dataset ``key`` of ``parent`` as float64 (any shape; shape checks are validation's)."""
     ds = _child(parent, key, h5py.Dataset, file, fix)
     if ds.dtype.kind not in "fiu":
-        raise _error(file, parent.name, f"'{key}' has dtype {ds.dtype}, expected float64", fix)
+        raise dataset_error(file, parent.name, f"'{key}' has dtype {ds.dtype}, expected float64", fix)
     return np.asarray(ds[()], dtype=np.float64)
 
 
 def _read_liquid(name: str, grp: h5py.Group, file: str) -> Liquid:
     group = grp.name
-    split = _attr_text(grp.attrs, "split", file, group, _FIX_LIQUID)
-    density = _attr_number(grp.attrs, "density_g_ml", file, group, _FIX_LIQUID)
-    viscosity = _attr_number(grp.attrs, "viscosity_cp", file, group, _FIX_LIQUID)
+    split = _attr_text(grp.attrs, "split", file, group, FIX_LIQUID)
+    density = _attr_number(grp.attrs, "density_g_ml", file, group, FIX_LIQUID)
+    viscosity = _attr_number(grp.attrs, "viscosity_cp", file, group, FIX_LIQUID)
     stacking = None
-    sgrp = _child(grp, "stacking", h5py.Group, file, _FIX_LIQUID, required=False)
+    sgrp = _child(grp, "stacking", h5py.Group, file, FIX_LIQUID, required=False)
     if sgrp is not None:
-        present = [k for k in _STACKING_KEYS if k in sgrp]
+        present = [k for k in STACKING_KEYS if k in sgrp]
         if len(present) == 1:
-            missing = next(k for k in _STACKING_KEYS if k not in present)
-            raise _error(
-                file, sgrp.name, f"'{present[0]}' is present but '{missing}' is missing (both or neither)", _FIX_LIQUID
+            missing = next(k for k in STACKING_KEYS if k not in present)
+            raise dataset_error(
+                file, sgrp.name, f"'{present[0]}' is present but '{missing}' is missing (both or neither)", FIX_LIQUID
             )
         if present:
-            stacking = Stacking(*(_read_array(sgrp, k, file, _FIX_LIQUID) for k in _STACKING_KEYS))
+            stacking = Stacking(*(_read_array(sgrp, k, file, FIX_LIQUID) for k in STACKING_KEYS))
     return Liquid(name=name, split=split, density_g_ml=density, viscosity_cp=viscosity, stacking=stacking)
 
 
 def _read_trial(trial_id: str, grp: h5py.Group, file: str) -> Trial:
     group = grp.name
-    liquid = _attr_text(grp.attrs, "liquid", file, group, _FIX_TRIAL)
-    fill_ml = _attr_number(grp.attrs, "fill_ml", file, group, _FIX_TRIAL)
-    total_mass_g = _attr_number(grp.attrs, "total_mass_g", file, group, _FIX_TRIAL)
-    egrp = _child(grp, "explore", h5py.Group, file, _FIX_TRIAL)
-    sgrp = _child(grp, "squeeze", h5py.Group, file, _FIX_TRIAL)
-    explore = Exploration(*(_read_array(egrp, k, file, _FIX_TRIAL) for k in _EXPLORE_KEYS))
-    squeeze = Squeeze(*(_read_array(sgrp, k, file, _FIX_TRIAL) for k in _SQUEEZE_KEYS))
+    liquid = _attr_text(grp.attrs, "liquid", file, group, FIX_TRIAL)
+    fill_ml = _attr_number(grp.attrs, "fill_ml", file, group, FIX_TRIAL)
+    total_mass_g = _attr_number(grp.attrs, "total_mass_g", file, group, FIX_TRIAL)
+    egrp = _child(grp, "explore", h5py.Group, file, FIX_TRIAL)
+    sgrp = _child(grp, "squeeze", h5py.Group, file, FIX_TRIAL)
+    explore = Exploration(*(_read_array(egrp, k, file, FIX_TRIAL) for k in EXPLORE_KEYS))
+    squeeze = Squeeze(*(_read_array(sgrp, k, file, FIX_TRIAL) for k in SQUEEZE_KEYS))
     return Trial(
         id=trial_id, liquid=liquid, fill_ml=fill_ml, total_mass_g=total_mass_g, explore=explore, squeeze=squeeze
     )
 
 
 def _read_config(attrs: h5py.AttributeManager, key: str, parse: Callable[..., Any], file: str) -> Any:
-    text = _attr_text(attrs, key, file, "/", _FIX_ROOT)
+    text = _attr_text(attrs, key, file, "/", FIX_ROOT)
     try:
         return parse(text, where=f"attribute '{key}'")
     except ConfigError as exc:
-        raise _error(file, "/", str(exc), _FIX_ROOT) from None
+        raise dataset_error(file, "/", str(exc), FIX_ROOT) from None
 
 
 def _member_names(grp: h5py.Group, file: str) -> list[str]:
@@ -497,36 +200,45 @@ def _member_names(grp: h5py.Group, file: str) -> list[str]:
     names = list(grp)
     for name in names:
         if not isinstance(name, str):
-            raise _error(file, grp.name, f"member name {name!r} is not UTF-8 text", "rename it")
+            raise dataset_error(file, grp.name, f"member name {name!r} is not UTF-8 text", "rename it")
     return sorted(names)
 
 
-def _read_dataset(f: h5py.File, file: str) -> Dataset:
-    """Read every record of an open file into a Dataset (not yet validated)."""
-    fmt = _attr_text(f.attrs, "format", file, "/", _FIX_ROOT)
+def _read_dataset(f: h5py.File, file: str, trial_ids: Sequence[str] | None = None) -> Dataset:
+    """Read the records of an open file into a Dataset (not yet validated): every liquid,
+    and every trial or only those of ``trial_ids``."""
+    fmt = _attr_text(f.attrs, "format", file, "/", FIX_ROOT)
     if fmt != FORMAT:
-        raise _error(file, "/", f"'format' is {fmt!r}, expected {FORMAT!r}", "convert the file to ka.dataset/1")
+        raise dataset_error(file, "/", f"'format' is {fmt!r}, expected {FORMAT!r}", "convert the file to ka.dataset/1")
     profile = _read_config(f.attrs, "squeeze_profile", SqueezeProfile.from_json, file)
     bottle = _read_config(f.attrs, "bottle", Bottle.from_json, file)
-    source = _attr_text(f.attrs, "source", file, "/", _FIX_ROOT)
-    lgrp = _child(f, "liquids", h5py.Group, file, _FIX_ROOT)
-    tgrp = _child(f, "trials", h5py.Group, file, _FIX_ROOT)
+    source = _attr_text(f.attrs, "source", file, "/", FIX_ROOT)
+    lgrp = _child(f, "liquids", h5py.Group, file, FIX_ROOT)
+    tgrp = _child(f, "trials", h5py.Group, file, FIX_ROOT)
     liquids = {
-        name: _read_liquid(name, _child(lgrp, name, h5py.Group, file, _FIX_LIQUID), file)
+        name: _read_liquid(name, _child(lgrp, name, h5py.Group, file, FIX_LIQUID), file)
         for name in _member_names(lgrp, file)
     }
-    trials = {
-        tid: _read_trial(tid, _child(tgrp, tid, h5py.Group, file, _FIX_TRIAL), file)
-        for tid in _member_names(tgrp, file)
-    }
+    names = _member_names(tgrp, file)
+    if trial_ids is not None:
+        missing = sorted(set(trial_ids) - set(names))
+        if missing:
+            first = f" ({names[0]} … {names[-1]})" if names else ""
+            raise dataset_error(
+                file, "/trials", f"no trial {missing[0]!r}; the file has {len(names)} trials{first}", "check the trial id"
+            )
+        names = sorted(set(trial_ids))
+    trials = {tid: _read_trial(tid, _child(tgrp, tid, h5py.Group, file, FIX_TRIAL), file) for tid in names}
     return Dataset(bottle=bottle, squeeze_profile=profile, source=source, liquids=liquids, trials=trials)
 
 
-def load_dataset(path: str | os.PathLike[str]) -> Dataset:
+def load_dataset(path: str | os.PathLike[str], trial_ids: Sequence[str] | None = None) -> Dataset:
     """Read and validate a ``ka.dataset/1`` HDF5 file.
 
     Args:
       path: the ``.h5`` file.
+      trial_ids: read only these trials (and every liquid), e.g. the one exploration a
+        plan starts from; None reads them all.
 
     Returns:
       The Dataset; liquids sorted by name, trials sorted by id, every array float64 1-D.
@@ -536,23 +248,23 @@ def load_dataset(path: str | os.PathLike[str]) -> Dataset:
     """
     file = os.fspath(path)
     if not os.path.exists(file):
-        raise _error(file, None, "file not found", "check the path")
+        raise dataset_error(file, None, "file not found", "check the path")
     if not os.path.isfile(file):
-        raise _error(file, None, "not a file", "pass the path of a .h5 dataset file")
+        raise dataset_error(file, None, "not a file", "pass the path of a .h5 dataset file")
     try:
         f = h5py.File(file, "r")
     except OSError as exc:
-        raise _error(
+        raise dataset_error(
             file, None, f"not a readable HDF5 file ({exc})", "check that it is a complete ka.dataset/1 file"
         ) from None
     try:
         with f:
-            ds = _read_dataset(f, file)
+            ds = _read_dataset(f, file, trial_ids)
     except DatasetError:
         raise
     except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
         # h5py raises these for damaged files (truncated data, broken links, bad headers).
-        raise _error(file, None, f"the file is damaged ({exc})", "re-copy it or re-record the data") from None
+        raise dataset_error(file, None, f"the file is damaged ({exc})", "re-copy it or re-record the data") from None
     validate_dataset(ds, file)
     return ds
 
@@ -585,7 +297,7 @@ def _write_dataset(f: h5py.File, ds: Dataset) -> None:
         grp.attrs["viscosity_cp"] = float(liquid.viscosity_cp)
         if liquid.stacking is not None:
             sgrp = grp.create_group("stacking")
-            for key in _STACKING_KEYS:
+            for key in STACKING_KEYS:
                 _write_array(sgrp, key, getattr(liquid.stacking, key))
     tgrp = f.create_group("trials")
     for tid in sorted(ds.trials):
@@ -595,10 +307,10 @@ def _write_dataset(f: h5py.File, ds: Dataset) -> None:
         grp.attrs["fill_ml"] = float(trial.fill_ml)
         grp.attrs["total_mass_g"] = float(trial.total_mass_g)
         egrp = grp.create_group("explore")
-        for key in _EXPLORE_KEYS:
+        for key in EXPLORE_KEYS:
             _write_array(egrp, key, getattr(trial.explore, key))
         sgrp = grp.create_group("squeeze")
-        for key in _SQUEEZE_KEYS:
+        for key in SQUEEZE_KEYS:
             _write_array(sgrp, key, getattr(trial.squeeze, key))
 
 
@@ -620,12 +332,12 @@ def save_dataset(ds: Dataset, path: str | os.PathLike[str], *, overwrite: bool =
     """
     file = os.fspath(path)
     if os.path.exists(file) and not overwrite:
-        raise _error(file, None, "already exists", "pass overwrite=True or choose another --out")
+        raise dataset_error(file, None, "already exists", "pass overwrite=True or choose another --out")
     validate_dataset(ds, file)
     try:
         atomic_write(file, lambda tmp: _write_h5(ds, tmp))
     except OSError as exc:
-        raise _error(
+        raise dataset_error(
             file, None, f"cannot write ({exc})", "check that the folder exists and is writable, or choose another --out"
         ) from exc
 
@@ -647,13 +359,13 @@ def _merge_liquid(old: Liquid, new: Liquid, where: str) -> Liquid:
         a, b = getattr(old, key), getattr(new, key)
         same = a == b if key == "split" else _same_float(float(a), float(b))
         if not same:
-            raise _error(where, group, f"already present with {key} {a!r}, the new record has {b!r}", fix)
+            raise dataset_error(where, group, f"already present with {key} {a!r}, the new record has {b!r}", fix)
     if new.stacking is None:
         return old
     if old.stacking is None:
         return new
     if not _same_stacking(old.stacking, new.stacking):
-        raise _error(where, f"{group}/stacking", "already present with different stacking measurements", fix)
+        raise dataset_error(where, f"{group}/stacking", "already present with different stacking measurements", fix)
     return old
 
 
@@ -695,14 +407,14 @@ def _combine(
             raise TypeError(f"expected Trial records, got {type(trial).__name__}")
         group = f"/trials/{trial.id}"
         if trial.id in seen:
-            raise _error(
+            raise dataset_error(
                 where,
                 group,
                 "trial id already present; recorded data is never overwritten",
                 "give the new trial another id",
             )
         if trial.liquid not in merged:
-            raise _error(
+            raise dataset_error(
                 where, group, f"unknown liquid {trial.liquid!r}", "pass the Liquid record along with the trial"
             )
         seen.add(trial.id)
@@ -749,7 +461,7 @@ def append_to_dataset(
             squeeze_profile if squeeze_profile is not None else base.squeeze_profile,
         )
         if diff is not None:
-            raise _error(file, "/", f"the new trials were recorded with {diff}", "write them to a separate file")
+            raise dataset_error(file, "/", f"the new trials were recorded with {diff}", "write them to a separate file")
     new_liquids, new_trials = _as_records(liquids), _as_records(trials)
     merged_liquids = _combine(base.liquids, base.trials, new_liquids, new_trials, file)
     ds = dataclasses.replace(base, liquids=merged_liquids, trials=_with_trials(base.trials, new_trials))
@@ -779,7 +491,7 @@ def merge_datasets(datasets: Iterable[Dataset]) -> Dataset:
             raise TypeError(f"{where}: expected a Dataset, got {type(ds).__name__}")
         diff = _cell_difference(first.bottle, first.squeeze_profile, ds.bottle, ds.squeeze_profile)
         if diff is not None:
-            raise _error(
+            raise dataset_error(
                 where,
                 "/",
                 f"recorded with {diff} than dataset 1",
@@ -832,14 +544,16 @@ class TrialJournal:
         self.path = self.out_path + ".partial"
         self._finished = False
         if os.path.exists(self.path) and not os.path.isdir(self.path):
-            raise _error(self.path, None, "exists and is not a journal folder", "move it away or choose another --out")
+            raise dataset_error(
+                self.path, None, "exists and is not a journal folder", "move it away or choose another --out"
+            )
         os.makedirs(self.path, exist_ok=True)
         meta_path = os.path.join(self.path, _JOURNAL_META)
         if os.path.exists(meta_path):
             self.bottle, self.squeeze_profile, self.source = self._read_meta(meta_path)
             diff = _cell_difference(self.bottle, self.squeeze_profile, bottle, squeeze_profile)
             if diff is not None:
-                raise _error(
+                raise dataset_error(
                     self.path,
                     None,
                     f"the journal was recorded with another cell; this collection has {diff}",
@@ -847,7 +561,7 @@ class TrialJournal:
                 )
         else:
             if self._part_paths():
-                raise _error(
+                raise dataset_error(
                     self.path,
                     None,
                     f"has part files but no {_JOURNAL_META}",
@@ -894,7 +608,7 @@ class TrialJournal:
                 str(meta.get("source", "")),
             )
         except (OSError, ValueError) as exc:  # ConfigError and JSONDecodeError included
-            raise _error(meta_path, None, f"unreadable journal metadata ({exc})", fix) from None
+            raise dataset_error(meta_path, None, f"unreadable journal metadata ({exc})", fix) from None
 
     # -- parts -------------------------------------------------------------------------
 
@@ -912,26 +626,29 @@ class TrialJournal:
             except DatasetError as exc:
                 detail = str(exc).removeprefix(f"{part_path}: ")
                 raise DatasetError(
-                    _one_line(
+                    one_line(
                         f"{part_path}: journal part cannot be loaded ({detail}); move this part "
                         f"out of {self.path} and resume: its trials will be recorded again"
                     )
                 ) from None
             diff = _cell_difference(self.bottle, self.squeeze_profile, part.bottle, part.squeeze_profile)
             if diff is not None:
-                raise _error(part_path, "/", f"journal part recorded with {diff}", f"move this part out of {self.path}")
+                raise dataset_error(
+                    part_path, "/", f"journal part recorded with {diff}", f"move this part out of {self.path}"
+                )
             parts.append((part_path, part))
         return parts
 
     def _next_part_path(self) -> str:
         """The part after the highest one present (``part-000001.h5`` in a new journal)."""
         paths = self._part_paths()
-        last = int(_PART_NAME.fullmatch(os.path.basename(paths[-1])).group(1)) if paths else 0
+        match = _PART_NAME.fullmatch(os.path.basename(paths[-1])) if paths else None  # paths are all parts
+        last = int(match.group(1)) if match else 0
         return os.path.join(self.path, f"part-{last + 1:06d}.h5")
 
     def _check_open(self) -> None:
         if self._finished:
-            raise _error(self.path, None, "the journal is finished", "open a new TrialJournal to record more")
+            raise dataset_error(self.path, None, "the journal is finished", "open a new TrialJournal to record more")
 
     # -- public ------------------------------------------------------------------------
 
@@ -995,10 +712,10 @@ class TrialJournal:
         """
         self._check_open()
         if overwrite and append:
-            raise _error(self.out_path, None, "overwrite=True and append=True both given", "choose one")
+            raise dataset_error(self.out_path, None, "overwrite=True and append=True both given", "choose one")
         parts = self._load_parts()
         if not parts:
-            raise _error(self.path, None, "the journal has no recorded parts", "record trials before finishing")
+            raise dataset_error(self.path, None, "the journal has no recorded parts", "record trials before finishing")
         ds = merge_datasets([part for _, part in parts])
         if os.path.exists(self.out_path) and append:
             ds = append_to_dataset(
@@ -1009,7 +726,7 @@ class TrialJournal:
                 squeeze_profile=ds.squeeze_profile,
             )
         elif os.path.exists(self.out_path) and not overwrite:
-            raise _error(
+            raise dataset_error(
                 self.out_path,
                 None,
                 "already exists; the journal is kept",

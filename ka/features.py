@@ -43,7 +43,7 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.sparse
 
-from ka.dataset import Trial
+from ka.dataset_records import Trial
 
 FEATURE_DIM = 33
 # Rotation sample times, s (0.1 s steps over the 1 s rotation; DATA_FORMAT.md §4). Shape [11].

@@ -1,5 +1,6 @@
-"""Figures of datasets (and later of predictions and plans), written with matplotlib's
-non-interactive Agg backend so they work on a machine without a screen."""
+"""Figures of datasets (and later of predictions and plans), built as bare
+``matplotlib.figure.Figure`` objects (no pyplot: no GUI backend, no global figure state,
+and a faster import) so they work on a machine without a screen."""
 
 from __future__ import annotations
 
@@ -7,28 +8,23 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
-
-from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve, measured_stacking_curve  # noqa: E402
-from ka.dataset import Dataset  # noqa: E402
-from ka.files import atomic_write  # noqa: E402
+from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve, measured_stacking_curve
+from ka.dataset_records import Dataset
+from ka.files import atomic_write
 
 PAPER_FIGURE_LIQUIDS = ("maple_syrup", "sriracha", "horseradish_sauce")
 
 
-def save_figure_atomic(fig: plt.Figure, path: Path, dpi: int = 110) -> None:
+def save_figure_atomic(fig: Figure, path: Path, dpi: int = 110) -> None:
     """Write ``fig`` to ``path`` (format from its suffix) atomically, so a failure leaves
     no partial image."""
     path = Path(path)
     fmt = path.suffix.lstrip(".") or "png"
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
-    finally:
-        plt.close(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
 
 
 def overview_figure(ds: Dataset, path: Path, liquids: Sequence[str] | None = None, max_fills: int = 4) -> None:
@@ -41,13 +37,14 @@ def overview_figure(ds: Dataset, path: Path, liquids: Sequence[str] | None = Non
         tests = [n for n, liq in ds.liquids.items() if liq.split == "test"]
         paper = [n for n in PAPER_FIGURE_LIQUIDS if n in tests]
         liquids = paper if len(paper) == len(PAPER_FIGURE_LIQUIDS) else (tests or list(ds.liquids))[:3]
-    fig, axes = plt.subplots(len(liquids), 3, figsize=(13, 3.2 * len(liquids)), squeeze=False)
+    fig = Figure(figsize=(13, 3.2 * len(liquids)))
+    axes = fig.subplots(len(liquids), 3, squeeze=False)
     for row, name in zip(axes, liquids):
         liquid = ds.liquids[name]
         trials = sorted((t for t in ds.trials.values() if t.liquid == name), key=lambda t: t.fill_ml)
         if len(trials) > max_fills:
             trials = [trials[i] for i in np.linspace(0, len(trials) - 1, max_fills).round().astype(int)]
-        colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(trials), 1)))
+        colours = matplotlib.colormaps["viridis"](np.linspace(0.0, 0.9, max(len(trials), 1)))
         for trial, colour in zip(trials, colours):
             label = f"{trial.fill_ml:.0f} ml"
             row[0].plot(trial.explore.t_s, trial.explore.torque_nm, color=colour, lw=0.5, label=label)

@@ -2,7 +2,7 @@
 predicted width (one colour per sauce), travel moves dashed, squeeze-cycle breaks marked
 and the plan's warnings listed; and a speed/flow-against-time plot per stroke.
 
-Rendered with matplotlib's Agg backend (no display needed), written atomically by
+Built as bare ``matplotlib.figure.Figure`` objects (no pyplot, no display needed), written atomically by
 ``ka.plots.save_figure_atomic`` (a missing folder is created).
 """
 
@@ -13,17 +13,15 @@ import textwrap
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after selecting the backend)
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
-
-from ka.cellconfig import CellConfig  # noqa: E402
-from ka.planner import Plan  # noqa: E402
-from ka.plots import save_figure_atomic  # noqa: E402  (the one atomic figure writer)
+from ka.cellconfig import CellConfig
+from ka.plan import Plan
+from ka.plots import save_figure_atomic  # the one atomic figure writer
 
 # Figure geometry: a square plate panel of PLATE_IN inches, warnings below it.
 PLATE_IN = 7.0
@@ -41,7 +39,7 @@ POINTS_PER_INCH = 72.0
 
 def sauce_colours(plan: Plan) -> dict[str, tuple]:
     """One colour per sauce, in order of first use (matplotlib's tab10 cycle)."""
-    cmap = plt.get_cmap("tab10")
+    cmap = matplotlib.colormaps["tab10"]
     names = list(dict.fromkeys(s.sauce for s in plan.strokes))
     return {name: cmap(i % 10) for i, name in enumerate(names)}
 
@@ -83,7 +81,7 @@ def render_plate(plan: Plan, cell: CellConfig):
     if len(warnings) > MAX_WARNINGS:
         shown.append(f"… and {len(warnings) - MAX_WARNINGS} more (see the plan's 'warnings')")
     text_in = 0.35 + 0.18 * max(len(shown), 1)
-    fig = plt.figure(figsize=(PLATE_IN, PLATE_IN + text_in), dpi=DPI)
+    fig = Figure(figsize=(PLATE_IN, PLATE_IN + text_in), dpi=DPI)
     ax = fig.add_axes((0.0, text_in / (PLATE_IN + text_in), 1.0, PLATE_IN / (PLATE_IN + text_in)))
     patch, drawable, hx, hy = _plate_patch(cell)
     half = 1.04 * max(hx, hy)
@@ -144,7 +142,8 @@ def render_speed(plan: Plan):
     strokes = plan.strokes[:MAX_SPEED_PANELS]
     cols = min(SPEED_COLUMNS, len(strokes))
     rows = -(-len(strokes) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.3 * rows), dpi=SPEED_DPI, squeeze=False)
+    fig = Figure(figsize=(3.2 * cols, 2.3 * rows), dpi=SPEED_DPI)
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax, (i, s) in zip(axes.ravel(), enumerate(strokes)):
         ax.plot(s.t_s, s.speed_mm_s, color="tab:blue", lw=1.2)
         ax.set_ylabel("speed, mm/s", color="tab:blue", fontsize=7)

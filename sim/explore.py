@@ -25,7 +25,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ka.dataset import Exploration
+from ka.dataset_records import Exploration
 from sim.geometry import liquid_com_at, liquid_com_table
 
 G_M_S2 = 9.81

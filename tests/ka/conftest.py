@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
-from ka.dataset import Dataset, Exploration, Liquid, Squeeze, Stacking, Trial
+from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Stacking, Trial
 
 # Sample counts of the tiny records: far below the reference protocol (11000 / 17000 / 86)
 # so that the tests stay fast, but enough to hold a shaped signal.

@@ -13,16 +13,8 @@ import pytest
 
 import ka.dataset as kd
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE, SqueezeProfile
-from ka.dataset import (
-    FORMAT,
-    Dataset,
-    DatasetError,
-    TrialJournal,
-    append_to_dataset,
-    load_dataset,
-    merge_datasets,
-    save_dataset,
-)
+from ka.dataset import TrialJournal, append_to_dataset, load_dataset, merge_datasets, save_dataset
+from ka.dataset_records import FORMAT, Dataset, DatasetError
 from tests.ka.conftest import make_dataset, make_liquid, make_trial
 
 # --------------------------------------------------------------------------------------
@@ -88,6 +80,17 @@ def test_trials_come_back_sorted_by_id(tmp_path):
     ds = make_dataset(trial_ids=("t00010", "t00002", "t00007"))
     loaded = load_dataset(saved(tmp_path, ds))
     assert list(loaded.trials) == ["t00002", "t00007", "t00010"]
+
+
+def test_load_reads_only_the_trials_asked_for(tmp_path):
+    ds = make_dataset(trial_ids=("t00010", "t00002", "t00007"))
+    path = saved(tmp_path, ds)
+    one = load_dataset(path, ["t00007"])
+    assert list(one.trials) == ["t00007"]
+    assert set(one.liquids) == set(ds.liquids)  # every liquid: a trial needs its record
+    np.testing.assert_array_equal(one.trials["t00007"].explore.torque_nm, ds.trials["t00007"].explore.torque_nm)
+    with pytest.raises(DatasetError, match=r"/trials: no trial 't00003'; the file has 3 trials \(t00002 … t00010\)"):
+        load_dataset(path, ["t00003"])
 
 
 def test_file_layout_follows_contract(tmp_path, tiny_dataset):

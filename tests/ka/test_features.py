@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ka.config import DEFAULT_SQUEEZE
-from ka.dataset import Exploration, Squeeze, Trial
+from ka.dataset_records import Exploration, Squeeze, Trial
 from ka.features import (
     FEATURE_DIM,
     ROTATION_SAMPLE_T_S,

@@ -1,9 +1,13 @@
-"""The planner: squeeze-cycle schedule, splitting, fill tracking, plans and their JSON."""
+"""The planner: cycles on a cell, splitting, fill tracking, refused inputs and whole drawings.
+
+The cycle's timing is tested in ``test_timing.py``, cycle breaks in ``test_paths.py`` and
+the plan's JSON and file in ``test_plan.py``."""
 
 from __future__ import annotations
 
 import dataclasses
-import json
+import math
+import re
 
 import numpy as np
 import pytest
@@ -12,19 +16,9 @@ from hypothesis import strategies as st
 
 from ka.cellconfig import CellConfig, Limits
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at, width_at
-from ka.planner import (
-    START_VOLUME_ML,
-    WIDTH_TOLERANCE_MM,
-    Plan,
-    PlanError,
-    SauceCurves,
-    choose_break_mm,
-    plan_drawing,
-    plan_line,
-    read_plan,
-    squeeze_schedule,
-    write_plan,
-)
+from ka.plan import PlanError, read_plan, write_plan
+from ka.planner import WIDTH_TOLERANCE_MM, SauceCurves, plan_drawing, plan_line
+from ka.timing import START_VOLUME_ML
 
 CELL = CellConfig()
 # A cell whose acceleration limit never binds: the schedule is then v = 10 q / λ exactly.
@@ -43,61 +37,7 @@ def curves(peak_ml_s: float = 1.2, fill_ml: float | None = 400.0) -> SauceCurves
     return SauceCurves(FLOW_T_S, smooth_flow(peak_ml_s), w, 0.0015 * w**2 + 0.01 * w, fill_ml=fill_ml)
 
 
-# -- one cycle ----------------------------------------------------------------------------
-
-
-def test_schedule_integrates_to_length_and_volume_per_length():
-    c = curves()
-    lam = c.vpl_for_width(10.0)
-    sched = squeeze_schedule(
-        c.flow_t_s,
-        c.flow_ml_s,
-        lam,
-        120.0,
-        CELL.squeeze_profile,
-        speed_max_mm_s=1e4,
-        accel_max_mm_s2=1e7,
-        open_mm=68.0,
-        release_speed_mm_s=60.0,
-    )
-    # Path: the trapezoid of the speeds is the arc length, and it ends exactly at 120 mm.
-    assert sched.s_mm[-1] == pytest.approx(120.0, abs=1e-9)
-    ds = 0.5 * (sched.speed_mm_s[1:] + sched.speed_mm_s[:-1]) * DT_S
-    assert np.cumsum(ds)[-1] == pytest.approx(120.0, abs=1e-6)
-    # Volume per length: ∫ q dt over the moving part / length = λ(w). Only the first moving
-    # step differs (the nozzle starts at rest while q > 0): q·dt/2 ≈ 0.003 ml of ~2.6 ml,
-    # and the one braking sample likewise, so 0.5 % bounds it.
-    moving = (sched.t_s >= sched.t_start_s - 1e-9) & (sched.t_s <= sched.t_stop_s + 1e-9)
-    q = sched.flow_ml_s[moving]
-    volume = np.sum(0.5 * (q[1:] + q[:-1]) * DT_S)
-    assert volume / (120.0 / 10.0) == pytest.approx(lam, rel=5e-3)
-
-
-def test_schedule_waits_for_the_flow_and_releases_at_the_end():
-    c = curves()
-    sched = squeeze_schedule(
-        c.flow_t_s,
-        c.flow_ml_s,
-        c.vpl_for_width(8.0),
-        60.0,
-        CELL.squeeze_profile,
-        speed_max_mm_s=250.0,
-        accel_max_mm_s2=2000.0,
-        open_mm=68.0,
-        release_speed_mm_s=60.0,
-    )
-    volume = np.concatenate([[0.0], np.cumsum(0.5 * (sched.flow_ml_s[1:] + sched.flow_ml_s[:-1]) * DT_S)])
-    first_move = int(np.argmax(sched.speed_mm_s > 0))
-    # No motion before START_VOLUME_ML has flowed (at the sample before the first moving one).
-    assert volume[first_move - 1] >= START_VOLUME_ML
-    assert volume[first_move - 2] < START_VOLUME_ML
-    # Fingers: the fixed profile until the stop, then opening at 60 mm/s to 68 mm, never closing again.
-    before = sched.t_s <= sched.t_stop_s
-    np.testing.assert_allclose(sched.gripper_mm[before], CELL.squeeze_profile.gripper_at(sched.t_s[before]))
-    after = sched.gripper_mm[~before]
-    assert np.all(np.diff(after) >= 0) and after[-1] == 68.0
-    assert np.max(np.diff(after)) <= 60.0 * DT_S + 1e-9
-    assert np.all(sched.speed_mm_s[~before] == 0.0)
+# -- cycles on the cell -------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("peak_ml_s, width_mm", [(1.2, 10.0), (4.0, 5.0), (0.3, 20.0)])
@@ -166,31 +106,6 @@ def test_long_line_is_split_into_cycles_each_within_its_squeeze():
     assert min(lengths) > 0.4 * max(lengths)
 
 
-def test_break_goes_to_the_sharpest_corner_in_reach():
-    # An L: 50 mm along x, a 90° corner, then 50 mm along y; a cycle that reaches 70 mm breaks at the corner.
-    xy = np.array([[0.0, 0.0], [20.0, 0.0], [50.0, 0.0], [50.0, 50.0]])
-    s_v = np.array([0.0, 20.0, 50.0, 100.0])
-    assert choose_break_mm(xy, s_v, 0.0, 70.0) == pytest.approx(50.0)
-    # Without a corner (straight), it balances: 100 mm in two cycles of 50 mm.
-    line = np.array([[0.0, 0.0], [100.0, 0.0]])
-    assert choose_break_mm(line, np.array([0.0, 100.0]), 0.0, 70.0) == pytest.approx(50.0)
-
-
-def test_break_avoids_the_change_of_curvature():
-    # A straight 60 mm, then an arc of radius 20 mm: curvature jumps at s = 60. The break in
-    # [~45, 90] must not be within 2 mm of that jump (smooth parts either side are fine).
-    arc = np.linspace(0, np.pi, 200)
-    xy = np.concatenate(
-        [
-            np.stack([np.linspace(0, 60, 61), np.zeros(61)], -1),
-            np.stack([60 + 20 * np.sin(arc[1:]), 20 - 20 * np.cos(arc[1:])], -1),
-        ]
-    )
-    s_v = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
-    cut = choose_break_mm(xy, s_v, 0.0, 90.0)
-    assert 45.0 <= cut <= 90.0 and abs(cut - 60.0) > 2.0
-
-
 # -- fill tracking ------------------------------------------------------------------------
 
 
@@ -211,9 +126,30 @@ def test_fill_tracking_lowers_the_fill_and_repredicts_the_flow():
     assert asked[: len(fills) - 1] == pytest.approx(fills[1:])
 
 
-def test_running_out_of_sauce_is_an_error():
-    with pytest.raises(PlanError, match="needs more s than the bottle's 3 ml"):
-        plan_line(curves(fill_ml=3.0), CELL, length_mm=200.0, width_mm=15.0, sauce="s")
+def test_running_out_of_sauce_says_what_the_drawing_needs_and_what_the_bottle_holds():
+    # 230 mm at 12 mm in three cycles of ~2.6 ml each (7.9 ml in all, start blobs included):
+    # a 6 ml bottle has 0.76 ml left for the third. With fill tracking the curves' fill falls
+    # with each cycle; the message must still name the bottle's 6 ml, not what is left.
+    full = plan_line(curves(0.25, fill_ml=None), CELL, length_mm=230.0, width_mm=12.0, sauce="s")
+    need_ml = sum(s.dispensed_ml for s in full.strokes)
+    for flow_for_fill in (None, lambda fill_ml: smooth_flow(0.25)):
+        with pytest.raises(PlanError) as exc:
+            plan_line(
+                curves(0.25, fill_ml=6.0), CELL, length_mm=230.0, width_mm=12.0, sauce="s", flow_for_fill=flow_for_fill
+            )
+        message = str(exc.value)
+        found = re.fullmatch(
+            r"the drawing needs about (\d+\.\d\d) ml of s but the bottle holds 6 ml: (\d\.\d\d) ml are left at "
+            r"cycle 2 of drawing stroke 0, with (\d+) of the 230 mm to draw in s still ahead; "
+            r"draw less or refill the bottle",
+            message,
+        )
+        assert found, message
+        # The estimate rests on the volume per path of the cycles so far, which here is the whole story.
+        assert float(found[1]) == pytest.approx(need_ml, rel=0.01)
+        left_ml = 6.0 - full.strokes[0].dispensed_ml - full.strokes[1].dispensed_ml
+        assert float(found[2]) == pytest.approx(left_ml, abs=0.01)
+        assert int(found[3]) == round(full.strokes[2].length_mm)
 
 
 # -- bad input ----------------------------------------------------------------------------
@@ -227,6 +163,39 @@ def test_width_outside_the_range_is_refused_unless_allowed():
         "--allow-extrapolation or choose a width inside it"
     )
     plan = plan_line(curves(), CELL, length_mm=100.0, width_mm=22.0, sauce="ketchup", allow_extrapolation=True)
+    assert any("outside the stacking curve's 5–20 mm" in w for w in plan.warnings)
+
+
+@pytest.mark.parametrize("width_mm", [0.0, -5.0, math.nan, math.inf])
+def test_width_that_is_not_positive_is_refused_as_a_width(width_mm):
+    # Even with extrapolation allowed: the stacking curve's linear extension would give a
+    # negative or undefined volume per length, which means nothing to the user.
+    with pytest.raises(PlanError) as exc:
+        plan_line(curves(), CELL, length_mm=100.0, width_mm=width_mm, sauce="s", allow_extrapolation=True)
+    assert str(exc.value) == f"stroke width must be > 0 mm, got {width_mm:g}; pass a positive, finite --width-mm"
+    from ka.drawing import Drawing
+
+    with pytest.raises(PlanError) as exc:
+        plan_drawing(Drawing((_square(50.0, width=width_mm),)), {"s": curves()}, CELL, allow_extrapolation=True)
+    assert str(exc.value) == (
+        f"drawing stroke 0: stroke width must be > 0 mm, got {width_mm:g}; "
+        f"give the stroke a positive stroke-width or pass --width-mm"
+    )
+    with pytest.raises(PlanError) as exc:
+        plan_drawing(Drawing((_square(50.0, width=10.0),)), {"s": curves()}, CELL, width_mm=width_mm)
+    assert str(exc.value) == f"stroke width must be > 0 mm, got {width_mm:g}; pass a positive, finite --width-mm"
+
+
+def test_width_too_narrow_for_the_extended_stacking_curve_is_refused():
+    # λ(w) = 0.0015 w² + 0.01 w, extended below 5 mm along its first segment's secant
+    # (0.0275 ml/cm per mm), reaches 0 at 5 − 0.0875 / 0.0275 = 1.8 mm.
+    with pytest.raises(PlanError) as exc:
+        plan_line(curves(), CELL, length_mm=100.0, width_mm=1.0, sauce="s", allow_extrapolation=True)
+    assert str(exc.value) == (
+        "width 1 mm is too narrow for s: the model's stacking curve, extended below 5 mm, lays no sauce "
+        "under 1.8 mm; choose a width inside 5–20 mm"
+    )
+    plan = plan_line(curves(), CELL, length_mm=100.0, width_mm=3.0, sauce="s", allow_extrapolation=True)
     assert any("outside the stacking curve's 5–20 mm" in w for w in plan.warnings)
 
 
@@ -244,69 +213,6 @@ def test_no_flow_is_an_error():
 def test_curves_must_be_invertible():
     with pytest.raises(PlanError, match="stacking curve must be positive and increase strictly"):
         SauceCurves(FLOW_T_S, smooth_flow(), STACKING_WIDTHS_MM, np.full(10, 0.2))
-
-
-# -- plans and files ----------------------------------------------------------------------
-
-
-def test_plan_json_round_trip_follows_the_contract(tmp_path):
-    plan = plan_line(curves(peak_ml_s=0.25), CELL, length_mm=200.0, width_mm=12.0, sauce="ketchup")
-    doc = plan.to_json()
-    assert doc["format"] == "ka.plan/1" and doc["sample_hz"] == 100.0
-    for s in doc["strokes"]:
-        assert {"sauce", "target_width_mm", "t_s", "x_mm", "y_mm", "speed_mm_s", "gripper_mm"} <= set(s)
-        assert len({len(s[k]) for k in ("t_s", "x_mm", "y_mm", "speed_mm_s", "gripper_mm", "z_mm")}) == 1
-    path = tmp_path / "plan.json"
-    write_plan(plan, path)
-    back = read_plan(path)
-    assert len(back.strokes) == len(plan.strokes) and len(back.travel) == len(plan.travel)
-    for a, b in zip(plan.strokes, back.strokes):
-        for key in ("t_s", "x_mm", "y_mm", "z_mm", "speed_mm_s", "gripper_mm", "predicted_width_mm"):
-            np.testing.assert_allclose(getattr(b, key), getattr(a, key), atol=1e-6)
-        assert (b.part, b.source_stroke, b.warnings) == (a.part, a.source_stroke, a.warnings)
-    motion = back.strokes[0].motion()
-    np.testing.assert_allclose(motion.gripper_mm, plan.strokes[0].gripper_mm, atol=1e-6)
-
-
-def test_write_plan_refuses_to_overwrite(tmp_path):
-    path = tmp_path / "plan.json"
-    path.write_text("precious")
-    plan = plan_line(curves(), CELL, length_mm=50.0, width_mm=10.0, sauce="s")
-    with pytest.raises(PlanError, match="exists; pass --overwrite"):
-        write_plan(plan, path)
-    assert path.read_text() == "precious"
-    write_plan(plan, path, overwrite=True)
-    assert json.loads(path.read_text())["format"] == "ka.plan/1"
-
-
-@pytest.mark.parametrize(
-    "mutate, message",
-    [
-        (lambda d: d.update(format="ka.plan/2"), "'format' must be 'ka.plan/1'"),
-        (lambda d: d.update(sample_hz=-1), "'sample_hz' must be a positive number"),
-        (lambda d: d.update(strokes=[]), "'strokes' must be a non-empty list"),
-        (lambda d: d["strokes"][0].update(x_mm=[0.0]), "'x_mm' has 1 values for"),
-        (lambda d: d["strokes"][0].update(t_s=d["strokes"][0]["t_s"][::-1]), "'t_s' must have >= 2 samples"),
-        (lambda d: d["strokes"][0].update(t_s=[2 * t for t in d["strokes"][0]["t_s"]]), "not on the plan clock"),
-        (lambda d: d["strokes"][0].pop("sauce"), "'sauce' must be a non-empty string"),
-        (
-            lambda d: d["travel"].append({"after_stroke": 5, "x_mm": [0], "y_mm": [0], "z_mm": [40]}),
-            "'after_stroke' must be a stroke index",
-        ),
-    ],
-)
-def test_bad_plan_documents_are_refused(tmp_path, mutate, message):
-    doc = plan_line(curves(), CELL, length_mm=50.0, width_mm=10.0, sauce="s").to_json()
-    mutate(doc)
-    with pytest.raises(PlanError, match=message.replace("(", r"\(")):
-        Plan.from_json(doc)
-
-
-def test_unreadable_plan_file(tmp_path):
-    path = tmp_path / "bad.json"
-    path.write_text("{not json")
-    with pytest.raises(PlanError, match="not a readable JSON plan"):
-        read_plan(path)
 
 
 # -- properties ---------------------------------------------------------------------------
@@ -373,10 +279,18 @@ def test_plan_drawing_errors():
         plan_drawing(Drawing((_square(50.0, sauce="mayo", width=10.0),)), c, CELL)
     with pytest.raises(PlanError, match="drawing stroke 0 has no width; pass --width-mm"):
         plan_drawing(Drawing((_square(50.0, sauce="ketchup"),)), c, CELL)
-    with pytest.raises(PlanError, match="drawing stroke 0 has no sauce and 2 sauces are given"):
+    with pytest.raises(PlanError) as exc:
         plan_drawing(Drawing((_square(50.0, width=10.0),)), c, CELL)
-    with pytest.raises(PlanError, match="drawing stroke 0 does not fit the plate's drawable area"):
+    assert str(exc.value) == (
+        "drawing stroke 0 has no sauce and 2 sauces are given; map its colour to a sauce "
+        "(--sauces 'COLOUR=SAUCE,…') or give a default sauce"
+    )
+    with pytest.raises(PlanError) as exc:
         plan_drawing(Drawing((_square(250.0, sauce="ketchup"),)), c, CELL, width_mm=10.0)
+    assert str(exc.value) == (
+        "drawing stroke 0 does not fit the plate's drawable area; place the drawing on the plate "
+        "(a smaller --scale or another --offset-mm)"
+    )
     # One sauce: strokes without one take it; --width-mm sets every width.
     plan = plan_drawing(Drawing((_square(50.0),)), {"ketchup": curves()}, CELL, width_mm=12.0)
     assert plan.strokes[0].sauce == "ketchup" and plan.strokes[0].target_width_mm == 12.0
