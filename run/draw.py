@@ -11,8 +11,13 @@ Examples::
     python -m run.draw --robot 192.168.1.10 --cell data/cells/ur5e_example.toml \\
         --drawing data/drawings/heart.svg --sauces ketchup
 
-Exit status: 0 done, 2 bad input (nothing moved, nothing written), 3 aborted by a fault or
-Ctrl-C (arm stopped, fingers open, record saved), 4 refused by a check or not confirmed.
+Exit status: 0 done, 2 bad input (nothing moved, nothing drawn), 3 aborted by a fault,
+Ctrl-C or SIGTERM (arm stopped, fingers open, record saved), 4 refused by a check or not
+confirmed.
+
+The command line is parsed and checked once, into :class:`DrawOptions`, before anything is
+loaded or moves; JAX and the model are imported only after that, so bad input is refused at
+once.
 """
 
 from __future__ import annotations
@@ -20,34 +25,107 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import math
+import signal
 import sys
-from collections.abc import Iterator, Sequence
+import types
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ka.cell import CellFault
+import numpy as np
+
 from ka.cellconfig import CellConfig, load_cell_config
-from ka.config import ConfigError
-from ka.dataset import DatasetError, load_dataset
-from ka.drawing import DrawingError, load_drawing, order_strokes, place_on_plate
-from ka.planner import PlanError, read_plan, write_plan
-from run import runner
-from run.record import RUNS_DIR, RecordError, RunRecord
-from run.safety import SafetyError, require_safe
+from ka.config import Bottle, ConfigError, SqueezeProfile
+from run.record import EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_OK, EXIT_REFUSED, RUNS_DIR, RecordError, RunRecord
+from sim.loop import FAULT_KINDS, Faults
+
+if TYPE_CHECKING:  # the runner and the model import the planner and JAX: after the options are checked
+    from fit.model import Model
+    from ka.cell import Cell
+    from ka.drawing import Drawing
+    from ka.plan import Plan
+    from run import runner
+    from run.safety import Reachable
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "data" / "models" / "greybox-sim"
 DEFAULT_SIM_SAUCE = "chocolate_syrup"  # a test sauce: the shipped model has never seen it
+MODES = ("sim", "robot", "plan-only")
 
 
 class UsageError(ValueError):
     """Bad command-line input (exit status 2)."""
 
 
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is so that a run stops as after Ctrl-C."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DrawOptions:
+    """``python -m run.draw``'s command line, parsed and checked once (:func:`parse_args`).
+
+    Attributes:
+      mode: where to run, one of :data:`MODES`.
+      cell: the cell config (``--cell``; with ``--robot`` its host is the one given).
+      model_dir: the model directory.
+      drawing: the drawing file, or None (a straight line, or a resumed run's own plan).
+      line_mm, width_mm: the straight line's length and the target width, mm (finite, > 0).
+      sauces: the sauce names in bottle order; empty for the recorded trial's liquid
+        (``--plan-only``) or a resumed run's plan.
+      colour_to_sauce: stroke colour -> sauce of a multi-colour SVG, or None.
+      scale: the drawing's scale, mm per drawing unit (finite, > 0), or None to fit the plate.
+      offset_mm: the drawing's offset (x, y) on the plate, mm, or None.
+      explore_from: (dataset file, trial id) to plan from (``--plan-only``), or None.
+      out: the plan file to write (``--plan-only``); overwrite: replace it.
+      resume: the run folder to continue, or None.
+      runs_dir: where run records go.
+      fill_ml: each bottle's fill, ml (0 < fill < the bottle's capacity).
+      seed: the simulated cell's seed (≥ 0).
+      fault: the fault to inject (``--sim``), or None; a template: each cell gets a copy.
+      argv: the command line as given (kept in the run record).
+      jax_cache: use JAX's persistent compilation cache (``ka.jax_cache``), as
+        ``python -m run.draw`` does; in-process callers (the tests) leave it off.
+      yes, dry_run, calibrate, allow_unseen, allow_extrapolation, allow_mismatch, realtime:
+        the flags of the same names.
+    """
+
+    mode: str
+    cell: CellConfig
+    model_dir: Path = DEFAULT_MODEL
+    drawing: Path | None = None
+    line_mm: float | None = None
+    width_mm: float | None = None
+    sauces: tuple[str, ...] = ()
+    colour_to_sauce: Mapping[str, str] | None = None
+    scale: float | None = None
+    offset_mm: tuple[float, float] | None = None
+    explore_from: tuple[Path, str] | None = None
+    out: Path | None = None
+    overwrite: bool = False
+    resume: Path | None = None
+    runs_dir: Path = RUNS_DIR
+    fill_ml: float = 400.0
+    seed: int = 0
+    fault: Faults | None = None
+    argv: tuple[str, ...] = ()
+    jax_cache: bool = False
+    yes: bool = False
+    dry_run: bool = False
+    calibrate: bool = False
+    allow_unseen: bool = False
+    allow_extrapolation: bool = False
+    allow_mismatch: bool = False
+    realtime: bool = False
+
+
+def build_parser() -> argparse.ArgumentParser:
+    doc = (__doc__ or "").split("\n\n")
     p = argparse.ArgumentParser(
         prog="python -m run.draw",
-        description=__doc__.splitlines()[0],
+        description=doc[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="\n".join(__doc__.splitlines()[2:]),
+        epilog="\n\n".join(doc[1:4]),
     )
     where = p.add_mutually_exclusive_group()
     where.add_argument("--sim", action="store_true", help="run on the simulated cell")
@@ -102,7 +180,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--runs-dir", type=Path, default=RUNS_DIR, help="where run records go (default runs/)")
     sim = p.add_argument_group("simulated cell")
     sim.add_argument("--fill-ml", type=float, default=400.0, help="fill of each bottle, ml (default 400)")
-    sim.add_argument("--seed", type=int, default=0, help="simulated cell seed")
+    sim.add_argument("--seed", type=int, default=0, help="simulated cell seed, a non-negative integer")
     sim.add_argument(
         "--realtime",
         action="store_true",
@@ -111,28 +189,119 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     sim.add_argument(
         "--inject-fault",
         metavar="KIND[@CYCLE:SECONDS]",
-        help="inject a fault (protective-stop, "
-        "arm-lost, gripper-lost, gripper-error, ft-dropout, ft-nan, ft-saturation, slip, interrupt)",
+        help=f"inject a fault ({', '.join(FAULT_KINDS)}) SECONDS into squeeze cycle CYCLE "
+        f"(1 is the first; 0 the exploration, where the F/T and slip faults go by default)",
     )
-    return p.parse_args(argv)
+    return p
 
 
-# -- argument checks (all before anything connects or moves) -----------------------------------
+# -- the command line, checked once (nothing is loaded or moves before) ---------------------------
 
 
-def parse_sauces(text: str | None, default: str | None) -> tuple[tuple[str, ...], dict[str, str] | None]:
-    """``--sauces`` as (sauce names in bottle order, colour → sauce or None)."""
-    if not text:
-        if default is None:
-            raise UsageError("say which sauce is in the bottle with --sauces NAME")
-        return (default,), None
+def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
+    """Parse and check the command line. Raises :class:`UsageError` naming the first bad
+    option and its fix (argparse itself exits 2 on a malformed one)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ns = build_parser().parse_args(argv)
+    mode = "sim" if ns.sim else "robot" if ns.robot else "plan-only" if ns.plan_only else None
+    if mode is None:
+        raise UsageError("choose where to run: --sim, --robot HOST, or --plan-only")
+    cell = _cell_config(ns.cell or ("ur5e_example" if mode == "robot" else "sim"), ns.robot)
+    _check_numbers(ns, cell)
+    sauces, colours = parse_sauces(ns.sauces)
+    if not sauces and mode == "sim" and ns.resume is None:
+        sauces = (DEFAULT_SIM_SAUCE,)
+    _check_what(ns, mode, sauces, colours)
+    if mode == "sim":
+        require_known_sauces(sauces, "--sauces")
+    return DrawOptions(
+        mode=mode,
+        cell=cell,
+        model_dir=ns.model,
+        drawing=ns.drawing,
+        line_mm=ns.line_mm,
+        width_mm=ns.width_mm,
+        sauces=sauces,
+        colour_to_sauce=types.MappingProxyType(colours) if colours is not None else None,
+        scale=ns.scale,
+        offset_mm=parse_offset(ns.offset_mm),
+        explore_from=_plan_only_io(ns) if mode == "plan-only" else None,
+        out=ns.out,
+        overwrite=ns.overwrite,
+        resume=ns.resume,
+        runs_dir=ns.runs_dir,
+        fill_ml=ns.fill_ml,
+        seed=ns.seed,
+        fault=parse_fault(ns.inject_fault, mode, cell),
+        argv=tuple(argv),
+        yes=ns.yes,
+        dry_run=ns.dry_run,
+        calibrate=ns.calibrate,
+        allow_unseen=ns.allow_unseen,
+        allow_extrapolation=ns.allow_extrapolation,
+        allow_mismatch=ns.allow_mismatch,
+        realtime=ns.realtime,
+    )
+
+
+def _cell_config(name: str, robot_host: str | None) -> CellConfig:
+    try:
+        cfg = load_cell_config(name)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    if robot_host:
+        cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, host=robot_host))
+    return cfg
+
+
+def _positive(value: float | None) -> bool:
+    return value is None or (math.isfinite(value) and value > 0)
+
+
+def _check_numbers(ns: argparse.Namespace, cell: CellConfig) -> None:
+    """Every number finite and in its range (NaN and inf pass argparse's float())."""
+    if not _positive(ns.line_mm):
+        raise UsageError(f"--line-mm {ns.line_mm}: give a positive length in mm")
+    if not _positive(ns.width_mm):
+        raise UsageError(f"--width-mm {ns.width_mm}: give a positive width in mm")
+    if not _positive(ns.scale):
+        raise UsageError(f"--scale {ns.scale}: give a positive scale in mm per drawing unit, or leave it out to fit")
+    capacity = cell.bottle.capacity_ml
+    if not (math.isfinite(ns.fill_ml) and 0.0 < ns.fill_ml < capacity):
+        raise UsageError(f"--fill-ml {ns.fill_ml:g}: give a fill between 0 and the bottle's capacity, {capacity:g} ml")
+    if ns.seed < 0:
+        raise UsageError(f"--seed {ns.seed}: give a non-negative integer")
+
+
+def parse_sauces(text: str | None) -> tuple[tuple[str, ...], dict[str, str] | None]:
+    """``--sauces`` as (sauce names in bottle order, colour → sauce or None); ((), None)
+    when not given."""
+    if text is None:
+        return (), None
     items = [item.strip() for item in text.split(",") if item.strip()]
+    if not items:
+        raise UsageError(f"--sauces {text!r} names no sauce; give one or more names, e.g. --sauces ketchup")
     if all("=" in item for item in items):
-        mapping = {c.strip().lower(): s.strip() for c, s in (item.split("=", 1) for item in items)}
+        pairs = [tuple(part.strip() for part in item.split("=", 1)) for item in items]
+        if not all(colour and sauce for colour, sauce in pairs):
+            raise UsageError(f"--sauces {text!r}: write COLOUR=SAUCE pairs, e.g. '#b3261e=sriracha'")
+        mapping = {colour.lower(): sauce for colour, sauce in pairs}
         return tuple(dict.fromkeys(mapping.values())), mapping
     if any("=" in item for item in items):
         raise UsageError("--sauces: give either names ('a,b') or COLOUR=SAUCE pairs, not a mix")
     return tuple(dict.fromkeys(items)), None
+
+
+def require_known_sauces(sauces: Sequence[str], where: str) -> None:
+    """The simulated cell holds only the sauces of its table (``sim/liquids.py``)."""
+    from sim.liquids import SAUCES
+
+    known = [s.name for s in SAUCES]
+    unknown = [s for s in sauces if s not in known]
+    if unknown:
+        raise UsageError(
+            f"{where}: unknown sauce(s) {', '.join(unknown)} for the simulated cell; known sauces: {', '.join(known)}"
+        )
 
 
 def parse_offset(text: str | None) -> tuple[float, float] | None:
@@ -141,127 +310,215 @@ def parse_offset(text: str | None) -> tuple[float, float] | None:
     try:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
-        raise UsageError(f"--offset-mm {text!r}: write X,Y in mm, e.g. --offset-mm 10,-5") from None
+        x = y = math.nan
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise UsageError(f"--offset-mm {text!r}: write X,Y in mm, e.g. --offset-mm 10,-5")
     return x, y
 
 
-def check_what(args: argparse.Namespace) -> None:
-    if args.drawing is None and args.line_mm is None and args.resume is None:
+def _check_what(ns: argparse.Namespace, mode: str, sauces: tuple[str, ...], colours: dict | None) -> None:
+    """What to draw, and with which sauces."""
+    if ns.resume is not None:
+        if mode == "plan-only":
+            raise UsageError("--resume continues a run on a cell; use it with --sim or --robot")
+        if ns.drawing is not None or ns.line_mm is not None:
+            raise UsageError("--resume draws the run's own plan; leave out --drawing and --line-mm")
+        return
+    if ns.drawing is None and ns.line_mm is None:
         raise UsageError("say what to draw: --drawing FILE, or --line-mm L --width-mm W")
-    if args.line_mm is not None and (args.width_mm is None or args.line_mm <= 0):
-        raise UsageError("--line-mm needs a positive length and --width-mm W")
-    if args.width_mm is not None and args.width_mm <= 0:
-        raise UsageError(f"--width-mm {args.width_mm}: give a positive width in mm")
+    if ns.line_mm is not None and ns.width_mm is None:
+        raise UsageError("--line-mm needs the target width: add --width-mm W")
+    if ns.drawing is not None and ns.drawing.is_dir():
+        raise UsageError(f"--drawing {ns.drawing} is a directory; give an SVG, PNG or JPEG file")
+    if not sauces and mode == "robot":
+        raise UsageError("say which sauce is in the bottle with --sauces NAME")
+    if colours is None and len(sauces) > 1 and ns.drawing is not None and ns.drawing.suffix.lower() == ".svg":
+        raise UsageError("several sauces with an SVG: map its stroke colours, e.g. --sauces '#b3261e=sriracha,...'")
+    if ns.line_mm is not None and len(sauces) > 1:
+        raise UsageError("a straight line is drawn with one sauce; give one name in --sauces")
 
 
-def load_request_drawing(
-    args: argparse.Namespace, cfg: CellConfig, sauces: tuple[str, ...], colours: dict[str, str] | None
-):
-    """The drawing file, loaded, placed on the plate and ordered — before anything moves."""
-    if args.drawing is None:
+def _plan_only_io(ns: argparse.Namespace) -> tuple[Path, str]:
+    """``--explore-from`` as (dataset file, trial id), and ``--out`` a file that may be written."""
+    if ns.out is None or ns.explore_from is None:
+        raise UsageError("--plan-only needs --explore-from DATA.h5:TRIAL_ID and --out PLAN.json")
+    path, _, trial_id = ns.explore_from.rpartition(":")
+    if not path or not trial_id:
+        raise UsageError(f"--explore-from {ns.explore_from!r}: write DATA.h5:TRIAL_ID, e.g. data/bench.h5:t00420")
+    out: Path = ns.out
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a directory; give the plan's file name, e.g. {out / 'plan.json'}")
+    if out.exists() and not ns.overwrite:
+        raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
+    if not out.parent.is_dir():
+        raise UsageError(f"--out {out}: no folder {out.parent}; create it or choose another --out")
+    return Path(path), trial_id
+
+
+def parse_fault(text: str | None, mode: str, cell: CellConfig) -> Faults | None:
+    """``--inject-fault`` as a :class:`Faults`, its time within its motion: the exploration
+    (cycle 0) or a squeeze cycle, which lasts the squeeze profile (the plan's own cycles are
+    checked once it is known, :func:`fault_problem`)."""
+    if text is None:
         return None
+    if mode != "sim":
+        why = "; --plan-only moves nothing" if mode == "plan-only" else ""
+        raise UsageError(f"--inject-fault is for the simulated cell (--sim){why}")
+    try:
+        fault = Faults.parse(text)
+    except ValueError as exc:
+        raise UsageError(f"--inject-fault: {exc}") from None
+    if fault.motion == 0:
+        what, duration_s = "the exploration", cell.robot.explore_rotation_s + cell.robot.explore_pause_s
+    else:
+        what, duration_s = f"squeeze cycle {fault.motion}", cell.squeeze_profile.duration_s
+    if fault.at_s > duration_s:
+        raise UsageError(
+            f"--inject-fault {text}: {what} lasts {duration_s:g} s; give a time from 0 to {duration_s:g} s into it"
+        )
+    return fault
+
+
+def fault_problem(fault: Faults, squeeze_durations_s: Sequence[float]) -> str | None:
+    """Why ``fault`` cannot fire in a run whose squeeze cycles last ``squeeze_durations_s``
+    (s, in the order they run), or None when it can."""
+    if fault.motion == 0:
+        return None
+    n = len(squeeze_durations_s)
+    if fault.motion > n:
+        return (
+            f"--inject-fault {fault.kind}@{fault.motion}:{fault.at_s:g}: the run has {n} squeeze cycle(s); "
+            f"choose a cycle from 1 to {n}"
+        )
+    duration_s = squeeze_durations_s[fault.motion - 1]
+    if fault.at_s > duration_s:
+        return (
+            f"--inject-fault {fault.kind}@{fault.motion}:{fault.at_s:g}: cycle {fault.motion} lasts "
+            f"{duration_s:.1f} s; choose a time within it"
+        )
+    return None
+
+
+# -- loading (after the options are checked, before anything moves) ----------------------------
+
+
+def load_request_drawing(options: DrawOptions, sauces: tuple[str, ...]) -> Drawing | None:
+    """The drawing file, loaded, placed on the plate and ordered — before anything moves."""
+    if options.drawing is None:
+        return None
+    from ka.drawing import load_drawing, order_strokes, place_on_plate
+
     drawing = load_drawing(
-        args.drawing,
-        colour_to_sauce=colours,
-        default_sauce=sauces[0] if colours is None and len(sauces) == 1 else None,
-        width_mm=args.width_mm,
+        options.drawing,
+        colour_to_sauce=options.colour_to_sauce,
+        default_sauce=sauces[0] if options.colour_to_sauce is None and len(sauces) == 1 else None,
+        width_mm=options.width_mm,
     )
-    placed = place_on_plate(drawing, cfg.plate, scale=args.scale, offset_mm=parse_offset(args.offset_mm))
+    placed = place_on_plate(drawing, options.cell.plate, scale=options.scale, offset_mm=options.offset_mm)
     return order_strokes(placed)
 
 
-def make_request(args: argparse.Namespace, cfg: CellConfig, default_sauce: str | None) -> runner.DrawRequest:
-    check_what(args)
-    sauces, colours = parse_sauces(args.sauces, default_sauce)
-    if colours is None and len(sauces) > 1 and args.drawing is not None and args.drawing.suffix.lower() == ".svg":
-        raise UsageError("several sauces with an SVG: map its stroke colours, e.g. --sauces '#b3261e=sriracha,...'")
-    if args.line_mm is not None and len(sauces) != 1:
-        raise UsageError("a straight line is drawn with one sauce; give one name in --sauces")
-    drawing = load_request_drawing(args, cfg, sauces, colours)
+def make_request(options: DrawOptions, sauces: tuple[str, ...]) -> runner.DrawRequest:
+    from run import runner
+
     return runner.DrawRequest(
         sauces=sauces,
-        drawing=drawing,
-        line_mm=args.line_mm,
-        width_mm=args.width_mm,
-        fill_ml=args.fill_ml,
-        dry_run=args.dry_run,
-        allow_unseen=args.allow_unseen,
-        allow_extrapolation=args.allow_extrapolation,
-        calibrate=args.calibrate,
+        drawing=load_request_drawing(options, sauces),
+        line_mm=options.line_mm,
+        width_mm=options.width_mm,
+        fill_ml=options.fill_ml,
+        dry_run=options.dry_run,
+        allow_unseen=options.allow_unseen,
+        allow_extrapolation=options.allow_extrapolation,
+        calibrate=options.calibrate,
     )
 
 
-def load_checked_model(args: argparse.Namespace, cfg: CellConfig):
-    from fit.model import load_model
+def load_checked_model(options: DrawOptions) -> Model:
+    """The model, loaded and checked before anything moves: tied to this cell's bottle and
+    squeeze profile, able to predict from an exploration alone, and reading the features
+    this version computes (its feature normaliser's length)."""
+    from ka.features import FEATURE_DIM
 
-    model = load_model(args.model)
-    model.check_cell(cfg.bottle, cfg.squeeze_profile, args.allow_mismatch)
-    if not model.from_exploration:
-        raise UsageError(
-            f"{args.model}: a {model.config.get('method')} model cannot predict from an "
-            f"exploration alone; use a greybox or paper-mlp model"
-        )
+    if options.jax_cache:
+        from ka.jax_cache import enable_compilation_cache
+
+        enable_compilation_cache()  # a second run on this machine loads the compiled programs
+    from fit.model import ModelError, load_model
+
+    try:
+        model = load_model(options.model_dir)
+        model.check_cell(options.cell.bottle, options.cell.squeeze_profile, options.allow_mismatch)
+        if not model.from_exploration:
+            raise UsageError(
+                f"{options.model_dir}: a {model.method} model cannot predict from an exploration alone; "
+                f"use a model fitted with --method greybox or paper-mlp"
+            )
+        model.feature_distance(np.zeros((1, FEATURE_DIM)))
+    except ModelError as exc:
+        raise UsageError(str(exc)) from None
     return model
 
 
 # -- plan only ------------------------------------------------------------------------------------
 
 
-def plan_only(args: argparse.Namespace, cfg: CellConfig) -> int:
-    if args.out is None or args.explore_from is None:
-        raise UsageError("--plan-only needs --explore-from DATA.h5:TRIAL_ID and --out PLAN.json")
-    if args.out.exists() and not args.overwrite:
-        raise UsageError(f"{args.out} exists; pass --overwrite to replace it or choose another --out")
-    path, _, trial_id = args.explore_from.rpartition(":")
-    if not path or not trial_id:
-        raise UsageError(f"--explore-from {args.explore_from!r}: write DATA.h5:TRIAL_ID, e.g. data/bench.h5:t00420")
-    ds = load_dataset(path)
-    if trial_id not in ds.trials:
-        raise UsageError(
-            f"{path}: no trial {trial_id!r}; the file has {len(ds.trials)} trials ({next(iter(ds.trials), 'none')} …)"
-        )
+def plan_only(options: DrawOptions) -> int:
+    from ka.dataset import load_dataset
+    from ka.plan import write_plan
+    from ka.preview import write_preview
+    from run import runner
+    from run.safety import require_safe
+
+    assert options.explore_from is not None and options.out is not None  # parse_args checked both
+    path, trial_id = options.explore_from
+    ds = load_dataset(path, [trial_id])  # one trial: the file may hold hundreds
     trial = ds.trials[trial_id]
-    model = load_checked_model(args, cfg)
-    model.check_cell(ds.bottle, ds.squeeze_profile, args.allow_mismatch)
-    request = make_request(args, cfg, trial.liquid)
+    request = make_request(options, options.sauces or (trial.liquid,))
+    model = load_checked_model(options)
+    _check_model_cell(model, ds.bottle, ds.squeeze_profile, options.allow_mismatch)
     sauce = request.sauces[0]
     explored = {sauce: runner.predicted_sauce(model, sauce, trial.explore, trial.total_mass_g)}
-    plan = runner.build_plan(request, explored, cfg, model)
-    require_safe(plan, cfg, arm_reachable(cfg))
-    from ka.preview import write_preview
-
-    preview = args.out.with_suffix(".png")
-    speed = args.out.with_name(args.out.stem + "_speed.png")
-    write_preview(plan, cfg, preview, speed_plot_path=speed)
-    write_plan(plan, args.out, overwrite=args.overwrite)
+    runner.refuse_unseen(sauce, explored[sauce].distance, options.allow_unseen)
+    plan = runner.build_plan(request, explored, options.cell, model)
+    require_safe(plan, options.cell, arm_reachable(options.cell))
+    preview = options.out.with_suffix(".png")
+    speed = options.out.with_name(options.out.stem + "_speed.png")
+    write_preview(plan, options.cell, preview, speed_plot_path=speed)
+    write_plan(plan, options.out, overwrite=options.overwrite)
     for line in runner.summary_lines(explored, plan):
         print(line)
-    print(f"wrote {args.out} ({len(plan.strokes)} cycle(s)) and the preview {preview}")
-    return runner.EXIT_OK
+    print(f"wrote {options.out} ({len(plan.strokes)} cycle(s)) and the preview {preview}")
+    return EXIT_OK
+
+
+def _check_model_cell(model: Model, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool) -> None:
+    from fit.model import ModelError
+
+    try:
+        model.check_cell(bottle, profile, allow_mismatch)
+    except ModelError as exc:
+        raise UsageError(str(exc)) from None
 
 
 # -- on a cell -------------------------------------------------------------------------------------
 
 
 @contextlib.contextmanager
-def sim_cell(
-    args: argparse.Namespace, cfg: CellConfig, colours: dict[str, str] | None = None
-) -> Iterator[tuple[object, runner.Hooks]]:
+def sim_cell(options: DrawOptions, colours: dict[str, str]) -> Iterator[tuple[Cell, runner.Hooks]]:
+    from run import runner
     from sim.cell import SimCell
-    from sim.loop import Faults, PeriodicLoop
+    from sim.loop import PeriodicLoop
     from sim.render import write_plate_image
 
-    try:
-        faults = Faults.parse(args.inject_fault) if args.inject_fault else None
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    loop = PeriodicLoop(cfg.robot.frequency_hz, realtime=args.realtime)
+    cfg = options.cell
+    loop = PeriodicLoop(cfg.robot.frequency_hz, realtime=options.realtime)
     cell = SimCell(
-        seed=args.seed,
+        seed=options.seed,
         bottle=cfg.bottle,
         squeeze_profile=cfg.squeeze_profile,
         loop=loop,
-        faults=faults,
+        faults=dataclasses.replace(options.fault) if options.fault is not None else None,
         ft_saturation_nm=cfg.ft.saturation_nm,
     )
 
@@ -281,14 +538,15 @@ def sim_cell(
 
 
 @contextlib.contextmanager
-def robot_cell(args: argparse.Namespace, cfg: CellConfig) -> Iterator[tuple[object, runner.Hooks]]:
+def robot_cell(options: DrawOptions) -> Iterator[tuple[Cell, runner.Hooks]]:
+    from run import runner
     from run.robot_cell import ConsoleOperator, connect_robot_cell
 
-    with connect_robot_cell(cfg, operator=ConsoleOperator()) as cell:
-        yield cell, runner.Hooks(confirm=ask, reachable=arm_reachable(cfg))
+    with connect_robot_cell(options.cell, operator=ConsoleOperator()) as cell:
+        yield cell, runner.Hooks(confirm=ask, reachable=arm_reachable(options.cell))
 
 
-def arm_reachable(cfg: CellConfig):
+def arm_reachable(cfg: CellConfig) -> Reachable:
     """The UR5e's inverse-kinematics check on plate-frame nozzle positions (the simulated
     cell has the same arm and plate pose as the real one's config)."""
     from run.kinematics import reachable
@@ -304,60 +562,102 @@ def ask(lines: list[str]) -> bool:
         return False
 
 
-def on_cell(args: argparse.Namespace, cfg: CellConfig) -> int:
-    if args.robot:
-        cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, host=args.robot))
-    if args.inject_fault and not args.sim:
-        raise UsageError("--inject-fault is for the simulated cell (--sim)")
-    model = load_checked_model(args, cfg)
-    resume_plan = None
-    if args.resume is not None:
-        record = RunRecord.open(args.resume)
-        resume_plan = read_plan(record.path / "plan.json")
-        request = runner.DrawRequest(
-            sauces=tuple(dict.fromkeys(s.sauce for s in resume_plan.strokes)), dry_run=args.dry_run
+def resume_check(options: DrawOptions, record: RunRecord, plan: Plan) -> list[int]:
+    """The cycles ``--resume`` has left to draw, checked before anything moves: some are
+    left, the simulated cell knows the plan's sauces, an injected fault falls in them."""
+    done = set(record.cycles_done())
+    todo = [i for i in range(len(plan.strokes)) if i not in done]
+    if not todo:
+        raise UsageError(
+            f"{record.path}: all {len(plan.strokes)} cycle(s) are drawn already; nothing to resume "
+            f"(the record is left as it is)"
         )
+    if options.mode == "sim":
+        require_known_sauces(list(dict.fromkeys(s.sauce for s in plan.strokes)), f"{record.path / 'plan.json'}")
+    if options.fault is not None:
+        problem = fault_problem(options.fault, [float(plan.strokes[i].t_s[-1]) for i in todo])
+        if problem is not None:
+            raise UsageError(problem)
+    return todo
+
+
+def fault_check(options: DrawOptions, request: runner.DrawRequest) -> Callable[[Plan], None] | None:
+    """The check of a fresh run's plan against the injected fault (:func:`fault_problem`):
+    the calibration squeezes come first, then the plan's cycles."""
+    fault = options.fault
+    if fault is None:
+        return None
+    from run import runner
+
+    calibrations = len(request.sauces) if request.calibrate else 0
+
+    def check(plan: Plan) -> None:
+        durations = [options.cell.squeeze_profile.duration_s] * calibrations
+        problem = fault_problem(fault, durations + [float(s.t_s[-1]) for s in plan.strokes])
+        if problem is not None:
+            raise runner.BadRequest(problem + "; nothing was drawn")
+
+    return check
+
+
+def on_cell(options: DrawOptions) -> int:
+    from ka.cell import CellFault
+    from ka.plan import read_plan
+    from run import runner
+
+    resume_plan = None
+    if options.resume is not None:
+        record = RunRecord.open(options.resume)
+        resume_plan = read_plan(record.path / "plan.json")
+        resume_check(options, record, resume_plan)
+        request = runner.DrawRequest(
+            sauces=tuple(dict.fromkeys(s.sauce for s in resume_plan.strokes)), dry_run=options.dry_run
+        )
+        model = load_checked_model(options)
     else:
-        request = make_request(args, cfg, DEFAULT_SIM_SAUCE if args.sim else None)
-        record = RunRecord.create(args.runs_dir)
-        record.write_json("request.json", {"argv": sys.argv[1:], "cell": dataclasses.asdict(cfg)})
-    opened = sim_cell(args, cfg, sauce_colours(request.drawing)) if args.sim else robot_cell(args, cfg)
+        request = make_request(options, options.sauces)
+        model = load_checked_model(options)
+        record = RunRecord.create(options.runs_dir)
+        record.write_json("request.json", {"argv": list(options.argv), "cell": dataclasses.asdict(options.cell)})
+    opened = sim_cell(options, sauce_colours(request.drawing)) if options.mode == "sim" else robot_cell(options)
     try:
-        return _run_on(opened, args, cfg, model, request, record, resume_plan)
+        return _run_on(opened, options, model, request, record, resume_plan)
     except CellFault as exc:
         # Connecting (or shutting down) failed: nothing ran; say so in the record too.
         record.log(f"connection failed: {exc}")
         record.write_outcome("aborted", f"{type(exc).__name__}: {exc}", cycles_done=record.cycles_done())
         print(f"error: {exc}", file=sys.stderr)
-        return runner.EXIT_ABORTED
+        return EXIT_ABORTED
 
 
 def _run_on(
-    opened,
-    args: argparse.Namespace,
-    cfg: CellConfig,
-    model,
+    opened: contextlib.AbstractContextManager[tuple[Cell, runner.Hooks]],
+    options: DrawOptions,
+    model: Model,
     request: runner.DrawRequest,
     record: RunRecord,
-    resume_plan,
+    resume_plan: Plan | None,
 ) -> int:
+    from run import runner
+
     with opened as (cell, hooks):
-        if args.yes:
+        if options.yes:
             hooks.confirm = lambda lines: True
-        if resume_plan is not None and args.sim:
+        hooks.check_plan = fault_check(options, request)
+        if resume_plan is not None and options.mode == "sim":
             for sauce in request.sauces:  # a fresh simulated cell: put the bottles back
-                cell.load_bottle(sauce, _resume_fill(resume_plan, record, sauce, args.fill_ml))
-        return runner.execute(cell, cfg, model, request, record, hooks, resume_plan=resume_plan)
+                cell.load_bottle(sauce, _resume_fill(resume_plan, record, sauce, options.fill_ml))
+        return runner.execute(cell, options.cell, model, request, record, hooks, resume_plan=resume_plan)
 
 
-def sauce_colours(drawing) -> dict[str, str]:
+def sauce_colours(drawing: Drawing | None) -> dict[str, str]:
     """Each sauce's stroke colour in the drawing (SVG), for the plate picture."""
     if drawing is None:
         return {}
     return {s.sauce: s.colour for s in drawing.strokes if s.sauce is not None and s.colour is not None}
 
 
-def _resume_fill(plan, record: RunRecord, sauce: str, default_ml: float) -> float:
+def _resume_fill(plan: Plan, record: RunRecord, sauce: str, default_ml: float) -> float:
     """The estimated fill of ``sauce``'s bottle at its next unfinished cycle."""
     done = set(record.cycles_done())
     for i, s in enumerate(plan.strokes):
@@ -366,23 +666,75 @@ def _resume_fill(plan, record: RunRecord, sauce: str, default_ml: float) -> floa
     return default_ml
 
 
-def main(args: argparse.Namespace) -> int:
-    from fit.model import ModelError
+# -- the program -----------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """While the block runs, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) where
+    the program is: a run then stops the arm, opens the fingers and writes its outcome, as
+    after Ctrl-C. A second SIGTERM is ignored so that it cannot cut that stop short."""
+
+    def handler(signum: int, frame: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise Terminated("terminated by SIGTERM (handled like Ctrl-C)")
 
     try:
-        cfg = load_cell_config(args.cell or ("ur5e_example" if args.robot else "sim"))
-        if args.plan_only:
-            return plan_only(args, cfg)
-        if not (args.sim or args.robot):
-            raise UsageError("choose where to run: --sim, --robot HOST, or --plan-only")
-        return on_cell(args, cfg)
-    except (UsageError, ConfigError, DatasetError, ModelError, PlanError, DrawingError, RecordError) as exc:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread, where signals cannot be caught
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def exit_status_of(exc: Exception) -> int | None:
+    """The exit status of an expected error — 2 bad input, 4 refused by a check — or None
+    for a bug (shown with its traceback). The cheap types first: a bad drawing file is
+    told without importing the planner or JAX."""
+    from ka.dataset_records import DatasetError
+    from ka.drawing import DrawingError
+    from ka.plan import PlanError
+
+    if isinstance(exc, (UsageError, ConfigError, DatasetError, DrawingError, PlanError, RecordError)):
+        return EXIT_BAD_INPUT
+    from run.runner import RunRefused
+    from run.safety import SafetyError
+
+    if isinstance(exc, (SafetyError, RunRefused)):
+        return EXIT_REFUSED
+    from fit.model import ModelError
+
+    return EXIT_BAD_INPUT if isinstance(exc, ModelError) else None
+
+
+def main(options: DrawOptions) -> int:
+    """Run the checked command line; returns the exit status (see the module docstring)."""
+    with sigterm_as_ctrl_c():
+        try:
+            return plan_only(options) if options.mode == "plan-only" else on_cell(options)
+        except KeyboardInterrupt as exc:  # before a run began (a run handles its own)
+            print(f"error: {str(exc) or 'interrupted (Ctrl-C)'}; nothing moved", file=sys.stderr)
+            return EXIT_ABORTED
+        except Exception as exc:
+            code = exit_status_of(exc)
+            if code is None:
+                raise
+            print(f"error: {exc}", file=sys.stderr)
+            return code
+
+
+def cli(argv: Sequence[str] | None = None, *, jax_cache: bool = False) -> int:
+    """``python -m run.draw ARGS``: parse, check, run; returns the exit status."""
+    try:
+        options = parse_args(argv)
+    except UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return runner.EXIT_BAD_INPUT
-    except SafetyError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return runner.EXIT_REFUSED
+        return EXIT_BAD_INPUT
+    return main(dataclasses.replace(options, jax_cache=jax_cache))
 
 
 if __name__ == "__main__":
-    sys.exit(main(parse_args()))
+    sys.exit(cli(jax_cache=True))

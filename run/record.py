@@ -29,12 +29,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ka.cell import Motion
-from ka.dataset import Exploration, Squeeze
+from ka.dataset_records import Exploration, Squeeze
 from ka.files import atomic_write, atomic_write_json
 
 RUNS_DIR = Path("runs")
+# Exit statuses of python -m run.draw: done; bad input (nothing moved, nothing drawn); aborted
+# by a fault or Ctrl-C (arm stopped, fingers open, record saved); refused by a check.
+EXIT_OK, EXIT_BAD_INPUT, EXIT_ABORTED, EXIT_REFUSED = 0, 2, 3, 4
 
 
 class RecordError(RuntimeError):
@@ -92,12 +96,13 @@ class RunRecord:
         except (OSError, json.JSONDecodeError) as exc:
             raise RecordError(f"{self.path / name}: unreadable ({exc})") from None
 
-    def _write_npz(self, name: str, **arrays: np.ndarray) -> Path:
+    def _write_npz(self, name: str, **arrays: npt.ArrayLike) -> Path:
         path = self.path / name
+        named: dict[str, Any] = dict(arrays)  # (numpy's stub reads any keyword as its allow_pickle)
 
         def write(tmp: str) -> None:
             with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
+                np.savez_compressed(fh, **named)
 
         atomic_write(path, write)
         return path

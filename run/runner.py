@@ -4,8 +4,8 @@ connect (the caller) → check the cell → for each sauce: load the bottle, exp
 signal, predict → plan the whole drawing → safety checks on the whole plan → preview and
 summary → confirmation → draw cycle by cycle → retract → outcome. Every step is written to
 the run record (``run/record.py``) as it happens. Any :class:`ka.cell.CellFault`, a refused
-check or Ctrl-C ends the run the same way: arm stopped, fingers open, record saved, a
-one-line reason, a non-zero exit status.
+check or Ctrl-C (or SIGTERM, which ``run.draw`` raises as one) ends the run the same way:
+arm stopped, fingers open, record saved, a one-line reason, a non-zero exit status.
 """
 
 from __future__ import annotations
@@ -14,35 +14,47 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
 
-from fit.model import PLAN_FLOW_T_S, Model
 from ka.cell import Cell, CellFault, Motion, SensorFault
 from ka.cellconfig import CellConfig
-from ka.dataset import Dataset, Exploration, Liquid, Trial, save_dataset
+from ka.dataset import save_dataset
+from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Trial
 from ka.features import liquid_feature
-from ka.planner import Plan, PlanError, SauceCurves, plan_drawing, plan_line
-from run.record import RunRecord
+from ka.plan import Plan, PlanError
+from ka.planner import SauceCurves, plan_drawing, plan_line
+from run.record import EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_OK, EXIT_REFUSED, RunRecord
 from run.safety import Reachable, SafetyError, require_safe
 
-# Exit statuses of python -m run.draw.
-EXIT_OK, EXIT_BAD_INPUT, EXIT_ABORTED, EXIT_REFUSED = 0, 2, 3, 4
+if TYPE_CHECKING:  # fit.model imports JAX: loaded with the model, not with the runner
+    from fit.model import Model, Prediction
+    from ka.drawing import Drawing
 
 # Feature distance (RMS z-score of the 33-D feature under the model's normaliser) above which
-# a sauce counts as far outside the training data. Measured on the simulated benchmark
-# (python -m run.draw docs, README): train trials reach 3.5 (water), test sauces 0.9–1.3.
+# a sauce counts as far outside the training data: above what the benchmark's own train and
+# test trials reach (docs/running.md, step 3).
 UNSEEN_DISTANCE = 4.0
 # Exploration plausibility (a slipping bottle, a loose gripper): the 90° turn must arrive
 # within 5°, and during the pause the torque (10 ms means) may not step by more than this —
 # sloshing at ≤ 2.5 Hz and 0.1 N·m changes it by < 0.02 N·m in 10 ms.
 ANGLE_TOLERANCE_RAD = math.radians(5.0)
 SLIP_STEP_NM = 0.06
+# A squeeze cycle's wrist force (along gravity, 10 ms means) may not step by more than this:
+# the liquid leaving changes it by < 0.1 N per 10 ms, the arm's accelerations by < 1 N (1 kg
+# at the cell's 1 m/s² limit), a bottle slipping ~1 cm and caught by the fingers by ~10 N.
+SLIP_FORCE_STEP_N = 2.0
 
 
 class RunRefused(RuntimeError):
     """The run stops before any drawing motion: a check failed or nobody confirmed."""
+
+
+class BadRequest(ValueError):
+    """The request does not fit the plan (e.g. a fault injected into a cycle the plan does
+    not have): nothing is drawn, exit status 2."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +75,7 @@ class DrawRequest:
     """
 
     sauces: tuple[str, ...]
-    drawing: object | None = None  # ka.drawing.Drawing
+    drawing: Drawing | None = None
     line_mm: float | None = None
     width_mm: float | None = None
     fill_ml: float = 400.0
@@ -82,7 +94,7 @@ class ExploredSauce:
     total_mass_g: float
     feature: np.ndarray  # [33]
     distance: float  # RMS z-score against the training data
-    prediction: object  # fit.model.Prediction
+    prediction: Prediction
     curves: SauceCurves
 
 
@@ -126,10 +138,36 @@ def feature_distance(model: Model, feature: np.ndarray) -> float:
     return float(model.feature_distance(np.asarray(feature, float)[None])[0])
 
 
-def flow_for_fill(model, feature: np.ndarray, density_g_ml: float | None) -> Callable[[float], np.ndarray] | None:
+def check_squeeze(cycle: int, squeeze: Squeeze) -> None:
+    """Raise :class:`SensorFault` when a drawing cycle's record shows the wrist F/T failing
+    (non-finite force) or the bottle slipping in the fingers (a step of the wrist force,
+    10 ms means, over :data:`SLIP_FORCE_STEP_N`)."""
+    t, force = np.asarray(squeeze.t_s, float), np.asarray(squeeze.wrist_force_n, float)
+    if not np.all(np.isfinite(force)):
+        raise SensorFault(
+            f"cycle {cycle}: the wrist F/T sent non-finite forces; check its cable, then --resume the run"
+        )
+    if t.size < 2:
+        return
+    bins = np.floor((t - t[0]) / 0.01).astype(int)
+    counts = np.bincount(bins)
+    means = (np.bincount(bins, weights=force) / np.maximum(counts, 1))[counts > 0]
+    steps = np.abs(np.diff(means))
+    if steps.size and steps.max() > SLIP_FORCE_STEP_N:
+        raise SensorFault(
+            f"cycle {cycle}: the wrist force jumped by {steps.max():.1f} N — the bottle slipped in the "
+            f"fingers; re-seat it, then --resume the run"
+        )
+
+
+def flow_for_fill(
+    model: Model, feature: np.ndarray, density_g_ml: float | None
+) -> Callable[[float], np.ndarray] | None:
     """Re-predict the flow curve at another fill: the same exploration feature with the
     total mass of that fill (the model reads the fill from the mass). None when the model
     gives no density to convert volume to mass."""
+    from fit.model import PLAN_FLOW_T_S
+
     if density_g_ml is None or not np.isfinite(density_g_ml):
         return None
     empty_g = model.bottle.mass_empty_g
@@ -144,7 +182,7 @@ def flow_for_fill(model, feature: np.ndarray, density_g_ml: float | None) -> Cal
 
 def explore_sauce(
     cell: Cell,
-    model,
+    model: Model,
     cfg: CellConfig,
     sauce: str,
     record: RunRecord,
@@ -161,14 +199,10 @@ def explore_sauce(
     check_exploration(explore, cfg)
     feature = liquid_feature(explore.t_s, explore.torque_nm, total_mass_g)
     distance = feature_distance(model, feature)
-    if distance > UNSEEN_DISTANCE:
-        message = (
-            f"{sauce}: the exploration is far outside the training data (feature distance "
-            f"{distance:.1f} > {UNSEEN_DISTANCE}); predictions would be guesses"
-        )
-        record.log("warning: " + message)
-        if not allow_unseen:
-            raise RunRefused(message + "; pass --allow-unseen to draw anyway")
+    warning = unseen_warning(sauce, distance)
+    if warning is not None:
+        record.log("warning: " + warning)
+        refuse_unseen(sauce, distance, allow_unseen)
     explored = predicted_sauce(model, sauce, explore, total_mass_g)
     props = explored.prediction.properties
     record.log(
@@ -178,7 +212,26 @@ def explore_sauce(
     return explored
 
 
-def predicted_sauce(model, sauce: str, explore: Exploration, total_mass_g: float) -> ExploredSauce:
+def unseen_warning(sauce: str, distance: float) -> str | None:
+    """The warning for a sauce far outside the training data (feature distance over
+    :data:`UNSEEN_DISTANCE`), or None."""
+    if distance <= UNSEEN_DISTANCE:
+        return None
+    return (
+        f"{sauce}: the exploration is far outside the training data (feature distance "
+        f"{distance:.1f} > {UNSEEN_DISTANCE}); predictions would be guesses"
+    )
+
+
+def refuse_unseen(sauce: str, distance: float, allow_unseen: bool) -> None:
+    """Raise :class:`RunRefused` for a sauce far outside the training data unless allowed
+    (a live exploration and a recorded one, ``--plan-only``, alike)."""
+    warning = unseen_warning(sauce, distance)
+    if warning is not None and not allow_unseen:
+        raise RunRefused(warning + "; pass --allow-unseen to draw anyway")
+
+
+def predicted_sauce(model: Model, sauce: str, explore: Exploration, total_mass_g: float) -> ExploredSauce:
     """One exploration (live or recorded) with its feature, its distance from the training
     data and the model's prediction."""
     feature = liquid_feature(explore.t_s, explore.torque_nm, total_mass_g)
@@ -186,10 +239,12 @@ def predicted_sauce(model, sauce: str, explore: Exploration, total_mass_g: float
     return ExploredSauce(sauce, explore, total_mass_g, feature, feature_distance(model, feature), prediction, curves)
 
 
-def predict_for_planning(model, feature: np.ndarray) -> tuple[object, SauceCurves]:
+def predict_for_planning(model: Model, feature: np.ndarray) -> tuple[Prediction, SauceCurves]:
     """The contract's prediction (1 s flow knots, for the record) and the curves the planner
     uses (the flow on the finer :data:`fit.model.PLAN_FLOW_T_S`: the onset of the flow in
     the first 2 s is what a thin, fast line is drawn in)."""
+    from fit.model import PLAN_FLOW_T_S
+
     prediction = model.predict_features(feature[None])[0]
     fine = model.predict_features(feature[None], flow_t_s=PLAN_FLOW_T_S)[0]
     return prediction, SauceCurves.from_prediction(fine)
@@ -229,14 +284,16 @@ def save_calibration(record: RunRecord, cfg: CellConfig, trial: Trial, density_g
 # -- planning -------------------------------------------------------------------------------
 
 
-def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg: CellConfig, model) -> Plan:
+def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg: CellConfig, model: Model) -> Plan:
     """The whole plan for the request, with fill tracking through the model."""
     refill = {
         name: flow_for_fill(model, s.feature, s.prediction.properties.get("density_g_ml"))
         for name, s in explored.items()
     }
-    refill = {k: v for k, v in refill.items() if v is not None}
+    flows = {k: v for k, v in refill.items() if v is not None}
     if request.drawing is None:
+        if request.line_mm is None or request.width_mm is None:
+            raise BadRequest("say what to draw: a drawing, or a straight line's length and width")
         sauce = request.sauces[0]
         return plan_line(
             explored[sauce].curves,
@@ -244,7 +301,7 @@ def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg:
             length_mm=float(request.line_mm),
             width_mm=float(request.width_mm),
             sauce=sauce,
-            flow_for_fill=refill.get(sauce),
+            flow_for_fill=flows.get(sauce),
         )
     unknown = sorted({str(s.sauce) for s in request.drawing.strokes} - set(explored))
     if unknown:
@@ -256,7 +313,7 @@ def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg:
         {k: s.curves for k, s in explored.items()},
         cfg,
         width_mm=request.width_mm,
-        flow_for_fill=refill,
+        flow_for_fill=flows,
         allow_extrapolation=request.allow_extrapolation,
     )
 
@@ -316,6 +373,7 @@ def draw_cycles(
         )
         squeeze = cell.squeeze(motion, dispense=not dry_run)
         record.write_cycle(i, motion, squeeze)
+        check_squeeze(i, squeeze)  # a cycle whose bottle slipped is kept but not done: --resume redraws it
         record.mark_cycle_done(i)
 
 
@@ -343,6 +401,8 @@ class Hooks:
       loop_stats: the control loop's period statistics, for the outcome.
       true_density_g_ml: the sauce's known density for a calibration trial (sim), or None
         to use the model's estimate.
+      check_plan: called with the whole plan before its safety checks; raises
+        :class:`BadRequest` when the request does not fit it (an injected fault's cycle).
     """
 
     confirm: Callable[[list[str]], bool]
@@ -350,17 +410,18 @@ class Hooks:
     after_drawing: Callable[[RunRecord], None] | None = None
     loop_stats: Callable[[], dict] | None = None
     true_density_g_ml: Callable[[str], float] | None = None
+    check_plan: Callable[[Plan], None] | None = None
 
 
-def _predictions_doc(model, explored: Mapping[str, ExploredSauce]) -> dict:
+def _predictions_doc(model: Model, explored: Mapping[str, ExploredSauce]) -> dict:
     from fit.predict import predictions_document
 
-    name = f"{model.config.get('method', '?')} model, kitchen-artist {model.config.get('version', '?')}"
+    name = f"{model.config.method} model, kitchen-artist {model.config.version}"
     return predictions_document(name, list(explored), [s.prediction for s in explored.values()])
 
 
 def prepare(
-    cell: Cell, cfg: CellConfig, model, request: DrawRequest, record: RunRecord, hooks: Hooks
+    cell: Cell, cfg: CellConfig, model: Model, request: DrawRequest, record: RunRecord, hooks: Hooks
 ) -> tuple[dict[str, ExploredSauce], Plan]:
     """Everything before the first drawing motion: explore each sauce, predict, plan, check,
     preview. Raises RunRefused, SafetyError, CellFault or a planning error."""
@@ -379,6 +440,11 @@ def prepare(
                 if hooks.true_density_g_ml
                 else s.prediction.properties.get("density_g_ml")
             )
+            if rho is None:
+                raise RunRefused(
+                    f"{sauce}: the model estimates no density, which a calibration trial needs; "
+                    f"draw without --calibrate or use a greybox model"
+                )
             trial = calibration_trial(cell, cfg, s, rho, request.fill_ml)
             record.log(f"{sauce}: calibration squeeze saved to {save_calibration(record, cfg, trial, rho).name}")
             # Explored again at the fill the calibration left (kept beside the first, never over it).
@@ -394,6 +460,8 @@ def prepare(
         cell.clear_plate()
     record.write_json("predictions.json", _predictions_doc(model, explored))
     plan = build_plan(request, explored, cfg, model)
+    if hooks.check_plan is not None:
+        hooks.check_plan(plan)
     record.write_json("plan.json", plan.to_json())
     write_preview(plan, cfg, record.path / "preview.png", speed_plot_path=record.path / "preview_speed.png")
     require_safe(plan, cfg, hooks.reachable)
@@ -404,7 +472,7 @@ def prepare(
 def execute(
     cell: Cell,
     cfg: CellConfig,
-    model,
+    model: Model,
     request: DrawRequest,
     record: RunRecord,
     hooks: Hooks,
@@ -434,12 +502,15 @@ def execute(
         record.log("confirmed")
         draw_cycles(cell, plan, record, dry_run=request.dry_run, done=done, current_sauce=current)
         cell.home()
+    except BadRequest as exc:
+        status, reason, code = "refused", str(exc), EXIT_BAD_INPUT
     except (RunRefused, SafetyError, PlanError) as exc:
         status, reason, code = "refused", str(exc), EXIT_REFUSED
     except CellFault as exc:
         status, reason, code = "aborted", f"{type(exc).__name__}: {exc}", EXIT_ABORTED
-    except KeyboardInterrupt:
-        status, reason, code = "aborted", "interrupted by the operator (Ctrl-C)", EXIT_ABORTED
+    except KeyboardInterrupt as exc:
+        # Ctrl-C, or a signal handled like it (run.draw raises SIGTERM as one, with its reason).
+        status, reason, code = "aborted", str(exc) or "interrupted by the operator (Ctrl-C)", EXIT_ABORTED
     except BaseException as exc:
         # A bug or an unexpected error: still stop safely and keep the record, then let it show.
         safe_stop(cell, record, f"unexpected {type(exc).__name__}: {exc}")
@@ -447,7 +518,7 @@ def execute(
         raise
     if code != EXIT_OK:
         safe_stop(cell, record, reason)
-    extra = {"cycles_done": record.cycles_done()}
+    extra: dict[str, object] = {"cycles_done": record.cycles_done()}
     if hooks.loop_stats is not None:
         extra["loop"] = hooks.loop_stats()
     if hooks.after_drawing is not None:

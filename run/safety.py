@@ -15,7 +15,8 @@ from collections.abc import Callable
 import numpy as np
 
 from ka.cellconfig import CellConfig
-from ka.planner import Plan, sampled_acceleration_mm_s2
+from ka.paths import sampled_acceleration_mm_s2
+from ka.plan import Plan
 
 # Weiss WSG50 datasheet: grip force 5–80 N.
 WSG50_MAX_FORCE_N = 80.0

@@ -17,7 +17,7 @@ import numpy as np
 
 from ka.cell import Motion
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE, Bottle, SqueezeProfile
-from ka.dataset import Exploration, Squeeze
+from ka.dataset_records import Exploration, Squeeze
 from sim.deposit import BeadLiquid, DepositRig, Stroke, lay_stream, stroke_widths_mm
 from sim.explore import ExploreRig, LiquidState, simulate_exploration
 from sim.liquids import SauceRheology, sauce
@@ -29,6 +29,20 @@ G_M_S2 = 9.81
 # syrups and sauces near 20 °C (estimated; honey is ~0.1/K, water 0.02/K).
 K_PER_KELVIN = 0.04
 LABEL_DELAY_S = 30.0  # an operator reads the widths this long after the stroke
+# A bottle slipping in the fingers (the "slip" fault): it slides about 1 cm down before the
+# fingers catch it again within a few loop periods (estimated).
+SLIP_DROP_M = 0.01
+SLIP_CATCH_S = 0.02
+# The faults that corrupt the exploration's torque record instead of being raised.
+SIGNAL_FAULTS = ("ft-nan", "ft-saturation", "slip")
+
+
+def slip_jolt_n(t_s: np.ndarray, at_s: float, mass_kg: float) -> np.ndarray:
+    """The wrist force the catch of a slipping bottle adds at times ``t_s`` [M], N: the bottle
+    (``mass_kg`` with its liquid) slides ``SLIP_DROP_M`` down the fingers from ``at_s`` and is
+    stopped within ``SLIP_CATCH_S``, a force m·√(2·g·d)/Δt over that time."""
+    jolt_n = mass_kg * math.sqrt(2.0 * G_M_S2 * SLIP_DROP_M) / SLIP_CATCH_S
+    return np.where((t_s >= at_s) & (t_s < at_s + SLIP_CATCH_S), jolt_n, 0.0)
 
 
 def _stable_hash(text: str) -> int:
@@ -195,24 +209,27 @@ class SimCell:
             self.loop.tick()
 
     def _explore_through_loop(self, record: Exploration) -> Exploration:
-        """Step the loop through the exploration and apply an injected sensor fault: the
-        F/T dropping out (raised), sending NaN or pegging at its range, or the bottle
-        slipping in the fingers (the liquid's moment arm jumps: a torque step)."""
+        """Step the loop through the exploration and apply an injected fault: the F/T sending
+        NaN or pegging at its range, or the bottle slipping in the fingers (the liquid's
+        moment arm jumps: a torque step), corrupt the record; any other fault (the F/T
+        dropping out, the arm or gripper failing, Ctrl-C) is raised where the loop is."""
+        f = self.faults
         at = self._fault_time(0, float(record.t_s[-1]))
-        kind = self.faults.kind if at is not None else None
-        self._step_loop(float(record.t_s[-1]), at if kind == "ft-dropout" else None)
-        if at is None:
+        if f is None or at is None:
+            self._step_loop(float(record.t_s[-1]), None)
             return record
-        if kind == "ft-dropout":
-            self.faults.raise_now()
-        self.faults.fired = True
+        raised = f.kind not in SIGNAL_FAULTS
+        self._step_loop(float(record.t_s[-1]), at if raised else None)
+        if raised:
+            f.raise_now()
+        f.fired = True
         after = record.t_s >= at
         torque = record.torque_nm.copy()
-        if kind == "ft-nan":
+        if f.kind == "ft-nan":
             torque[after] = np.nan
-        elif kind == "ft-saturation":
+        elif f.kind == "ft-saturation":
             torque[after] = self.ft_saturation_nm
-        elif kind == "slip":
+        elif f.kind == "slip":
             # The bottle slides ~1 cm down the fingers: about 1.5 kg × g × 1 cm.
             torque[after] += 0.15
         return dataclasses.replace(record, torque_nm=torque)
@@ -237,7 +254,10 @@ class SimCell:
             cmd_d = np.full_like(cmd_d, cmd_d[0])
         self._motions += 1
         duration = float(motion.t_s[-1])
-        abort_s = self._fault_time(self._motions, duration)
+        f = self.faults
+        fault_s = self._fault_time(self._motions, duration)
+        slip_s = fault_s if f is not None and f.kind == "slip" else None
+        abort_s = None if slip_s is not None else fault_s  # every other fault cuts the cycle short
         self._step_loop(duration, abort_s)
         if abort_s is not None:
             # Cut short: the fingers let go where the loop stopped and the nozzle stays put;
@@ -278,17 +298,22 @@ class SimCell:
         self.strokes.append((stroke, float(out.t_s[-1]), bead))
         self.stroke_liquids.append(st.sauce.name)
         self._state = dataclasses.replace(st, fill_ml=st.fill_ml - float(out.dispensed_ml[-1]), structure=out.structure)
+        wrist_force_n = out.wrist_force_n
+        if f is not None and slip_s is not None:
+            f.fired = True
+            mass_kg = (self.bottle.mass_empty_g + st.fill_ml * rho) / 1000.0
+            wrist_force_n = wrist_force_n + slip_jolt_n(out.t_s, slip_s, mass_kg)
         record = Squeeze(
             t_s=out.t_s,
             gripper_mm=out.gripper_mm,
-            wrist_force_n=out.wrist_force_n,
+            wrist_force_n=wrist_force_n,
             scale_t_s=out.scale_t_s,
             scale_mass_g=out.scale_mass_g + self._scale_g,
         )
         self._scale_g += float(out.dispensed_ml[-1] * rho)
         self._gripper_mm = float(out.gripper_mm[-1])
-        if abort_s is not None:
-            self.faults.raise_now()
+        if f is not None and abort_s is not None:
+            f.raise_now()
         return record
 
     def travel(self, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray) -> None:

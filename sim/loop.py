@@ -3,7 +3,7 @@
 The real cell streams every command on the UR's 500 Hz clock (``initPeriod`` /
 ``waitPeriod``); the simulated cell steps the same clock with :class:`PeriodicLoop`, paced
 in real time (``realtime=True``, what ``python -m run.draw --sim`` does) or as fast as the
-CPU allows (tests). The period statistics are what the README's loop benchmark reports.
+CPU allows (tests). ``bench/loop_bench.py`` measures its period statistics (docs/benchmarks.md).
 
 :class:`Faults` injects the failures the runner must survive — raised from inside the loop
 at a chosen time, exactly where the hardware adapters raise them.
@@ -12,6 +12,7 @@ at a chosen time, exactly where the hardware adapters raise them.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -29,10 +30,13 @@ FAULT_KINDS = {
     "ft-dropout": "the F/T sensor stops sending data",
     "ft-nan": "the F/T sensor sends NaN",
     "ft-saturation": "the F/T sensor saturates",
-    "slip": "the bottle slips in the fingers during the exploration",
+    "slip": "the bottle slips in the fingers",
     "interrupt": "the operator presses Ctrl-C",
 }
+# The faults of the sensor and the grip, which hit the exploration (motion 0) unless a
+# squeeze cycle is named; the others hit the first squeeze cycle by default.
 EXPLORE_FAULTS = ("ft-dropout", "ft-nan", "ft-saturation", "slip")
+DEFAULT_AT_S = 3.0
 
 
 @dataclasses.dataclass
@@ -69,20 +73,21 @@ class PeriodicLoop:
             return
         if self._next is None:
             self.start()
+        due = self._next if self._next is not None else time.perf_counter()  # start() set it
         now = time.perf_counter()
-        if now - self._next > self.period_s:
+        if now - due > self.period_s:
             self.overruns += 1
-            self._next = now  # re-phase instead of bursting to catch up
+            due = now  # re-phase instead of bursting to catch up
         else:
-            while (wait := self._next - time.perf_counter()) > 0.0003:
+            while (wait := due - time.perf_counter()) > 0.0003:
                 time.sleep(wait - 0.0003)
-            while time.perf_counter() < self._next:
+            while time.perf_counter() < due:
                 pass
         now = time.perf_counter()
         if self._last is not None:
             self.periods_s.append(now - self._last)
         self._last = now
-        self._next += self.period_s
+        self._next = due + self.period_s
 
     def stats(self) -> dict:
         """Period p50/p99/max (ms), tick count and overruns; empty without real-time ticks."""
@@ -104,30 +109,47 @@ class PeriodicLoop:
 class Faults:
     """One injected fault: ``kind`` (a key of :data:`FAULT_KINDS`) at ``at_s`` seconds into
     motion number ``motion`` (0 = the exploration, 1 = the first squeeze cycle, …). Fires
-    once."""
+    once.
+
+    In the exploration the sensor faults corrupt the torque record (NaN, pegged at the
+    range, a step where the bottle slips) and ``ft-dropout`` raises; in a squeeze cycle
+    ``ft-*`` raise :class:`ka.cell.SensorFault` at ``at_s``, as the real cell's F/T check
+    does on every reading, and ``slip`` jolts the wrist-force record (``sim/cell.py``).
+    """
 
     kind: str
     motion: int = 1
-    at_s: float = 3.0
+    at_s: float = DEFAULT_AT_S
     fired: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
-            raise ValueError(f"unknown fault {self.kind!r}; choose one of {', '.join(FAULT_KINDS)}")
-        if self.kind in EXPLORE_FAULTS:
-            self.motion = 0
+            raise ValueError(f"unknown fault kind {self.kind!r}; choose one of {', '.join(FAULT_KINDS)}")
+        if self.motion < 0 or not (math.isfinite(self.at_s) and self.at_s >= 0.0):
+            raise ValueError(
+                f"fault {self.kind}@{self.motion}:{self.at_s:g}: the cycle must be 0 or more "
+                f"(0 is the exploration) and the time a finite number of seconds, 0 or more"
+            )
 
     @classmethod
     def parse(cls, text: str) -> Faults:
-        """``KIND`` or ``KIND@MOTION:SECONDS`` (e.g. ``protective-stop@2:4.5``)."""
+        """``KIND`` or ``KIND@MOTION:SECONDS`` (e.g. ``protective-stop@2:4.5``); a bare sensor
+        fault (:data:`EXPLORE_FAULTS`) hits the exploration, any other the first squeeze."""
         kind, _, where = text.partition("@")
+        kind = kind.strip()
+        if kind not in FAULT_KINDS:  # the kind first: "meteor@1:2" is an unknown kind, not bad syntax
+            raise ValueError(f"unknown fault kind {kind!r}; choose one of {', '.join(FAULT_KINDS)}")
         if not where:
-            return cls(kind)
-        motion, _, at = where.partition(":")
+            return cls(kind, 0 if kind in EXPLORE_FAULTS else 1)
+        motion_text, _, at_text = where.partition(":")
         try:
-            return cls(kind, int(motion), float(at or 3.0))
+            motion, at_s = int(motion_text), (float(at_text) if at_text else DEFAULT_AT_S)
         except ValueError:
-            raise ValueError(f"fault {text!r}: write KIND or KIND@MOTION:SECONDS, e.g. protective-stop@1:4.5") from None
+            raise ValueError(
+                f"fault {text!r}: write KIND or KIND@CYCLE:SECONDS, e.g. protective-stop@1:4.5 "
+                f"(cycle 0 is the exploration)"
+            ) from None
+        return cls(kind, motion, at_s)
 
     def due(self, motion: int, t_s: float) -> bool:
         """Whether the fault fires now (motion ``motion``, ``t_s`` into it)."""
@@ -149,4 +171,9 @@ class Faults:
             raise GripperFault("gripper: MOVE answered ERR E_AXIS_BLOCKED")
         if kind == "ft-dropout":
             raise SensorFault("F/T: no data for 50 ms")
+        # The real cell checks every F/T reading of a squeeze (run.hw.nordbo.check_wrench).
+        if kind == "ft-nan":
+            raise SensorFault("wrist F/T: non-finite reading; check the sensor cable and restart the sensor")
+        if kind == "ft-saturation":
+            raise SensorFault("wrist F/T: torque at or beyond the saturation limit; the reading is not trustworthy")
         raise AssertionError(f"{kind} is injected into the signal, not raised")

@@ -58,11 +58,10 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "", colours: dict[
                 ribbon_xy(stroke.x_mm[wet], stroke.y_mm[wet], width[wet]), closed=True, fc=colour, ec="none", alpha=0.9
             )
         )
-    for liquid, colour in colours.items():
-        if liquid not in cell.stroke_liquids:
-            continue
+    drawn = {liquid: colour for liquid, colour in colours.items() if liquid in cell.stroke_liquids}
+    for liquid, colour in drawn.items():
         ax.plot([], [], color=colour, lw=6, label=liquid.replace("_", " "))
-    if colours:
+    if drawn:  # an empty plate (a run refused after exploring) has no legend
         ax.legend(loc="upper right", fontsize=8, frameon=False)
     ax.set_xlim(-half[0] - 5, half[0] + 5)
     ax.set_ylim(-half[1] - 5, half[1] + 5)

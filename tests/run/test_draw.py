@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 
 from ka.cellconfig import SIM_CELL
-from ka.dataset import Dataset, Liquid, load_dataset, save_dataset
-from ka.planner import read_plan
+from ka.dataset import load_dataset, save_dataset
+from ka.dataset_records import Dataset, Liquid
+from ka.plan import read_plan
 from run import runner
 from run.collect import TrialTask, collect_trial
-from run.draw import DEFAULT_MODEL, main, parse_args
+from run.draw import DEFAULT_MODEL, cli
 from run.record import RunRecord
 from sim.cell import SimCell
 from sim.loop import Faults
@@ -47,7 +48,7 @@ def recorded(tmp_path_factory):
 
 
 def _draw(argv):
-    return main(parse_args(argv))
+    return cli(argv)
 
 
 # -- plan only ------------------------------------------------------------------------------
@@ -132,7 +133,10 @@ class TrueCurves:
     (``sim/oracle.py``): what the runner and planner achieve when prediction is perfect."""
 
     def __init__(self, cell, model):
-        self.cell, self.bottle, self.normaliser, self.config = cell, model.bottle, model.normaliser, model.config
+        self.cell, self.model, self.bottle, self.config = cell, model, model.bottle, model.config
+
+    def feature_distance(self, features):
+        return self.model.feature_distance(features)
 
     def predict_features(self, features, flow_t_s=None):
         from fit.model import Prediction
@@ -195,21 +199,26 @@ def test_not_confirmed_moves_nothing(model, tmp_path):
 
 
 @pytest.mark.parametrize(
-    "fault, error",
+    "fault, motion, error",
     [
-        ("protective-stop", "ProtectiveStop"),
-        ("arm-lost", "ConnectionLost"),
-        ("gripper-lost", "ConnectionLost"),
-        ("gripper-error", "GripperFault"),
-        ("interrupt", "Ctrl-C"),
-        ("ft-dropout", "SensorFault"),
-        ("ft-nan", "NaN"),
-        ("ft-saturation", "saturated"),
-        ("slip", "slipped"),
+        ("protective-stop", 1, "ProtectiveStop"),
+        ("arm-lost", 1, "ConnectionLost"),
+        ("gripper-lost", 1, "ConnectionLost"),
+        ("gripper-error", 1, "GripperFault"),
+        ("interrupt", 1, "Ctrl-C"),
+        ("ft-dropout", 0, "SensorFault"),
+        ("ft-nan", 0, "NaN"),
+        ("ft-saturation", 0, "saturated"),
+        ("slip", 0, "slipped"),
+        # The sensor and grip faults given for a drawing cycle fire in it, not in the exploration.
+        ("ft-dropout", 1, "no data"),
+        ("ft-nan", 1, "non-finite reading"),
+        ("ft-saturation", 1, "saturation limit"),
+        ("slip", 1, "cycle 0: the wrist force jumped"),
     ],
 )
-def test_faults_stop_the_cell_and_keep_the_record(model, tmp_path, fault, error):
-    cell = SimCell(seed=11, faults=Faults(fault, motion=1, at_s=2.0))
+def test_faults_stop_the_cell_and_keep_the_record(model, tmp_path, fault, motion, error):
+    cell = SimCell(seed=11, faults=Faults(fault, motion=motion, at_s=2.0))
     request = runner.DrawRequest(sauces=("ketchup",), line_mm=100.0, width_mm=10.0)
     rc, record, outcome = _execute(model, tmp_path, cell, request)
     assert rc == runner.EXIT_ABORTED and outcome["status"] == "aborted" and error in outcome["reason"]
@@ -219,7 +228,11 @@ def test_faults_stop_the_cell_and_keep_the_record(model, tmp_path, fault, error)
     log = (record.path / "events.log").read_text()
     assert "stopped:" in log and "outcome: aborted" in log
     # What came back before the fault is kept (a dropout returns no exploration at all).
-    assert (record.path / "exploration_ketchup.npz").is_file() == (fault != "ft-dropout")
+    assert (record.path / "exploration_ketchup.npz").is_file() == ((fault, motion) != ("ft-dropout", 0))
+    # A fault in the exploration draws nothing; one in the drawing cycle cuts it short (a slip
+    # lets it finish: the cycle is recorded, not marked done, so --resume draws it again).
+    assert bool(cell.strokes) == (motion == 1)
+    assert (record.path / "cycles" / "cycle_000.npz").is_file() == (fault == "slip" and motion == 1)
 
 
 def test_unseen_sauce_is_refused_unless_allowed(model, tmp_path, monkeypatch):
@@ -248,7 +261,7 @@ def test_unsafe_plan_never_moves(model, tmp_path):
     assert cell.strokes == []
 
 
-def test_resume_finishes_an_aborted_run(model, tmp_path):
+def test_resume_finishes_an_aborted_run(model, tmp_path, capsys):
     runs = tmp_path / "runs"
     argv = ["--sim", "--yes", "--line-mm", "220", "--width-mm", "20", "--sauces", "ketchup", "--runs-dir", str(runs)]
     assert _draw(argv + ["--inject-fault", "protective-stop@2:3"]) == runner.EXIT_ABORTED
@@ -259,6 +272,14 @@ def test_resume_finishes_an_aborted_run(model, tmp_path):
     assert _draw(["--sim", "--yes", "--resume", str(run_dir)]) == 0
     assert RunRecord.open(run_dir).cycles_done() == list(range(len(plan.strokes)))
     assert json.loads((run_dir / "outcome.json").read_text())["status"] == "completed"
+    # A completed run has nothing to resume: refused before anything moves, its record untouched.
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert _draw(["--sim", "--yes", "--resume", str(run_dir)]) == runner.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "nothing to resume" in err and err.count("\n") == 1
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # plate.png included
+    assert (run_dir / "plate.png").is_file()
 
 
 def test_calibration_makes_a_training_trial(model, tmp_path):
@@ -344,3 +365,109 @@ def test_two_sauce_drawing_explores_both_bottles_and_draws_each(model, tmp_path)
     for sauce in ("sriracha", "chocolate_syrup"):
         fills = [s.fill_before_ml for s in plan.strokes if s.sauce == sauce]
         assert all(a > b for a, b in zip(fills, fills[1:]))
+
+
+# -- every model that predicts from an exploration; checks that need the model ---------------------
+
+
+@pytest.fixture
+def shared_model(model, monkeypatch):
+    """``run.draw`` loading the module's grey-box model (compiled once) for the default
+    --model, instead of compiling a fresh one per call."""
+    from fit import model as fit_model
+
+    real = fit_model.load_model
+    monkeypatch.setattr(
+        fit_model, "load_model", lambda path, method=None: model if path == DEFAULT_MODEL else real(path)
+    )
+    return model
+
+
+@pytest.fixture(scope="module")
+def paper_mlp_dir(model, recorded, tmp_path_factory):
+    """A paper-mlp MODEL_DIR, untrained so that there is no fit to wait for: whatever the
+    input, its curves are the grey-box model's for the recorded maple syrup (the output
+    normalisers carry them, with a spread of 0.1 %), and its input normaliser is centred on
+    that exploration's feature."""
+    import jax
+    import jax.numpy as jnp
+
+    from fit.baselines.paper_mlp import FittedMLP, PaperMLP, PaperModel, mlp_files
+    from fit.data import Normaliser
+    from fit.model import write_model_dir
+    from ka.features import FEATURE_DIM, feature_from_trial
+
+    (trial,) = load_dataset(recorded).trials.values()
+    feature = feature_from_trial(trial)
+    prediction = model.predict(trial)
+    x_norm = Normaliser(feature, np.maximum(np.abs(feature), 1e-3))
+
+    def untrained(curve):
+        params = PaperMLP(curve.size).init(jax.random.PRNGKey(0), jnp.zeros((1, FEATURE_DIM), jnp.float32))
+        return FittedMLP(params, x_norm, Normaliser(curve, 1e-3 * np.abs(curve) + 1e-6), curve.size)
+
+    mlps = PaperModel(untrained(prediction.flow_ml_s), untrained(prediction.stacking_ml_cm))
+    _, files = mlp_files("paper-mlp", mlps, SIM_CELL.bottle, SIM_CELL.squeeze_profile, 0, epochs=0)
+    path = tmp_path_factory.mktemp("models") / "paper-mlp"
+    write_model_dir(path, files)
+    return path
+
+
+@pytest.mark.parametrize("method", ["greybox", "paper-mlp"])
+def test_every_exploration_model_plans_and_draws(method, shared_model, paper_mlp_dir, recorded, tmp_path):
+    # §3.1: every method whose from_exploration is True drives --plan-only and --sim end to end.
+    from fit.model import load_model
+
+    model_dir = DEFAULT_MODEL if method == "greybox" else paper_mlp_dir
+    loaded = load_model(model_dir)
+    assert loaded.method == method and loaded.from_exploration
+    line = ["--model", str(model_dir), "--line-mm", "60", "--width-mm", "10"]
+    out = tmp_path / "plan.json"
+    assert _draw(["--plan-only", *line, "--explore-from", f"{recorded}:t00001", "--out", str(out)]) == 0
+    assert {s.sauce for s in read_plan(out).strokes} == {"maple_syrup"}
+    runs = tmp_path / "runs"
+    argv = ["--sim", "--yes", *line, "--sauces", "maple_syrup", "--allow-unseen", "--runs-dir", str(runs)]
+    assert _draw(argv) == 0
+    (run_dir,) = runs.iterdir()
+    outcome = json.loads((run_dir / "outcome.json").read_text())
+    plan = read_plan(run_dir / "plan.json")
+    assert outcome["status"] == "completed" and outcome["cycles_done"] == list(range(len(plan.strokes)))
+    doc = json.loads((run_dir / "predictions.json").read_text())
+    assert doc["model"].startswith(method)
+
+
+def test_plan_only_refuses_an_unseen_sauce(shared_model, recorded, tmp_path, capsys, monkeypatch):
+    # §3.9: a recorded exploration is checked like a live one: exit 4, nothing written.
+    monkeypatch.setattr(runner, "UNSEEN_DISTANCE", 0.0)
+    out = tmp_path / "plan.json"
+    argv = ["--plan-only", "--explore-from", f"{recorded}:t00001", "--line-mm", "60", "--width-mm", "10"]
+    assert _draw([*argv, "--out", str(out)]) == runner.EXIT_REFUSED
+    err = capsys.readouterr().err
+    assert "far outside the training data" in err and "pass --allow-unseen" in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+    assert _draw([*argv, "--out", str(out), "--allow-unseen"]) == 0 and out.is_file()
+
+
+def test_a_fault_beyond_the_plan_is_refused_once_the_plan_is_known(shared_model, tmp_path, capsys):
+    # §3.18 on a fresh run: the number of cycles is known after the exploration; the run is
+    # refused there, with exit 2, before the first drawing motion.
+    runs = tmp_path / "runs"
+    argv = ["--sim", "--yes", "--line-mm", "60", "--width-mm", "10", "--sauces", "ketchup", "--runs-dir", str(runs)]
+    assert _draw([*argv, "--inject-fault", "protective-stop@99:3"]) == runner.EXIT_BAD_INPUT
+    out = capsys.readouterr().out
+    assert "the run has 1 squeeze cycle(s); choose a cycle from 1 to 1" in out and "nothing was drawn" in out
+    (run_dir,) = runs.iterdir()
+    outcome = json.loads((run_dir / "outcome.json").read_text())
+    assert outcome["status"] == "refused" and outcome["cycles_done"] == []
+    assert list((run_dir / "cycles").iterdir()) == [] and not (run_dir / "plan.json").exists()
+
+
+def test_a_refusal_after_exploring_draws_an_empty_plate_quietly(shared_model, tmp_path, monkeypatch, recwarn):
+    # §3.19: no "No artists with labels" warning from the plate picture of a refused drawing.
+    monkeypatch.setattr(runner, "UNSEEN_DISTANCE", 0.0)
+    runs = tmp_path / "runs"
+    argv = ["--sim", "--yes", "--drawing", "data/drawings/heart.svg", "--sauces", "ketchup", "--runs-dir", str(runs)]
+    assert _draw(argv) == runner.EXIT_REFUSED
+    (run_dir,) = runs.iterdir()
+    assert (run_dir / "plate.png").is_file() and (run_dir / "exploration_ketchup.npz").is_file()
+    assert not [w for w in recwarn if "No artists with labels" in str(w.message)]

@@ -62,7 +62,7 @@ def test_unreachable_poses_and_force_limit(plan):
 def test_a_plan_without_heights_reads_but_is_refused(plan, tmp_path):
     import json
 
-    from ka.planner import read_plan
+    from ka.plan import read_plan
 
     doc = plan.to_json()
     for stroke in doc["strokes"]:
