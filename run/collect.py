@@ -12,8 +12,12 @@ collection loses at most the trial in flight; running the same command again res
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import json
 import multiprocessing
+import multiprocessing.pool
+import signal
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -25,8 +29,10 @@ from ka.cell import Cell, Motion
 from ka.cellconfig import Gripper
 from ka.config import SqueezeProfile
 from ka.curves import measured_flow_curve
-from ka.dataset import DatasetError, Liquid, Stacking, Trial, TrialJournal
-from ka.planner import squeeze_schedule
+from ka.dataset import TrialJournal
+from ka.dataset_records import DatasetError, Liquid, Stacking, Trial
+from ka.files import atomic_write_json
+from ka.timing import CycleConfig, squeeze_schedule
 
 # The paper's protocol (PAPER.md, paper.tex §IV-A).
 TRAIN_FILLS_ML = np.linspace(130.0, 500.0, 21)
@@ -119,7 +125,7 @@ def stream_motion(
 ) -> tuple[Motion, float, float]:
     """A straight stream along +x drawn at v(t) = q(t)/lambda from the calibrated flow.
 
-    The planner's squeeze-cycle schedule (:func:`ka.planner.squeeze_schedule`, the one
+    The planner's squeeze-cycle schedule (:func:`ka.timing.squeeze_schedule`, the one
     place of this timing): the nozzle waits until 0.05 ml has flowed (a stroke never starts
     before the flow), moves at q/lambda clipped to ``MAX_DRAW_SPEED_MM_S`` (reaching it
     within one calibration step, ``STREAM_ACCEL_MM_S2``) until ``length_mm`` (or the end of
@@ -129,11 +135,7 @@ def stream_motion(
     Returns:
       (motion, t_start_s, t_stop_s).
     """
-    sched = squeeze_schedule(
-        flow_t_s,
-        flow_ml_s,
-        volume_per_length_ml_cm,
-        length_mm,
+    cycle = CycleConfig(
         SqueezeProfile(tuple(profile_t_s), tuple(profile_mm)),
         speed_max_mm_s=MAX_DRAW_SPEED_MM_S,
         accel_max_mm_s2=STREAM_ACCEL_MM_S2,
@@ -141,6 +143,7 @@ def stream_motion(
         release_speed_mm_s=Gripper().speed_mm_s,
         sample_hz=1.0 / CALIBRATION_DT_S,
     )
+    sched = squeeze_schedule(flow_t_s, flow_ml_s, cycle, vpl_ml_cm=volume_per_length_ml_cm, length_mm=length_mm)
     n = sched.t_s.size
     motion = Motion(sched.t_s, sched.s_mm, np.zeros(n), np.full(n, NOZZLE_HEIGHT_MM), gripper_mm=sched.gripper_mm)
     return motion, sched.t_start_s, sched.t_stop_s
@@ -217,14 +220,121 @@ def _pending(tasks: list[TrialTask | StackingTask], journal: TrialJournal) -> li
     return [t for t in tasks if (t.id not in done_ids if isinstance(t, TrialTask) else t.liquid not in done_liquids)]
 
 
+@contextlib.contextmanager
+def worker_pool(jobs: int, seed: int) -> Iterator[multiprocessing.pool.Pool]:
+    """``jobs`` worker processes of simulated cells that ignore SIGINT.
+
+    Ctrl-C sends SIGINT to the whole process group: a worker that took it would print its
+    own KeyboardInterrupt traceback. The workers are started while this process ignores
+    SIGINT, so they inherit that from their first instruction (an initializer would leave
+    their start-up exposed); only this process takes Ctrl-C, and leaving the pool stops them.
+    A Ctrl-C during the milliseconds the workers are being started is lost.
+    """
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(seed,))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    with pool:
+        yield pool
+
+
 def _results(tasks: list, jobs: int, seed: int) -> Iterator[tuple[list[Liquid], list[Trial]]]:
     if jobs <= 1:
         _init_worker(seed)
         for task in tasks:
             yield run_sim_task(task)
         return
-    with multiprocessing.get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(seed,)) as pool:
+    with worker_pool(jobs, seed) as pool:
         yield from pool.imap_unordered(run_sim_task, tasks, chunksize=1)
+
+
+# -- what a journal was collected with, so that a resume cannot mix two collections -------
+OPTIONS_FILE = "collect.json"  # in the journal folder, beside its parts
+_OPTIONS_FORMAT = "run.collect/1"
+
+
+def collection_options(args: argparse.Namespace, liquids: Sequence[str]) -> dict[str, object]:
+    """The options that decide which tasks run and what they record (not --jobs, --figure
+    or --overwrite): the cell, its seed, --quick and the liquids collected, in plan order."""
+    return {"format": _OPTIONS_FORMAT, "cell": "sim", "seed": args.seed, "quick": args.quick, "liquids": list(liquids)}
+
+
+def _as_flag(name: str, value: object, all_liquids: Sequence[str]) -> str:
+    """How an option reads on the command line: ``--seed 7``, ``--quick``, ``--liquids a,b``."""
+    if name == "quick":
+        return "--quick" if value else "no --quick"
+    if name == "liquids":
+        names = [str(v) for v in value] if isinstance(value, list) else []
+        return "all liquids (no --liquids)" if sorted(names) == sorted(all_liquids) else f"--liquids {','.join(names)}"
+    if name == "cell":
+        return f"--{value}"
+    return f"--{name} {value}"
+
+
+def resume_problem(
+    journal: TrialJournal, options: dict[str, object], source: str, all_liquids: Sequence[str]
+) -> str | None:
+    """Why this command may not add to ``journal``: the first option that differs from
+    those the journal was collected with, and the fix; or None. A new journal records
+    ``options`` (:data:`OPTIONS_FILE`); one recorded before the options were (no file, but
+    trials) is compared by its source text (seed and --quick), then records them."""
+    path = Path(journal.path) / OPTIONS_FILE
+    if not path.exists():
+        if (journal.done_ids() or journal.done_liquids()) and journal.source != source:
+            return (
+                f"{journal.path} was collected as {journal.source!r}, but this command collects {source!r}; "
+                f"run it again with that collection's options to finish it, or choose a new --out"
+            )
+        atomic_write_json(path, options, indent=1)
+        return None
+    try:
+        recorded = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(recorded, dict) or recorded.get("format") != _OPTIONS_FORMAT:
+            raise ValueError(f"'format' is not {_OPTIONS_FORMAT!r}")
+    except (OSError, ValueError) as exc:  # JSONDecodeError included
+        return f"{path}: unreadable collection options ({exc}); move the journal folder away to start a new collection"
+    for name, value in options.items():
+        if recorded.get(name) != value:
+            was = _as_flag(name, recorded.get(name), all_liquids)
+            return (
+                f"{journal.path} was collected with {was}, but this command has "
+                f"{_as_flag(name, value, all_liquids)}; run it again with {was} to finish that collection, "
+                f"or choose a new --out"
+            )
+    return None
+
+
+def _positive_int(text: str) -> int:
+    """``--jobs``: a whole number >= 1 (argparse reports the message, exit 2)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a whole number >= 1; give how many cells run at once, e.g. 2"
+        )
+    return value
+
+
+def _seed(text: str) -> int:
+    """``--seed``: a whole number >= 0 (numpy's seeds are non-negative)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 0; give a seed such as 0 or 7")
+    return value
+
+
+def _liquid_names(text: str) -> tuple[str, ...]:
+    """``--liquids``: at least one comma-separated name (known names are checked in main)."""
+    names = tuple(dict.fromkeys(name.strip() for name in text.split(",") if name.strip()))
+    if not names:
+        raise argparse.ArgumentTypeError(f"{text!r} names no liquid; give comma-separated names, e.g. ketchup,honey")
+    return names
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -232,19 +342,24 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--sim", action="store_true", help="collect on the simulated cell")
     p.add_argument("--robot", metavar="HOST", help="collect on the real cell at HOST")
     p.add_argument("--out", type=Path, default=Path("data/bench.h5"), help="dataset to write (ka.dataset/1)")
-    p.add_argument("--seed", type=int, default=0, help="simulated cell seed (batches and noise)")
+    p.add_argument("--seed", type=_seed, default=0, help="simulated cell seed (batches and noise), >= 0")
     p.add_argument(
         "--jobs",
-        type=int,
+        type=_positive_int,
         default=min(2, multiprocessing.cpu_count()),
-        help="simulated cells run in parallel (default: 2)",
+        help="simulated cells run in parallel, >= 1 (default: 2)",
     )
     p.add_argument(
         "--quick",
         action="store_true",
         help="a small dataset: 3 fills per train liquid, 2 per test liquid, 6 streams (tests, demos)",
     )
-    p.add_argument("--liquids", default=None, help="comma-separated subset of liquids to collect (default: all 25)")
+    p.add_argument(
+        "--liquids",
+        type=_liquid_names,
+        default=None,
+        help="comma-separated subset of liquids to collect (default: all 25)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     p.add_argument(
         "--figure",
@@ -255,7 +370,21 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _interrupted(journal: TrialJournal | None) -> int:
+    """The one line for Ctrl-C, and its exit status (128 + SIGINT)."""
+    if journal is None:
+        print("\ninterrupted before any trial was collected; nothing to resume", file=sys.stderr)
+    else:
+        print(
+            f"\ninterrupted: the trials collected so far are kept in {journal.path}; "
+            f"run the same command again to resume",
+            file=sys.stderr,
+        )
+    return 130
+
+
 def main(args: argparse.Namespace) -> int:
+    """Collect (or resume) the dataset; 0 done, 2 bad input or a refused resume, 130 Ctrl-C."""
     if args.robot and not args.sim:
         print(
             "error: collection on the real cell needs the UR5e/WSG50 adapters, which are not "
@@ -269,37 +398,43 @@ def main(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.overwrite:
         print(f"error: {args.out} exists; pass --overwrite to replace it or choose another --out", file=sys.stderr)
         return 2
-    from sim.cell import SimCell
-    from sim.liquids import TEST_SAUCES, TRAIN_SAUCES, WATERY_SAUCES
-
-    cell = SimCell(seed=args.seed)
-    train = [s.name for s in TRAIN_SAUCES]
-    test = [s.name for s in TEST_SAUCES]
-    if args.liquids:
-        wanted = [name.strip() for name in args.liquids.split(",") if name.strip()]
-        unknown = sorted(set(wanted) - set(train) - set(test))
-        if unknown:
-            print(
-                f"error: unknown liquid(s) {', '.join(unknown)} in --liquids; known: {', '.join(train + test)}",
-                file=sys.stderr,
-            )
-            return 2
-        train = [n for n in train if n in wanted]
-        test = [n for n in test if n in wanted]
-    if args.quick:
-        tasks = benchmark_tasks(train, test, WATERY_SAUCES, np.linspace(130.0, 500.0, 3), np.array([250.0, 450.0]))
-        tasks = [
-            dataclasses.replace(t, volume_per_length_ml_cm=t.volume_per_length_ml_cm[::2])
-            if isinstance(t, StackingTask)
-            else t
-            for t in tasks
-        ]
-    else:
-        tasks = benchmark_tasks(train, test, WATERY_SAUCES)
-    source = f"simulated cell seed {args.seed}" + (" (quick)" if args.quick else "")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    journal: TrialJournal | None = None
     try:
-        journal = TrialJournal(args.out, cell.bottle, cell.squeeze_profile, source)
+        from sim.cell import SimCell
+        from sim.liquids import TEST_SAUCES, TRAIN_SAUCES, WATERY_SAUCES
+
+        cell = SimCell(seed=args.seed)
+        train = [s.name for s in TRAIN_SAUCES]
+        test = [s.name for s in TEST_SAUCES]
+        all_liquids = train + test
+        if args.liquids:
+            unknown = sorted(set(args.liquids) - set(all_liquids))
+            if unknown:
+                print(
+                    f"error: unknown liquid(s) {', '.join(unknown)} in --liquids; known: {', '.join(all_liquids)}",
+                    file=sys.stderr,
+                )
+                return 2
+            train = [n for n in train if n in args.liquids]
+            test = [n for n in test if n in args.liquids]
+        if args.quick:
+            tasks = benchmark_tasks(train, test, WATERY_SAUCES, np.linspace(130.0, 500.0, 3), np.array([250.0, 450.0]))
+            tasks = [
+                dataclasses.replace(t, volume_per_length_ml_cm=t.volume_per_length_ml_cm[::2])
+                if isinstance(t, StackingTask)
+                else t
+                for t in tasks
+            ]
+        else:
+            tasks = benchmark_tasks(train, test, WATERY_SAUCES)
+        source = f"simulated cell seed {args.seed}" + (" (quick)" if args.quick else "")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        opened = TrialJournal(args.out, cell.bottle, cell.squeeze_profile, source)
+        problem = resume_problem(opened, collection_options(args, train + test), source, all_liquids)
+        if problem is not None:
+            print(f"error: {problem}", file=sys.stderr)
+            return 2
+        journal = opened
         pending = _pending(tasks, journal)
         if len(pending) < len(tasks):
             print(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} tasks already in {journal.path}")
@@ -309,12 +444,7 @@ def main(args: argparse.Namespace) -> int:
                 bar.update(1)
         dataset = journal.finish(overwrite=args.overwrite)
     except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: the trials collected so far are kept in {args.out}.partial; "
-            f"run the same command again to resume",
-            file=sys.stderr,
-        )
-        return 130
+        return _interrupted(journal)
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -324,7 +454,11 @@ def main(args: argparse.Namespace) -> int:
     if str(figure) != "none":
         from ka.plots import overview_figure
 
-        overview_figure(dataset, figure)
+        try:
+            overview_figure(dataset, figure)
+        except KeyboardInterrupt:
+            print(f"\ninterrupted: {args.out} is complete; the figure {figure} was not drawn", file=sys.stderr)
+            return 130
         print(f"wrote {figure}")
     return 0
 

@@ -34,7 +34,7 @@ import numpy as np
 from ka.cell import CellFault, GripperFault, Motion, SensorFault
 from ka.cellconfig import CellConfig
 from ka.config import ConfigError
-from ka.dataset import Exploration, Squeeze
+from ka.dataset_records import Exploration, Squeeze
 from run import kinematics as kin
 from run.hw.nordbo import check_wrench
 from run.hw.ur5e import Arm, ArmState, torque_about_axis_nm
@@ -492,14 +492,15 @@ def connect_robot_cell(
     *,
     operator: Operator | None = None,
     scale: Scale | None = None,
-    arm_factory: Callable[[CellConfig], object] | None = None,
-    gripper_factory: Callable[[CellConfig], object] | None = None,
-    ft_factory: Callable[[CellConfig], object] | None = None,
+    arm_factory: Callable[[CellConfig], contextlib.AbstractContextManager[Arm]] | None = None,
+    gripper_factory: Callable[[CellConfig], contextlib.AbstractContextManager[Gripper]] | None = None,
+    ft_factory: Callable[[CellConfig], contextlib.AbstractContextManager[WrenchSource]] | None = None,
 ) -> Iterator[RobotCell]:
     """Open the arm, the gripper and (for ``ft.source = "nordbo"``) the F/T sensor, check
     the TCP, and yield a :class:`RobotCell`; whatever happens, the arm is stopped and the
     fingers opened, then every device closed (gripper: fingers open + BYE; arm:
-    servoStop, stopScript, disconnect). The factories default to the real adapters."""
+    servoStop, stopScript, disconnect). Each factory returns a context manager that
+    connects its device (``with`` yields it) and closes it; they default to the real adapters."""
     from run.hw.nordbo import NordboFT
     from run.hw.ur5e import UR5e
     from run.hw.wsg50 import WSG50

@@ -185,12 +185,15 @@ class NordboFT(Connection):
         return self.raw_wrench() - self._offset
 
     def tare(self, duration_s: float = 0.2) -> np.ndarray:
-        """Average the raw wrench over ``duration_s`` and subtract it from now on; the
-        offset [6] is returned."""
+        """Average the raw wrench over ``duration_s`` (at least one sample, even when this
+        thread is descheduled past the end) and subtract it from now on; the offset [6]
+        is returned."""
         samples = []
         end = time.monotonic() + duration_s
-        while time.monotonic() < end:
+        while True:
             samples.append(self.raw_wrench())
+            if time.monotonic() >= end:
+                break
             time.sleep(1.0 / self.rate_hz)
         self._offset = np.mean(samples, axis=0)
         return self._offset

@@ -181,16 +181,29 @@ def test_unreadable_svg_and_missing_file(tmp_path):
 
 
 def test_unknown_colour(tmp_path):
+    body = (
+        '<line x1="0" y1="0" x2="50" y2="0" stroke="red"/><line id="g" x1="0" y1="9" x2="50" y2="9" stroke="#00ff00"/>'
+    )
+    path = svg(tmp_path, body)
+    with pytest.raises(DrawingError) as exc:
+        load_drawing(path, colour_to_sauce={"red": "ketchup"})
+    assert str(exc.value) == (
+        f'{path}: stroke 1 (<line id="g">) has colour #00ff00, which the colour map (#ff0000=ketchup) '
+        f"does not name; add it (--sauces '...,#00ff00=SAUCE') or give a default sauce"
+    )
+    assert load_drawing(path, colour_to_sauce={"red": "ketchup"}, default_sauce="mayo").strokes[1].sauce == "mayo"
+    with pytest.raises(DrawingError, match="'reddish' is not a colour"):
+        load_drawing(path, colour_to_sauce={"reddish": "ketchup"})
+
+
+def test_a_colour_map_that_names_no_stroke_colour_lists_the_drawings_colours(tmp_path):
     path = svg(tmp_path, '<line x1="0" y1="0" x2="50" y2="0" stroke="#00ff00"/>')
     with pytest.raises(DrawingError) as exc:
         load_drawing(path, colour_to_sauce={"red": "ketchup"})
     assert str(exc.value) == (
-        f"{path}: stroke 0 has colour #00ff00, which the colour map (#ff0000=ketchup) "
-        f"does not name; add it (--colour '#00ff00=SAUCE') or give a default sauce"
+        f"{path}: the colour map (#ff0000=ketchup) names none of the drawing's stroke colours (#00ff00); "
+        f"map those (--sauces '#00ff00=SAUCE,...')"
     )
-    assert load_drawing(path, colour_to_sauce={"red": "ketchup"}, default_sauce="mayo").strokes[0].sauce == "mayo"
-    with pytest.raises(DrawingError, match="'reddish' is not a colour"):
-        load_drawing(path, colour_to_sauce={"reddish": "ketchup"})
 
 
 def test_drawing_that_cannot_fit_the_plate():
@@ -199,9 +212,206 @@ def test_drawing_that_cannot_fit_the_plate():
         place_on_plate(d, PLATE, scale=3.0)
     assert str(exc.value) == (
         "the drawing does not fit the plate at scale 3: stroke 0 reaches (-150, 0) mm, "
-        "outside the drawable radius 120 mm; choose a smaller --scale, another --offset, "
+        "outside the drawable radius 120 mm; choose a smaller --scale, another --offset-mm, "
         "or leave --scale out to fit it automatically"
     )
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        # Case 17: the coordinates, not an offset nobody gave, are the problem.
+        (
+            '<path d="M 0 0 L 1e300 1e300" stroke="red" fill="none"/>',
+            "the drawing's coordinates are out of range: <path> #1 reaches 1e+300 mm, beyond ±1e+06 mm; "
+            "check its coordinates, units and viewBox",
+        ),
+        (
+            '<path id="far" d="M 0 0 L 1e400 5" stroke="red" fill="none"/>',
+            '<path id="far"> has a non-finite coordinate (a number too large, or a transform that is not '
+            "finite); fix or remove the element",
+        ),
+        # Case 17 and 18: NaN in path data, even with drawable data before it, is refused
+        # (svgelements would draw up to it and silently drop the rest).
+        (
+            '<path d="M 0 0 L NaN 5" stroke="red" fill="none"/>',
+            "<path> #1 has a non-finite coordinate ('NaN') in its path data; fix or remove the element",
+        ),
+        (
+            '<path d="M 9 9 L 20 20"/><path id="wave" d="M 0 0 L 10 10 L NaN 5 L 30 30" stroke="red" fill="none"/>',
+            "<path id=\"wave\"> has a non-finite coordinate ('NaN') in its path data; fix or remove the element",
+        ),
+        (
+            '<polyline points="0,0 10,10 inf,5 30,30" stroke="red" fill="none"/>',
+            "<polyline> #1 has a non-finite coordinate ('inf') in its points; fix or remove the element",
+        ),
+        (
+            '<path d="M 0 0 L 10 10 x 5 L 30 30" stroke="red" fill="none"/>',
+            "<path> #1 has unreadable path data at 'x'; fix or remove the element",
+        ),
+        (
+            '<polyline points="0,0 10,10 20" stroke="red" fill="none"/>',
+            "<polyline> #1 has an odd number of coordinates (5) in its points; give x,y pairs",
+        ),
+        (
+            '<path id="empty" stroke="red"/>',
+            "<path id=\"empty\"> has no path data (no 'd'); give it one or remove the element",
+        ),
+        (
+            '<circle cx="nan" cy="5" r="3" stroke="red" fill="none"/>',
+            "<circle> #1 has cx='nan', which is not a number; fix or remove the element",
+        ),
+        (
+            '<path d="M 0 0 L 5 5"/><path d="M 0 0 L 10 10 20" stroke="red" fill="none"/>',
+            "<path> #2 has malformed path data (a command with a number missing); fix or remove the element",
+        ),
+        # Case 17 and 12: a width that is not > 0, at load (before any exploration).
+        (
+            '<path d="M 0 0 L 50 50" stroke="red" stroke-width="-5" fill="none"/>',
+            "<path> #1 has stroke-width -5 mm, but a stroke width must be > 0; set a positive "
+            "stroke-width or give one width for every stroke (--width-mm)",
+        ),
+        (
+            '<line x1="0" y1="0" x2="50" y2="50" stroke="red" stroke-width="0"/>',
+            "<line> #1 has stroke-width 0 mm, but a stroke width must be > 0; set a positive "
+            "stroke-width or give one width for every stroke (--width-mm)",
+        ),
+    ],
+)
+def test_svg_with_bad_geometry_is_refused_naming_the_element(tmp_path, body, message):
+    path = svg(tmp_path, body)
+    with pytest.raises(DrawingError) as exc:
+        load_drawing(path)
+    assert str(exc.value) == f"{path}: {message}"
+    assert "\n" not in str(exc.value)
+    assert sorted(tmp_path.iterdir()) == [path]  # nothing written
+
+
+def test_a_given_width_replaces_a_bad_stroke_width(tmp_path):
+    path = svg(tmp_path, '<line x1="0" y1="0" x2="50" y2="0" stroke="red" stroke-width="0"/>')
+    assert load_drawing(path, width_mm=8.0).strokes[0].width_mm == 8.0
+
+
+def test_a_directory_is_not_a_drawing(tmp_path):
+    for folder in (tmp_path / "art.svg", tmp_path / "art"):
+        folder.mkdir()
+        with pytest.raises(DrawingError) as exc:
+            load_drawing(folder)
+        assert (
+            str(exc.value) == f"{folder}: is a directory, not a drawing file; give the path of an SVG, PNG or JPEG file"
+        )
+
+
+def test_placing_strokes_out_of_range_or_without_width():
+    far = Drawing((DrawingStroke(np.array([[0.0, 0.0], [1e300, 1e300]])),))
+    with pytest.raises(DrawingError) as exc:
+        place_on_plate(far, PLATE)
+    assert str(exc.value) == (
+        "the drawing's coordinates are out of range: stroke 0 reaches 1e+300 mm, beyond ±1e+06 mm; "
+        "check its coordinates and units"
+    )
+    thin = Drawing((DrawingStroke(np.array([[0.0, 0.0], [10.0, 0.0]]), width_mm=-5.0),))
+    with pytest.raises(DrawingError, match=r"^stroke 0 has width -5 mm, but a stroke width must be > 0$"):
+        place_on_plate(thin, PLATE)
+    line = Drawing((DrawingStroke(np.array([[0.0, 0.0], [10.0, 0.0]])),))
+    with pytest.raises(DrawingError) as exc:
+        place_on_plate(line, PLATE, offset_mm=(130.0, 0.0))
+    assert str(exc.value) == (
+        "the offset (130, 0) mm leaves no room: it is outside the drawable radius 120 mm; "
+        "choose an offset nearer the plate centre"
+    )
+
+
+def test_the_fit_is_exact_whatever_the_drawings_size():
+    # The fit scale is bracketed by the drawing's own reach, so its precision is relative:
+    # a drawing 2e6 mm across (at the coordinate limit) fits as exactly as one 10 mm across
+    # (a bisection from scale 0 to 1 resolves only 2^-50 ≈ 9e-16 in scale: up to 7e-12 of
+    # this one's 1.2e-4).
+    for half_mm in (5.0, 1e6):
+        d = Drawing((DrawingStroke(np.array([[-half_mm, 0.0], [half_mm, 0.0]])),))
+        (s,) = place_on_plate(d, PLATE).strokes
+        np.testing.assert_allclose(s.xy_mm, [[-120.0, 0.0], [120.0, 0.0]], rtol=1e-13)
+
+
+# -- limits (case 6): refused before the file is parsed, one line naming the limit ---------
+
+
+def _no_svg_parse(monkeypatch):
+    """Make svgelements' parser fail the test if it is reached."""
+    import svgelements
+
+    def parse(*args, **kwargs):
+        raise AssertionError("the SVG was parsed although a limit refuses it")
+
+    monkeypatch.setattr(svgelements.SVG, "parse", parse)
+
+
+def test_too_large_a_file_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    from ka import drawing
+
+    monkeypatch.setattr(drawing, "MAX_DRAWING_BYTES", 2**20)
+    _no_svg_parse(monkeypatch)
+    path = svg(tmp_path, '<line x1="0" y1="0" x2="5" y2="0" stroke="red"/>' + " " * 2**20)
+    with pytest.raises(DrawingError) as exc:
+        load_drawing(path)
+    assert str(exc.value) == (
+        f"{path}: 1.0 MiB, above the limit of 1 MiB for a drawing; simplify the drawing (fewer or simpler "
+        f"paths) or split it into several drawings"
+    )
+
+
+def test_too_many_shapes_or_numbers_are_refused_before_parsing(tmp_path, monkeypatch):
+    from ka import drawing
+
+    monkeypatch.setattr(drawing, "MAX_STROKES", 5)
+    monkeypatch.setattr(drawing, "MAX_SVG_NUMBERS", 40)
+    _no_svg_parse(monkeypatch)
+    six = svg(tmp_path, '<path d="M 0 0 l 1 1" stroke="red"/>' * 6)
+    with pytest.raises(DrawingError, match=r"d.svg: more than 5 shapes, the limit for a drawing; simplify the drawing"):
+        load_drawing(six)
+    long = svg(tmp_path, '<path d="M 0 0' + " l 1 1" * 20 + '" stroke="red"/>')
+    with pytest.raises(DrawingError, match=r"d.svg: more than 40 numbers in its path data and point lists, the limit"):
+        load_drawing(long)
+
+
+def test_too_many_strokes_or_vertices_after_parsing(tmp_path, monkeypatch):
+    from ka import drawing
+
+    monkeypatch.setattr(drawing, "MAX_STROKES", 5)
+    subpaths = svg(tmp_path, '<path d="' + " ".join(f"M {i} 0 l 1 1" for i in range(6)) + '" stroke="red"/>')
+    with pytest.raises(DrawingError, match=r"d.svg: more than 5 strokes, the limit for a drawing"):
+        load_drawing(subpaths)
+    monkeypatch.setattr(drawing, "MAX_VERTICES", 100)
+    circle = svg(tmp_path, '<circle cx="50" cy="50" r="40" stroke="red" fill="none"/>')
+    with pytest.raises(DrawingError) as exc:
+        load_drawing(circle, tolerance_mm=0.001)
+    assert "more than 100 vertices once its curves are flattened at 0.001 mm" in str(exc.value)
+    assert str(exc.value).endswith("or flatten with a larger tolerance")
+
+
+def test_too_large_an_image_is_refused_from_its_header(tmp_path, monkeypatch):
+    import imageio.v3 as iio
+    from skimage import io
+
+    from ka import drawing
+
+    io.imsave(tmp_path / "big.png", np.full((30, 40), 255, np.uint8), check_contrast=False)
+    monkeypatch.setattr(drawing, "MAX_IMAGE_PIXELS", 1000)
+    monkeypatch.setattr(iio, "imread", lambda *a, **k: pytest.fail("decoded although the limit refuses it"))
+    with pytest.raises(DrawingError) as exc:
+        load_drawing(tmp_path / "big.png")
+    assert str(exc.value) == (
+        f"{tmp_path / 'big.png'}: the image is 40 × 30 pixels, above the limit of 1000 pixels for a drawing; "
+        f"scale it down"
+    )
+
+
+def test_path_data_numbers_are_read_as_svgelements_reads_them():
+    import svgelements
+
+    from ka import drawing
+
+    assert drawing._SVG_NUMBER.pattern == svgelements.PATTERN_FLOAT
 
 
 # -- placement ----------------------------------------------------------------------------
@@ -259,3 +469,71 @@ def test_ordering_keeps_sauces_together():
     d = Drawing(tuple(DrawingStroke(s.xy_mm, sauce="a" if i % 2 else "b") for i, s in enumerate(d.strokes)))
     sauces = [s.sauce for s in order_strokes(d).strokes]
     assert sauces == ["b"] * 4 + ["a"] * 4
+
+
+def _ends(d: Drawing) -> np.ndarray:
+    return np.array([[s.xy_mm[0], s.xy_mm[-1]] for s in d.strokes])
+
+
+def _reference_nearest_neighbour(ends: np.ndarray, start) -> list[tuple[int, bool]]:
+    """Nearest neighbour by brute force over every end left: ties to the lower stroke
+    index, then to its start (the order of a row-major argmin)."""
+    left, pos, tour = list(range(len(ends))), np.asarray(start, float), []
+    while left:
+        d = np.hypot(*(ends[left] - pos).transpose(2, 0, 1))  # [k, 2]
+        k, e = np.unravel_index(int(np.argmin(d)), d.shape)
+        i = left.pop(int(k))
+        tour.append((i, bool(e)))
+        pos = ends[i, 1 - e]
+    return tour
+
+
+@pytest.mark.parametrize("n", [1, 7, 300])
+def test_nearest_neighbour_tour_matches_brute_force(n):
+    # 300 strokes: late in the tour every end in a neighbour list is used, and the
+    # KD-tree fallback (rebuilt as ends are used) must still find the nearest one left.
+    from ka.drawing import _nearest_neighbour_tour, _stroke_ends
+
+    ends = _ends(_random_drawing(np.random.default_rng(n), n))
+    start = np.array([5.0, -3.0])
+    assert _nearest_neighbour_tour(_stroke_ends(ends, start)) == _reference_nearest_neighbour(ends, start)
+
+
+def test_nearest_neighbour_ties_go_to_the_lower_stroke_then_its_start():
+    from ka.drawing import _nearest_neighbour_tour, _stroke_ends
+
+    # Two closed loops (start == end) at the same distance from the start, and a third
+    # stroke whose two ends are equally far from the second loop's end.
+    ends = np.array([[[10.0, 0.0], [10.0, 0.0]], [[-10.0, 0.0], [-10.0, 0.0]], [[-10.0, 5.0], [-10.0, -5.0]]])
+    assert _nearest_neighbour_tour(_stroke_ends(ends, np.zeros(2))) == [(0, False), (1, False), (2, False)]
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 6))
+def test_small_drawings_reach_a_full_two_opt_optimum(seed, n):
+    # Up to 6 strokes (12 ends, ka.drawing._NEAREST_ENDS) the neighbour lists hold every
+    # end, so no reversal of any run (each stroke in it reversed too) may shorten the
+    # result: the former full 2-opt's guarantee.
+    d = order_strokes(_random_drawing(np.random.default_rng(seed), n))
+    xy = [s.xy_mm for s in d.strokes]
+    best = travel_length_mm(d)
+    for a in range(n):
+        for b in range(a, n):
+            moved = xy[:a] + [p[::-1] for p in reversed(xy[a : b + 1])] + xy[b + 1 :]
+            assert travel_length_mm(Drawing(tuple(DrawingStroke(p) for p in moved))) >= best - 1e-9
+
+
+def test_ordering_many_strokes_keeps_every_stroke_and_improves_on_nearest_neighbour():
+    # Case 6: 2,000 short strokes (M x y l 1 1 each), which the former O(N²)-per-pass
+    # 2-opt could not order in minutes. Every stroke is kept, and the 2-opt with neighbour
+    # lists still shortens the nearest-neighbour tour (by 15 % on this drawing; 2-opt
+    # typically gains 10-20 % on uniform points).
+    rng = np.random.default_rng(6)
+    corners = rng.uniform(-100, 100, (2000, 2))
+    d = Drawing(tuple(DrawingStroke(np.stack([c, c + 1.0])) for c in corners))
+    ordered = order_strokes(d)
+    key = sorted(tuple(np.sort(s.xy_mm, axis=0).ravel().round(9)) for s in ordered.strokes)
+    assert key == sorted(tuple(np.sort(s.xy_mm, axis=0).ravel().round(9)) for s in d.strokes)
+    greedy = _reference_nearest_neighbour(_ends(d), (0.0, 0.0))
+    nn = Drawing(tuple(DrawingStroke(d.strokes[i].xy_mm[::-1] if rev else d.strokes[i].xy_mm) for i, rev in greedy))
+    assert travel_length_mm(ordered) < 0.9 * travel_length_mm(nn)

@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -145,3 +153,178 @@ def _trial_arrays(journal: TrialJournal) -> dict[str, np.ndarray]:
         for _, part in journal._load_parts()
         for trial_id, trial in part.trials.items()
     }
+
+
+# -- bad options: refused by the parser (exit 2), before any journal exists -----------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--jobs", "0"], "argument --jobs: '0' is not a whole number >= 1; give how many cells run at once, e.g. 2"),
+        (["--jobs", "-3"], "argument --jobs: '-3' is not a whole number >= 1"),
+        (["--jobs", "two"], "argument --jobs: 'two' is not a whole number >= 1"),
+        (["--seed", "-1"], "argument --seed: '-1' is not a whole number >= 0; give a seed such as 0 or 7"),
+        (["--liquids", ","], "argument --liquids: ',' names no liquid; give comma-separated names, e.g. ketchup,honey"),
+        (["--liquids", " , "], "argument --liquids: ' , ' names no liquid"),
+    ],
+)
+def test_bad_options_are_refused_at_parse_time(tmp_path, capsys, argv, message):
+    out = tmp_path / "x.h5"
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--sim", "--out", str(out), *argv])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # no journal, no dataset
+
+
+# -- a resume must be the same collection (case 7) ------------------------------------------
+
+
+def _interrupt_after_two_tasks(tmp_path: Path) -> Path:
+    """Collect the mini dataset until Ctrl-C after its second task; the journal folder."""
+    real_record = TrialJournal.record
+    calls = {"n": 0}
+
+    def flaky_record(self, **kw):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real_record(self, **kw)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(TrialJournal, "record", flaky_record)
+        out, rc = _run(tmp_path)
+    assert rc == 130
+    return Path(f"{out}.partial")
+
+
+@pytest.fixture(scope="module")
+def interrupted_journal(tmp_path_factory) -> Path:
+    return _interrupt_after_two_tasks(tmp_path_factory.mktemp("interrupted"))
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+@pytest.mark.parametrize(
+    ("extra", "was", "now"),
+    [
+        (["--seed", "1"], "--seed 0", "--seed 1"),
+        (["--liquids", "ketchup"], "--liquids ketchup,maple_syrup", "--liquids ketchup"),
+    ],
+)
+def test_a_resume_with_other_options_is_refused_at_the_start(
+    tmp_path, capsys, monkeypatch, interrupted_journal, extra, was, now
+):
+    partial = tmp_path / "mini.h5.partial"
+    shutil.copytree(interrupted_journal, partial)
+    before = _snapshot(partial)
+    monkeypatch.setattr(collect, "_results", lambda *a: pytest.fail("collected although the options differ"))
+    out, rc = _run(tmp_path, *extra)
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"error: {partial} was collected with {was}, but this command has {now}; run it again with {was} "
+        f"to finish that collection, or choose a new --out\n"
+    )
+    assert _snapshot(partial) == before and not out.exists()  # the journal untouched, nothing written
+
+
+def test_a_resume_without_quick_names_it(tmp_path, capsys, interrupted_journal):
+    partial = tmp_path / "mini.h5.partial"
+    shutil.copytree(interrupted_journal, partial)
+    before = _snapshot(partial)
+    out = tmp_path / "mini.h5"
+    argv = ["--sim", "--out", str(out), "--jobs", "1", "--figure", "none", "--liquids", "maple_syrup,ketchup"]
+    assert main(parse_args(argv)) == 2
+    assert "was collected with --quick, but this command has no --quick; run it again with --quick" in (
+        capsys.readouterr().err
+    )
+    assert _snapshot(partial) == before and not out.exists()
+
+
+def test_after_a_refused_resume_the_original_command_finishes(tmp_path, interrupted_journal):
+    partial = tmp_path / "mini.h5.partial"
+    shutil.copytree(interrupted_journal, partial)
+    kept = TrialJournal(tmp_path / "mini.h5", *_cell_args()).done_ids()
+    assert len(kept) == 2
+    assert _run(tmp_path, "--seed", "1")[1] == 2
+    out, rc = _run(tmp_path)
+    assert rc == 0
+    ds = load_dataset(out)
+    assert kept <= set(ds.trials) and len(ds.trials) == 5
+    assert not partial.exists()
+
+
+def test_a_journal_without_recorded_options_is_checked_by_its_source(tmp_path, capsys, interrupted_journal):
+    # A journal written before the options were recorded: its source says seed 0 (quick).
+    partial = tmp_path / "mini.h5.partial"
+    shutil.copytree(interrupted_journal, partial)
+    (partial / collect.OPTIONS_FILE).unlink()
+    assert _run(tmp_path, "--seed", "3")[1] == 2
+    assert capsys.readouterr().err == (
+        f"error: {partial} was collected as 'simulated cell seed 0 (quick)', but this command collects "
+        f"'simulated cell seed 3 (quick)'; run it again with that collection's options to finish it, "
+        f"or choose a new --out\n"
+    )
+    assert not (partial / collect.OPTIONS_FILE).exists()
+
+
+# -- Ctrl-C (case 16) ----------------------------------------------------------------------
+
+
+def test_pool_workers_ignore_sigint_and_the_parent_keeps_its_handler():
+    handler = signal.getsignal(signal.SIGINT)
+    with collect.worker_pool(1, seed=0) as pool:
+        assert signal.getsignal(signal.SIGINT) is handler
+        assert pool.apply(signal.getsignal, (signal.SIGINT,)) == signal.SIG_IGN
+
+
+def _children(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return []
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the worker processes in /proc (Linux)")
+def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
+    # Ctrl-C sends SIGINT to the whole process group: the workers too, while they start
+    # (where a traceback used to come from the spawn bootstrap) or while they collect.
+    out = tmp_path / "mini.h5"
+    argv = [
+        "--sim",
+        "--quick",
+        "--jobs",
+        "2",
+        "--figure",
+        "none",
+        "--liquids",
+        "maple_syrup,ketchup",
+        "--out",
+        str(out),
+    ]
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "run.collect", *argv],
+        cwd=root,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    deadline = time.monotonic() + 60.0
+    while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.5)  # the workers are starting up; the parent handles SIGINT again
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and "Error" not in err
+    lines = [line for line in err.replace("\r", "\n").splitlines() if line.strip() and not line.startswith("collect:")]
+    assert lines == [
+        f"interrupted: the trials collected so far are kept in {out}.partial; run the same command again to resume"
+    ]
+    assert not out.exists()

@@ -75,7 +75,7 @@ def test_frames_decode_as_big_endian_doubles_and_keep_the_remainder():
 
 def test_streams_the_served_wrench_and_stops_on_close(fake):
     with NordboFT("127.0.0.1", fake.port, rate_hz=1000) as ft:
-        ft.wait_for_data()
+        ft.wait_for_data(timeout_s=5.0)  # the fake's thread may start late on a loaded machine
         np.testing.assert_array_equal(ft.raw_wrench(), WRENCH)
         offset = ft.tare(duration_s=0.05)
         np.testing.assert_allclose(offset, WRENCH, rtol=1e-12)  # the mean of identical frames
@@ -94,7 +94,7 @@ def test_streams_the_served_wrench_and_stops_on_close(fake):
 
 def test_a_stream_that_stops_is_a_sensor_fault(fake):
     with NordboFT("127.0.0.1", fake.port, dropout_s=0.03) as ft:
-        ft.wait_for_data()
+        ft.wait_for_data(timeout_s=5.0)
         fake.pause.set()
         time.sleep(0.1)
         with pytest.raises(SensorFault, match="no data"):
@@ -104,7 +104,7 @@ def test_a_stream_that_stops_is_a_sensor_fault(fake):
 def test_nan_and_saturated_readings_are_sensor_faults(fake):
     fake.frame = lambda k: np.array([0, 0, 0, np.nan, 0, 0]) if k > 50 else WRENCH
     with NordboFT("127.0.0.1", fake.port) as ft:
-        ft.wait_for_data()
+        ft.wait_for_data(timeout_s=5.0)
         time.sleep(0.2)
         with pytest.raises(SensorFault, match="non-finite"):
             ft.wrench()
@@ -112,8 +112,31 @@ def test_nan_and_saturated_readings_are_sensor_faults(fake):
     f2.frame = lambda k: np.array([0, 0, 0, 0, 0, 12.0])
     try:
         with NordboFT("127.0.0.1", f2.port, saturation_nm=10.0) as ft:
-            ft.wait_for_data()
+            ft.wait_for_data(timeout_s=5.0)
             with pytest.raises(SensorFault, match="saturation"):
                 ft.wrench()
     finally:
         f2.done.set()
+
+
+def test_tare_takes_a_sample_even_when_descheduled_past_its_end(monkeypatch):
+    # A loaded machine may not run the taring thread again until after the tare window:
+    # the offset is still the mean of at least one reading, never the NaN mean of none.
+    from run.hw import nordbo
+
+    class LateClock:  # every reading of the clock is a second after the previous one
+        now = 0.0
+
+        @classmethod
+        def monotonic(cls) -> float:
+            cls.now += 1.0
+            return cls.now
+
+        @staticmethod
+        def sleep(_s: float) -> None:
+            pass
+
+    ft = NordboFT("127.0.0.1", 1)  # not connected: the readings are replaced below
+    monkeypatch.setattr(nordbo, "time", LateClock)
+    monkeypatch.setattr(ft, "raw_wrench", lambda: WRENCH)
+    np.testing.assert_array_equal(ft.tare(duration_s=0.05), WRENCH)
