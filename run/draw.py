@@ -574,6 +574,12 @@ def resume_check(options: DrawOptions, record: RunRecord, plan: Plan) -> list[in
         )
     if options.mode == "sim":
         require_known_sauces(list(dict.fromkeys(s.sauce for s in plan.strokes)), f"{record.path / 'plan.json'}")
+    if options.fault is not None and options.fault.motion == 0:
+        # Cycle 0 is the exploration, and a resumed run explores nothing: it would never fire.
+        raise UsageError(
+            f"--inject-fault {options.fault.kind}@0: a resumed run explores no bottle; give a drawing "
+            f"cycle, KIND@CYCLE:T (1 is the first cycle left to draw)"
+        )
     if options.fault is not None:
         problem = fault_problem(options.fault, [float(plan.strokes[i].t_s[-1]) for i in todo])
         if problem is not None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -100,6 +101,64 @@ def test_every_relative_link_resolves(page):
             elif anchor and path.suffix == ".md" and anchor not in anchors(path):
                 broken.append(f"{target} (no such heading)")
     assert not broken, f"{page.name}: broken links {broken}"
+
+
+def code_spans(text: str) -> list[str]:
+    """The inline code spans of a Markdown text and the lines of its ``bash`` blocks."""
+    spans, fence = [], None
+    for line in text.splitlines():
+        if line.startswith(FENCE):
+            fence = None if fence is not None else line[len(FENCE) :].strip()
+        elif fence == "bash":
+            spans.append(line)
+        elif fence is None:
+            spans += re.findall(r"`([^`]+)`", line)
+    return spans
+
+
+def declared_options() -> set[str]:
+    """Every ``--option`` the commands declare (``add_argument("--name"`` in run/, fit/, bench/)."""
+    sources = [f for folder in ("run", "fit", "bench") for f in (REPO / folder).rglob("*.py")]
+    return {m for f in sources for m in re.findall(r'add_argument\(\s*"(--[a-z][\w-]*)"', f.read_text())}
+
+
+def test_every_option_the_docs_name_exists():
+    """An option in a page's code (``--colour``, say) that no command declares fails here."""
+    known = declared_options() | {"--help"}  # argparse's own
+    assert {"--inject-fault", "--plan-only", "--jobs", "--method"} <= known  # the sources were read
+    for page in [README, *DOCS]:
+        named = {m for span in code_spans(page.read_text()) for m in re.findall(r"(?<![\w-])--[a-z][\w-]*", span)}
+        unknown = sorted(named - known)
+        assert not unknown, f"{page.name} names options no command has: {unknown}"
+
+
+def test_the_fault_kinds_are_the_simulated_cells():
+    from sim.loop import FAULT_KINDS
+
+    running = (REPO / "docs" / "running.md").read_text()
+    faults = section(running, "Injected faults (simulated cell)")
+    (row,) = [line for line in README.read_text().splitlines() if line.startswith("| `… --inject-fault")]
+    for kind in FAULT_KINDS:
+        assert f"`{kind}`" in faults, kind
+        assert kind in row, kind
+
+
+def test_the_drawing_limits_are_the_codes():
+    """docs/drawing.md's table of ``ka.drawing.MAX_*``: every limit, at its value."""
+    import ka.drawing
+
+    limits = {name: value for name, value in vars(ka.drawing).items() if name.startswith("MAX_")}
+    rendered = {
+        "MAX_DRAWING_BYTES": lambda v: f"{v / 2**20:g} MiB",
+        "MAX_IMAGE_PIXELS": lambda v: f"{math.isqrt(v)} × {math.isqrt(v)}",
+        "MAX_COORDINATE_MM": lambda v: f"±{v:,.0f} mm",
+    }
+    page = (REPO / "docs" / "drawing.md").read_text().splitlines()
+    rows = {line.split("|")[1].strip(" `"): line for line in page if line.startswith("| ")}
+    assert len(limits) >= 6
+    for name, value in limits.items():
+        assert name in rows, f"docs/drawing.md does not state {name}"
+        assert f"| {rendered.get(name, lambda v: f'{v:,}')(value)} |" in rows[name], name
 
 
 def test_docs_pages_are_linked_from_the_readme():

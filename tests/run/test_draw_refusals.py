@@ -139,6 +139,10 @@ def _files(folder):
         # §3.18: a fault in a cycle the plan does not have, or beyond its cycle's end.
         ("ketchup", ["--inject-fault", "protective-stop@99:3"], ("the run has 1 squeeze cycle(s); choose a cycle",)),
         ("ketchup", ["--inject-fault", "interrupt@2:1"], ("the run has 1 squeeze cycle(s)",)),
+        # Cycle 0 is the exploration, which a resumed run does not repeat: it would never fire
+        # (a bare F/T or slip fault means cycle 0).
+        ("ketchup", ["--inject-fault", "protective-stop@0:3"], ("a resumed run explores no bottle",)),
+        ("ketchup", ["--inject-fault", "ft-nan"], ("--inject-fault ft-nan@0", "a resumed run explores no bottle")),
         # --resume draws the run's own plan.
         ("ketchup", LINE, ("--resume draws the run's own plan",)),
     ],
