@@ -8,11 +8,12 @@ model's grid, and the measured curves use the definitions of ``ka.curves``.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve, measured_stacking_curve
-from ka.dataset import Dataset, Liquid, Trial
+from ka.dataset_records import Dataset, Liquid, Trial
 from ka.features import liquid_feature
 
 EXPLORE_DT_S = 0.02  # torque-model grid: 50 Hz resolves the 0.1–2.5 Hz band and the 1 s turn
@@ -65,7 +66,7 @@ class TrialArrays:
         names = [self.liquid_names[i] for i in idx]
         liquids = sorted(set(names))
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        out = {k: (v[idx] if isinstance(v, np.ndarray) else v) for k, v in fields.items()}
+        out: dict[str, Any] = {k: (v[idx] if isinstance(v, np.ndarray) else v) for k, v in fields.items()}
         out.update(
             ids=[self.ids[i] for i in idx],
             liquid_names=names,
@@ -117,7 +118,7 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
         )
     liquids = sorted({t.liquid for t in trials})
     stacking = {name: stacking_curve_of(ds.liquids[name]) if need_targets else None for name in liquids}
-    rows = {k: [] for k in ("feature", "mass", "flow", "stack", "angle", "torque")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("feature", "mass", "flow", "stack", "angle", "torque")}
     for t in trials:
         liquid = ds.liquids[t.liquid]
         try:

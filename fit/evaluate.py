@@ -45,7 +45,7 @@ from fit.model import METHODS, PLAN_FLOW_T_S, Prediction
 from fit.predict import predict_trials
 from fit.train import fit_model, subsample
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve
-from ka.dataset import Dataset
+from ka.dataset_records import Dataset
 from ka.features import features_of
 
 TARGET_WIDTHS_MM = (5.0, 10.0, 15.0, 20.0)
@@ -152,7 +152,8 @@ class StrokeResult:
 
 def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> StrokeResult:
     """Plan a 10 cm line with ``curves`` and draw it on a copy of ``cell``."""
-    from ka.planner import PlanError, plan_line
+    from ka.plan import PlanError
+    from ka.planner import plan_line
     from sim.cell import LABEL_DELAY_S
     from sim.deposit import stroke_widths_mm
 
@@ -162,7 +163,9 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
         return StrokeResult(None, 0, [], str(exc), [])
     c = copy.deepcopy(cell)
     c.clear_plate()
-    widths, deposit, warnings = [], [], []
+    widths: list[np.ndarray] = []
+    deposit: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    warnings: list[str] = []
     for stroke in plan.strokes:
         motion = stroke.motion()
         c.squeeze(motion)
@@ -311,7 +314,7 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
     strokes = {}
     for method in (*cfg.methods, ORACLE):
         progress(f"drawing {len(test.ids) * len(cfg.widths_mm)} lines with {method}")
-        rows = []
+        rows: list[dict] = []
         for i, tid in enumerate(test.ids):
             try:
                 sc, cell_cfg, fixed = line_curves(method, i)
@@ -352,7 +355,8 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
                 rows = []
                 for i, tid in enumerate(test.ids):
                     lam, _ = monotone_stacking(run["predictions"][i].stacking_ml_cm)
-                    sc = SauceCurves(*run["plan_flows"][i], STACKING_WIDTHS_MM, lam)
+                    t_s, q = run["plan_flows"][i]
+                    sc = SauceCurves(t_s, q, STACKING_WIDTHS_MM, lam)
                     rows.extend(
                         {"result": draw_line(cells[tid], sc, planner_cell, w, test.liquid_names[i])}
                         for w in cfg.widths_mm

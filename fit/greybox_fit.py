@@ -21,6 +21,7 @@ import dataclasses
 import functools
 import time
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +34,7 @@ from fit.data import EXPLORE_DT_S, Normaliser, TrialArrays, explore_grid_s, mode
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.features import feature_matrices
 from physics import greybox, nozzle, slosh
-from physics.params import Geometry
+from physics.params import Geometry, Liquid, LiquidRaw, raw_values
 
 # Loss scales: the paper's metric magnitudes (0.1 ml/s, 0.04 ml/cm), so each term is ~1
 # when a curve is off by a typical error.
@@ -138,8 +139,8 @@ def train_step(loss_fn: Callable, weight_decay: float = 0.0) -> tuple[optax.Grad
     ``(params, state, data, idx, lr, *args) -> (params, state, loss, parts)`` of
     ``loss_fn(params, data, idx, *args)``. The learning rate is an argument, not a schedule
     inside the step, so that stages with other rates and lengths run the same compiled
-    step (system identification and the end-to-end stage: one compilation of 7-9 s
-    instead of two)."""
+    step (system identification and the end-to-end stage: one compilation instead of
+    two)."""
     opt = optax.chain(optax.clip_by_global_norm(10.0), optax.scale_by_adam(), optax.add_decayed_weights(weight_decay))
 
     @jax.jit
@@ -152,41 +153,58 @@ def train_step(loss_fn: Callable, weight_decay: float = 0.0) -> tuple[optax.Grad
     return opt, step
 
 
+@dataclasses.dataclass(frozen=True)
+class OptimiseConfig:
+    """How one stage runs :func:`_optimise`.
+
+    Attributes:
+      steps: optimiser steps (fewer when early stopping ends it).
+      lr: initial learning rate, decayed along a cosine to 5 % of it.
+      batch_size: trials per step (fewer when the pool is smaller).
+      seed: seed of the minibatch draws.
+      desc: label of the progress bar.
+      eval_every: steps between calls of ``evaluate`` (early stopping).
+      patience: evaluations without improvement before stopping.
+    """
+
+    steps: int
+    lr: float
+    batch_size: int
+    seed: int
+    desc: str = "fit"
+    eval_every: int = 25
+    patience: int = 6
+
+
 def _optimise(
     trainer: tuple[optax.GradientTransformation, Callable],
-    params,
-    data,
-    steps: int,
-    lr: float,
-    desc: str,
+    params: Any,
+    data: Any,
     items: int | np.ndarray,
-    batch_size: int,
-    seed: int,
-    evaluate: Callable | None = None,
-    eval_every: int = 25,
-    patience: int = 6,
+    run: OptimiseConfig,
+    evaluate: Callable[[Any], Any] | None = None,
     args: tuple = (),
-):
-    """``steps`` of ``trainer`` (:func:`train_step`) from a fresh optimiser state, each on a
-    random minibatch of ``batch_size`` of the trials ``items`` (indices into ``data``, or
-    a count: the first ``items``), at a cosine-decaying learning rate from ``lr``; ``args``
-    go to the loss. Returns the best parameters by ``evaluate`` (or the last) and a log
-    of the loss terms."""
+) -> tuple[Any, list[dict[str, float]]]:
+    """``run.steps`` of ``trainer`` (:func:`train_step`) from a fresh optimiser state, each
+    on a random minibatch of the trials ``items`` (indices into ``data``, or a count: the
+    first ``items``); ``args`` go to the loss. Returns the best parameters by ``evaluate``
+    (lower is better; or the last) and a log of the loss terms every 10 steps."""
     opt, step = trainer
-    schedule = np.asarray(optax.cosine_decay_schedule(lr, steps, 0.05)(np.arange(steps)), np.float32)
+    schedule = np.asarray(optax.cosine_decay_schedule(run.lr, run.steps, 0.05)(np.arange(run.steps)), np.float32)
     state = opt.init(params)
-    rng = np.random.default_rng(seed)
-    pool = np.arange(items) if np.ndim(items) == 0 else np.asarray(items)
-    size = min(batch_size, pool.size)
+    rng = np.random.default_rng(run.seed)
+    pool = np.arange(int(items)) if np.ndim(items) == 0 else np.asarray(items)
+    size = min(run.batch_size, pool.size)
 
-    log, best, best_score, stale = [], params, np.inf, 0
-    bar = tqdm(range(steps), desc=desc, unit="step", leave=False, mininterval=1.0)
+    log: list[dict[str, float]] = []
+    best, best_score, stale = params, np.inf, 0
+    bar = tqdm(range(run.steps), desc=run.desc, unit="step", leave=False, mininterval=1.0)
     for i in bar:
         idx = jnp.asarray(pool[rng.choice(pool.size, size=size, replace=False)])
         params, state, loss, parts = step(params, state, data, idx, schedule[i], *args)
-        if i % 10 == 0 or i == steps - 1:
+        if i % 10 == 0 or i == run.steps - 1:
             entry = {"step": i, "loss": float(loss), **{k: float(v) for k, v in parts.items()}}
-            if evaluate is not None and (i % eval_every == 0 or i == steps - 1):
+            if evaluate is not None and (i % run.eval_every == 0 or i == run.steps - 1):
                 entry["holdout"] = score = float(evaluate(params))
                 if score < best_score - 1e-4:
                     best, best_score, stale = params, score, 0
@@ -194,7 +212,7 @@ def _optimise(
                     stale += 1
             log.append(entry)
             bar.set_postfix({k: f"{v:.3g}" for k, v in entry.items() if k != "step"}, refresh=False)
-            if evaluate is not None and stale >= patience:
+            if evaluate is not None and stale >= run.patience:
                 break
     return (best if evaluate is not None else params), log
 
@@ -262,17 +280,9 @@ def system_identification(
     ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
     raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
     trainer = trainer or train_step(stage_loss(physics, cfg.feature_weight, fit_cells))
+    run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
     (raw, params), log = _optimise(
-        trainer,
-        (raw0, params),
-        full,
-        cfg.sysid_steps,
-        cfg.sysid_lr,
-        "system id",
-        full.size,
-        cfg.batch_size,
-        cfg.seed,
-        args=(Stage.for_system_identification(),),
+        trainer, (raw0, params), full, full.size, run, args=(Stage.for_system_identification(),)
     )
     return raw, params, log
 
@@ -314,27 +324,19 @@ def sauce_raw(
     density_g_ml: float = 1.1,
     puddle_mm: float = 2.0,
 ) -> np.ndarray:
-    """Raw parameters [5] of a sauce given in physical units (Pa, Pa·s^n, -, g/ml, mm)."""
-    from physics.params import (
-        CONSISTENCY_PA_SN,
-        DENSITY_G_ML,
-        FLOW_INDEX,
-        WETTING_HEIGHT_MM,
-        YIELD_STRESS_PA,
-        log_unbounded,
-        unbounded,
+    """Raw parameters [5] (:class:`physics.params.LiquidRaw`'s fields, in order) of a sauce
+    given in physical units (Pa, Pa·s^n, -, g/ml, mm)."""
+    raw = raw_values(
+        Liquid,
+        {
+            "yield_stress_pa": yield_stress_pa,
+            "consistency_pa_sn": consistency_pa_sn,
+            "flow_index": flow_index,
+            "density_g_ml": density_g_ml,
+            "wetting_height_mm": puddle_mm,
+        },
     )
-
-    return np.array(
-        [
-            log_unbounded(yield_stress_pa, *YIELD_STRESS_PA),
-            log_unbounded(consistency_pa_sn, *CONSISTENCY_PA_SN),
-            unbounded(flow_index, *FLOW_INDEX),
-            unbounded(density_g_ml, *DENSITY_G_ML),
-            log_unbounded(puddle_mm, *WETTING_HEIGHT_MM),
-        ],
-        dtype=float,
-    )
+    return np.array([raw[f.name] for f in dataclasses.fields(LiquidRaw)], dtype=float)
 
 
 def start_candidates() -> np.ndarray:
@@ -377,26 +379,19 @@ def fit_encoder(
 ) -> tuple[greybox.GreyBoxParams, list]:
     """Stage 2: the encoder regresses the identified raw parameters of each trial's liquid."""
     target = target_raw[batch.liquid_index]
-    params = params.replace(encoder_bias=jnp.mean(target_raw, axis=0))
+    params = dataclasses.replace(params, encoder_bias=jnp.mean(target_raw, axis=0))
 
     def loss_fn(enc, data, idx):
         x, y = data
-        pred = jax.vmap(lambda xi: greybox.encode(params.replace(encoder=enc), xi))(x[idx])
+        pred = jax.vmap(lambda xi: greybox.encode(dataclasses.replace(params, encoder=enc), xi))(x[idx])
         err = jnp.mean((pred - y[idx]) ** 2)
         return err, {"raw_mse": err}
 
+    run = OptimiseConfig(cfg.encoder_steps, cfg.encoder_lr, batch.size, cfg.seed, "encoder")
     enc, log = _optimise(
-        train_step(loss_fn, cfg.encoder_weight_decay),
-        params.encoder,
-        (batch.x, target),
-        cfg.encoder_steps,
-        cfg.encoder_lr,
-        "encoder",
-        batch.size,
-        batch.size,
-        cfg.seed,
+        train_step(loss_fn, cfg.encoder_weight_decay), params.encoder, (batch.x, target), batch.size, run
     )
-    return params.replace(encoder=enc), log
+    return dataclasses.replace(params, encoder=enc), log
 
 
 def end_to_end(
@@ -413,20 +408,17 @@ def end_to_end(
     :func:`train_step` of :func:`stage_loss` that system identification ran; early
     stopping on ``evaluate(model params)`` when given."""
     judge = None if evaluate is None else (lambda p: evaluate(p[1]))
-    (_, params), log = _optimise(
-        trainer,
-        (table_raw, params),
-        full,
+    run = OptimiseConfig(
         cfg.finetune_steps,
         cfg.finetune_lr,
-        "end to end",
-        train_items,
         cfg.batch_size,
         cfg.seed + 1,
-        judge,
+        "end to end",
         cfg.eval_every,
         cfg.patience_evals,
-        args=(Stage.for_end_to_end(cfg),),
+    )
+    (_, params), log = _optimise(
+        trainer, (table_raw, params), full, train_items, run, judge, args=(Stage.for_end_to_end(cfg),)
     )
     return params, log
 
@@ -440,9 +432,30 @@ def holdout_split(liquids: list[str], fraction: float, seed: int) -> list[str]:
     return sorted(rng.choice(liquids, size=k, replace=False).tolist())
 
 
-def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
-    """Run the three stages. Returns a dict with ``params``, ``normaliser``, ``sysid``
-    (per-liquid physical parameters), ``log`` and ``holdout`` liquids."""
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """What :func:`fit_greybox` returns.
+
+    Attributes:
+      params: the learned parameters.
+      normaliser: the feature standardisation, fitted on the train trials not held out.
+      sysid: the identified physical parameters of each train liquid, by name
+        (``physics.greybox.properties`` without the fill).
+      holdout: the train liquids held out for early stopping (may be empty).
+      log: the loss terms of each stage ("system_identification", "encoder", "end_to_end").
+      fit_seconds: wall time of the fit, s.
+    """
+
+    params: greybox.GreyBoxParams
+    normaliser: Normaliser
+    sysid: dict[str, dict[str, float]]
+    holdout: list[str]
+    log: dict[str, list[dict[str, float]]]
+    fit_seconds: float
+
+
+def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResult:
+    """Run the three stages on the train trials ``arrays`` of the cell ``geom``."""
     t0 = time.perf_counter()
     held = holdout_split(arrays.liquids, cfg.holdout_fraction, cfg.seed)
     is_held = np.isin(arrays.liquid_names, held)
@@ -464,6 +477,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
     batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight)
     params, log_enc = fit_encoder(batch, train_raw, params, cfg)
 
+    evaluate: Callable[[greybox.GreyBoxParams], jax.Array] | None = None
     if held:
         held_arrays = arrays.subset(is_held)
         held_batch = Batch.of(held_arrays, norm, cfg.stacking_extrapolated_weight)
@@ -477,8 +491,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
             w = held_batch.stack_mask[:, None] * held_batch.stack_weight
             stack_err = jnp.sum(w * jnp.abs(lam - held_batch.stack)) / jnp.maximum(jnp.sum(w), 1.0)
             return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
-    else:
-        evaluate = None
+
     params, log_e2e = end_to_end(trainer, full, raw, params, np.flatnonzero(~is_held), cfg, evaluate)
     liquids_phys = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(
         raw,
@@ -489,22 +502,20 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> dict:
         name: {k: float(np.asarray(v)[i]) for k, v in greybox.properties(liquids_phys).items() if k != "fill_ml"}
         for i, name in enumerate(arrays.liquids)
     }
-    return {
-        "params": params,
-        "normaliser": norm,
-        "sysid": sysid,
-        "holdout": held,
-        "log": {"system_identification": log_sysid, "encoder": log_enc, "end_to_end": log_e2e},
-        "fit_seconds": time.perf_counter() - t0,
-    }
+    return FitResult(
+        params=params,
+        normaliser=norm,
+        sysid=sysid,
+        holdout=held,
+        log={"system_identification": log_sysid, "encoder": log_enc, "end_to_end": log_e2e},
+        fit_seconds=time.perf_counter() - t0,
+    )
 
 
-# Test-time refinement's settings, chosen on the held-out train liquids of six fits of the
-# simulated benchmark (fit seeds 0-2, all and 10 % of the trials; README): of 100/300
-# steps and priors 0, 0.03, 0.1, 1, these gave the lowest held-out flow error in five of
-# the six and within 0.003 ml/s of it in the sixth (``bench/refine_bench.py``). Without
-# a prior the torque alone leaves the liquid under-determined (held-out flow worse than
-# the encoder's in the three fits on all trials).
+# Test-time refinement's settings: of 100/300 steps and priors 0, 0.03, 0.1, 1, the ones
+# with the lowest flow error on the held-out train liquids of the simulated benchmark's
+# fits (``bench/refine_bench.py``; its figures are in docs/benchmarks.md). Without a prior
+# the torque alone leaves the liquid under-determined.
 REFINE_STEPS = 300
 REFINE_PRIOR_WEIGHT = 0.03
 

@@ -9,8 +9,10 @@ and whatever the method needs (normalisers, fitted constants). The grey-box mode
 - ``sysid.json`` and ``sysid.md``: the identified physical parameters of the train liquids;
 the paper's MLPs (``paper-mlp``, ``pp``) add ``params.msgpack`` with both networks.
 
-``load_model(path)`` dispatches on ``method`` and returns an object of the
-:class:`Model` protocol; ``.predict(trial)`` gives the flow curve, the stacking curve and
+``read_config(path)`` reads and checks config.json once into a :class:`ModelConfig`
+(refusing a newer version than this package, or a normaliser of the wrong length);
+``load_model(path)`` dispatches on its ``method`` and returns an object of the
+:class:`Model` protocol, built from that config; ``.predict(trial)`` gives the flow curve, the stacking curve and
 the interpretable estimates of one trial; the planner and the runner use it.
 """
 
@@ -20,29 +22,32 @@ import dataclasses
 import functools
 import json
 import os
+import re
 import shutil
 import tempfile
+from collections.abc import Callable, Mapping
 from importlib import metadata
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-from flax import serialization
+from numpy.typing import ArrayLike
 
 from fit.data import EXPLORE_DT_S, Normaliser
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at
-from ka.dataset import Liquid as DatasetLiquid
-from ka.dataset import Trial
-from ka.features import liquid_feature
-from physics import greybox, nozzle
-from physics.params import geometry_of
+from ka.dataset_records import Liquid as DatasetLiquid
+from ka.dataset_records import Trial
+from ka.features import FEATURE_DIM, liquid_feature
+
+if TYPE_CHECKING:  # JAX, flax and optax load with the first model that needs them
+    import jax
+
+    from fit.greybox_fit import Physics
+    from physics import greybox
 
 MODEL_FORMAT = "ka.model/1"
 METHODS = ("greybox", "paper-mlp", "pp", "simple", "wf")
-# Files each method's MODEL_DIR must hold (config.json always).
 # ka.predictions/1 property keys (DATA_FORMAT.md §2), in that order.
 PROPERTY_KEYS = (
     "viscosity_cp_at_10_per_s",
@@ -52,6 +57,7 @@ PROPERTY_KEYS = (
     "fill_ml",
     "density_g_ml",
 )
+# Files each method's MODEL_DIR must hold (config.json always).
 _FILES = {
     "greybox": ("params.msgpack",),
     "paper-mlp": ("params.msgpack",),
@@ -62,8 +68,8 @@ _FILES = {
 
 
 # The flow grid the planner asks for: the contract's curve has 1 s knots, too coarse for the
-# flow's onset in the first 2 s (measured: planning with the true flow on 1 s knots leaves an
-# 11.5 % mean width error on the simulated cell, on 0.05 s knots 4.2 %).
+# flow's onset in the first 2 s, where a thin, fast line is drawn (planning with the true
+# flow on 1 s knots instead leaves a larger width error on the simulated cell).
 PLAN_FLOW_T_S = np.round(np.arange(0.0, 17.0 + 1e-9, 0.05), 6)
 
 
@@ -76,6 +82,147 @@ def package_version() -> str:
         return metadata.version("kitchen-artist")
     except metadata.PackageNotFoundError:
         return "unknown"
+
+
+def _major_minor(version: str) -> tuple[int, int] | None:
+    """(major, minor) of a version string like "0.2.0" or "1.3.0.dev1", None if it has none."""
+    m = re.match(r"^(\d+)\.(\d+)", version)
+    return None if m is None else (int(m.group(1)), int(m.group(2)))
+
+
+def check_version(written_by: object, where: str, running: str | None = None) -> str:
+    """The version a MODEL_DIR was written by, refused when it is newer (major.minor) than
+    the running package: its files may hold what this version cannot read. An older one is
+    accepted (its loader says so if its parameters no longer fit); "unknown" (written by an
+    uninstalled checkout) cannot be compared and is accepted.
+
+    Raises:
+      ModelError: not a version string, or a newer one.
+    """
+    running = package_version() if running is None else running
+    if not isinstance(written_by, str) or (written_by != "unknown" and _major_minor(written_by) is None):
+        raise ModelError(f"{where}: version {written_by!r} is not a kitchen-artist version; train the model again")
+    mine, theirs = _major_minor(running), _major_minor(written_by)
+    if mine is not None and theirs is not None and theirs > mine:
+        raise ModelError(
+            f"{where}: written by kitchen-artist {written_by}, newer than this one ({running}); "
+            f"upgrade kitchen-artist to use it, or train the model again with this version"
+        )
+    return written_by
+
+
+def check_normaliser(normaliser: Normaliser, where: str, size: int = FEATURE_DIM, what: str = "33-D feature") -> None:
+    """Refuse a normaliser of another length than ``size`` (a broadcast error later), or
+    with a non-finite entry or a non-positive scale."""
+    n_mean, n_std = normaliser.mean.shape, normaliser.std.shape
+    if n_mean != (size,) or n_std != (size,):
+        raise ModelError(
+            f"{where}: {n_mean[0] if n_mean else 0} means and {n_std[0] if n_std else 0} scales, but the "
+            f"{what} has {size} entries; the model directory is damaged, train it again"
+        )
+    if not (
+        np.all(np.isfinite(normaliser.mean)) and np.all(np.isfinite(normaliser.std)) and np.all(normaliser.std > 0)
+    ):
+        raise ModelError(f"{where}: non-finite or non-positive entries; train the model again")
+
+
+def normaliser_from(obj: object, where: str, size: int = FEATURE_DIM, what: str = "33-D feature") -> Normaliser:
+    """A checked :class:`Normaliser` from its JSON object (:func:`check_normaliser`)."""
+    try:
+        normaliser = Normaliser.from_json(obj)  # type: ignore[arg-type]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(
+            f"{where}: unreadable normaliser ({type(exc).__name__}: {exc}); train the model again"
+        ) from None
+    check_normaliser(normaliser, where, size, what)
+    return normaliser
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """A MODEL_DIR's ``config.json``, read once and checked (:meth:`from_document`).
+
+    Attributes:
+      method: one of :data:`METHODS`.
+      version: the kitchen-artist version that wrote it.
+      seed: the fit's seed.
+      bottle, squeeze_profile: the cell the model is tied to.
+      feature_normaliser: the 33-D feature's standardisation, for the methods that
+        predict from the exploration (greybox: ``normaliser``; paper-mlp: the flow MLP's
+        input normaliser ``normalisers.flow.x``); None for the others.
+      document: the whole JSON object as read or written, the method's own entries
+        (``fit``, ``normalisers``, ``q_over_r`` …) included, in its key order: what
+        :meth:`to_json` writes back unchanged. Read it, never modify it.
+    """
+
+    method: str
+    version: str
+    seed: int
+    bottle: Bottle
+    squeeze_profile: SqueezeProfile
+    feature_normaliser: Normaliser | None = dataclasses.field(compare=False)  # derived from the document
+    document: Mapping[str, Any]
+
+    @classmethod
+    def new(cls, method: str, bottle: Bottle, profile: SqueezeProfile, seed: int, **extra: Any) -> ModelConfig:
+        """The config of a new model: the entries every method writes, then ``extra``."""
+        document = {
+            "format": MODEL_FORMAT,
+            "method": method,
+            "version": package_version(),
+            "seed": seed,
+            "bottle": json.loads(bottle.to_json()),
+            "squeeze_profile": json.loads(profile.to_json()),
+            "flow_t_s": FLOW_T_S.tolist(),
+            "widths_mm": STACKING_WIDTHS_MM.tolist(),
+            **extra,
+        }
+        return cls.from_document(json.loads(json.dumps(document)), "<new model>", check_new=False)
+
+    @classmethod
+    def from_document(cls, document: object, where: str, *, check_new: bool = True) -> ModelConfig:
+        """Check a parsed config.json (``where`` names it in errors). ``check_new``: refuse a
+        version newer than the running package (:func:`check_version`).
+
+        Raises:
+          ModelError: another format, an unknown method, a newer version, or a missing or
+            malformed entry (one line naming it).
+        """
+        if not isinstance(document, dict) or document.get("format") != MODEL_FORMAT:
+            raise ModelError(f"{where}: not a {MODEL_FORMAT} model")
+        method = document.get("method")
+        if method not in METHODS:
+            raise ModelError(
+                f"{where}: unknown method {method!r} (known: {', '.join(METHODS)}); "
+                f"train the model again with this version"
+            )
+        version = document.get("version")
+        version = check_version(version, where) if check_new else str(version)
+        seed = document.get("seed")
+        if not isinstance(seed, int) or isinstance(seed, bool):
+            raise ModelError(f"{where}: corrupt model (seed {seed!r} is not an integer); train it again")
+        try:
+            bottle = Bottle.from_dict(document.get("bottle"))
+            profile = SqueezeProfile.from_dict(document.get("squeeze_profile"))
+        except Exception as exc:  # noqa: BLE001 — a damaged config can fail in many ways
+            raise ModelError(f"{where}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
+        normaliser = None
+        if method == "greybox":
+            normaliser = normaliser_from(document.get("normaliser"), f"{where} normaliser")
+        elif method == "paper-mlp":
+            flow = (document.get("normalisers") or {}).get("flow") or {}
+            normaliser = normaliser_from(flow.get("x"), f"{where} normalisers.flow.x")
+        return cls(method, version, seed, bottle, profile, normaliser, document)
+
+    def to_json(self) -> str:
+        """config.json's text: the document, one space of indent, a final newline."""
+        return json.dumps(self.document, indent=1) + "\n"
+
+    def extra(self, key: str, where: str = "config.json") -> Any:
+        """A method's own entry of the document, or ModelError naming it when missing."""
+        if key not in self.document:
+            raise ModelError(f"{where}: corrupt model (no {key!r}); train it again")
+        return self.document[key]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,7 +248,7 @@ class Model(Protocol):
 
     Attributes:
       method: one of :data:`METHODS`.
-      config: the MODEL_DIR's config.json.
+      config: the MODEL_DIR's config.json, checked (:class:`ModelConfig`).
       bottle, squeeze_profile: the cell the model is tied to; ``squeeze_profile`` is the
         finger motion the planner must command for the curves to hold.
       from_exploration: True when an exploration and the total mass suffice to predict
@@ -112,7 +259,7 @@ class Model(Protocol):
     """
 
     method: str
-    config: dict
+    config: ModelConfig
     bottle: Bottle
     squeeze_profile: SqueezeProfile
     from_exploration: bool
@@ -139,16 +286,21 @@ class Model(Protocol):
         normaliser raise ModelError."""
 
 
-def rms_z_score(normaliser: Normaliser, features: np.ndarray) -> np.ndarray:
-    """RMS z-score of features [n, d] under ``normaliser`` (d entries), [n]. A feature of
-    another length is a ModelError, not a broadcast error."""
+def feature_rows(normaliser: Normaliser, features: np.ndarray) -> np.ndarray:
+    """Features as rows [n, d] of the normaliser's length d (float64); another length is a
+    ModelError naming both, not a broadcast error later."""
     x = np.atleast_2d(np.asarray(features, dtype=float))
-    if x.shape[1] != normaliser.mean.shape[0]:
+    if x.ndim != 2 or x.shape[1] != normaliser.mean.shape[0]:
         raise ModelError(
-            f"feature of {x.shape[1]} entries, but the model's normaliser has {normaliser.mean.shape[0]}; "
+            f"feature of {x.shape[-1]} entries, but the model's normaliser has {normaliser.mean.shape[0]}; "
             f"use a model fitted on ka.dataset/1 features"
         )
-    return np.sqrt(np.mean(normaliser(x) ** 2, axis=1))
+    return x
+
+
+def rms_z_score(normaliser: Normaliser, features: np.ndarray) -> np.ndarray:
+    """RMS z-score of features [n, d] under ``normaliser`` (d entries), [n]."""
+    return np.sqrt(np.mean(normaliser(feature_rows(normaliser, features)) ** 2, axis=1))
 
 
 def check_cell_matches(
@@ -181,20 +333,20 @@ def needs_more_than_features(method: str, what: str) -> ModelError:
 
 
 def _predictions(
-    q: jax.Array, lam: jax.Array, props: dict[str, jax.Array], flow_t_s: np.ndarray = FLOW_T_S
+    q: ArrayLike, lam: ArrayLike, props: Mapping[str, ArrayLike], flow_t_s: np.ndarray = FLOW_T_S
 ) -> list[Prediction]:
     """One :class:`Prediction` per row of batched curves [n, T], [n, 10] and properties [n]."""
-    q, lam = np.asarray(q, dtype=float), np.asarray(lam, dtype=float)
-    props = {k: np.asarray(v, dtype=float) for k, v in props.items()}
+    q_ml_s, lam_ml_cm = np.asarray(q, dtype=float), np.asarray(lam, dtype=float)
+    values = {k: np.asarray(v, dtype=float) for k, v in props.items()}
     return [
         Prediction(
             np.array(flow_t_s, dtype=float),
-            q[i],
+            q_ml_s[i],
             STACKING_WIDTHS_MM.copy(),
-            lam[i],
-            {k: float(v[i]) for k, v in props.items()},
+            lam_ml_cm[i],
+            {k: float(v[i]) for k, v in values.items()},
         )
-        for i in range(q.shape[0])
+        for i in range(q_ml_s.shape[0])
     ]
 
 
@@ -207,42 +359,66 @@ def on_flow_grid(prediction: Prediction, flow_t_s: np.ndarray) -> Prediction:
     return dataclasses.replace(prediction, flow_t_s=np.array(flow_t_s, dtype=float), flow_ml_s=q)
 
 
+def physics_flow_at(
+    flow_t_s: np.ndarray, knots_ml_s: np.ndarray, physics_grid_ml_s: np.ndarray, dt_s: float
+) -> np.ndarray:
+    """The grey-box flow at times ``flow_t_s`` (s) [T]: the physics' flow on its
+    integration grid (step ``dt_s``) [n, G] plus the residual correction, learned at the
+    contract's knots :data:`ka.curves.FLOW_T_S` (``knots_ml_s`` [n, 18], the corrected
+    flow there), interpolated linearly between them (it is smooth and bounded; the physics
+    carries the fast onset of the flow that 1 s knots cannot show). ml/s, [n, T]."""
+    from physics.nozzle import grid_index
+
+    grid = np.asarray(physics_grid_ml_s, dtype=float)
+    residual = np.asarray(knots_ml_s, dtype=float) - grid[:, grid_index(FLOW_T_S, grid.shape[1], dt_s)]
+    # The nearest grid point of each time taken in float32, as the compiled fine grid always
+    # was: a time half-way between two points (0.05 s on the 0.02 s grid) rounds as it did,
+    # so plans stay as they were.
+    at = grid[:, grid_index(np.asarray(flow_t_s, np.float32), grid.shape[1], dt_s)]
+    return at + np.stack([np.interp(flow_t_s, FLOW_T_S, r) for r in residual])
+
+
 class GreyBoxModel:
-    """A loaded grey-box model (the :class:`Model` protocol, plus test-time refinement)."""
+    """A loaded grey-box model (the :class:`Model` protocol, plus test-time refinement).
+
+    One compiled program per batch size gives everything a prediction needs, for any flow
+    grid: the curves at the contract's knots and the physics' flow on its integration
+    grid (:func:`physics.greybox.predict_with_flow_grid`); other flow grids are read from
+    that in numpy (:func:`physics_flow_at`), without compiling again.
+    """
 
     method = "greybox"
     from_exploration = True
 
-    def __init__(self, params: greybox.GreyBoxParams, config: dict) -> None:
+    def __init__(self, params: greybox.GreyBoxParams, config: ModelConfig) -> None:
+        import jax
+        import jax.numpy as jnp
+
+        from physics import greybox, nozzle
+        from physics.params import geometry_of
+
+        if config.method != self.method or config.feature_normaliser is None:
+            raise ModelError(f"a {config.method} config cannot make a grey-box model; pass a greybox MODEL_DIR")
         self.params = params
         self.config = config
-        self.bottle = Bottle.from_dict(config["bottle"])
-        self.squeeze_profile = SqueezeProfile.from_dict(config["squeeze_profile"])
-        self.normaliser = Normaliser.from_json(config["normaliser"])
+        self.bottle = config.bottle
+        self.squeeze_profile = config.squeeze_profile
+        self.normaliser: Normaliser = config.feature_normaliser
         self.geom = geometry_of(self.bottle, self.squeeze_profile)
-        command = jnp.asarray(nozzle.command_on_grid(self.geom), jnp.float32)
+        self._command = jnp.asarray(nozzle.command_on_grid(self.geom), jnp.float32)
         geom = self.geom
 
-        def one(x, mass_g):
-            q, lam, liquid = greybox.predict_one(params, x, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
-            return q, lam, greybox.properties(liquid)
-
-        def fine(x, mass_g, flow_t_s):
-            # The physics on the fine grid; the residual, learned on the contract's knots,
-            # interpolated between them (it is smooth and bounded; the physics carries the
-            # fast onset of the flow that 1 s knots cannot show).
-            q, lam, liquid = greybox.predict_one(params, x, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
-            q_phys, _ = greybox.physics_curves(params, liquid, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
-            q_fine, _ = greybox.physics_curves(params, liquid, geom, command, flow_t_s, STACKING_WIDTHS_MM)
-            return (
-                q_fine + jnp.interp(jnp.asarray(flow_t_s), jnp.asarray(FLOW_T_S), q - q_phys),
-                lam,
-                greybox.properties(liquid),
+        def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array) -> tuple:
+            q, q_grid, lam, liquid = greybox.predict_with_flow_grid(
+                p, x, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
             )
+            return q, q_grid, lam, greybox.properties(liquid)
 
-        self._predict_batch = jax.jit(jax.vmap(one))
-        self._fine_batch: dict[tuple, object] = {}
-        self._fine = fine
+        # The parameters are an argument, not a closure: XLA does not fold them as constants.
+        # One trial (a plan, a refill) runs unbatched: vmap's batching makes tracing the
+        # physics slower, and a one-line plan traces it on every start.
+        self._one: Callable[..., tuple] = jax.jit(one)
+        self._batch: Callable[..., tuple] = jax.jit(jax.vmap(one, (None, 0, 0, None)))
 
     def feature_distance(self, features: np.ndarray) -> np.ndarray:
         return rms_z_score(self.normaliser, features)
@@ -250,20 +426,25 @@ class GreyBoxModel:
     def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         """Predictions for features [n, 33] (their last column is the total mass, g), the
         flow curve at ``flow_t_s`` (s; default the contract's 0..17 s)."""
-        features = np.atleast_2d(np.asarray(features, dtype=float))
-        x = jnp.asarray(self.normaliser(features).astype(np.float32))
-        mass = jnp.asarray((features[:, -1] - self.bottle.mass_empty_g).astype(np.float32))
+        import jax
+
+        from physics.nozzle import DT_S
+
+        x = feature_rows(self.normaliser, features)
+        z = self.normaliser(x).astype(np.float32)
+        mass = (x[:, -1] - self.bottle.mass_empty_g).astype(np.float32)
+        if x.shape[0] == 1:  # unbatched, then a batch of one
+            one = self._one(self.params, z[0], mass[0], self._command)
+            q, q_grid, lam, props = jax.tree.map(lambda a: np.asarray(a)[None], one)
+        else:
+            q, q_grid, lam, props = self._batch(self.params, z, mass, self._command)
         grid = np.asarray(flow_t_s, dtype=float)
         if np.array_equal(grid, FLOW_T_S):
-            return _predictions(*self._predict_batch(x, mass))
-        key = tuple(np.round(grid, 9))
-        if key not in self._fine_batch:
-            fine, t = self._fine, np.asarray(grid, np.float32)
-            self._fine_batch[key] = jax.jit(jax.vmap(lambda xi, mi: fine(xi, mi, t)))
-        return _predictions(*self._fine_batch[key](x, mass), flow_t_s=grid)
+            return _predictions(q, lam, props)
+        return _predictions(physics_flow_at(grid, np.asarray(q), np.asarray(q_grid), DT_S), lam, props, flow_t_s=grid)
 
     @functools.cached_property
-    def _physics(self):
+    def _physics(self) -> Physics:
         """The refinement's cell physics, one per model, so its jitted refinement is reused."""
         from fit.greybox_fit import Physics
 
@@ -273,11 +454,14 @@ class GreyBoxModel:
         """Predictions after test-time refinement: each trial's liquid parameters are
         fitted to its own exploration through the torque model, starting from (and held
         near) the encoder's estimate (``fit.greybox_fit.refine_liquids``; ``steps``
-        default ``REFINE_STEPS``). Measured on the simulated benchmark it lowers the fill
-        error, and the flow error on held-out liquids, but not reliably on the test sauces
-        (README)."""
+        default ``REFINE_STEPS``). What it gains, and where it does not, is measured by
+        ``bench/refine_bench.py`` (docs/benchmarks.md)."""
+        import jax
+        import jax.numpy as jnp
+
         from fit.data import explore_grid
         from fit.greybox_fit import REFINE_STEPS, refine_liquids
+        from physics import greybox
 
         steps = REFINE_STEPS if steps is None else steps
 
@@ -299,7 +483,7 @@ class GreyBoxModel:
 
     @property
     def description(self) -> str:
-        return f"greybox (kitchen-artist {self.config.get('version')}, encoder only)"
+        return f"greybox (kitchen-artist {self.config.version}, encoder only)"
 
     def predict(self, trial: Trial, liquid: DatasetLiquid | None = None) -> Prediction:
         """Prediction for one recorded trial (its exploration and total mass; ``liquid``
@@ -340,15 +524,13 @@ def write_model_dir(out_dir: Path, files: dict[str, bytes | str], *, overwrite: 
             shutil.rmtree(tmp)
 
 
-def config_json(config: dict) -> str:
-    return json.dumps(config, indent=1) + "\n"
-
-
-def greybox_files(params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict) -> dict[str, bytes | str]:
+def greybox_files(params: greybox.GreyBoxParams, config: ModelConfig, log: dict, sysid: dict) -> dict[str, bytes | str]:
     """The files of a grey-box MODEL_DIR."""
+    from flax import serialization
+
     return {
         "params.msgpack": serialization.to_bytes(params),
-        "config.json": config_json(config),
+        "config.json": config.to_json(),
         "training_log.json": json.dumps(log) + "\n",
         "sysid.json": json.dumps(sysid, indent=1) + "\n",
         "sysid.md": sysid_table(sysid),
@@ -356,7 +538,13 @@ def greybox_files(params: greybox.GreyBoxParams, config: dict, log: dict, sysid:
 
 
 def save_model(
-    out_dir: Path, params: greybox.GreyBoxParams, config: dict, log: dict, sysid: dict, *, overwrite: bool = False
+    out_dir: Path,
+    params: greybox.GreyBoxParams,
+    config: ModelConfig,
+    log: dict,
+    sysid: dict,
+    *,
+    overwrite: bool = False,
 ) -> None:
     """Write a grey-box MODEL_DIR atomically (:func:`write_model_dir`)."""
     write_model_dir(out_dir, greybox_files(params, config, log, sysid), overwrite=overwrite)
@@ -373,8 +561,9 @@ def sysid_table(sysid: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def read_config(path: Path) -> dict:
-    """The config.json of MODEL_DIR ``path`` (format and method checked), or ModelError."""
+def read_config(path: Path) -> ModelConfig:
+    """The checked config.json of MODEL_DIR ``path`` (:meth:`ModelConfig.from_document`;
+    the method's files present), or ModelError."""
     if not path.is_dir():
         raise ModelError(
             f"{path}: no such model directory; train one with python -m fit.train --data TRAIN.h5 --out {path}"
@@ -382,41 +571,55 @@ def read_config(path: Path) -> dict:
     if not (path / "config.json").is_file():
         raise ModelError(f"{path}: missing config.json; the model directory is incomplete, train it again")
     try:
-        config = json.loads((path / "config.json").read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        document = json.loads((path / "config.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{path}/config.json: unreadable ({exc}); train the model again") from None
-    if not isinstance(config, dict) or config.get("format") != MODEL_FORMAT:
-        raise ModelError(f"{path}/config.json: not a {MODEL_FORMAT} model")
-    method = config.get("method")
-    if method not in METHODS:
-        raise ModelError(
-            f"{path}: unknown method {method!r} (known: {', '.join(METHODS)}); train the model again with this version"
-        )
-    for name in _FILES[method]:
+    method = document.get("method") if isinstance(document, dict) else None
+    for name in _FILES.get(method, ()) if isinstance(method, str) else ():
         if not (path / name).is_file():
             raise ModelError(f"{path}: missing {name}; the model directory is incomplete, train it again")
-    return config
+    return ModelConfig.from_document(document, f"{path}/config.json")
 
 
-def _load_greybox(path: Path, config: dict) -> GreyBoxModel:
+def shape_mismatch(template: Any, params: Any) -> str | None:
+    """The first leaf whose shape differs between two pytrees of one structure, as text."""
+    import jax
+
+    found = jax.tree_util.tree_flatten_with_path(template)[0]
+    got = jax.tree_util.tree_leaves(params)
+    for (path, want), have in zip(found, got):
+        if tuple(want.shape) != tuple(np.shape(have)):
+            return f"{jax.tree_util.keystr(path)} has shape {tuple(np.shape(have))}, expected {tuple(want.shape)}"
+    return None
+
+
+def _load_greybox(path: Path, config: ModelConfig) -> GreyBoxModel:
+    from flax import serialization
+
+    from physics import greybox
+
+    # The template's structure and shapes only, traced but not run (nothing compiled).
+    template = greybox.params_shapes(FEATURE_DIM)
     try:
-        template = greybox.init_params(jax.random.PRNGKey(0), len(config["normaliser"]["mean"]))
         params = serialization.from_bytes(template, (path / "params.msgpack").read_bytes())
-        Bottle.from_dict(config["bottle"]), SqueezeProfile.from_dict(config["squeeze_profile"])
+        problem = shape_mismatch(template, params)
     except Exception as exc:  # noqa: BLE001 — msgpack/flax raise many types on a damaged file
-        written_by = config.get("version")
-        if written_by is not None and written_by != package_version():
+        problem = f"{type(exc).__name__}: {exc}"
+    if problem is not None:
+        if config.version != package_version():
             raise ModelError(
-                f"{path}: trained with kitchen-artist {written_by}, whose grey-box parameters "
+                f"{path}: trained with kitchen-artist {config.version}, whose grey-box parameters "
                 f"differ from this version's ({package_version()}); train it again"
-            ) from None
-        raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
+            )
+        raise ModelError(f"{path}: corrupt model ({problem}); train it again")
     check_finite(path, params)
     return GreyBoxModel(params, config)
 
 
-def check_finite(path: Path, params) -> None:
+def check_finite(path: Path, params: Any) -> None:
     """Refuse parameters with NaN or infinite leaves."""
+    import jax
+
     leaves = jax.tree_util.tree_leaves(params)
     if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
         raise ModelError(f"{path}/params.msgpack: non-finite parameters; train the model again")
@@ -428,54 +631,33 @@ def load_model(path: str | os.PathLike[str], method: str | None = None) -> Model
     method than ``method`` when that is given."""
     path = Path(path)
     config = read_config(path)
-    if method is not None and config["method"] != method:
+    if method is not None and config.method != method:
         raise ModelError(
-            f"{path} is a {config['method']} model, not {method}; pass a {method} "
+            f"{path} is a {config.method} model, not {method}; pass a {method} "
             f"MODEL_DIR or train one with python -m fit.train --method {method}"
         )
-    if config["method"] == "greybox":
+    if config.method == "greybox":
         return _load_greybox(path, config)
-    if config["method"] in ("paper-mlp", "pp"):
+    if config.method in ("paper-mlp", "pp"):
         from fit.baselines.paper_mlp import load_mlp_model
 
         return load_mlp_model(path, config)
-    if config["method"] == "simple":
+    if config.method == "simple":
         from fit.baselines.simple import SimpleModel
 
-        return SimpleModel.from_config(path, config)
+        return SimpleModel(config, path)
     from fit.baselines.wf import WeightFeedbackModel
 
-    return WeightFeedbackModel.from_config(path, config)
+    return WeightFeedbackModel(config, path)
 
 
-def common_config(method: str, bottle: Bottle, profile: SqueezeProfile, seed: int, **extra) -> dict:
-    """The part of config.json every method writes."""
-    return {
-        "format": MODEL_FORMAT,
-        "method": method,
-        "version": package_version(),
-        "seed": seed,
-        "bottle": json.loads(bottle.to_json()),
-        "squeeze_profile": json.loads(profile.to_json()),
-        "flow_t_s": FLOW_T_S.tolist(),
-        "widths_mm": STACKING_WIDTHS_MM.tolist(),
-        **extra,
-    }
-
-
-def base_config(bottle: Bottle, profile: SqueezeProfile, normaliser: Normaliser, seed: int, **extra) -> dict:
-    """The config.json of a new grey-box model."""
-    return common_config(
+def base_config(
+    bottle: Bottle, profile: SqueezeProfile, normaliser: Normaliser, seed: int, **extra: Any
+) -> ModelConfig:
+    """The config of a new grey-box model."""
+    return ModelConfig.new(
         "greybox", bottle, profile, seed, normaliser=normaliser.to_json(), explore_dt_s=EXPLORE_DT_S, **extra
     )
-
-
-def config_bottle_profile(path: Path, config: dict) -> tuple[Bottle, SqueezeProfile]:
-    """The bottle and squeeze profile of a config, or ModelError for a damaged one."""
-    try:
-        return Bottle.from_dict(config["bottle"]), SqueezeProfile.from_dict(config["squeeze_profile"])
-    except Exception as exc:  # noqa: BLE001 — a damaged config can fail in many ways
-        raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
 
 
 def stacking_or_nan(liquid: DatasetLiquid | None) -> np.ndarray:

@@ -12,7 +12,8 @@ import numpy as np
 
 from fit.model import PROPERTY_KEYS, ModelError, load_model
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
-from ka.dataset import DatasetError, load_dataset
+from ka.dataset import load_dataset
+from ka.dataset_records import DatasetError
 from ka.features import features_of
 from ka.files import atomic_write_json
 
@@ -33,7 +34,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--refine",
         action="store_true",
         help="refine each sauce's parameters by fitting the torque model to its exploration "
-        "(about 20 s for 440 trials on 2 CPU cores; see the README)",
+        "(slower than the encoder alone; its cost and effect are in docs/benchmarks.md)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     return p.parse_args(argv)

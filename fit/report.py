@@ -19,7 +19,8 @@ import numpy as np
 from fit.evaluate import LINE_LENGTH_MM, ORACLE, EvalConfig, EvaluationError, evaluate
 from fit.metrics import LINE_END_TRIM, mean_scores
 from fit.model import ModelError
-from ka.dataset import DatasetError, load_dataset
+from ka.dataset import load_dataset
+from ka.dataset_records import DatasetError
 from ka.files import atomic_write
 
 LABELS = {
@@ -31,7 +32,7 @@ LABELS = {
     ORACLE: "Oracle (true curves)",
 }
 # The paper's Tables II and III (paper.tex §IV-C, §IV-D), on the real UR5e cell.
-PAPER = {
+PAPER: dict[str, dict[str, float | None]] = {
     "paper-mlp": {"flow": 0.096, "stack": 0.039, "err": 3.06, "std": 0.98, "err_pct": 28.8, "std_pct": 8.4},
     "simple": {"flow": 0.227, "stack": None, "err": 6.44, "std": 0.94, "err_pct": 50.2, "std_pct": 12.6},
     "pp": {"flow": 0.091, "stack": 0.045, "err": 3.16, "std": 1.11, "err_pct": 25.9, "std_pct": 13.3},
@@ -189,13 +190,16 @@ def _pick_trials(res: dict) -> list[int]:
 
 def figure_curves(res: dict, path: Path) -> None:
     """Paper Fig. 3, last two columns: predicted vs true flow and stacking curves."""
+    from matplotlib.figure import Figure
+
     from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
-    from ka.plots import plt, save_figure_atomic
+    from ka.plots import save_figure_atomic
 
     test = res["test"]
     rows = _pick_trials(res)
     methods = [m for m in ("greybox", "paper-mlp", "pp") if m in res["runs"]]
-    fig, axes = plt.subplots(len(rows), 2, figsize=(8, 2.4 * len(rows)), squeeze=False)
+    fig = Figure(figsize=(8, 2.4 * len(rows)))
+    axes = fig.subplots(len(rows), 2, squeeze=False)
     for r, i in enumerate(rows):
         ax_q, ax_l = axes[r]
         ax_q.plot(FLOW_T_S, test.flow_ml_s[i], "k-", lw=2, label="measured")
@@ -217,12 +221,15 @@ def figure_curves(res: dict, path: Path) -> None:
 def figure_width_errors(res: dict, path: Path) -> None:
     """Paper Fig. 6 style: width error % (bars) and along-line std % (error bars) per test
     sauce and fill, for every method and the oracle."""
-    from ka.plots import plt, save_figure_atomic
+    from matplotlib.figure import Figure
+
+    from ka.plots import save_figure_atomic
 
     test = res["test"]
     methods = [m for m in res["runs"]] + [ORACLE]
     keys = sorted({(r["liquid"], r["fill_ml"]) for r in res["strokes"][ORACLE]})
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(keys) + 2), 3.4))
+    fig = Figure(figsize=(max(6.0, 0.55 * len(keys) + 2), 3.4))
+    ax = fig.subplots()
     width = 0.8 / len(methods)
     for j, m in enumerate(methods):
         err, std = [], []
@@ -252,12 +259,15 @@ def figure_width_errors(res: dict, path: Path) -> None:
 def figure_strokes(res: dict, path: Path) -> None:
     """Paper Fig. 5 style: the drawn lines (true deposit widths) of three test sauces at
     the fill nearest 400 ml, one panel per method; rows: targets 5–20 mm."""
-    from ka.plots import plt, save_figure_atomic
+    from matplotlib.figure import Figure
+
+    from ka.plots import save_figure_atomic
 
     test = res["test"]
     picks = _pick_trials(res)
     methods = [ORACLE] + [m for m in res["runs"]]
-    fig, axes = plt.subplots(len(picks), len(methods), figsize=(1.9 * len(methods), 2.0 * len(picks)), squeeze=False)
+    fig = Figure(figsize=(1.9 * len(methods), 2.0 * len(picks)))
+    axes = fig.subplots(len(picks), len(methods), squeeze=False)
     for r, i in enumerate(picks):
         for c, m in enumerate(methods):
             ax = axes[r][c]

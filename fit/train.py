@@ -16,7 +16,8 @@ import numpy as np
 
 from fit.data import FitDataError, TrialArrays, trial_arrays
 from fit.model import METHODS, Model, ModelError, base_config, greybox_files, write_model_dir
-from ka.dataset import Dataset, DatasetError, load_dataset
+from ka.dataset import load_dataset
+from ka.dataset_records import Dataset, DatasetError
 
 # Fewer optimisation steps / epochs for --fast (tests, demos); the defaults are the real fits.
 FAST_MLP_EPOCHS = 60
@@ -103,16 +104,14 @@ def fit_model(
         config = base_config(
             bottle,
             profile,
-            result["normaliser"],
+            result.normaliser,
             seed,
             fit=dataclasses.asdict(cfg),
-            holdout_liquids=result["holdout"],
+            holdout_liquids=result.holdout,
             fit_seconds=round(time.perf_counter() - t0, 2),
             **extra,
         )
-        return GreyBoxModel(result["params"], config), greybox_files(
-            result["params"], config, result["log"], result["sysid"]
-        )
+        return GreyBoxModel(result.params, config), greybox_files(result.params, config, result.log, result.sysid)
     if method in ("paper-mlp", "pp"):
         from fit.baselines.paper_mlp import EPOCHS, fit_mlp_method
 
@@ -155,7 +154,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     extra = ""
     if args.method == "greybox":
-        holdout = model.config.get("holdout_liquids") or []
+        holdout = model.config.document.get("holdout_liquids") or []
         extra = f" (hold-out for early stopping: {', '.join(holdout) or 'none'})"
     print(
         f"wrote {args.out}: {args.method} model fitted on {len(arrays.ids)} trials of "

@@ -33,8 +33,8 @@ strictly increasing with d log A / d log w in [1, 2]: the law is invertible, and
 
 Everything here is pure jax (jit, vmap, grad); SI internally, mm / mm² / ml/cm at the
 interface. The learned constants of the block live in :class:`BeadCell` as
-unconstrained raw scalars; :func:`bead_constants` is the one place they map to physical
-values.
+unconstrained raw scalars, the twin of :class:`BeadCellPhysical` (the convention of
+``physics.params``).
 """
 
 from __future__ import annotations
@@ -46,18 +46,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from physics.params import Liquid, bounded, log_bounded, log_unbounded, unbounded
+from physics.params import Liquid, learned, physical_params, to_physical, to_raw
 
 Array = jax.Array
 
 G_M_S2 = 9.81
 ML_CM_TO_MM2 = 100.0  # 1 ml/cm = 1000 mm³ / 10 mm
 _LOG_MM2_PER_M2 = math.log(1e6)
-
-# Ranges of the learned constants (physical).
-READ_TIME_S = (1.0, 600.0)  # from laying a line to reading its width
-SPREAD_PREFACTOR = (0.5, 2.5)  # c of the gravity-current law
-SMOOTHNESS = (2.0, 8.0)  # p of the smooth max / min between regimes
 
 # Defaults.
 # Huppert (1982) planar current: x_N = 1.411 (rho g (A/2)^3 t / (3 mu))^(1/5), so
@@ -89,57 +84,43 @@ _LOG_NO_AREA = -1e4
 
 @struct.dataclass
 class BeadCell:
-    """Learned constants of the stacking block, unconstrained raw scalars.
-
-    Map them to physical values with :func:`bead_constants`; make one with
-    :func:`init_bead_cell`.
-
-    Attributes:
-      read_time: raw of ``read_time_s`` (log-bounded to :data:`READ_TIME_S`).
-      spread_prefactor: raw of ``spread_prefactor`` (bounded to :data:`SPREAD_PREFACTOR`).
-      smoothness: raw of ``smoothness`` (bounded to :data:`SMOOTHNESS`).
-    """
+    """Learned constants of the stacking block, unconstrained raw scalars: the raw twin
+    of :class:`BeadCellPhysical` (:func:`bead_cell_physical`); make one with
+    :func:`init_bead_cell`."""
 
     read_time: Array
     spread_prefactor: Array
     smoothness: Array
 
 
-@struct.dataclass
-class BeadConstants:
+@physical_params(raw=BeadCell)
+class BeadCellPhysical:
     """Physical values of a :class:`BeadCell`.
 
     Attributes:
-      read_time_s: time from laying a line to reading its width, s.
-      spread_prefactor: c of the gravity-current law, -.
-      smoothness: exponent p of the smooth max / min between regimes, -.
+      read_time_s: time from laying a line to reading its width.
+      spread_prefactor: c of the gravity-current law.
+      smoothness: exponent p of the smooth max / min between regimes.
     """
 
-    read_time_s: Array
-    spread_prefactor: Array
-    smoothness: Array
+    read_time_s: Array = learned("read_time", 1.0, 600.0, "s", log=True, default=DEFAULT_READ_TIME_S)
+    spread_prefactor: Array = learned("spread_prefactor", 0.5, 2.5, "-", default=DEFAULT_SPREAD_PREFACTOR)
+    smoothness: Array = learned("smoothness", 2.0, 8.0, "-", default=DEFAULT_SMOOTHNESS)
 
 
-def bead_constants(cell: BeadCell) -> BeadConstants:
-    """Physical values of the raw ``cell`` (the one place raw maps to physical)."""
-    return BeadConstants(
-        read_time_s=log_bounded(cell.read_time, *READ_TIME_S),
-        spread_prefactor=bounded(cell.spread_prefactor, *SPREAD_PREFACTOR),
-        smoothness=bounded(cell.smoothness, *SMOOTHNESS),
-    )
+def bead_cell_physical(cell: BeadCell) -> BeadCellPhysical:
+    """Physical values of the raw ``cell`` (``physics.params.to_physical``)."""
+    return to_physical(cell, BeadCellPhysical)
 
 
-def init_bead_cell(
-    read_time_s: float = DEFAULT_READ_TIME_S,
-    spread_prefactor: float = DEFAULT_SPREAD_PREFACTOR,
-    smoothness: float = DEFAULT_SMOOTHNESS,
-) -> BeadCell:
-    """A raw :class:`BeadCell` whose physical values are the given ones (scalars)."""
-    return BeadCell(
-        read_time=jnp.asarray(log_unbounded(read_time_s, *READ_TIME_S)),
-        spread_prefactor=jnp.asarray(unbounded(spread_prefactor, *SPREAD_PREFACTOR)),
-        smoothness=jnp.asarray(unbounded(smoothness, *SMOOTHNESS)),
-    )
+def init_bead_cell(**physical: float) -> BeadCell:
+    """A raw :class:`BeadCell` at the defaults of :class:`BeadCellPhysical`, with any field
+    overridden by keyword in physical units, e.g. ``init_bead_cell(read_time_s=60.0)``.
+
+    Raises:
+      TypeError: an unknown field name (the message lists the valid ones).
+    """
+    return to_raw(BeadCell, BeadCellPhysical, **physical)
 
 
 def _positive(x: Array) -> tuple[Array, Array]:
@@ -159,7 +140,7 @@ def _positive(x: Array) -> tuple[Array, Array]:
 
 def _log_area_m2(cell: BeadCell, liquid: Liquid, log_width_m: Array) -> Array:
     """log of the area (m²) a bead of width exp(log_width_m) m needs; broadcast shape."""
-    const = bead_constants(cell)
+    const = bead_cell_physical(cell)
     p = const.smoothness
     rho_g = liquid.density_g_ml * 1000.0 * G_M_S2  # N/m³
     n = liquid.flow_index

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from typing import Any, cast
 
 import flax.linen as nn
 import jax
@@ -25,7 +26,7 @@ import numpy as np
 from flax import struct
 
 from physics import bead, nozzle, slosh
-from physics.params import Geometry, Liquid, LiquidRaw, liquid_from_raw
+from physics.params import Geometry, Liquid, LiquidRaw, bounds_of, liquid_from_raw
 
 Array = jax.Array
 FLOW_RESIDUAL_ML_S = 0.25  # the flow residual can move a point by at most this
@@ -47,6 +48,18 @@ class MLP(nn.Module):
         init = nn.initializers.zeros if self.zero_init else nn.initializers.lecun_normal()
         return nn.Dense(self.out, kernel_init=init)(x)
 
+    def variable_shapes(self, in_dim: int) -> dict[str, Any]:
+        """The structure of ``self.init(key, x)`` for inputs of ``in_dim`` entries, with
+        ``jax.ShapeDtypeStruct`` leaves, without running flax's init: a compact module
+        names its layers Dense_0, Dense_1, … (tests hold this to ``jax.eval_shape``)."""
+        widths = (in_dim, *self.hidden, self.out)
+        dtype = jnp.result_type(float)
+        layers = {
+            f"Dense_{i}": {"bias": jax.ShapeDtypeStruct((b,), dtype), "kernel": jax.ShapeDtypeStruct((a, b), dtype)}
+            for i, (a, b) in enumerate(zip(widths[:-1], widths[1:]))
+        }
+        return {"params": layers}
+
 
 ENCODER = MLP(hidden=(32,), out=N_LIQUID_RAW)
 FLOW_RESIDUAL = MLP(hidden=(32,), out=18, zero_init=True)
@@ -57,29 +70,33 @@ STACKING_RESIDUAL = MLP(hidden=(32,), out=10, zero_init=True)
 class GreyBoxParams:
     """Everything the grey-box model learns."""
 
-    encoder: dict
+    encoder: Any  # flax variables of ENCODER
     encoder_bias: Array  # [5]: raw-parameter offset (the system-identified mean)
     nozzle: nozzle.NozzleCell
     slosh: slosh.SloshCell
     bead: bead.BeadCell
-    flow_residual: dict
-    stacking_residual: dict
+    flow_residual: Any  # flax variables of FLOW_RESIDUAL
+    stacking_residual: Any  # flax variables of STACKING_RESIDUAL
 
 
 def raw_to_liquid(raw5: Array, liquid_mass_g: Array, geom: Geometry) -> Liquid:
-    """Liquid parameters from the 5 raw outputs and the measured liquid mass; the fill is
-    mass / density, clipped into the bottle."""
-    zero = jnp.zeros_like(raw5[..., 0])
-    liquid = liquid_from_raw(
-        LiquidRaw(raw5[..., 0], raw5[..., 1], raw5[..., 2], raw5[..., 3], zero, raw5[..., 4]), geom.capacity_ml
-    )
-    fill = jnp.clip(liquid_mass_g / liquid.density_g_ml, 0.02 * geom.capacity_ml, 0.98 * geom.capacity_ml)
-    return liquid.replace(fill_ml=fill)
+    """Liquid parameters from the 5 raw outputs [..., 5] (the fields of
+    :class:`physics.params.LiquidRaw`, in order) and the measured liquid mass, g; the fill
+    is mass / density, clipped into the bottle."""
+    raw = LiquidRaw(*(raw5[..., i] for i in range(N_LIQUID_RAW)))
+    density_g_ml = bounds_of(Liquid)["density_g_ml"].to_physical(raw.density)
+    fill = jnp.clip(liquid_mass_g / density_g_ml, 0.02 * geom.capacity_ml, 0.98 * geom.capacity_ml)
+    return liquid_from_raw(raw, fill)
+
+
+def _apply(module: MLP, variables: Any, x: Array) -> Array:
+    """``module.apply`` of one input (flax types its result loosely)."""
+    return cast(Array, module.apply(variables, x))
 
 
 def encode(params: GreyBoxParams, feature_norm: Array) -> Array:
     """Raw liquid parameters [..., 5] from the normalised feature [..., F]."""
-    return ENCODER.apply(params.encoder, feature_norm) + params.encoder_bias
+    return _apply(ENCODER, params.encoder, feature_norm) + params.encoder_bias
 
 
 def physics_curves(
@@ -100,10 +117,10 @@ def physics_curves(
 def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, lam_phys: Array) -> tuple[Array, Array]:
     """Apply the bounded residual corrections to one trial's physics curves."""
     q_in = jnp.concatenate([feature_norm, q_phys])
-    q = q_phys + FLOW_RESIDUAL_ML_S * jnp.tanh(FLOW_RESIDUAL.apply(params.flow_residual, q_in))
+    q = q_phys + FLOW_RESIDUAL_ML_S * jnp.tanh(_apply(FLOW_RESIDUAL, params.flow_residual, q_in))
     log_phys = jnp.log(jnp.maximum(lam_phys, 1e-4))
     lam_in = jnp.concatenate([feature_norm, log_phys])
-    r = STACKING_RESIDUAL_LOG * jnp.tanh(STACKING_RESIDUAL.apply(params.stacking_residual, lam_in))
+    r = STACKING_RESIDUAL_LOG * jnp.tanh(_apply(STACKING_RESIDUAL, params.stacking_residual, lam_in))
     # The residual moves the curve's level (r[0]) and scales each of its log-increments
     # (r[1:]) by a positive factor, so the corrected curve increases wherever the bead
     # law does: the planner inverts it (wider lines need more sauce).
@@ -156,15 +173,37 @@ def predict_from_raw(
     return q, lam, liquid
 
 
+def predict_with_flow_grid(
+    params: GreyBoxParams,
+    feature_norm: Array,
+    liquid_mass_g: Array,
+    geom: Geometry,
+    command_mm: Array,
+    flow_t_s: np.ndarray,
+    widths_mm: np.ndarray,
+) -> tuple[Array, Array, Array, Liquid]:
+    """:func:`predict_one` (with the residuals) that also returns the physics' measured flow
+    on the whole integration grid (``nozzle.time_grid``), from the same one squeeze, so a
+    caller can read the flow at other times without another rollout: (flow at
+    ``flow_t_s`` [18] ml/s, physics flow on the grid [T] ml/s, stacking curve
+    [len(widths_mm)] ml/cm, liquid)."""
+    liquid = raw_to_liquid(encode(params, feature_norm), liquid_mass_g, geom)
+    q_grid = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)["measured_flow_ml_s"]
+    q_phys = q_grid[nozzle.grid_index(flow_t_s, command_mm.shape[0])]
+    lam_phys = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))
+    q, lam = with_residuals(params, feature_norm, q_phys, lam_phys)
+    return q, q_grid, lam, liquid
+
+
 @functools.partial(jax.jit, static_argnums=1)
-def _init_mlps(key: Array, feature_dim: int) -> tuple[dict, dict, dict]:
+def _init_mlps(key: Array, feature_dim: int) -> tuple[Any, Any, Any]:
     """Encoder, flow-residual and stacking-residual weights from ``key``. Jitted: flax's
-    init run op by op compiles each of its small operations (3 s of a fit; 0.5 s so)."""
+    init run op by op compiles each of its small operations."""
     k_enc, k_q, k_l = jax.random.split(key, 3)
     return (
         ENCODER.init(k_enc, jnp.zeros(feature_dim)),
-        FLOW_RESIDUAL.init(k_q, jnp.zeros(feature_dim + 18)),
-        STACKING_RESIDUAL.init(k_l, jnp.zeros(feature_dim + 10)),
+        FLOW_RESIDUAL.init(k_q, jnp.zeros(feature_dim + FLOW_RESIDUAL.out)),
+        STACKING_RESIDUAL.init(k_l, jnp.zeros(feature_dim + STACKING_RESIDUAL.out)),
     )
 
 
@@ -180,6 +219,21 @@ def init_params(key: Array, feature_dim: int, encoder_bias: Array | None = None)
         flow_residual=flow_residual,
         stacking_residual=stacking_residual,
     )
+
+
+def params_shapes(feature_dim: int) -> GreyBoxParams:
+    """The structure of :func:`init_params` with ``jax.ShapeDtypeStruct`` leaves, nothing
+    traced or compiled: the template to read a saved model into."""
+    params = GreyBoxParams(
+        encoder=ENCODER.variable_shapes(feature_dim),
+        encoder_bias=jnp.zeros(N_LIQUID_RAW),
+        nozzle=nozzle.init_nozzle_cell(),
+        slosh=slosh.init_slosh_cell(),
+        bead=bead.init_bead_cell(),
+        flow_residual=FLOW_RESIDUAL.variable_shapes(feature_dim + FLOW_RESIDUAL.out),
+        stacking_residual=STACKING_RESIDUAL.variable_shapes(feature_dim + STACKING_RESIDUAL.out),
+    )
+    return jax.tree.map(lambda a: jax.ShapeDtypeStruct(np.shape(a), a.dtype), params)
 
 
 def properties(liquid: Liquid) -> dict[str, Array]:

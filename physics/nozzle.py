@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from physics.params import Geometry, Liquid, bounded, log_bounded, log_unbounded, unbounded
+from physics.params import Geometry, Liquid, learned, physical_params, to_physical, to_raw
 
 Array = jax.Array
 G_M_S2 = 9.81
@@ -34,8 +34,8 @@ ORIENTATION_ALPHA = 0.8  # share of the yield pressure the plug holds at rest (e
 
 @struct.dataclass
 class NozzleCell:
-    """Learned constants of the squeeze (raw, unconstrained). Physical ranges in
-    :func:`nozzle_physical`."""
+    """Learned constants of the squeeze (raw, unconstrained): the raw twin of
+    :class:`NozzleCellPhysical` (:func:`nozzle_cell_physical`). Each field a scalar."""
 
     squeezed_length: Array
     spread: Array
@@ -48,50 +48,47 @@ class NozzleCell:
     neck: Array
 
 
-_RANGES = {
-    "squeezed_length": ("log", 0.005, 0.3),  # m: axial length of the squeezed section
-    "spread": ("lin", 0.0, 6.0),  # m/m: extra squeezed length per indentation
-    "wall_mm": ("lin", 0.0, 4.0),  # mm: both walls between the fingers
-    "compliance": ("log", 1e-12, 2e-8),  # m³/Pa: the wall bulges under pressure
-    "nozzle_length": ("log", 1e-3, 0.2),  # m: equivalent pipe length
-    "polytropic": ("lin", 1.0, 1.4),  # -: isothermal .. adiabatic air
-    "gripper_lag": ("log", 1e-3, 0.5),  # s: finger position loop
-    "scale_lag": ("log", 1e-2, 2.0),  # s: scale and derivative smoothing
-    "neck": ("log", 1e-3, 0.1),  # m: liquid column below the body
-}
-_DEFAULTS = {
-    "squeezed_length": 0.05,
-    "spread": 2.0,
-    "wall_mm": 2.0,
-    "compliance": 2e-9,
-    "nozzle_length": 0.02,
-    "polytropic": 1.2,
-    "gripper_lag": 0.06,
-    "scale_lag": 0.3,
-    "neck": 0.025,
-}
+@physical_params(raw=NozzleCell)
+class NozzleCellPhysical:
+    """The squeeze constants in physical units; defaults: a 16 oz LDPE squeeze bottle
+    (estimated).
 
+    Attributes:
+      squeezed_length_m: axial length of the squeezed section.
+      spread_m_m: extra squeezed length per indentation.
+      wall_mm: both walls between the fingers.
+      compliance_m3_pa: the wall bulges under pressure.
+      nozzle_length_m: length of the equivalent pipe.
+      polytropic: exponent of the air pocket, isothermal (1) .. adiabatic (1.4).
+      gripper_lag_s: time constant of the finger position loop.
+      scale_lag_s: time constant of the scale and its derivative's smoothing.
+      neck_m: liquid column below the body.
+    """
 
-def _to_physical(name: str, raw: Array) -> Array:
-    kind, lo, hi = _RANGES[name]
-    return log_bounded(raw, lo, hi) if kind == "log" else bounded(raw, lo, hi)
-
-
-def _to_raw(name: str, value: float) -> float:
-    kind, lo, hi = _RANGES[name]
-    return float(log_unbounded(value, lo, hi) if kind == "log" else unbounded(value, lo, hi))
+    squeezed_length_m: Array = learned("squeezed_length", 0.005, 0.3, "m", log=True, default=0.05)
+    spread_m_m: Array = learned("spread", 0.0, 6.0, "m/m", default=2.0)
+    wall_mm: Array = learned("wall_mm", 0.0, 4.0, "mm", default=2.0)
+    compliance_m3_pa: Array = learned("compliance", 1e-12, 2e-8, "m³/Pa", log=True, default=2e-9)
+    nozzle_length_m: Array = learned("nozzle_length", 1e-3, 0.2, "m", log=True, default=0.02)
+    polytropic: Array = learned("polytropic", 1.0, 1.4, "-", default=1.2)
+    gripper_lag_s: Array = learned("gripper_lag", 1e-3, 0.5, "s", log=True, default=0.06)
+    scale_lag_s: Array = learned("scale_lag", 1e-2, 2.0, "s", log=True, default=0.3)
+    neck_m: Array = learned("neck", 1e-3, 0.1, "m", log=True, default=0.025)
 
 
 def init_nozzle_cell(**physical: float) -> NozzleCell:
-    """Raw cell parameters for physical values (defaults: a 16 oz LDPE squeeze bottle,
-    estimated); keyword arguments override single fields."""
-    values = {**_DEFAULTS, **physical}
-    return NozzleCell(**{k: jnp.asarray(_to_raw(k, v), dtype=jnp.float32) for k, v in values.items()})
+    """Raw cell parameters at the defaults of :class:`NozzleCellPhysical`, with any field
+    overridden by keyword in physical units, e.g. ``init_nozzle_cell(compliance_m3_pa=1e-12)``.
+
+    Raises:
+      TypeError: an unknown field name (the message lists the valid ones).
+    """
+    return to_raw(NozzleCell, NozzleCellPhysical, **physical)
 
 
-def nozzle_physical(cell: NozzleCell) -> dict[str, Array]:
-    """The cell's parameters in physical units (names as in ``_RANGES``)."""
-    return {name: _to_physical(name, getattr(cell, name)) for name in _RANGES}
+def nozzle_cell_physical(cell: NozzleCell) -> NozzleCellPhysical:
+    """The cell's parameters in physical units (``physics.params.to_physical``)."""
+    return to_physical(cell, NozzleCellPhysical)
 
 
 def _safe_pow(x: Array, p: Array) -> Array:
@@ -102,7 +99,12 @@ def _safe_pow(x: Array, p: Array) -> Array:
 
 
 def hb_tube_flow_m3_s(
-    dp_pa: Array, radius_m: Array, length_m: Array, yield_stress_pa: Array, consistency_pa_sn: Array, flow_index: Array
+    dp_pa: Array | float,
+    radius_m: Array | float,
+    length_m: Array | float,
+    yield_stress_pa: Array | float,
+    consistency_pa_sn: Array | float,
+    flow_index: Array | float,
 ) -> Array:
     """Herschel–Bulkley flow through a tube, m³/s (Chhabra & Richardson §3.2).
 
@@ -123,7 +125,11 @@ def hb_tube_flow_m3_s(
 
 
 def squeezed_volume_m3(
-    separation_mm: Array, radius_m: float, squeezed_length_m: Array, spread: Array, wall_mm: Array
+    separation_mm: Array | np.ndarray | float,
+    radius_m: float,
+    squeezed_length_m: Array | float,
+    spread: Array | float,
+    wall_mm: Array | float,
 ) -> Array:
     """Volume the fingers take from a round bottle, m³: the section is pressed into a
     stadium of the same perimeter (area lost pi R² - (pi (R - g/2) g + pi g²/4) at inner
@@ -169,32 +175,32 @@ def simulate_flow(
       dict of arrays on the grid [T]: ``flow_ml_s`` (true outflow), ``measured_flow_ml_s``
       (through the scale lag), ``dispensed_ml``, ``pressure_pa``, ``air_ml``.
     """
-    c = nozzle_physical(cell)
+    c = nozzle_cell_physical(cell)
     radius = geom.radius_m
     rho = liquid.density_g_ml * 1000.0
     v_fill = liquid.fill_ml * 1e-6
     r_noz = geom.nozzle_radius_m
-    kappa = c["polytropic"]
+    kappa = c.polytropic
 
     def squeezed(d_mm: Array) -> Array:
-        return squeezed_volume_m3(d_mm, radius, c["squeezed_length"], c["spread"], c["wall_mm"])
+        return squeezed_volume_m3(d_mm, radius, c.squeezed_length_m, c.spread_m_m, c.wall_mm)
 
-    def column_m(dispensed: Array) -> Array:
-        return (v_fill - dispensed) / (jnp.pi * radius**2) + c["neck"]
+    def column_m(dispensed: Array | float) -> Array:
+        return (v_fill - dispensed) / (jnp.pi * radius**2) + c.neck_m
 
     def flow(p: Array, dispensed: Array) -> Array:
         drive = p + rho * G_M_S2 * column_m(dispensed)
         return hb_tube_flow_m3_s(
-            drive, r_noz, c["nozzle_length"], liquid.yield_stress_pa, liquid.consistency_pa_sn, liquid.flow_index
+            drive, r_noz, c.nozzle_length_m, liquid.yield_stress_pa, liquid.consistency_pa_sn, liquid.flow_index
         )
 
     d0 = command_mm[0]
     head0 = rho * G_M_S2 * column_m(0.0)
-    yield_dp = 2.0 * liquid.yield_stress_pa * c["nozzle_length"] / r_noz
+    yield_dp = 2.0 * liquid.yield_stress_pa * c.nozzle_length_m / r_noz
     p0 = -head0 + ORIENTATION_ALPHA * jnp.minimum(head0, yield_dp)
-    v_air0 = jnp.maximum(geom.capacity_m3 - squeezed(d0) - v_fill + c["compliance"] * p0, 1e-6 * geom.capacity_m3)
-    gripper_decay = jnp.exp(-dt_s / c["gripper_lag"])
-    scale_decay = jnp.exp(-dt_s / c["scale_lag"])
+    v_air0 = jnp.maximum(geom.capacity_m3 - squeezed(d0) - v_fill + c.compliance_m3_pa * p0, 1e-6 * geom.capacity_m3)
+    gripper_decay = jnp.exp(-dt_s / c.gripper_lag_s)
+    scale_decay = jnp.exp(-dt_s / c.scale_lag_s)
 
     def step(state: SqueezeState, cmd: Array) -> tuple[SqueezeState, dict[str, Array]]:
         d_new = cmd + (state.separation_mm - cmd) * gripper_decay
@@ -203,10 +209,10 @@ def simulate_flow(
             v_air0
             - (squeezed(state.separation_mm) - squeezed(d0))
             + state.dispensed_m3
-            + c["compliance"] * (state.pressure_pa - p0),
+            + c.compliance_m3_pa * (state.pressure_pa - p0),
             1e-6 * geom.capacity_m3,
         )
-        compliance = v_air / (kappa * (P_ATM_PA + state.pressure_pa)) + c["compliance"]
+        compliance = v_air / (kappa * (P_ATM_PA + state.pressure_pa)) + c.compliance_m3_pa
         q, dq_dp = jax.value_and_grad(flow)(state.pressure_pa, state.dispensed_m3)
         # Linearly implicit (Rosenbrock–Euler) step in p: stable however stiff R_h C is.
         dp = dt_s * (source - q) / (compliance + dt_s * dq_dp)
@@ -226,8 +232,7 @@ def simulate_flow(
     init = SqueezeState(p0, jnp.zeros_like(p0), jnp.asarray(d0, dtype=p0.dtype), jnp.zeros_like(p0))
     # jax.checkpoint: the gradient recomputes each step instead of stacking its ~30
     # intermediates over the 850 steps; on the CPU the backward loop's cost is per-op
-    # overhead, so this halves the gradient's cost (loss and gradient of the physics on
-    # 64 trials, the slosh scan done the same way: 35 -> 17 ms, min of 30).
+    # overhead, so recomputing is cheaper than storing (bench/step_bench.py).
     _, out = jax.lax.scan(jax.checkpoint(step), init, command_mm[1:])
     first = {
         "flow_ml_s": jnp.zeros_like(p0),
@@ -244,25 +249,32 @@ def flow_curve_ml_s(
 ) -> Array:
     """The model's measured flow-rate curve at ``flow_t_s`` (e.g. 0, 1, …, 17 s), ml/s."""
     out = simulate_flow(cell, liquid, geom, command_mm, dt_s)
-    idx = np.clip(np.round(np.asarray(flow_t_s) / dt_s).astype(int), 0, command_mm.shape[0] - 1)
-    return out["measured_flow_ml_s"][idx]
+    return out["measured_flow_ml_s"][grid_index(flow_t_s, command_mm.shape[0], dt_s)]
+
+
+def grid_index(t_s: np.ndarray, n_steps: int, dt_s: float = DT_S) -> np.ndarray:
+    """Index of the :func:`time_grid` point nearest each time ``t_s`` (s), clipped to the
+    grid of ``n_steps`` points. Shape of ``t_s``."""
+    return np.clip(np.round(np.asarray(t_s) / dt_s).astype(int), 0, n_steps - 1)
 
 
 def pipe_yield_pressure_pa(cell: NozzleCell, liquid: Liquid, geom: Geometry) -> Array:
     """Pressure below which the nozzle holds the sauce: 2 tau_y L / R, Pa."""
-    return 2.0 * liquid.yield_stress_pa * nozzle_physical(cell)["nozzle_length"] / geom.nozzle_radius_m
+    return 2.0 * liquid.yield_stress_pa * nozzle_cell_physical(cell).nozzle_length_m / geom.nozzle_radius_m
 
 
 __all__ = [
     "NozzleCell",
+    "NozzleCellPhysical",
     "init_nozzle_cell",
-    "nozzle_physical",
+    "nozzle_cell_physical",
     "hb_tube_flow_m3_s",
     "squeezed_volume_m3",
     "time_grid",
     "command_on_grid",
     "simulate_flow",
     "flow_curve_ml_s",
+    "grid_index",
     "pipe_yield_pressure_pa",
     "DT_S",
 ]

@@ -69,8 +69,7 @@ its mean over the fills), the reaction of the liquid's axial acceleration (m_l �
 
 Public API::
 
-    SloshCell, SloshCellPhysical, init_slosh_cell(**physical), slosh_cell_physical(cell),
-    slosh_cell_from_physical(physical)
+    SloshCell, SloshCellPhysical, init_slosh_cell(**physical), slosh_cell_physical(cell)
     SloshModes, slosh_modes(cell, liquid, geom)
     liquid_com_static(geom, fill_fraction, angle_rad) -> (xi_m, u_m)
     liquid_com_rollout(cell, liquid, geom, angle_rad, dt_s, initial_offset_m=0.) -> SloshTrajectory
@@ -91,7 +90,7 @@ import numpy as np
 from flax import struct
 
 from ka.features import ROTATION_SAMPLE_T_S, SPECTRUM_FREQ_HZ, FeatureOperators
-from physics.params import Geometry, Liquid, bounded, log_bounded, log_unbounded, unbounded
+from physics.params import Geometry, Liquid, learned, physical_params, to_physical, to_raw
 
 Array = jax.Array
 
@@ -106,19 +105,6 @@ FRICTION_VELOCITY_M_S = 3e-4
 # Width of the 2-D strip standing in for the circular cross-section in the statics:
 # √3·R has the circle's second moment of area (R²/4 per unit area).
 STRIP_WIDTH_PER_RADIUS = math.sqrt(3.0)
-
-# Physical ranges of the cell constants (bounded transforms, STYLE.md).
-TORQUE_BIAS_NM = (-0.3, 0.3)
-GRIPPER_MOMENT_NM = (-1.0, 1.0)
-GRIP_XI_M = (0.0, 0.3)
-LATERAL_OFFSET_M = (-0.03, 0.03)
-INERTIA_KG_M2 = (1e-4, 0.05)
-DAMPING_SCALE = (0.2, 5.0)
-SHEAR_RATE_1_S = (0.05, 50.0)
-BASE_DAMPING = (1e-4, 0.1)
-CREEP_SHEAR = (0.1, 100.0)
-SENSOR_NOISE_NM = (1e-7, 1e-2)
-YIELD_SCALE = (0.2, 20.0)
 
 # Numerical guards (not physics): the geometry is evaluated at a fill fraction kept in
 # [1e-4, 1 − 1e-4] (an empty or brim-full cylinder has no free surface), the free-surface
@@ -137,10 +123,8 @@ _FRICTION_NEWTON_STEPS = 8  # worst case over r ∈ [1e-3, 1e4]: residual < 1e-1
 
 @struct.dataclass
 class SloshCell:
-    """Learned constants of the cell for the exploration torque, unconstrained (raw).
-
-    Map to units with :func:`slosh_cell_physical`; each field is a scalar.
-    """
+    """Learned constants of the cell for the exploration torque, unconstrained (raw): the
+    raw twin of :class:`SloshCellPhysical` (:func:`slosh_cell_physical`). Each field a scalar."""
 
     torque_bias: Array
     gripper_cos: Array
@@ -156,112 +140,70 @@ class SloshCell:
     yield_scale: Array
 
 
-@struct.dataclass
+# Defaults ([G] = engineering guess, as in PHYSICS_NOTES), for a UR5e wrist with a WSG50
+# gripper (1.2 kg datasheet, ≈ 1.25 kg with fingers) holding a 16 oz bottle 45 mm above
+# its mid-length [G]: a gripper centre of mass ≈ 6.5 mm lateral and ≈ 16 mm along the
+# bottle from the wrist axis [G] gives a_c = g·1.25·0.0065 ≈ 0.08 N·m and
+# a_s ≈ −g·1.25·0.016 ≈ −0.2 N·m; with the bottle and 130–500 ml of liquid the torque then
+# starts near +0.1 N·m and settles at −0.3 to −0.5 N·m, as in the paper (PAPER.md).
+# Inertia: 1.25 kg at ≈ 55 mm radius of gyration [G]. Shear rate γ̇ = γ̇_0 + c_γ|ξ_c'|/h_m:
+# at rest γ̇_0 ≈ 0.5 1/s [G]; a slosh whose centre of mass moves at 1 cm/s shears a 2 cm
+# layer at ≈ 2.5 1/s, c_γ ≈ 5 (the mean axial velocity of a tilting layer is a few times
+# its centre of mass's) [G]. ζ_0 ≈ 0.003: contact-line and rig damping, a few 1e-3 [G].
+# Sensor noise floor 5e-5 N·m: the spectrum of a 1 mN·m rms noise over 10 s at
+# 100–500 Hz [G].
+
+
+@physical_params(raw=SloshCell)
 class SloshCellPhysical:
-    """The cell constants in physical units.
+    """The cell constants in physical units (bounds and units in the declarations).
 
     Attributes:
-      torque_bias_nm: sensor offset, N·m, in (−0.3, 0.3).
-      gripper_cos_nm, gripper_sin_nm: gravity moment of the gripper, a_c cosθ + a_s sinθ,
-        N·m, each in (−1, 1).
-      grip_xi_m: axial position of the rotation axis on the bottle from the nozzle end,
-        m, in (0, 0.3).
-      lateral_offset_m: lateral offset e of the bottle axis from the rotation axis, m,
-        in (−0.03, 0.03).
-      inertia_kg_m2: gripper + holder + bottle about the wrist axis, kg·m², (1e-4, 0.05).
-      damping_scale: factor on the viscous damping law, -, (0.2, 5).
+      torque_bias_nm: sensor offset.
+      gripper_cos_nm, gripper_sin_nm: gravity moment of the gripper, a_c cosθ + a_s sinθ.
+      grip_xi_m: axial position of the rotation axis on the bottle from the nozzle end.
+      lateral_offset_m: lateral offset e of the bottle axis from the rotation axis.
+      inertia_kg_m2: gripper + holder + bottle about the wrist axis.
+      damping_scale: factor on the viscous damping law.
       shear_rate_1_s: shear rate of the liquid at rest (the floor of the slosh's shear
-        rate: creep, thermal and contact-line motion), 1/s, (0.05, 50).
-      base_damping: damping ratio with no viscosity (rig, contact line), -, (1e-4, 0.1).
+        rate: creep, thermal and contact-line motion).
+      base_damping: damping ratio with no viscosity (rig, contact line).
       creep_shear: shear rate per |ξ_c'|/h_m, the shear of the moving layer for a given
-        speed of its centre of mass, -, (0.1, 100).
-      noise_nm: amplitude floor of the sensor noise in the pause spectrum, N·m,
-        (1e-7, 1e-2).
-      yield_scale: factor on the yield offset Δ_y, -, (0.2, 20): the linear depth profile
-        and a stress on the bottom alone are estimates (PHYSICS_NOTES §4); a slumping
-        layer's profile and the stress on the side walls hold more.
+        speed of its centre of mass.
+      noise_nm: amplitude floor of the sensor noise in the pause spectrum.
+      yield_scale: factor on the yield offset Δ_y: the linear depth profile and a stress
+        on the bottom alone are estimates (PHYSICS_NOTES §4); a slumping layer's profile
+        and the stress on the side walls hold more.
     """
 
-    torque_bias_nm: Array = 0.0
-    gripper_cos_nm: Array = 0.08
-    gripper_sin_nm: Array = -0.20
-    grip_xi_m: Array = 0.14
-    lateral_offset_m: Array = -0.005
-    inertia_kg_m2: Array = 0.004
-    damping_scale: Array = 1.0
-    shear_rate_1_s: Array = 0.5
-    base_damping: Array = 0.003
-    creep_shear: Array = 5.0
-    noise_nm: Array = 5e-5
-    yield_scale: Array = 1.0
-
-
-# Default physical values (SloshCellPhysical defaults; [G] = engineering guess, as in
-# PHYSICS_NOTES), for a UR5e wrist with a WSG50 gripper (1.2 kg datasheet, ≈ 1.25 kg with
-# fingers) holding a 16 oz bottle 45 mm above its mid-length [G]: a gripper centre of
-# mass ≈ 6.5 mm lateral and ≈ 16 mm along the bottle from the wrist axis [G] gives
-# a_c = g·1.25·0.0065 ≈ 0.08 N·m and a_s ≈ −g·1.25·0.016 ≈ −0.2 N·m; with the bottle and
-# 130–500 ml of liquid the torque then starts near +0.1 N·m and settles at −0.3 to
-# −0.5 N·m, as in the paper (PAPER.md). Inertia: 1.25 kg at ≈ 55 mm radius of gyration
-# [G]. Shear rate γ̇ = γ̇_0 + c_γ|ξ_c'|/h_m: at rest γ̇_0 ≈ 0.5 1/s [G]; a slosh whose
-# centre of mass moves at 1 cm/s shears a 2 cm layer at ≈ 2.5 1/s, c_γ ≈ 5 (the mean
-# axial velocity of a tilting layer is a few times its centre of mass's) [G]. ζ_0 ≈ 0.003:
-# contact-line and rig damping, a few 1e-3 [G]. Sensor noise floor 5e-5 N·m: the
-# spectrum of a 1 mN·m rms noise over 10 s at 100–500 Hz [G].
+    torque_bias_nm: Array = learned("torque_bias", -0.3, 0.3, "N·m", default=0.0)
+    gripper_cos_nm: Array = learned("gripper_cos", -1.0, 1.0, "N·m", default=0.08)
+    gripper_sin_nm: Array = learned("gripper_sin", -1.0, 1.0, "N·m", default=-0.20)
+    grip_xi_m: Array = learned("grip_xi", 0.0, 0.3, "m", default=0.14)
+    lateral_offset_m: Array = learned("lateral_offset", -0.03, 0.03, "m", default=-0.005)
+    inertia_kg_m2: Array = learned("inertia", 1e-4, 0.05, "kg·m²", log=True, default=0.004)
+    damping_scale: Array = learned("damping_scale", 0.2, 5.0, "-", log=True, default=1.0)
+    shear_rate_1_s: Array = learned("shear_rate", 0.05, 50.0, "1/s", log=True, default=0.5)
+    base_damping: Array = learned("base_damping", 1e-4, 0.1, "-", log=True, default=0.003)
+    creep_shear: Array = learned("creep_shear", 0.1, 100.0, "-", log=True, default=5.0)
+    noise_nm: Array = learned("noise", 1e-7, 1e-2, "N·m", log=True, default=5e-5)
+    yield_scale: Array = learned("yield_scale", 0.2, 20.0, "-", log=True, default=1.0)
 
 
 def slosh_cell_physical(cell: SloshCell) -> SloshCellPhysical:
-    """Physical cell constants from raw ones (the only place the transforms live)."""
-    return SloshCellPhysical(
-        torque_bias_nm=bounded(cell.torque_bias, *TORQUE_BIAS_NM),
-        gripper_cos_nm=bounded(cell.gripper_cos, *GRIPPER_MOMENT_NM),
-        gripper_sin_nm=bounded(cell.gripper_sin, *GRIPPER_MOMENT_NM),
-        grip_xi_m=bounded(cell.grip_xi, *GRIP_XI_M),
-        lateral_offset_m=bounded(cell.lateral_offset, *LATERAL_OFFSET_M),
-        inertia_kg_m2=log_bounded(cell.inertia, *INERTIA_KG_M2),
-        damping_scale=log_bounded(cell.damping_scale, *DAMPING_SCALE),
-        shear_rate_1_s=log_bounded(cell.shear_rate, *SHEAR_RATE_1_S),
-        base_damping=log_bounded(cell.base_damping, *BASE_DAMPING),
-        creep_shear=log_bounded(cell.creep_shear, *CREEP_SHEAR),
-        noise_nm=log_bounded(cell.noise, *SENSOR_NOISE_NM),
-        yield_scale=log_bounded(cell.yield_scale, *YIELD_SCALE),
-    )
-
-
-def slosh_cell_from_physical(physical: SloshCellPhysical) -> SloshCell:
-    """Raw cell constants of physical ones (numpy inverse; for initialisation and tests).
-
-    Values outside a range are pulled just inside it (``params.unbounded``).
-    """
-    p = physical
-    return SloshCell(
-        torque_bias=jnp.asarray(unbounded(p.torque_bias_nm, *TORQUE_BIAS_NM)),
-        gripper_cos=jnp.asarray(unbounded(p.gripper_cos_nm, *GRIPPER_MOMENT_NM)),
-        gripper_sin=jnp.asarray(unbounded(p.gripper_sin_nm, *GRIPPER_MOMENT_NM)),
-        grip_xi=jnp.asarray(unbounded(p.grip_xi_m, *GRIP_XI_M)),
-        lateral_offset=jnp.asarray(unbounded(p.lateral_offset_m, *LATERAL_OFFSET_M)),
-        inertia=jnp.asarray(log_unbounded(p.inertia_kg_m2, *INERTIA_KG_M2)),
-        damping_scale=jnp.asarray(log_unbounded(p.damping_scale, *DAMPING_SCALE)),
-        shear_rate=jnp.asarray(log_unbounded(p.shear_rate_1_s, *SHEAR_RATE_1_S)),
-        base_damping=jnp.asarray(log_unbounded(p.base_damping, *BASE_DAMPING)),
-        creep_shear=jnp.asarray(log_unbounded(p.creep_shear, *CREEP_SHEAR)),
-        noise=jnp.asarray(log_unbounded(p.noise_nm, *SENSOR_NOISE_NM)),
-        yield_scale=jnp.asarray(log_unbounded(p.yield_scale, *YIELD_SCALE)),
-    )
+    """Physical cell constants from raw ones (``physics.params.to_physical``)."""
+    return to_physical(cell, SloshCellPhysical)
 
 
 def init_slosh_cell(**physical: float) -> SloshCell:
     """Raw cell constants at the defaults of :class:`SloshCellPhysical`, with any field
     overridden by keyword in physical units, e.g. ``init_slosh_cell(base_damping=1e-3)``.
+    Values outside a range are pulled just inside it.
 
     Raises:
       TypeError: an unknown field name (the message lists the valid ones).
     """
-    names = set(SloshCellPhysical.__dataclass_fields__)
-    unknown = sorted(set(physical) - names)
-    if unknown:
-        raise TypeError(f"init_slosh_cell: unknown field(s) {unknown}; valid fields are {sorted(names)}")
-    return slosh_cell_from_physical(SloshCellPhysical(**physical))
+    return to_raw(SloshCell, SloshCellPhysical, **physical)
 
 
 # ------------------------------------------------------------------------ NaN-safe maths
@@ -569,9 +511,9 @@ def _rollout(
     # Forcing per step that does not depend on the state: centrifugal θ'², Euler −θ''(e+u).
     xi_g = phys.grip_xi_m
     euler = -ddtheta * (phys.lateral_offset_m + u_eq)
-    xs = (omega2, omega, xi_eq, dtheta**2, euler, friction)
-    dtype = jnp.result_type(*xs, xi_g, initial_offset_m)
-    xs = tuple(jnp.broadcast_to(a, angle.shape)[:-1].astype(dtype) for a in xs)
+    forcing = (omega2, omega, xi_eq, dtheta**2, euler, friction)
+    dtype = jnp.result_type(*forcing, xi_g, initial_offset_m)
+    xs = tuple(jnp.broadcast_to(a, angle.shape)[:-1].astype(dtype) for a in forcing)
     v_eps = FRICTION_VELOCITY_M_S
 
     def step(

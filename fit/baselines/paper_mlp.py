@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -23,22 +24,22 @@ from flax import serialization
 
 from fit.data import Normaliser, TrialArrays
 from fit.model import (
+    ModelConfig,
     ModelError,
     Prediction,
     check_cell_matches,
     check_finite,
-    common_config,
-    config_bottle_profile,
-    config_json,
     needs_more_than_features,
     no_properties,
+    normaliser_from,
     on_flow_grid,
     rms_z_score,
+    shape_mismatch,
 )
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
-from ka.dataset import Liquid, Trial
-from ka.features import liquid_feature
+from ka.dataset_records import Liquid, Trial
+from ka.features import FEATURE_DIM, liquid_feature
 
 HIDDEN = (128, 32)
 EPOCHS = 500
@@ -64,7 +65,7 @@ class PaperMLP(nn.Module):
 class FittedMLP:
     """One fitted MLP with its input and output standardisation."""
 
-    params: dict
+    params: Any  # flax variables of PaperMLP(out)
     x_norm: Normaliser
     y_norm: Normaliser
     out: int
@@ -182,19 +183,21 @@ class MLPModel:
     """A loaded paper-mlp or pp model (the ``fit.model.Model`` protocol). Gives no
     interpretable estimates (all properties null)."""
 
-    def __init__(self, method: str, mlps: PaperModel, config: dict, path: Path | str = "<memory>") -> None:
-        self.method = method
+    def __init__(self, mlps: PaperModel, config: ModelConfig) -> None:
+        if config.method not in ("paper-mlp", "pp"):
+            raise ModelError(f"a {config.method} config cannot make a paper-mlp or pp model")
+        self.method = config.method
         self.mlps = mlps
         self.config = config
-        self.bottle, self.squeeze_profile = config_bottle_profile(Path(path), config)
-        self.from_exploration = method == "paper-mlp"
+        self.bottle, self.squeeze_profile = config.bottle, config.squeeze_profile
+        self.from_exploration = self.method == "paper-mlp"
 
     @property
     def description(self) -> str:
         what = (
             "the paper's two MLPs" if self.method == "paper-mlp" else "PP: the paper's MLPs on true viscosity and fill"
         )
-        return f"{self.method} ({what}, kitchen-artist {self.config.get('version')})"
+        return f"{self.method} ({what}, kitchen-artist {self.config.version})"
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
         check_cell_matches(self.bottle, self.squeeze_profile, bottle, profile, allow_mismatch)
@@ -215,6 +218,7 @@ class MLPModel:
     def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         if self.method != "paper-mlp":
             raise needs_more_than_features(self.method, "the liquid's viscometer reading and the true fill")
+        rms_z_score(self.mlps.flow.x_norm, features)  # another feature length: a ModelError, not a broadcast
         return [on_flow_grid(p, flow_t_s) for p in self._predict_inputs(features)]
 
     def predict(self, trial: Trial, liquid: Liquid | None = None) -> Prediction:
@@ -229,7 +233,7 @@ class MLPModel:
                 f"trial {trial.id}: method pp needs the liquid's viscometer reading "
                 f"(viscosity_cp > 0); pass its dataset record with one"
             )
-        return self._predict_inputs(pp_inputs([liquid.viscosity_cp], [trial.fill_ml]))[0]
+        return self._predict_inputs(pp_inputs(np.array([liquid.viscosity_cp]), np.array([trial.fill_ml])))[0]
 
 
 def _mlp_state(m: FittedMLP | None) -> dict | None:
@@ -241,11 +245,12 @@ def _mlp_state(m: FittedMLP | None) -> dict | None:
 
 
 def mlp_files(
-    method: str, mlps: PaperModel, bottle: Bottle, profile: SqueezeProfile, seed: int, **extra
-) -> tuple[dict, dict[str, bytes | str]]:
+    method: str, mlps: PaperModel, bottle: Bottle, profile: SqueezeProfile, seed: int, **extra: Any
+) -> tuple[ModelConfig, dict[str, bytes | str]]:
     """(config, files) of a paper-mlp or pp MODEL_DIR."""
     state = {"flow": _mlp_state(mlps.flow), "stacking": _mlp_state(mlps.stacking)}
-    config = common_config(
+    epochs = extra.pop("epochs", EPOCHS)
+    config = ModelConfig.new(
         method,
         bottle,
         profile,
@@ -255,7 +260,7 @@ def mlp_files(
         has_stacking_mlp=mlps.stacking is not None,
         recipe={
             "hidden": list(HIDDEN),
-            "epochs": extra.pop("epochs", EPOCHS),
+            "epochs": epochs,
             "batch_size": BATCH_SIZE,
             "learning_rate": LEARNING_RATE,
             "decay_rate": DECAY_RATE,
@@ -264,42 +269,53 @@ def mlp_files(
             "activation": "relu",
         },
         **extra,
+        normalisers={k: (None if v is None else {"x": v["x_norm"], "y": v["y_norm"]}) for k, v in state.items()},
     )
     params = {k: (None if v is None else v["params"]) for k, v in state.items()}
-    config["normalisers"] = {k: (None if v is None else {"x": v["x_norm"], "y": v["y_norm"]}) for k, v in state.items()}
     return config, {
-        "config.json": config_json(config),
+        "config.json": config.to_json(),
         "params.msgpack": serialization.to_bytes({k: v for k, v in params.items() if v is not None}),
     }
 
 
-def _template(input_dim: int, out: int) -> dict:
-    return PaperMLP(out).init(jax.random.PRNGKey(0), jnp.zeros((1, input_dim), jnp.float32))
+def _template(input_dim: int, out: int) -> Any:
+    return jax.eval_shape(lambda: PaperMLP(out).init(jax.random.PRNGKey(0), jnp.zeros((1, input_dim), jnp.float32)))
 
 
-def load_mlp_model(path: Path, config: dict) -> MLPModel:
+def _fitted(path: Path, config: ModelConfig, params: Any, name: str, input_dim: int, out: int) -> FittedMLP:
+    """The MLP ``name`` ("flow", "stacking") of a config, its normalisers checked against
+    its input and output sizes."""
+    where = f"{path}/config.json normalisers.{name}"
+    norms = (config.extra("normalisers") or {}).get(name) or {}
+    x_norm = normaliser_from(norms.get("x"), f"{where}.x", input_dim, f"{config.method} input")
+    y_norm = normaliser_from(norms.get("y"), f"{where}.y", out, f"{name} curve")
+    return FittedMLP(params[name], x_norm, y_norm, out)
+
+
+def load_mlp_model(path: Path, config: ModelConfig) -> MLPModel:
     """Load a paper-mlp or pp MODEL_DIR (``fit.model.load_model`` dispatches here)."""
     try:
-        dim = int(config["input_dim"])
-        norms = config["normalisers"]
+        dim = int(config.extra("input_dim"))
+        with_stacking = bool(config.extra("has_stacking_mlp"))
         template = {"flow": _template(dim, FLOW_T_S.size)}
-        if config["has_stacking_mlp"]:
+        if with_stacking:
             template["stacking"] = _template(dim, STACKING_WIDTHS_MM.size)
         params = serialization.from_bytes(template, (path / "params.msgpack").read_bytes())
-
-        def fitted(name: str, out: int) -> FittedMLP:
-            return FittedMLP(
-                params[name], Normaliser.from_json(norms[name]["x"]), Normaliser.from_json(norms[name]["y"]), out
-            )
-
-        mlps = PaperModel(
-            fitted("flow", FLOW_T_S.size),
-            fitted("stacking", STACKING_WIDTHS_MM.size) if config["has_stacking_mlp"] else None,
-        )
+        problem = shape_mismatch(template, params)
+    except ModelError:
+        raise
     except Exception as exc:  # noqa: BLE001 — msgpack/flax raise many types on a damaged file
-        raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
+        problem = f"{type(exc).__name__}: {exc}"
+    if problem is not None:
+        raise ModelError(f"{path}: corrupt model ({problem}); train it again")
+    if config.method == "paper-mlp" and dim != FEATURE_DIM:
+        raise ModelError(f"{path}: corrupt model (input_dim {dim}, the feature has {FEATURE_DIM}); train it again")
     check_finite(path, params)
-    return MLPModel(config["method"], mlps, config, path)
+    mlps = PaperModel(
+        _fitted(path, config, params, "flow", dim, FLOW_T_S.size),
+        _fitted(path, config, params, "stacking", dim, STACKING_WIDTHS_MM.size) if with_stacking else None,
+    )
+    return MLPModel(mlps, config)
 
 
 def fit_mlp_method(
@@ -309,10 +325,10 @@ def fit_mlp_method(
     profile: SqueezeProfile,
     seed: int = 0,
     epochs: int = EPOCHS,
-    **extra,
+    **extra: Any,
 ) -> tuple[MLPModel, dict[str, bytes | str]]:
     """Fit ``paper-mlp`` or ``pp`` on the train trials: (model, MODEL_DIR files)."""
     x = method_inputs(method, arrays)
     mlps = fit_paper_model(x, arrays.flow_ml_s, np.nan_to_num(arrays.stacking_ml_cm), arrays.has_stacking, seed, epochs)
     config, files = mlp_files(method, mlps, bottle, profile, seed, epochs=epochs, **extra)
-    return MLPModel(method, mlps, config), files
+    return MLPModel(mlps, config), files

@@ -22,24 +22,23 @@ Here:
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fit.data import TrialArrays
 from fit.model import (
+    ModelConfig,
     ModelError,
     Prediction,
     check_cell_matches,
-    common_config,
-    config_bottle_profile,
-    config_json,
     needs_more_than_features,
     no_properties,
     stacking_or_nan,
 )
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
-from ka.dataset import Liquid, Trial
+from ka.dataset_records import Liquid, Trial
 
 # Grid on which the volume loss is differentiated, s: fine against the 1 s knots.
 _DT_S = 0.01
@@ -55,7 +54,7 @@ def wall_mm() -> float:
     geometric constant, not a fitted liquid property)."""
     from physics import nozzle
 
-    return float(nozzle.nozzle_physical(nozzle.init_nozzle_cell())["wall_mm"])
+    return float(nozzle.nozzle_cell_physical(nozzle.init_nozzle_cell()).wall_mm)
 
 
 def squeezed_ml(separation_mm: np.ndarray, bottle: Bottle, squeezed_length_m: float) -> np.ndarray:
@@ -99,27 +98,25 @@ class SimpleModel:
     method = "simple"
     from_exploration = False  # its strokes need the ground-truth stacking curve
 
-    def __init__(self, config: dict, path: Path | str = "<memory>") -> None:
+    def __init__(self, config: ModelConfig, path: Path | str = "<memory>") -> None:
+        if config.method != self.method:
+            raise ModelError(f"a {config.method} config cannot make a simple model")
         self.config = config
-        self.bottle, self.squeeze_profile = config_bottle_profile(Path(path), config)
+        self.bottle, self.squeeze_profile = config.bottle, config.squeeze_profile
         try:
-            self.cell_profile = SqueezeProfile.from_dict(config["cell_profile"])
-            self.squeezed_length_m = float(config["squeezed_length_m"])
+            self.cell_profile = SqueezeProfile.from_dict(config.document["cell_profile"])
+            self.squeezed_length_m = float(config.document["squeezed_length_m"])
         except Exception as exc:  # noqa: BLE001
             raise ModelError(f"{path}: corrupt model ({type(exc).__name__}: {exc}); train it again") from None
         if not np.isfinite(self.squeezed_length_m) or self.squeezed_length_m <= 0:
             raise ModelError(f"{path}: corrupt model (squeezed length {self.squeezed_length_m}); train it again")
         self.flow_ml_s = volume_loss_flow_ml_s(self.squeeze_profile, self.bottle, self.squeezed_length_m)
 
-    @classmethod
-    def from_config(cls, path: Path, config: dict) -> SimpleModel:
-        return cls(config, path)
-
     @property
     def description(self) -> str:
         return (
             f"simple (bottle volume reduction under a constant-speed squeeze, +GT stacking: the "
-            f"dataset's measured curve; kitchen-artist {self.config.get('version')})"
+            f"dataset's measured curve; kitchen-artist {self.config.version})"
         )
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
@@ -141,11 +138,11 @@ class SimpleModel:
 
 
 def fit_simple(
-    arrays: TrialArrays, bottle: Bottle, profile: SqueezeProfile, seed: int = 0, **extra
-) -> tuple[SimpleModel, dict[str, str]]:
+    arrays: TrialArrays, bottle: Bottle, profile: SqueezeProfile, seed: int = 0, **extra: Any
+) -> tuple[SimpleModel, dict[str, bytes | str]]:
     """Fit Simple's one constant on the train trials: (model, MODEL_DIR files)."""
     length = fit_squeezed_length_m(arrays, profile, bottle)
-    config = common_config(
+    config = ModelConfig.new(
         "simple",
         bottle,
         constant_speed_profile(profile),
@@ -155,4 +152,4 @@ def fit_simple(
         wall_mm=wall_mm(),
         **extra,
     )
-    return SimpleModel(config), {"config.json": config_json(config)}
+    return SimpleModel(config), {"config.json": config.to_json()}

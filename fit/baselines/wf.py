@@ -21,24 +21,23 @@ feedback loop could know, with its lag.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy import linalg, signal
 
 from fit.model import (
+    ModelConfig,
     ModelError,
     Prediction,
     check_cell_matches,
-    common_config,
-    config_bottle_profile,
-    config_json,
     needs_more_than_features,
     no_properties,
     stacking_or_nan,
 )
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, curve_error
-from ka.dataset import Dataset, Liquid, Squeeze, Trial
+from ka.dataset_records import Dataset, Liquid, Squeeze, Trial
 
 G_M_S2 = 9.81
 # q/r values tried by the fit, 1/s³: from a filter that barely moves (1e-6) to one that
@@ -105,23 +104,21 @@ class WeightFeedbackModel:
     method = "wf"
     from_exploration = False
 
-    def __init__(self, config: dict, path: Path | str = "<memory>") -> None:
+    def __init__(self, config: ModelConfig, path: Path | str = "<memory>") -> None:
+        if config.method != self.method:
+            raise ModelError(f"a {config.method} config cannot make a wf model")
         self.config = config
-        self.bottle, self.squeeze_profile = config_bottle_profile(Path(path), config)
-        ratio = config.get("q_over_r")
+        self.bottle, self.squeeze_profile = config.bottle, config.squeeze_profile
+        ratio = config.document.get("q_over_r")
         if not isinstance(ratio, (int, float)) or not np.isfinite(ratio) or ratio <= 0:
             raise ModelError(f"{path}: corrupt model (q_over_r {ratio!r}); train it again")
         self.q_over_r = float(ratio)
-
-    @classmethod
-    def from_config(cls, path: Path, config: dict) -> WeightFeedbackModel:
-        return cls(config, path)
 
     @property
     def description(self) -> str:
         return (
             f"wf (Kalman-filtered wrist force / true density, q/r = {self.q_over_r:.3g} 1/s³; +GT stacking: "
-            f"the dataset's measured curve; kitchen-artist {self.config.get('version')})"
+            f"the dataset's measured curve; kitchen-artist {self.config.version})"
         )
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
@@ -141,9 +138,9 @@ class WeightFeedbackModel:
 
 
 def fit_wf(
-    ds: Dataset, ids: list[str], flow_ml_s: np.ndarray, seed: int = 0, **extra
-) -> tuple[WeightFeedbackModel, dict[str, str]]:
+    ds: Dataset, ids: list[str], flow_ml_s: np.ndarray, seed: int = 0, **extra: Any
+) -> tuple[WeightFeedbackModel, dict[str, bytes | str]]:
     """Fit WF's q/r on the train trials ``ids`` with measured flows [n, 18]: (model, files)."""
     ratio, log = fit_q_over_r(ds, ids, flow_ml_s)
-    config = common_config("wf", ds.bottle, ds.squeeze_profile, seed, q_over_r=ratio, grid_errors=log, **extra)
-    return WeightFeedbackModel(config), {"config.json": config_json(config)}
+    config = ModelConfig.new("wf", ds.bottle, ds.squeeze_profile, seed, q_over_r=ratio, grid_errors=log, **extra)
+    return WeightFeedbackModel(config), {"config.json": config.to_json()}

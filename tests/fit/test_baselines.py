@@ -74,7 +74,7 @@ def test_wf_recovers_a_known_flow_from_a_noisy_wrist_force():
     from fit.baselines import wf
     from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
     from ka.curves import FLOW_T_S
-    from ka.dataset import Dataset, Exploration, Liquid, Squeeze, Trial
+    from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Trial
 
     rng = np.random.default_rng(0)
     t = np.arange(0.0, 19.0, 0.01)
@@ -135,8 +135,12 @@ def test_model_dir_round_trip_and_protocol(method, data, tmp_path):
     model, files = fit_model(method, ds, train, fast=True)
     write_model_dir(tmp_path / "m", files)
     loaded = load_model(tmp_path / "m")
-    config = json.loads((tmp_path / "m" / "config.json").read_text())
+    text = (tmp_path / "m" / "config.json").read_text()
+    config = json.loads(text)
     assert config["format"] == "ka.model/1" and config["method"] == method == loaded.method
+    # config.json is read once into the model's ModelConfig, which writes it back unchanged.
+    assert loaded.config.to_json() == text == files["config.json"]
+    assert loaded.config == model.config and loaded.config.method == method
     trial = ds.trials[test.ids[0]]
     liquid = ds.liquids[trial.liquid]
     a, b = model.predict(trial, liquid), loaded.predict(trial, liquid)
@@ -179,7 +183,8 @@ def test_predict_cli_for_a_baseline_writes_the_contract(data, bench, tmp_path):
 
 def test_bad_input_gives_the_error_and_writes_nothing(bench, tmp_path, capsys):
     from fit.train import main, parse_args
-    from ka.dataset import Dataset, save_dataset
+    from ka.dataset import save_dataset
+    from ka.dataset_records import Dataset
 
     with pytest.raises(SystemExit) as exc:
         parse_args(["--data", str(bench), "--out", str(tmp_path / "m"), "--method", "magic"])
@@ -213,3 +218,29 @@ def test_bad_input_gives_the_error_and_writes_nothing(bench, tmp_path, capsys):
     (simple / "config.json").write_text(json.dumps({**config, "method": "paper-mlp"}))
     with pytest.raises(ModelError, match="missing params.msgpack"):
         load_model(simple)
+
+
+def test_a_paper_mlp_normaliser_of_the_wrong_length_is_refused_at_load(data, tmp_path):
+    from fit.model import write_model_dir
+
+    ds, train, _ = data
+    _, files = fit_model("paper-mlp", ds, train, fast=True, mlp_epochs=2)
+    write_model_dir(tmp_path / "m", files)
+    path = tmp_path / "m" / "config.json"
+    good = json.loads(path.read_text())
+    for name, key, keep, expected in (
+        ("flow", "x", 32, "normalisers.flow.x: 32 means and 33 scales, but the 33-D feature has 33 entries"),
+        (
+            "stacking",
+            "y",
+            9,
+            "normalisers.stacking.y: 9 means and 10 scales, but the stacking curve has 10 entries",
+        ),
+    ):
+        config = json.loads(json.dumps(good))
+        norm = config["normalisers"][name][key]
+        norm["mean"] = norm["mean"][:keep]
+        path.write_text(json.dumps(config))
+        with pytest.raises(ModelError, match=expected) as exc:
+            load_model(tmp_path / "m")
+        assert "\n" not in str(exc.value) and str(exc.value).endswith("train it again")

@@ -13,7 +13,7 @@ import pytest
 
 from fit import greybox_fit as gf
 from fit.data import Normaliser, TrialArrays, explore_grid_s
-from fit.model import ModelError, load_model
+from fit.model import ModelError, load_model, package_version
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
 from ka.curves import FLOW_T_S
 from ka.dataset import load_dataset
@@ -59,10 +59,12 @@ def test_optimiser_step_compiles_once_for_both_stages():
         return weight * jnp.sum((p - data[idx].sum()) ** 2), {"x": p.sum()}
 
     trainer = gf.train_step(loss)
-    p, log = gf._optimise(trainer, jnp.zeros(3), jnp.arange(4.0), 25, 0.1, "test", 4, 2, 0, args=(1.0,))
+    run = gf.OptimiseConfig(steps=25, lr=0.1, batch_size=2, seed=0, desc="test")
+    p, log = gf._optimise(trainer, jnp.zeros(3), jnp.arange(4.0), 4, run, args=(1.0,))
     assert log[-1]["loss"] < log[0]["loss"]
     # A second stage: another learning rate, length, trial pool and loss weight, same step.
-    p, log = gf._optimise(trainer, p, jnp.arange(4.0), 10, 0.01, "test", np.array([1, 3]), 2, 1, args=(0.5,))
+    run = dataclasses.replace(run, steps=10, lr=0.01, seed=1)
+    p, log = gf._optimise(trainer, p, jnp.arange(4.0), np.array([1, 3]), run, args=(0.5,))
     assert traces["n"] == 1
     assert log[-1]["loss"] <= log[0]["loss"]
 
@@ -120,7 +122,10 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch):
     monkeypatch.setattr(gf, "stage_loss", counting_stage_loss)
     cfg = dataclasses.replace(FAST, sysid_steps=5, encoder_steps=5, finetune_steps=5, eval_every=2)
     result = gf.fit_greybox(arrays, GEOM, cfg)
-    assert result["holdout"] and len(result["log"]["end_to_end"]) > 0
+    assert result.holdout and len(result.log["end_to_end"]) > 0
+    assert set(result.sysid) == set(arrays.liquids) and result.fit_seconds > 0.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        result.holdout = []  # type: ignore[misc]
     assert traces["n"] == 1
 
 
@@ -134,7 +139,7 @@ def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
     rows = []
     for li, liq in enumerate(truth):
         for fill in (180.0, 320.0, 460.0):
-            l_fill = liq.replace(fill_ml=jnp.asarray(fill))
+            l_fill = dataclasses.replace(liq, fill_ml=jnp.asarray(fill))
             q, lam = physics.curves(params, l_fill)
             mass = float(liq.density_g_ml) * fill
             feat = physics.feature(params, l_fill, jnp.asarray(angle), jnp.asarray(DEFAULT_BOTTLE.mass_empty_g + mass))
@@ -257,21 +262,19 @@ def test_missing_or_corrupt_model_dir(tmp_path):
     (d / "params.msgpack").write_bytes(b"\x00")
     with pytest.raises(ModelError, match="config.json: unreadable"):
         load_model(d)
-    (d / "config.json").write_text(
-        json.dumps(
-            {
-                "format": "ka.model/1",
-                "method": "greybox",
-                "normaliser": {"mean": [0.0] * 33, "std": [1.0] * 33},
-                "bottle": json.loads(DEFAULT_BOTTLE.to_json()),
-                "squeeze_profile": json.loads(DEFAULT_SQUEEZE.to_json()),
-            }
-        )
-    )
+    config = {
+        "format": "ka.model/1",
+        "method": "greybox",
+        "version": package_version(),
+        "seed": 0,
+        "normaliser": {"mean": [0.0] * 33, "std": [1.0] * 33},
+        "bottle": json.loads(DEFAULT_BOTTLE.to_json()),
+        "squeeze_profile": json.loads(DEFAULT_SQUEEZE.to_json()),
+    }
+    (d / "config.json").write_text(json.dumps(config))
     with pytest.raises(ModelError, match="corrupt model"):
         load_model(d)
     # A model of an older version whose parameters no longer fit says so.
-    config = json.loads((d / "config.json").read_text())
     (d / "config.json").write_text(json.dumps({**config, "version": "0.0.1"}))
     with pytest.raises(ModelError, match=r"trained with kitchen-artist 0\.0\.1.*train it again"):
         load_model(d)
@@ -329,7 +332,8 @@ def test_fits_a_dataset_from_another_source(mini_dataset, tmp_path):
     from fit.train import main as train_main
     from fit.train import parse_args as train_args
     from ka.config import Bottle, SqueezeProfile
-    from ka.dataset import Dataset, Exploration, Squeeze, save_dataset
+    from ka.dataset import save_dataset
+    from ka.dataset_records import Dataset, Exploration, Squeeze
 
     ds = load_dataset(mini_dataset)
     trials = {}
@@ -371,8 +375,8 @@ def test_fits_a_dataset_from_another_source(mini_dataset, tmp_path):
 def test_stacking_loss_ignores_extrapolated_widths():
     from fit.data import labelled_widths
     from ka.curves import STACKING_WIDTHS_MM
-    from ka.dataset import Liquid as DatasetLiquid
-    from ka.dataset import Stacking
+    from ka.dataset_records import Liquid as DatasetLiquid
+    from ka.dataset_records import Stacking
 
     # Streams labelled 7–14 mm: 5 mm and the widths past 14 mm are the curve's straight-line guess.
     st = Stacking(volume_per_length_ml_cm=np.array([0.1, 0.2, 0.3, 0.4]), thickness_mm=np.array([7.0, 9.0, 12.0, 14.0]))

@@ -8,7 +8,7 @@ from pathlib import Path
 import jax
 import pytest
 
-from ka.jax_cache import DEFAULT_DIR, cache_dir, enable_compilation_cache
+from ka.jax_cache import DEFAULT_DIR, MIN_COMPILE_S, cache_dir, enable_compilation_cache
 
 
 def test_cache_dir_follows_the_environment(tmp_path):
@@ -20,9 +20,10 @@ def test_cache_dir_follows_the_environment(tmp_path):
 
 @pytest.fixture
 def restore_jax_cache_dir():
-    before = jax.config.jax_compilation_cache_dir
+    before = jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs
     yield
-    jax.config.update("jax_compilation_cache_dir", before)
+    jax.config.update("jax_compilation_cache_dir", before[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
 
 
 def test_enable_points_jax_at_the_folder_and_creates_it(tmp_path, restore_jax_cache_dir):
@@ -30,6 +31,9 @@ def test_enable_points_jax_at_the_folder_and_creates_it(tmp_path, restore_jax_ca
     assert enable_compilation_cache({"KA_JAX_CACHE_DIR": str(folder)}) == folder
     assert folder.is_dir()
     assert jax.config.jax_compilation_cache_dir == str(folder)
+    # A plan's one-trial prediction compiles in under JAX's default threshold of 1 s on a
+    # fast machine; it must still be stored.
+    assert jax.config.jax_persistent_cache_min_compile_time_secs == MIN_COMPILE_S < 1.0
 
 
 def test_enable_leaves_jax_alone_when_off_overridden_or_unwritable(tmp_path, restore_jax_cache_dir):
@@ -50,12 +54,12 @@ def test_enable_leaves_jax_alone_when_off_overridden_or_unwritable(tmp_path, res
 
 def test_a_compiled_program_lands_in_the_folder(tmp_path):
     """In a fresh process (the cache is set up before the first compilation there):
-    compiling a program writes an entry. JAX's one-second threshold is lowered so that a
-    tiny program counts."""
+    compiling a program writes an entry. The threshold is lowered further after the
+    cache is enabled so that a tiny program counts."""
     folder = tmp_path / "cache"
     code = (
-        "import jax; jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0);"
-        "from ka.jax_cache import enable_compilation_cache; enable_compilation_cache();"
+        "import jax; from ka.jax_cache import enable_compilation_cache; enable_compilation_cache();"
+        "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0);"
         "print(jax.jit(lambda x: x * 2.0)(1.5))"
     )
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}

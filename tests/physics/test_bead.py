@@ -11,29 +11,17 @@ import pytest
 
 from ka.curves import STACKING_WIDTHS_MM
 from physics.bead import (
-    DEFAULT_READ_TIME_S,
     DEFAULT_SMOOTHNESS,
     DEFAULT_SPREAD_PREFACTOR,
     G_M_S2,
-    READ_TIME_S,
-    SMOOTHNESS,
-    SPREAD_PREFACTOR,
     SURFACE_TENSION_N_M,
     BeadCell,
     area_for_width_mm2,
-    bead_constants,
     init_bead_cell,
     volume_per_length_ml_cm,
     width_mm_for,
 )
-from physics.params import (
-    CONSISTENCY_PA_SN,
-    DENSITY_G_ML,
-    FLOW_INDEX,
-    WETTING_HEIGHT_MM,
-    YIELD_STRESS_PA,
-    Liquid,
-)
+from physics.params import Liquid, bounds_of
 
 # Rounding only: float64 sums and logs of a few terms.
 EXACT = 1e-10
@@ -111,20 +99,6 @@ def _round_cap_factor(area_mm2, width_mm, p=DEFAULT_SMOOTHNESS):
     return (1.0 + ratio**p) ** (-1.0 / p)
 
 
-def test_cell_defaults_map_back():
-    const = bead_constants(_cell())
-    np.testing.assert_allclose(const.read_time_s, DEFAULT_READ_TIME_S, rtol=EXACT)
-    np.testing.assert_allclose(const.spread_prefactor, 1.411 / 3**0.2, rtol=EXACT)
-    np.testing.assert_allclose(const.smoothness, DEFAULT_SMOOTHNESS, rtol=EXACT)
-    # Extreme raw values stay inside the physical ranges.
-    for raw in (-1e3, 1e3):
-        c = bead_constants(BeadCell(*(jnp.asarray(raw),) * 3))
-        for value, (lo, hi) in zip(
-            (c.read_time_s, c.spread_prefactor, c.smoothness), (READ_TIME_S, SPREAD_PREFACTOR, SMOOTHNESS)
-        ):
-            assert lo * (1 - EXACT) <= float(value) <= hi * (1 + EXACT)
-
-
 def test_pure_yield_limit_is_balmforth():
     # Fully wetting (h_c -> 0) and nearly inviscid (K = 1e-9: A_v ~ 3e-3 mm² at 20 mm,
     # 1e-4 of A_y): only the arrest law and the round-thread cap are left.
@@ -200,16 +174,13 @@ def test_viscous_limit_is_huppert(flow_index):
 def _random_liquids(rng: np.random.Generator, count: int) -> Liquid:
     """Liquids drawn over the model's ranges (log-uniform where the range is), shape [count, 1]."""
 
-    def log_uniform(lo_hi):
-        return np.exp(rng.uniform(np.log(lo_hi[0]), np.log(lo_hi[1]), (count, 1)))
+    def draw(b):
+        if b.log:
+            return np.exp(rng.uniform(np.log(b.lo), np.log(b.hi), (count, 1)))
+        return rng.uniform(b.lo, b.hi, (count, 1))
 
     return _liquid(
-        yield_stress_pa=log_uniform(YIELD_STRESS_PA),
-        consistency_pa_sn=log_uniform(CONSISTENCY_PA_SN),
-        flow_index=rng.uniform(*FLOW_INDEX, (count, 1)),
-        density_g_ml=rng.uniform(*DENSITY_G_ML, (count, 1)),
-        wetting_height_mm=log_uniform(WETTING_HEIGHT_MM),
-        fill_ml=rng.uniform(10.0, 500.0, (count, 1)),
+        **{name: draw(b) for name, b in bounds_of(Liquid).items()}, fill_ml=rng.uniform(10.0, 500.0, (count, 1))
     )
 
 

@@ -37,3 +37,38 @@ def test_residuals_start_at_the_physics_and_keep_stacking_increasing():
         assert np.all(np.abs(np.log(ratio)) < 0.25 + (np.exp(0.25) - 1.0) * np.log(1.2 / 0.05) + 1e-5)
         moved += np.max(np.abs(np.log(ratio))) > 0.05
     assert moved >= 15  # the random residuals did change the curve
+
+
+def test_the_load_template_has_the_structure_and_shapes_of_a_fresh_init():
+    """``params_shapes`` builds the template a saved model is read into without running
+    flax's init; it must agree with that init, layer names included."""
+    for feature_dim in (33, 7):
+        built = greybox.params_shapes(feature_dim)
+        traced = jax.eval_shape(lambda key, d=feature_dim: greybox.init_params(key, d), jax.random.PRNGKey(0))
+        assert jax.tree_util.tree_structure(built) == jax.tree_util.tree_structure(traced)
+        assert jax.tree_util.tree_leaves(built) == jax.tree_util.tree_leaves(traced)
+
+
+def test_the_flow_grid_prediction_is_the_one_trial_prediction():
+    """``predict_with_flow_grid`` gives ``predict_one``'s curves and liquid from the same one
+    squeeze, plus that squeeze's flow on the whole integration grid."""
+    from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
+    from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
+    from physics import nozzle
+    from physics.params import geometry_of
+
+    geom = geometry_of(DEFAULT_BOTTLE, DEFAULT_SQUEEZE)
+    command = jnp.asarray(nozzle.command_on_grid(geom), jnp.float32)
+    params = _randomised(greybox.init_params(jax.random.PRNGKey(0), 33), jax.random.PRNGKey(1), 0.3)
+    x = jnp.asarray(np.random.default_rng(1).normal(size=33), jnp.float32)
+    mass = jnp.asarray(350.0)
+    q, q_grid, lam, liquid = greybox.predict_with_flow_grid(
+        params, x, mass, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
+    )
+    q1, lam1, liquid1 = greybox.predict_one(params, x, mass, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
+    np.testing.assert_allclose(q, q1, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(lam, lam1, rtol=1e-6)
+    assert float(liquid.fill_ml) == float(liquid1.fill_ml)
+    assert q_grid.shape == (nozzle.time_grid(geom).size,)
+    phys = nozzle.flow_curve_ml_s(params.nozzle, liquid, geom, command, FLOW_T_S)
+    np.testing.assert_allclose(q_grid[nozzle.grid_index(FLOW_T_S, q_grid.shape[0])], phys, rtol=1e-6, atol=1e-7)

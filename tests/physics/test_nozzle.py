@@ -66,14 +66,14 @@ def test_volume_balance_of_a_runny_liquid():
     # wall stored as pressure rose: V_out = dS - (C_air + C_w) dp (linearised gas law).
     cmd = jnp.asarray(nozzle.command_on_grid(GEOM))
     out = nozzle.simulate_flow(CELL, liquid(k=1e-3, rho=1.0), GEOM, cmd)
-    c = nozzle.nozzle_physical(CELL)
-    squeezed = lambda d: nozzle.squeezed_volume_m3(d, GEOM.radius_m, c["squeezed_length"], c["spread"], c["wall_mm"])  # noqa: E731
+    c = nozzle.nozzle_cell_physical(CELL)
+    squeezed = lambda d: nozzle.squeezed_volume_m3(d, GEOM.radius_m, c.squeezed_length_m, c.spread_m_m, c.wall_mm)  # noqa: E731
     d_end = float(cmd[-1]) + (float(cmd[0]) - float(cmd[-1])) * 0.0  # the fingers have settled by 17 s
     ds = float(squeezed(d_end) - squeezed(float(cmd[0]))) * 1e6
     dp = float(out["pressure_pa"][-1] - out["pressure_pa"][0])
     air = float(out["air_ml"][-1]) * 1e-6
     stored = (
-        (air / (float(c["polytropic"]) * (nozzle.P_ATM_PA + float(out["pressure_pa"][-1]))) + float(c["compliance"]))
+        (air / (float(c.polytropic) * (nozzle.P_ATM_PA + float(out["pressure_pa"][-1]))) + float(c.compliance_m3_pa))
         * dp
         * 1e6
     )
@@ -83,12 +83,12 @@ def test_volume_balance_of_a_runny_liquid():
 
 def test_air_follows_the_gas_law_when_the_nozzle_is_blocked():
     # A paste that cannot flow: all the squeeze compresses air (and bulges the wall).
-    cell = nozzle.init_nozzle_cell(compliance=1e-12)
+    cell = nozzle.init_nozzle_cell(compliance_m3_pa=1e-12)
     out = nozzle.simulate_flow(
         cell, liquid(tau=250.0, k=400.0, n=0.3, fill=300.0), GEOM, jnp.asarray(nozzle.command_on_grid(GEOM))
     )
     assert float(out["dispensed_ml"][-1]) < 1e-3  # a trace: 1e-3 ml of ~250 ml of air
-    kappa = float(nozzle.nozzle_physical(cell)["polytropic"])
+    kappa = float(nozzle.nozzle_cell_physical(cell).polytropic)
     p_abs = nozzle.P_ATM_PA + np.asarray(out["pressure_pa"])
     air = np.asarray(out["air_ml"])
     invariant = p_abs * air**kappa

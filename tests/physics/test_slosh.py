@@ -465,37 +465,6 @@ def test_jitted_call_is_fast():
 # --- parameters ---------------------------------------------------------------------------
 
 
-def test_cell_defaults_round_trip_and_bounds():
-    phys = slosh.slosh_cell_physical(slosh.init_slosh_cell())
-    default = slosh.SloshCellPhysical()
-    for field in slosh.SloshCellPhysical.__dataclass_fields__:
-        assert float(getattr(phys, field)) == pytest.approx(getattr(default, field), rel=1e-5, abs=1e-7)
-    ranges = dict(
-        torque_bias_nm=slosh.TORQUE_BIAS_NM,
-        gripper_cos_nm=slosh.GRIPPER_MOMENT_NM,
-        gripper_sin_nm=slosh.GRIPPER_MOMENT_NM,
-        grip_xi_m=slosh.GRIP_XI_M,
-        lateral_offset_m=slosh.LATERAL_OFFSET_M,
-        inertia_kg_m2=slosh.INERTIA_KG_M2,
-        damping_scale=slosh.DAMPING_SCALE,
-        shear_rate_1_s=slosh.SHEAR_RATE_1_S,
-        base_damping=slosh.BASE_DAMPING,
-        creep_shear=slosh.CREEP_SHEAR,
-        noise_nm=slosh.SENSOR_NOISE_NM,
-        yield_scale=slosh.YIELD_SCALE,
-    )
-    for raw in (-60.0, 60.0):  # far into the saturation of every transform
-        extreme = slosh.slosh_cell_physical(
-            jax.tree.map(lambda a, raw=raw: jnp.full_like(a, raw), slosh.init_slosh_cell())
-        )
-        for field, (lo, hi) in ranges.items():
-            value = float(getattr(extreme, field))
-            # float32 exp(log(lo)) may round to lo·(1 ± 1e-7).
-            assert lo - BOUND_SLACK * abs(lo) <= value <= hi + BOUND_SLACK * abs(hi), field
-    with pytest.raises(TypeError, match=r"unknown field\(s\) \['inertia'\]"):
-        slosh.init_slosh_cell(inertia=0.01)
-
-
 def test_modes_magnitudes():
     """PHYSICS_NOTES §4: 16 oz bottle upright ≈ 3.7 Hz; lying 1.1–1.7 Hz for 2–5 cm depth;
     water ζ ≈ 0.006 + base; honey overdamped; the segment depth of a half-full cylinder = R."""

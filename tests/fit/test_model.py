@@ -1,0 +1,185 @@
+"""``fit.model``: config.json read once into a checked :class:`ModelConfig`, the shipped
+grey-box model's predictions, and the refusals of damaged or foreign model directories."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from flax import serialization
+
+from fit.data import Normaliser
+from fit.model import (
+    PLAN_FLOW_T_S,
+    ModelConfig,
+    ModelError,
+    base_config,
+    check_version,
+    load_model,
+    read_config,
+)
+from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
+from ka.curves import FLOW_T_S
+from ka.features import FEATURE_DIM
+from physics import greybox
+
+SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
+# The shipped model's predictions for the feature at its normaliser's mean, printed by the
+# code before config.json, the parameter mapping and the prediction path were reworked
+# (float32 programs: what another compilation of the same maths may move is ~1e-6).
+SHIPPED_FLOW_ML_S = np.array(
+    [-3.78312834e-04, 4.22250509e-01, 4.75811195e00, 1.69109464e00, 7.46457160e-01, 5.43841839e-01]
+    + [4.67022002e-01, 4.49234009e-01, 4.15103495e-01, 4.08605814e-01, 3.89437377e-01, 4.24846381e-01]
+    + [4.00905162e-01, 4.09242451e-01, 4.07776117e-01, 4.19013888e-01, 4.38096166e-01, 3.38158906e-01]
+)
+SHIPPED_STACKING_ML_CM = np.array(
+    [0.05482405, 0.10050131, 0.14339599, 0.19422626, 0.23581496, 0.2814579, 0.31295463, 0.34232399, 0.37338674]
+    + [0.41036591]
+)
+# The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s.
+SHIPPED_FINE_IDX = [0, 10, 20, 30, 40, 100, 340]
+SHIPPED_FINE_ML_S = np.array(
+    [-3.78312834e-04, 6.29734844e-02, 4.22250509e-01, 1.82536149e00, 4.75811195e00, 5.43841839e-01, 3.38158906e-01]
+)
+SHIPPED_FILL_ML = 323.8945617675781
+FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1 ml/s error
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_model(SHIPPED)
+
+
+@pytest.fixture
+def model_dir(tmp_path):
+    """A copy of the shipped model to damage."""
+    out = tmp_path / "m"
+    shutil.copytree(SHIPPED, out)
+    return out
+
+
+def _edit_config(path: Path, **changes) -> None:
+    config = json.loads((path / "config.json").read_text())
+    (path / "config.json").write_text(json.dumps({**config, **changes}, indent=1) + "\n")
+
+
+def test_shipped_config_round_trips_byte_for_byte():
+    text = (SHIPPED / "config.json").read_text()
+    config = read_config(SHIPPED)
+    assert config.to_json() == text
+    assert (config.method, config.seed) == ("greybox", 0)
+    assert config.bottle.capacity_ml == 560.0 and config.squeeze_profile.t_s == (0.0, 2.0, 17.0)
+    assert config.feature_normaliser is not None and config.feature_normaliser.mean.shape == (FEATURE_DIM,)
+
+
+def test_a_new_config_reads_back_as_written(tmp_path):
+    norm = Normaliser(np.linspace(-1.0, 1.0, FEATURE_DIM), np.linspace(0.5, 2.0, FEATURE_DIM))
+    config = base_config(DEFAULT_BOTTLE, DEFAULT_SQUEEZE, norm, 7, fit={"steps": 3}, holdout_liquids=["kefir"])
+    path = tmp_path / "m"
+    path.mkdir()
+    (path / "config.json").write_text(config.to_json())
+    (path / "params.msgpack").write_bytes(b"")
+    back = read_config(path)
+    assert back == config  # every field, the document in its key order included
+    assert list(back.document)[:6] == ["format", "method", "version", "seed", "bottle", "squeeze_profile"]
+    assert back.document["holdout_liquids"] == ["kefir"] and back.seed == 7
+    np.testing.assert_array_equal(back.feature_normaliser.std, norm.std)
+
+
+def test_the_shipped_model_predicts_as_before(shipped):
+    x = shipped.normaliser.mean[None]
+    p = shipped.predict_features(x)[0]
+    np.testing.assert_allclose(p.flow_ml_s, SHIPPED_FLOW_ML_S, rtol=0, atol=FLOAT32_ML_S)
+    np.testing.assert_allclose(p.stacking_ml_cm, SHIPPED_STACKING_ML_CM, rtol=1e-5)
+    assert p.properties["fill_ml"] == pytest.approx(SHIPPED_FILL_ML, rel=1e-6)
+    fine = shipped.predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0]
+    np.testing.assert_array_equal(fine.flow_t_s, PLAN_FLOW_T_S)
+    np.testing.assert_allclose(fine.flow_ml_s[SHIPPED_FINE_IDX], SHIPPED_FINE_ML_S, rtol=0, atol=FLOAT32_ML_S)
+    # A batch gives what one trial at a time gives.
+    batch = shipped.predict_features(np.repeat(x, 3, axis=0) * np.array([[1.0], [1.01], [0.99]]))
+    np.testing.assert_allclose(batch[0].flow_ml_s, p.flow_ml_s, rtol=0, atol=FLOAT32_ML_S)
+
+
+def test_one_compiled_program_serves_every_flow_grid(shipped):
+    """A plan asks for the contract's knots, the fine grid, and the fine grid again at
+    other fills: the one-trial program is traced once for all of them."""
+    x = shipped.normaliser.mean[None]
+    shipped.predict_features(x)
+    before = shipped._one._cache_size()
+    for grid in (FLOW_T_S, PLAN_FLOW_T_S, np.linspace(0.0, 17.0, 35)):
+        for mass in (400.0, 500.0):
+            shipped.predict_features(np.concatenate([x[:, :-1], [[mass]]], axis=1), flow_t_s=grid)
+    assert shipped._one._cache_size() == before == 1
+
+
+def test_a_normaliser_of_the_wrong_length_is_refused_at_load(model_dir):
+    norm = json.loads((model_dir / "config.json").read_text())["normaliser"]
+    _edit_config(model_dir, normaliser={"mean": norm["mean"][:32], "std": norm["std"][:32]})
+    with pytest.raises(ModelError) as exc:
+        load_model(model_dir)
+    message = str(exc.value)
+    assert "\n" not in message
+    assert "config.json normaliser: 32 means and 32 scales, but the 33-D feature has 33 entries" in message
+    assert message.endswith("the model directory is damaged, train it again")
+    _edit_config(model_dir, normaliser={"mean": norm["mean"], "std": norm["std"][:-1]})
+    with pytest.raises(ModelError, match="33 means and 32 scales"):
+        load_model(model_dir)
+    _edit_config(model_dir, normaliser={"mean": norm["mean"], "std": [0.0] * 33})
+    with pytest.raises(ModelError, match="normaliser: non-finite or non-positive entries; train the model again"):
+        load_model(model_dir)
+    _edit_config(model_dir, normaliser={"mean": norm["mean"]})
+    with pytest.raises(ModelError, match=r"unreadable normaliser \(KeyError"):
+        load_model(model_dir)
+
+
+def test_parameters_of_another_shape_are_refused_at_load(model_dir):
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM - 1)
+    (model_dir / "params.msgpack").write_bytes(serialization.to_bytes(params))
+    with pytest.raises(
+        ModelError, match=r"corrupt model \(.*encoder.*kernel.* has shape \(32, 32\), expected \(33, 32\)"
+    ):
+        load_model(model_dir)
+
+
+@pytest.mark.parametrize("version", ["9.9.9", "0.3.0", "1.0.0"])
+def test_a_newer_version_is_refused_with_how_to_proceed(model_dir, version):
+    _edit_config(model_dir, version=version)
+    with pytest.raises(ModelError) as exc:
+        check_version(version, "m/config.json", running="0.2.0")
+    assert str(exc.value) == (
+        f"m/config.json: written by kitchen-artist {version}, newer than this one (0.2.0); "
+        f"upgrade kitchen-artist to use it, or train the model again with this version"
+    )
+    with pytest.raises(ModelError, match=f"written by kitchen-artist {version}, newer than this one"):
+        load_model(model_dir)
+
+
+def test_older_same_or_unknown_versions_are_read():
+    for version in ("0.2.0", "0.2.9", "0.1.0", "0.2.0.dev3", "unknown"):
+        assert check_version(version, "m", running="0.2.0") == version
+    # An uninstalled checkout cannot compare: it reads every version.
+    assert check_version("9.9.9", "m", running="unknown") == "9.9.9"
+    for bad in ("banana", None, 2):
+        with pytest.raises(ModelError, match="is not a kitchen-artist version; train the model again"):
+            check_version(bad, "m", running="0.2.0")
+
+
+def test_features_of_another_length_are_a_model_error(shipped):
+    with pytest.raises(ModelError, match="feature of 32 entries, but the model's normaliser has 33"):
+        shipped.predict_features(np.zeros((1, 32)))
+    with pytest.raises(ModelError, match="feature of 34 entries"):
+        shipped.feature_distance(np.zeros((2, 34)))
+
+
+def test_a_config_of_another_method_cannot_make_a_greybox_model(shipped):
+    from fit.model import GreyBoxModel
+
+    other = ModelConfig.new("wf", DEFAULT_BOTTLE, DEFAULT_SQUEEZE, 0, q_over_r=1.0)
+    with pytest.raises(ModelError, match="a wf config cannot make a grey-box model"):
+        GreyBoxModel(shipped.params, other)
+    with pytest.raises(ModelError, match=r"corrupt model \(seed 'x' is not an integer\)"):
+        ModelConfig.from_document({**shipped.config.document, "seed": "x"}, "m")
