@@ -36,22 +36,22 @@ def liquid(tau, k, n, rho, fill=300.0) -> Liquid:
 
 
 def rhs_factory(liq: Liquid):
-    c = nozzle.nozzle_physical(CELL)
+    c = nozzle.nozzle_cell_physical(CELL)
     radius, r_noz = GEOM.radius_m, GEOM.nozzle_radius_m
     rho, v_fill = liq.density_g_ml * 1000.0, liq.fill_ml * 1e-6
     knots_t, knots_d = jnp.asarray(GEOM.profile_t_s), jnp.asarray(GEOM.profile_mm)
-    squeezed = lambda d: nozzle.squeezed_volume_m3(d, radius, c["squeezed_length"], c["spread"], c["wall_mm"])  # noqa: E731
-    column = lambda v: (v_fill - v) / (jnp.pi * radius**2) + c["neck"]  # noqa: E731
+    squeezed = lambda d: nozzle.squeezed_volume_m3(d, radius, c.squeezed_length_m, c.spread_m_m, c.wall_mm)  # noqa: E731
+    column = lambda v: (v_fill - v) / (jnp.pi * radius**2) + c.neck_m  # noqa: E731
     d0 = knots_d[0]
     head0 = rho * nozzle.G_M_S2 * column(0.0)
-    p0 = -head0 + nozzle.ORIENTATION_ALPHA * jnp.minimum(head0, 2 * liq.yield_stress_pa * c["nozzle_length"] / r_noz)
-    v_air0 = GEOM.capacity_m3 - squeezed(d0) - v_fill + c["compliance"] * p0
+    p0 = -head0 + nozzle.ORIENTATION_ALPHA * jnp.minimum(head0, 2 * liq.yield_stress_pa * c.nozzle_length_m / r_noz)
+    v_air0 = GEOM.capacity_m3 - squeezed(d0) - v_fill + c.compliance_m3_pa * p0
 
     def q_of(p, v):
         return nozzle.hb_tube_flow_m3_s(
             p + rho * nozzle.G_M_S2 * column(v),
             r_noz,
-            c["nozzle_length"],
+            c.nozzle_length_m,
             liq.yield_stress_pa,
             liq.consistency_pa_sn,
             liq.flow_index,
@@ -59,10 +59,10 @@ def rhs_factory(liq: Liquid):
 
     def rhs(t, y, args):
         p, v, d = y
-        d_dot = (jnp.interp(t, knots_t, knots_d) - d) / c["gripper_lag"]
+        d_dot = (jnp.interp(t, knots_t, knots_d) - d) / c.gripper_lag_s
         s_dot = jax.grad(squeezed)(d) * d_dot
-        v_air = v_air0 - (squeezed(d) - squeezed(d0)) + v + c["compliance"] * (p - p0)
-        comp = v_air / (c["polytropic"] * (nozzle.P_ATM_PA + p)) + c["compliance"]
+        v_air = v_air0 - (squeezed(d) - squeezed(d0)) + v + c.compliance_m3_pa * (p - p0)
+        comp = v_air / (c.polytropic * (nozzle.P_ATM_PA + p)) + c.compliance_m3_pa
         q = q_of(p, v)
         return jnp.stack([(s_dot - q) / comp, q, d_dot])
 

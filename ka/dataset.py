@@ -225,7 +225,10 @@ def _read_dataset(f: h5py.File, file: str, trial_ids: Sequence[str] | None = Non
         if missing:
             first = f" ({names[0]} … {names[-1]})" if names else ""
             raise dataset_error(
-                file, "/trials", f"no trial {missing[0]!r}; the file has {len(names)} trials{first}", "check the trial id"
+                file,
+                "/trials",
+                f"no trial {missing[0]!r}; the file has {len(names)} trials{first}",
+                "check the trial id",
             )
         names = sorted(set(trial_ids))
     trials = {tid: _read_trial(tid, _child(tgrp, tid, h5py.Group, file, FIX_TRIAL), file) for tid in names}

@@ -55,7 +55,7 @@ def _smooth_min(a: np.ndarray, b: np.ndarray, p: float) -> np.ndarray:
 
 
 def bead_width_mm(
-    area_mm2: np.ndarray, age_s: np.ndarray, liquid: BeadLiquid, rig: DepositRig = DepositRig()
+    area_mm2: np.ndarray, age_s: np.ndarray | float, liquid: BeadLiquid, rig: DepositRig = DepositRig()
 ) -> np.ndarray:
     """Width of a straight bead of cross-section ``area_mm2`` after ``age_s``, mm.
 

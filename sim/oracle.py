@@ -18,6 +18,7 @@ leaves, which no model can beat.
 from __future__ import annotations
 
 import dataclasses
+from typing import cast
 
 import numpy as np
 
@@ -69,7 +70,9 @@ def true_flow_ml_s(cell: SimCell, profile: SqueezeProfile | None = None, t_s: np
     fixed one, followed by its release), ml/s at ``t_s``. Does not change the cell."""
     cmd_t, cmd_d = profile_command(profile or cell.squeeze_profile, cell.squeeze_rig)
     rig = dataclasses.replace(cell.squeeze_rig, bubble_rate_hz=0.0)
-    out = simulate_squeeze(flow_liquid(cell), cell.bottle, cmd_t, cmd_d, _MeanValues(), rig)
+    # _MeanValues has the three draws simulate_squeeze makes; a duck stand-in, so cast.
+    mean_draws = cast(np.random.Generator, _MeanValues())
+    out = simulate_squeeze(flow_liquid(cell), cell.bottle, cmd_t, cmd_d, mean_draws, rig)
     return np.interp(t_s, out.t_s, out.flow_ml_s)
 
 
