@@ -26,9 +26,9 @@ Model, as implemented (g = 9.81 m/s²)::
   second moment of area as the circle, so the nearly-upright regime
   ξ = h/2 + R²tan²θ/(8h) is exact for the cylinder) cut by the tilted free surface, in
   closed form for its four regimes (surface across both side walls, across both end
-  caps, liquid corner triangle, air corner triangle). Against the exact tilted-cylinder
-  table of the simulator it is within 1.5 mm for fill fractions ≥ 0.2 (the blend
-  (h/2)cos²θ + (L/2)sin²θ is off by up to 25 mm at 45–70°).
+  caps, liquid corner triangle, air corner triangle), which the simpler blend
+  (h/2)cos²θ + (L/2)sin²θ is not at steep tilts (``tests/physics/test_slosh.py`` holds
+  the regimes to a brute-force integration of the cylinder).
 - Frequency: ω² = cos²θ·ω_up² + sin²θ·ω_hor²; upright first mode
   ω_up² = (g ξ₁/R) tanh(ξ₁ h_up/R), ξ₁ = 1.84118 (Abramson 1966, NASA SP-106);
   lying down, lengthwise ω_hor² = g k tanh(k h), k = π/L, h the depth of the liquid
@@ -59,8 +59,8 @@ step on stopped gradients gives the implicit-function derivative), then ξ⁺ = 
 (symplectic). Stable for any ζ and any friction stiffness when ω·dt < 2 (ω ≲ 25 rad/s
 for a 16 oz bottle: dt up to 80 ms). For the linear mode the amplitude decay per step is
 exact (determinant e^{−c dt}), the frequency error is (ω dt)²/24 (3e-6 at dt = 1 ms) and
-ξ lags by half a step (phase ω dt/2). Against a 1 ms reference over a whole exploration:
-≤ 0.3 mN·m at dt = 5 ms, ≤ 4.4 mN·m at dt = 20 ms (water, the least damped case).
+ξ lags by half a step (phase ω dt/2); ``tests/physics/test_slosh.py`` checks the
+second-order frequency error.
 
 Not modelled: the inertia of the liquid about the wrist axis, m_l·((ξ_c − ξ_g)² + e²)·θ̈
 (≲ 0.03 N·m at the peak angular acceleration of the turn for 500 ml; the learned I takes

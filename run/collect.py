@@ -109,8 +109,7 @@ def collect_trial(cell: Cell, task: TrialTask) -> Trial:
 
 # A stacking stream may reach full speed within one calibration step, as the protocol's
 # streams always have: ramping the fast thin streams at the default cell's 2000 mm/s²
-# lays extra volume before the labelled middle and worsened the labels (measured on the
-# simulated cell, 19 liquids x 4 seeds: label scatter 0.63 mm against 0.59 mm).
+# lays extra volume before the labelled middle and worsens the labels.
 STREAM_ACCEL_MM_S2 = MAX_DRAW_SPEED_MM_S / CALIBRATION_DT_S
 
 

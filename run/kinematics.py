@@ -339,7 +339,7 @@ def reachable(
     first point's, so the whole path stays on one arm configuration; a jump larger than
     ``max_joint_step_rad`` on any joint between neighbouring points (a branch switch or a
     pass near the wrist singularity, where joints spin) marks the later point unreachable.
-    Vectorised: IK for all points at once (a 2000-point path takes tens of ms).
+    Vectorised: IK for all points at once (no Python loop over the path).
 
     Args:
       x_mm, y_mm, z_mm: nozzle points in the plate frame, mm. Shape [P].
