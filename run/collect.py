@@ -5,6 +5,10 @@ squeeze the fixed profile over the scale. Per stacking liquid: one calibration s
 over the scale, then twelve 10 cm streams at 0.08–0.5 ml/cm drawn at
 v(t) = q_cal(t)/lambda, each weighed and its width labelled.
 
+The cell is the simulated one (``--sim``) or any a factory builds (``--cell-driver
+MODULE:FACTORY``, :mod:`run.cells`) that also knows each liquid's lab measurements
+(``density_g_ml(name)``, ``viscometer_cp(name)``, which the dataset records).
+
 Results go to a :class:`ka.dataset.TrialJournal` one trial at a time, so an interrupted
 collection loses at most the trial in flight; running the same command again resumes.
 """
@@ -26,13 +30,14 @@ import numpy as np
 from tqdm import tqdm
 
 from ka.cell import Cell, Motion
-from ka.cellconfig import Gripper
+from ka.cellconfig import SIM_CELL, Gripper
 from ka.config import SqueezeProfile
 from ka.curves import measured_flow_curve
 from ka.dataset import TrialJournal
 from ka.dataset_records import DatasetError, Liquid, Stacking, Trial
 from ka.files import atomic_write_json
 from ka.timing import CycleConfig, squeeze_schedule
+from run.cells import SIM_DRIVER, CellDriverError, CellOptions, build_cell
 
 # The paper's protocol (PAPER.md, paper.tex §IV-A).
 TRAIN_FILLS_ML = np.linspace(130.0, 500.0, 21)
@@ -184,13 +189,26 @@ def collect_stacking(cell: Cell, task: StackingTask, density_g_ml: float) -> Sta
     return Stacking(volume_per_length_ml_cm=np.array(vpl), thickness_mm=np.array(thickness))
 
 
-# -- the simulated cell, one fresh cell per task so results do not depend on order ----
+# -- one fresh cell per task, so results do not depend on order ---------------------------
 _SEED = 0
+_DRIVER = SIM_DRIVER
+LAB_METHODS = ("density_g_ml", "viscometer_cp")  # what a collecting cell knows beyond ka.cell.Cell
 
 
-def _init_worker(seed: int) -> None:
-    global _SEED
-    _SEED = seed
+def _init_worker(seed: int, driver: str = SIM_DRIVER) -> None:
+    global _SEED, _DRIVER
+    _SEED, _DRIVER = seed, driver
+
+
+def lab_problem(cell: object, driver: str) -> str | None:
+    """Why ``cell`` cannot record a liquid (it lacks a lab measurement), or None."""
+    missing = [name for name in LAB_METHODS if not callable(getattr(cell, name, None))]
+    if not missing:
+        return None
+    return (
+        f"--cell-driver {driver}: its cell has no {', '.join(missing)}; a collection records each liquid's "
+        f"density (g/ml) and viscosity (cP): add {', '.join(f'{m}(liquid)' for m in missing)} to the cell"
+    )
 
 
 def _sim_liquid(cell, name: str, split: str, stacking: Stacking | None = None) -> Liquid:
@@ -204,14 +222,12 @@ def _sim_liquid(cell, name: str, split: str, stacking: Stacking | None = None) -
 
 
 def run_sim_task(task: TrialTask | StackingTask) -> tuple[list[Liquid], list[Trial]]:
-    """Collect one task on a fresh simulated cell (worker entry point)."""
-    from sim.cell import SimCell  # run may use sim; imported here to keep workers light
-
-    cell = SimCell(seed=_SEED)
-    if isinstance(task, TrialTask):
-        return [_sim_liquid(cell, task.liquid, task.split)], [collect_trial(cell, task)]
-    stacking = collect_stacking(cell, task, cell.density_g_ml(task.liquid))
-    return [_sim_liquid(cell, task.liquid, task.split, stacking)], []
+    """Collect one task on a fresh cell of the worker's driver (worker entry point)."""
+    with build_cell(_DRIVER, SIM_CELL, CellOptions(seed=_SEED)) as cell:
+        if isinstance(task, TrialTask):
+            return [_sim_liquid(cell, task.liquid, task.split)], [collect_trial(cell, task)]
+        stacking = collect_stacking(cell, task, cell.density_g_ml(task.liquid))  # type: ignore[attr-defined]
+        return [_sim_liquid(cell, task.liquid, task.split, stacking)], []
 
 
 def _pending(tasks: list[TrialTask | StackingTask], journal: TrialJournal) -> list[TrialTask | StackingTask]:
@@ -220,7 +236,7 @@ def _pending(tasks: list[TrialTask | StackingTask], journal: TrialJournal) -> li
 
 
 @contextlib.contextmanager
-def worker_pool(jobs: int, seed: int) -> Iterator[multiprocessing.pool.Pool]:
+def worker_pool(jobs: int, seed: int, driver: str = SIM_DRIVER) -> Iterator[multiprocessing.pool.Pool]:
     """``jobs`` worker processes of simulated cells that ignore SIGINT.
 
     Ctrl-C sends SIGINT to the whole process group: a worker that took it would print its
@@ -231,20 +247,20 @@ def worker_pool(jobs: int, seed: int) -> Iterator[multiprocessing.pool.Pool]:
     """
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(seed,))
+        pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(seed, driver))
     finally:
         signal.signal(signal.SIGINT, previous)
     with pool:
         yield pool
 
 
-def _results(tasks: list, jobs: int, seed: int) -> Iterator[tuple[list[Liquid], list[Trial]]]:
+def _results(tasks: list, jobs: int, seed: int, driver: str) -> Iterator[tuple[list[Liquid], list[Trial]]]:
     if jobs <= 1:
-        _init_worker(seed)
+        _init_worker(seed, driver)
         for task in tasks:
             yield run_sim_task(task)
         return
-    with worker_pool(jobs, seed) as pool:
+    with worker_pool(jobs, seed, driver) as pool:
         yield from pool.imap_unordered(run_sim_task, tasks, chunksize=1)
 
 
@@ -255,8 +271,10 @@ _OPTIONS_FORMAT = "run.collect/1"
 
 def collection_options(args: argparse.Namespace, liquids: Sequence[str]) -> dict[str, object]:
     """The options that decide which tasks run and what they record (not --jobs, --figure
-    or --overwrite): the cell, its seed, --quick and the liquids collected, in plan order."""
-    return {"format": _OPTIONS_FORMAT, "cell": "sim", "seed": args.seed, "quick": args.quick, "liquids": list(liquids)}
+    or --overwrite): the cell ("sim" or the --cell-driver), its seed, --quick and the
+    liquids collected, in plan order."""
+    cell = "sim" if args.cell_driver is None else args.cell_driver
+    return {"format": _OPTIONS_FORMAT, "cell": cell, "seed": args.seed, "quick": args.quick, "liquids": list(liquids)}
 
 
 def _as_flag(name: str, value: object, all_liquids: Sequence[str]) -> str:
@@ -267,7 +285,7 @@ def _as_flag(name: str, value: object, all_liquids: Sequence[str]) -> str:
         names = [str(v) for v in value] if isinstance(value, list) else []
         return "all liquids (no --liquids)" if sorted(names) == sorted(all_liquids) else f"--liquids {','.join(names)}"
     if name == "cell":
-        return f"--{value}"
+        return "--sim" if value == "sim" else f"--cell-driver {value}"
     return f"--{name} {value}"
 
 
@@ -340,6 +358,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m run.collect", description=__doc__.splitlines()[0])
     p.add_argument("--sim", action="store_true", help="collect on the simulated cell")
     p.add_argument("--robot", metavar="HOST", help="collect on the real cell at HOST")
+    p.add_argument(
+        "--cell-driver",
+        metavar="MODULE:FACTORY",
+        help="collect on the cell this factory builds (docs/cell.md, 'Your own cell'); it also gives "
+        "each liquid's density_g_ml and viscometer_cp",
+    )
     p.add_argument("--out", type=Path, default=Path("data/bench.h5"), help="dataset to write (ka.dataset/1)")
     p.add_argument("--seed", type=_seed, default=0, help="simulated cell seed (batches and noise), >= 0")
     p.add_argument(
@@ -384,6 +408,9 @@ def _interrupted(journal: TrialJournal | None) -> int:
 
 def main(args: argparse.Namespace) -> int:
     """Collect (or resume) the dataset; 0 done, 2 bad input or a refused resume, 130 Ctrl-C."""
+    if args.cell_driver is not None and (args.sim or args.robot):
+        print("error: --cell-driver builds the cell itself; leave out --sim and --robot", file=sys.stderr)
+        return 2
     if args.robot and not args.sim:
         print(
             "error: collection on the real cell needs the UR5e/WSG50 adapters, which are not "
@@ -391,18 +418,26 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    if not args.sim:
-        print("error: choose a cell: --sim (simulated) or --robot HOST", file=sys.stderr)
+    if not args.sim and args.cell_driver is None:
+        print("error: choose a cell: --sim (simulated), --robot HOST or --cell-driver MODULE:FACTORY", file=sys.stderr)
         return 2
     if args.out.exists() and not args.overwrite:
         print(f"error: {args.out} exists; pass --overwrite to replace it or choose another --out", file=sys.stderr)
         return 2
     journal: TrialJournal | None = None
     try:
-        from sim.cell import SimCell
         from sim.liquids import TEST_SAUCES, TRAIN_SAUCES, WATERY_SAUCES
 
-        cell = SimCell(seed=args.seed)
+        driver = SIM_DRIVER if args.cell_driver is None else args.cell_driver
+        try:  # one cell built and checked here, before anything is written; each task gets a fresh one
+            with build_cell(driver, SIM_CELL, CellOptions(seed=args.seed)) as cell:
+                problem = lab_problem(cell, driver)
+                bottle, profile = cell.bottle, cell.squeeze_profile
+        except CellDriverError as exc:
+            problem = str(exc)
+        if problem is not None:
+            print(f"error: {problem}", file=sys.stderr)
+            return 2
         train = [s.name for s in TRAIN_SAUCES]
         test = [s.name for s in TEST_SAUCES]
         all_liquids = train + test
@@ -426,9 +461,10 @@ def main(args: argparse.Namespace) -> int:
             ]
         else:
             tasks = benchmark_tasks(train, test, WATERY_SAUCES)
-        source = f"simulated cell seed {args.seed}" + (" (quick)" if args.quick else "")
+        where = "simulated cell" if args.cell_driver is None else f"cell {args.cell_driver}"
+        source = f"{where} seed {args.seed}" + (" (quick)" if args.quick else "")
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        opened = TrialJournal(args.out, cell.bottle, cell.squeeze_profile, source)
+        opened = TrialJournal(args.out, bottle, profile, source)
         problem = resume_problem(opened, collection_options(args, train + test), source, all_liquids)
         if problem is not None:
             print(f"error: {problem}", file=sys.stderr)
@@ -438,7 +474,7 @@ def main(args: argparse.Namespace) -> int:
         if len(pending) < len(tasks):
             print(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} tasks already in {journal.path}")
         with tqdm(total=len(tasks), initial=len(tasks) - len(pending), unit="task", desc="collect") as bar:
-            for liquids, trials in _results(pending, args.jobs, args.seed):
+            for liquids, trials in _results(pending, args.jobs, args.seed, driver):
                 journal.record(liquids=liquids, trials=trials)
                 bar.update(1)
         dataset = journal.finish(overwrite=args.overwrite)

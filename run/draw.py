@@ -1,6 +1,7 @@
 """``python -m run.draw``: explore a bottle, predict the sauce, plan the drawing, check it,
 preview it and draw it — on the simulated cell (``--sim``), on the real one
-(``--robot HOST``), or only plan it from a recorded exploration (``--plan-only``).
+(``--robot HOST``), on any cell a factory builds (``--cell-driver MODULE:FACTORY``,
+:mod:`run.cells`), or only plan it from a recorded exploration (``--plan-only``).
 
 Examples::
 
@@ -37,6 +38,7 @@ import numpy as np
 
 from ka.cellconfig import CellConfig, load_cell_config
 from ka.config import Bottle, ConfigError, SqueezeProfile
+from run.cells import ROBOT_DRIVER, SIM_DRIVER, CellDriverError, CellOptions, build_cell, resolve_factory
 from run.record import EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_OK, EXIT_REFUSED, RUNS_DIR, RecordError, RunRecord
 from sim.loop import FAULT_KINDS, Faults
 
@@ -50,7 +52,7 @@ if TYPE_CHECKING:  # the runner and the model import the planner and JAX: after 
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "data" / "models" / "greybox-sim"
 DEFAULT_SIM_SAUCE = "chocolate_syrup"  # a test sauce: the shipped model has never seen it
-MODES = ("sim", "robot", "plan-only")
+MODES = ("sim", "robot", "driver", "plan-only")  # "driver": --cell-driver MODULE:FACTORY
 
 
 class UsageError(ValueError):
@@ -68,6 +70,10 @@ class DrawOptions:
     Attributes:
       mode: where to run, one of :data:`MODES`.
       cell: the cell config (``--cell``; with ``--robot`` its host is the one given).
+      cell_from_data: ``--plan-only`` without ``--cell``: the bottle and squeeze profile are
+        taken from the recording's dataset, not from ``cell``.
+      cell_driver: the cell factory ``MODULE:FACTORY`` (``--cell-driver``, :mod:`run.cells`),
+        or None for the built-in one of ``mode`` (``--sim``, ``--robot``).
       model_dir: the model directory.
       drawing: the drawing file, or None (a straight line, or a resumed run's own plan).
       line_mm, width_mm: the straight line's length and the target width, mm (finite, > 0).
@@ -92,6 +98,8 @@ class DrawOptions:
 
     mode: str
     cell: CellConfig
+    cell_from_data: bool = False
+    cell_driver: str | None = None
     model_dir: Path = DEFAULT_MODEL
     drawing: Path | None = None
     line_mm: float | None = None
@@ -118,6 +126,11 @@ class DrawOptions:
     allow_mismatch: bool = False
     realtime: bool = False
 
+    @property
+    def driver(self) -> str:
+        """The cell factory this run builds its cell with (``MODULE:FACTORY``)."""
+        return self.cell_driver or (ROBOT_DRIVER if self.mode == "robot" else SIM_DRIVER)
+
 
 def build_parser() -> argparse.ArgumentParser:
     doc = (__doc__ or "").split("\n\n")
@@ -130,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--sim", action="store_true", help="run on the simulated cell")
     where.add_argument("--robot", metavar="HOST", help="run on the real cell at this UR controller address")
+    where.add_argument(
+        "--cell-driver",
+        metavar="MODULE:FACTORY",
+        help="run on the cell this factory builds from the cell config (docs/cell.md, 'Your own cell')",
+    )
     where.add_argument("--plan-only", action="store_true", help="plan from --explore-from, move nothing")
     p.add_argument(
         "--model",
@@ -140,7 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--cell",
         default=None,
-        help="cell config: a TOML file or a name under data/cells/ (default: sim; ur5e_example with --robot)",
+        help="cell config: a TOML file or a name under data/cells/ (default: sim; ur5e_example with --robot; "
+        "with --plan-only the recording's bottle and squeeze profile)",
     )
     what = p.add_mutually_exclusive_group()
     what.add_argument("--drawing", type=Path, help="an SVG, PNG or JPEG drawing")
@@ -203,9 +222,24 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
     option and its fix (argparse itself exits 2 on a malformed one)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ns = build_parser().parse_args(argv)
-    mode = "sim" if ns.sim else "robot" if ns.robot else "plan-only" if ns.plan_only else None
+    mode = (
+        "sim"
+        if ns.sim
+        else "robot"
+        if ns.robot
+        else "driver"
+        if ns.cell_driver
+        else "plan-only"
+        if ns.plan_only
+        else None
+    )
     if mode is None:
-        raise UsageError("choose where to run: --sim, --robot HOST, or --plan-only")
+        raise UsageError("choose where to run: --sim, --robot HOST, --cell-driver MODULE:FACTORY, or --plan-only")
+    if ns.cell_driver is not None:
+        try:
+            resolve_factory(ns.cell_driver)  # imported now: a bad one is refused before anything is loaded
+        except CellDriverError as exc:
+            raise UsageError(str(exc)) from None
     cell = _cell_config(ns.cell or ("ur5e_example" if mode == "robot" else "sim"), ns.robot)
     _check_numbers(ns, cell)
     sauces, colours = parse_sauces(ns.sauces)
@@ -217,6 +251,8 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
     return DrawOptions(
         mode=mode,
         cell=cell,
+        cell_from_data=mode == "plan-only" and ns.cell is None,
+        cell_driver=ns.cell_driver,
         model_dir=ns.model,
         drawing=ns.drawing,
         line_mm=ns.line_mm,
@@ -320,7 +356,7 @@ def _check_what(ns: argparse.Namespace, mode: str, sauces: tuple[str, ...], colo
     """What to draw, and with which sauces."""
     if ns.resume is not None:
         if mode == "plan-only":
-            raise UsageError("--resume continues a run on a cell; use it with --sim or --robot")
+            raise UsageError("--resume continues a run on a cell; use it with --sim, --robot or --cell-driver")
         if ns.drawing is not None or ns.line_mm is not None:
             raise UsageError("--resume draws the run's own plan; leave out --drawing and --line-mm")
         return
@@ -330,7 +366,7 @@ def _check_what(ns: argparse.Namespace, mode: str, sauces: tuple[str, ...], colo
         raise UsageError("--line-mm needs the target width: add --width-mm W")
     if ns.drawing is not None and ns.drawing.is_dir():
         raise UsageError(f"--drawing {ns.drawing} is a directory; give an SVG, PNG or JPEG file")
-    if not sauces and mode == "robot":
+    if not sauces and mode in ("robot", "driver"):
         raise UsageError("say which sauce is in the bottle with --sauces NAME")
     if colours is None and len(sauces) > 1 and ns.drawing is not None and ns.drawing.suffix.lower() == ".svg":
         raise UsageError("several sauces with an SVG: map its stroke colours, e.g. --sauces '#b3261e=sriracha,...'")
@@ -471,9 +507,12 @@ def plan_only(options: DrawOptions) -> int:
     from run.safety import require_safe
 
     assert options.explore_from is not None and options.out is not None  # parse_args checked both
-    path, trial_id = options.explore_from
+    (path, trial_id), out = options.explore_from, options.out
     ds = load_dataset(path, [trial_id])  # one trial: the file may hold hundreds
     trial = ds.trials[trial_id]
+    if options.cell_from_data:  # no --cell: plan for the cell that made the recording
+        cfg = dataclasses.replace(options.cell, bottle=ds.bottle, squeeze_profile=ds.squeeze_profile)
+        options = dataclasses.replace(options, cell=cfg)
     request = make_request(options, options.sauces or (trial.liquid,))
     model = load_checked_model(options)
     _check_model_cell(model, ds.bottle, ds.squeeze_profile, options.allow_mismatch)
@@ -482,13 +521,13 @@ def plan_only(options: DrawOptions) -> int:
     runner.refuse_unseen(sauce, explored[sauce].distance, options.allow_unseen)
     plan = runner.build_plan(request, explored, options.cell, model)
     require_safe(plan, options.cell, arm_reachable(options.cell))
-    preview = options.out.with_suffix(".png")
-    speed = options.out.with_name(options.out.stem + "_speed.png")
+    preview = out.with_suffix(".png")
+    speed = out.with_name(out.stem + "_speed.png")
     write_preview(plan, options.cell, preview, speed_plot_path=speed)
-    write_plan(plan, options.out, overwrite=options.overwrite)
+    write_plan(plan, out, overwrite=options.overwrite)
     for line in runner.summary_lines(explored, plan):
         print(line)
-    print(f"wrote {options.out} ({len(plan.strokes)} cycle(s)) and the preview {preview}")
+    print(f"wrote {out} ({len(plan.strokes)} cycle(s)) and the preview {preview}")
     return EXIT_OK
 
 
@@ -504,46 +543,27 @@ def _check_model_cell(model: Model, bottle: Bottle, profile: SqueezeProfile, all
 # -- on a cell -------------------------------------------------------------------------------------
 
 
-@contextlib.contextmanager
-def sim_cell(options: DrawOptions, colours: dict[str, str]) -> Iterator[tuple[Cell, runner.Hooks]]:
+def cell_hooks(cell: Cell, cfg: CellConfig, colours: dict[str, str]) -> runner.Hooks:
+    """The runner's hooks for ``cell``: the terminal's confirmation and the arm's
+    reachability check for every cell; a simulated cell (``SimCell`` or a subclass) also
+    renders the plate after drawing, reports its loop's period statistics and knows each
+    sauce's true density (for a calibration trial)."""
     from run import runner
     from sim.cell import SimCell
-    from sim.loop import PeriodicLoop
-    from sim.render import write_plate_image
 
-    cfg = options.cell
-    loop = PeriodicLoop(cfg.robot.frequency_hz, realtime=options.realtime)
-    cell = SimCell(
-        seed=options.seed,
-        bottle=cfg.bottle,
-        squeeze_profile=cfg.squeeze_profile,
-        loop=loop,
-        faults=dataclasses.replace(options.fault) if options.fault is not None else None,
-        ft_saturation_nm=cfg.ft.saturation_nm,
-    )
+    hooks = runner.Hooks(confirm=ask, reachable=arm_reachable(cfg))
+    if isinstance(cell, SimCell):
+        from sim.render import write_plate_image
 
-    def after(record: RunRecord) -> None:
-        write_plate_image(cell, cfg, record.path / "plate.png", colours=colours)
+        sim: SimCell = cell
 
-    yield (
-        cell,
-        runner.Hooks(
-            confirm=ask,
-            reachable=arm_reachable(cfg),
-            after_drawing=after,
-            loop_stats=loop.stats,
-            true_density_g_ml=cell.density_g_ml,
-        ),
-    )
+        def after(record: RunRecord) -> None:
+            write_plate_image(sim, cfg, record.path / "plate.png", colours=colours)
 
-
-@contextlib.contextmanager
-def robot_cell(options: DrawOptions) -> Iterator[tuple[Cell, runner.Hooks]]:
-    from run import runner
-    from run.robot_cell import ConsoleOperator, connect_robot_cell
-
-    with connect_robot_cell(options.cell, operator=ConsoleOperator()) as cell:
-        yield cell, runner.Hooks(confirm=ask, reachable=arm_reachable(options.cell))
+        hooks.after_drawing = after
+        hooks.loop_stats = sim.loop.stats
+        hooks.true_density_g_ml = sim.density_g_ml
+    return hooks
 
 
 def arm_reachable(cfg: CellConfig) -> Reachable:
@@ -606,6 +626,15 @@ def fault_check(options: DrawOptions, request: runner.DrawRequest) -> Callable[[
     return check
 
 
+def open_cell(options: DrawOptions) -> contextlib.AbstractContextManager[Cell]:
+    """The cell of this run, built by its factory (:func:`run.cells.build_cell`); a factory
+    that gives no cell is bad input (exit status 2)."""
+    try:
+        return build_cell(options.driver, options.cell, CellOptions(options.seed, options.realtime, options.fault))
+    except CellDriverError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def on_cell(options: DrawOptions) -> int:
     from ka.cell import CellFault
     from ka.plan import read_plan
@@ -623,9 +652,10 @@ def on_cell(options: DrawOptions) -> int:
     else:
         request = make_request(options, options.sauces)
         model = load_checked_model(options)
+    opened = open_cell(options)  # before the record: a factory that gives no cell leaves nothing behind
+    if options.resume is None:
         record = RunRecord.create(options.runs_dir)
         record.write_json("request.json", {"argv": list(options.argv), "cell": dataclasses.asdict(options.cell)})
-    opened = sim_cell(options, sauce_colours(request.drawing)) if options.mode == "sim" else robot_cell(options)
     try:
         return _run_on(opened, options, model, request, record, resume_plan)
     except CellFault as exc:
@@ -634,10 +664,14 @@ def on_cell(options: DrawOptions) -> int:
         record.write_outcome("aborted", f"{type(exc).__name__}: {exc}", cycles_done=record.cycles_done())
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_ABORTED
+    except CellDriverError as exc:  # a connected cell without the protocol: nothing moved
+        record.write_outcome("aborted", str(exc), cycles_done=record.cycles_done())
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 def _run_on(
-    opened: contextlib.AbstractContextManager[tuple[Cell, runner.Hooks]],
+    opened: contextlib.AbstractContextManager[Cell],
     options: DrawOptions,
     model: Model,
     request: runner.DrawRequest,
@@ -646,12 +680,13 @@ def _run_on(
 ) -> int:
     from run import runner
 
-    with opened as (cell, hooks):
+    with opened as cell:
+        hooks = cell_hooks(cell, options.cell, sauce_colours(request.drawing))
         if options.yes:
             hooks.confirm = lambda lines: True
         hooks.check_plan = fault_check(options, request)
-        if resume_plan is not None and options.mode == "sim":
-            for sauce in request.sauces:  # a fresh simulated cell: put the bottles back
+        if resume_plan is not None and options.mode != "robot":
+            for sauce in request.sauces:  # a freshly built cell: put the bottles back (the arm's are in place)
                 cell.load_bottle(sauce, _resume_fill(resume_plan, record, sauce, options.fill_ml))
         return runner.execute(cell, options.cell, model, request, record, hooks, resume_plan=resume_plan)
 
