@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import re
 import time
 from collections.abc import Callable
@@ -75,6 +76,9 @@ class EvalConfig:
     quick: bool = False
     mlp_epochs: int | None = None
     efficiency_refit: tuple[str, ...] = ("greybox", "paper-mlp")  # others: the 100 % row only
+    # FitConfig fields to change for the grey-box fit, as (name, value) pairs (benchmarks of
+    # candidate settings; empty: the shipped configuration).
+    greybox_overrides: tuple[tuple[str, object], ...] = ()
 
 
 def cell_seed(ds: Dataset) -> int:
@@ -105,11 +109,14 @@ def monotone_stacking(lam_ml_cm: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 def explored_cell(ds: Dataset, seed: int, trial_id: str):
-    """A fresh simulated cell in the state of ``trial_id`` just after its exploration."""
+    """A fresh simulated cell (in the world the dataset's source names) in the state of
+    ``trial_id`` just after its exploration."""
     from sim.cell import SimCell
+    from sim.world import world_by_name, world_of_source
 
     t = ds.trials[trial_id]
-    cell = SimCell(seed=seed, bottle=ds.bottle, squeeze_profile=ds.squeeze_profile)
+    world = world_by_name(world_of_source(ds.source))
+    cell = SimCell(seed=seed, bottle=ds.bottle, squeeze_profile=ds.squeeze_profile, world=world)
     cell.home()
     cell.clear_plate()
     cell.load_bottle(t.liquid, t.fill_ml)
@@ -130,10 +137,9 @@ def measured_flow_under(cell, profile, density_g_ml: float) -> np.ndarray:
     """The flow measured over the scale (as in the dataset) when ``profile`` runs on a copy of
     ``cell``, ml/s at FLOW_T_S."""
     from ka.cell import Motion
-    from sim.squeeze import profile_command
 
     c = copy.deepcopy(cell)
-    t, d = profile_command(profile, c.squeeze_rig)
+    t, d = c.world.profile_command(profile)
     motion = Motion(t, np.full(t.size, -150.0), np.zeros(t.size), np.full(t.size, 15.0), gripper_mm=d)
     rec = c.squeeze(motion)
     return measured_flow_curve(rec.scale_t_s, rec.scale_mass_g, density_g_ml)
@@ -155,7 +161,6 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
     from ka.plan import PlanError
     from ka.planner import plan_line
     from sim.cell import LABEL_DELAY_S
-    from sim.deposit import stroke_widths_mm
 
     try:
         plan = plan_line(curves, planner_cell, length_mm=LINE_LENGTH_MM, width_mm=width_mm, sauce=sauce)
@@ -172,7 +177,7 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
         widths.append(c.measure_widths_mm(motion))
         warnings.extend(stroke.warnings)
         st, end_s, bead = c.strokes[-1]
-        deposit.append((st.x_mm, st.y_mm, stroke_widths_mm(st, end_s + LABEL_DELAY_S, bead, c.deposit_rig)))
+        deposit.append((st.x_mm, st.y_mm, c.world.stroke_widths_mm(st, end_s + LABEL_DELAY_S, bead)))
         c.travel(np.array([stroke.x_mm[-1]]), np.array([stroke.y_mm[-1]]), np.array([40.0]))
     return StrokeResult(width_score(np.concatenate(widths), width_mm), len(plan.strokes), warnings, None, deposit)
 
@@ -189,13 +194,16 @@ def fit_and_predict(method: str, ds: Dataset, train: TrialArrays, test_ids: list
     and the wall times."""
     t0 = time.perf_counter()
     gcfg = None
-    if cfg.quick and method == "greybox":
+    if method == "greybox":
         from fit.train import greybox_config
 
-        gcfg = dataclasses.replace(
-            greybox_config(True, cfg.seed), sysid_steps=30, encoder_steps=100, finetune_steps=20, eval_every=5
-        )
-    model, _ = fit_model(method, ds, train, seed=cfg.seed, fast=cfg.quick, mlp_epochs=cfg.mlp_epochs, greybox_cfg=gcfg)
+        gcfg = greybox_config(cfg.quick, cfg.seed)
+        if cfg.quick:
+            gcfg = dataclasses.replace(gcfg, sysid_steps=30, encoder_steps=100, finetune_steps=20, eval_every=5)
+        gcfg = dataclasses.replace(gcfg, **dict(cfg.greybox_overrides))
+    model, files = fit_model(
+        method, ds, train, seed=cfg.seed, fast=cfg.quick, mlp_epochs=cfg.mlp_epochs, greybox_cfg=gcfg
+    )
     fit_s = time.perf_counter() - t0
     trials = [ds.trials[i] for i in test_ids]
     preds = predict_trials(model, ds, trials)  # also compiles
@@ -211,6 +219,8 @@ def fit_and_predict(method: str, ds: Dataset, train: TrialArrays, test_ids: list
         "fit_s": fit_s,
         "predict_ms": predict_ms,
         "plan_flows": planning_flows(model, preds, trials),
+        # The identified parameters of the train liquids (grey-box), by name.
+        "sysid": json.loads(files["sysid.json"]) if "sysid.json" in files else None,
     }
 
 

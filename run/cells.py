@@ -47,11 +47,13 @@ class CellOptions:
         the CPU allows otherwise).
       fault: a fault to inject (``--inject-fault``, the simulated cell), or None; the
         factory gets its own copy.
+      world: the simulated cell's physics (``--world``, a name of ``sim.world.WORLD_NAMES``).
     """
 
     seed: int = 0
     realtime: bool = False
     fault: Faults | None = None
+    world: str = "reference"
 
 
 CellFactory = Callable[[CellConfig, CellOptions], Any]
@@ -132,13 +134,15 @@ def _checked_on_entry(manager: contextlib.AbstractContextManager[Any], spec: str
 
 
 def sim_cell(config: CellConfig, options: CellOptions) -> Cell:
-    """``--sim``: the simulated cell (``sim.cell.SimCell``) with this config's bottle,
-    squeeze profile, loop frequency and F/T saturation."""
+    """``--sim``: the simulated cell (``sim.cell.SimCell``) in the world ``options.world``,
+    with this config's bottle, squeeze profile, loop frequency and F/T saturation."""
     from sim.cell import SimCell
     from sim.loop import PeriodicLoop
+    from sim.world import world_by_name
 
     return SimCell(
         seed=options.seed,
+        world=world_by_name(options.world),
         bottle=config.bottle,
         squeeze_profile=config.squeeze_profile,
         loop=PeriodicLoop(config.robot.frequency_hz, realtime=options.realtime),

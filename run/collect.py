@@ -38,6 +38,7 @@ from ka.dataset_records import DatasetError, Liquid, Stacking, Trial
 from ka.files import atomic_write_json
 from ka.timing import CycleConfig, squeeze_schedule
 from run.cells import SIM_DRIVER, CellDriverError, CellOptions, build_cell
+from sim.world import WORLD_NAMES, world_by_name, world_suffix
 
 # The paper's protocol (PAPER.md, paper.tex §IV-A).
 TRAIN_FILLS_ML = np.linspace(130.0, 500.0, 21)
@@ -192,12 +193,13 @@ def collect_stacking(cell: Cell, task: StackingTask, density_g_ml: float) -> Sta
 # -- one fresh cell per task, so results do not depend on order ---------------------------
 _SEED = 0
 _DRIVER = SIM_DRIVER
+_WORLD = "reference"
 LAB_METHODS = ("density_g_ml", "viscometer_cp")  # what a collecting cell knows beyond ka.cell.Cell
 
 
-def _init_worker(seed: int, driver: str = SIM_DRIVER) -> None:
-    global _SEED, _DRIVER
-    _SEED, _DRIVER = seed, driver
+def _init_worker(seed: int, driver: str = SIM_DRIVER, world: str = "reference") -> None:
+    global _SEED, _DRIVER, _WORLD
+    _SEED, _DRIVER, _WORLD = seed, driver, world
 
 
 def lab_problem(cell: object, driver: str) -> str | None:
@@ -223,7 +225,7 @@ def _sim_liquid(cell, name: str, split: str, stacking: Stacking | None = None) -
 
 def run_sim_task(task: TrialTask | StackingTask) -> tuple[list[Liquid], list[Trial]]:
     """Collect one task on a fresh cell of the worker's driver (worker entry point)."""
-    with build_cell(_DRIVER, SIM_CELL, CellOptions(seed=_SEED)) as cell:
+    with build_cell(_DRIVER, SIM_CELL, CellOptions(seed=_SEED, world=_WORLD)) as cell:
         if isinstance(task, TrialTask):
             return [_sim_liquid(cell, task.liquid, task.split)], [collect_trial(cell, task)]
         stacking = collect_stacking(cell, task, cell.density_g_ml(task.liquid))  # type: ignore[attr-defined]
@@ -236,7 +238,9 @@ def _pending(tasks: list[TrialTask | StackingTask], journal: TrialJournal) -> li
 
 
 @contextlib.contextmanager
-def worker_pool(jobs: int, seed: int, driver: str = SIM_DRIVER) -> Iterator[multiprocessing.pool.Pool]:
+def worker_pool(
+    jobs: int, seed: int, driver: str = SIM_DRIVER, world: str = "reference"
+) -> Iterator[multiprocessing.pool.Pool]:
     """``jobs`` worker processes of simulated cells that ignore SIGINT.
 
     Ctrl-C sends SIGINT to the whole process group: a worker that took it would print its
@@ -247,20 +251,22 @@ def worker_pool(jobs: int, seed: int, driver: str = SIM_DRIVER) -> Iterator[mult
     """
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(seed, driver))
+        pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(seed, driver, world))
     finally:
         signal.signal(signal.SIGINT, previous)
     with pool:
         yield pool
 
 
-def _results(tasks: list, jobs: int, seed: int, driver: str) -> Iterator[tuple[list[Liquid], list[Trial]]]:
+def _results(
+    tasks: list, jobs: int, seed: int, driver: str, world: str = "reference"
+) -> Iterator[tuple[list[Liquid], list[Trial]]]:
     if jobs <= 1:
-        _init_worker(seed, driver)
+        _init_worker(seed, driver, world)
         for task in tasks:
             yield run_sim_task(task)
         return
-    with worker_pool(jobs, seed, driver) as pool:
+    with worker_pool(jobs, seed, driver, world) as pool:
         yield from pool.imap_unordered(run_sim_task, tasks, chunksize=1)
 
 
@@ -271,10 +277,21 @@ _OPTIONS_FORMAT = "run.collect/1"
 
 def collection_options(args: argparse.Namespace, liquids: Sequence[str]) -> dict[str, object]:
     """The options that decide which tasks run and what they record (not --jobs, --figure
-    or --overwrite): the cell ("sim" or the --cell-driver), its seed, --quick and the
-    liquids collected, in plan order."""
+    or --overwrite): the cell ("sim" or the --cell-driver), its world, its seed, --quick and
+    the liquids collected, in plan order."""
     cell = "sim" if args.cell_driver is None else args.cell_driver
-    return {"format": _OPTIONS_FORMAT, "cell": cell, "seed": args.seed, "quick": args.quick, "liquids": list(liquids)}
+    return {
+        "format": _OPTIONS_FORMAT,
+        "cell": cell,
+        "world": args.world,
+        "seed": args.seed,
+        "quick": args.quick,
+        "liquids": list(liquids),
+    }
+
+
+# Options a journal recorded before they existed had these values.
+_OPTION_DEFAULTS: dict[str, object] = {"world": "reference"}
 
 
 def _as_flag(name: str, value: object, all_liquids: Sequence[str]) -> str:
@@ -286,6 +303,8 @@ def _as_flag(name: str, value: object, all_liquids: Sequence[str]) -> str:
         return "all liquids (no --liquids)" if sorted(names) == sorted(all_liquids) else f"--liquids {','.join(names)}"
     if name == "cell":
         return "--sim" if value == "sim" else f"--cell-driver {value}"
+    if name == "world":
+        return f"--world {value}" if value != "reference" else "no --world (the reference world)"
     return f"--{name} {value}"
 
 
@@ -312,8 +331,8 @@ def resume_problem(
     except (OSError, ValueError) as exc:  # JSONDecodeError included
         return f"{path}: unreadable collection options ({exc}); move the journal folder away to start a new collection"
     for name, value in options.items():
-        if recorded.get(name) != value:
-            was = _as_flag(name, recorded.get(name), all_liquids)
+        if recorded.get(name, _OPTION_DEFAULTS.get(name)) != value:
+            was = _as_flag(name, recorded.get(name, _OPTION_DEFAULTS.get(name)), all_liquids)
             return (
                 f"{journal.path} was collected with {was}, but this command has "
                 f"{_as_flag(name, value, all_liquids)}; run it again with {was} to finish that collection, "
@@ -367,6 +386,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=Path("data/bench.h5"), help="dataset to write (ka.dataset/1)")
     p.add_argument("--seed", type=_seed, default=0, help="simulated cell seed (batches and noise), >= 0")
     p.add_argument(
+        "--world",
+        choices=WORLD_NAMES,
+        default="reference",
+        help="the simulated cell's physics and shelf of sauces (docs/simulated-cell.md, 'Worlds'; default: reference)",
+    )
+    p.add_argument(
         "--jobs",
         type=_positive_int,
         default=min(2, multiprocessing.cpu_count()),
@@ -418,6 +443,9 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    if args.world != "reference" and not args.sim:
+        print("error: --world chooses the simulated cell's physics; use it with --sim", file=sys.stderr)
+        return 2
     if not args.sim and args.cell_driver is None:
         print("error: choose a cell: --sim (simulated), --robot HOST or --cell-driver MODULE:FACTORY", file=sys.stderr)
         return 2
@@ -426,11 +454,10 @@ def main(args: argparse.Namespace) -> int:
         return 2
     journal: TrialJournal | None = None
     try:
-        from sim.liquids import TEST_SAUCES, TRAIN_SAUCES, WATERY_SAUCES
-
+        world = world_by_name(args.world)
         driver = SIM_DRIVER if args.cell_driver is None else args.cell_driver
         try:  # one cell built and checked here, before anything is written; each task gets a fresh one
-            with build_cell(driver, SIM_CELL, CellOptions(seed=args.seed)) as cell:
+            with build_cell(driver, SIM_CELL, CellOptions(seed=args.seed, world=args.world)) as cell:
                 problem = lab_problem(cell, driver)
                 bottle, profile = cell.bottle, cell.squeeze_profile
         except CellDriverError as exc:
@@ -438,8 +465,8 @@ def main(args: argparse.Namespace) -> int:
         if problem is not None:
             print(f"error: {problem}", file=sys.stderr)
             return 2
-        train = [s.name for s in TRAIN_SAUCES]
-        test = [s.name for s in TEST_SAUCES]
+        train = [s.name for s in world.train_sauces]
+        test = [s.name for s in world.test_sauces]
         all_liquids = train + test
         if args.liquids:
             unknown = sorted(set(args.liquids) - set(all_liquids))
@@ -452,7 +479,7 @@ def main(args: argparse.Namespace) -> int:
             train = [n for n in train if n in args.liquids]
             test = [n for n in test if n in args.liquids]
         if args.quick:
-            tasks = benchmark_tasks(train, test, WATERY_SAUCES, np.linspace(130.0, 500.0, 3), np.array([250.0, 450.0]))
+            tasks = benchmark_tasks(train, test, world.watery, np.linspace(130.0, 500.0, 3), np.array([250.0, 450.0]))
             tasks = [
                 dataclasses.replace(t, volume_per_length_ml_cm=t.volume_per_length_ml_cm[::2])
                 if isinstance(t, StackingTask)
@@ -460,9 +487,9 @@ def main(args: argparse.Namespace) -> int:
                 for t in tasks
             ]
         else:
-            tasks = benchmark_tasks(train, test, WATERY_SAUCES)
+            tasks = benchmark_tasks(train, test, world.watery)
         where = "simulated cell" if args.cell_driver is None else f"cell {args.cell_driver}"
-        source = f"{where} seed {args.seed}" + (" (quick)" if args.quick else "")
+        source = f"{where} seed {args.seed}" + world_suffix(args.world) + (" (quick)" if args.quick else "")
         args.out.parent.mkdir(parents=True, exist_ok=True)
         opened = TrialJournal(args.out, bottle, profile, source)
         problem = resume_problem(opened, collection_options(args, train + test), source, all_liquids)
@@ -474,7 +501,7 @@ def main(args: argparse.Namespace) -> int:
         if len(pending) < len(tasks):
             print(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} tasks already in {journal.path}")
         with tqdm(total=len(tasks), initial=len(tasks) - len(pending), unit="task", desc="collect") as bar:
-            for liquids, trials in _results(pending, args.jobs, args.seed, driver):
+            for liquids, trials in _results(pending, args.jobs, args.seed, driver, args.world):
                 journal.record(liquids=liquids, trials=trials)
                 bar.update(1)
         dataset = journal.finish(overwrite=args.overwrite)

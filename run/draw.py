@@ -88,6 +88,7 @@ class DrawOptions:
       runs_dir: where run records go.
       fill_ml: each bottle's fill, ml (0 < fill < the bottle's capacity).
       seed: the simulated cell's seed (≥ 0).
+      world: the simulated cell's physics (``--world``, ``sim.world.WORLD_NAMES``).
       fault: the fault to inject (``--sim``), or None; a template: each cell gets a copy.
       argv: the command line as given (kept in the run record).
       jax_cache: use JAX's persistent compilation cache (``ka.jax_cache``), as
@@ -115,6 +116,7 @@ class DrawOptions:
     runs_dir: Path = RUNS_DIR
     fill_ml: float = 400.0
     seed: int = 0
+    world: str = "reference"
     fault: Faults | None = None
     argv: tuple[str, ...] = ()
     jax_cache: bool = False
@@ -201,6 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--fill-ml", type=float, default=400.0, help="fill of each bottle, ml (default 400)")
     sim.add_argument("--seed", type=int, default=0, help="simulated cell seed, a non-negative integer")
     sim.add_argument(
+        "--world",
+        default="reference",
+        help="the simulated cell's physics and shelf of sauces (docs/simulated-cell.md, 'Worlds'; default: reference)",
+    )
+    sim.add_argument(
         "--realtime",
         action="store_true",
         help="pace the 500 Hz loop in real time, like the robot's (default: step it as fast as the CPU allows)",
@@ -246,8 +253,9 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
     if not sauces and mode == "sim" and ns.resume is None:
         sauces = (DEFAULT_SIM_SAUCE,)
     _check_what(ns, mode, sauces, colours)
+    _check_world(ns.world, mode)
     if mode == "sim":
-        require_known_sauces(sauces, "--sauces")
+        require_known_sauces(sauces, "--sauces", ns.world)
     return DrawOptions(
         mode=mode,
         cell=cell,
@@ -268,6 +276,7 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
         runs_dir=ns.runs_dir,
         fill_ml=ns.fill_ml,
         seed=ns.seed,
+        world=ns.world,
         fault=parse_fault(ns.inject_fault, mode, cell),
         argv=tuple(argv),
         yes=ns.yes,
@@ -328,15 +337,28 @@ def parse_sauces(text: str | None) -> tuple[tuple[str, ...], dict[str, str] | No
     return tuple(dict.fromkeys(items)), None
 
 
-def require_known_sauces(sauces: Sequence[str], where: str) -> None:
-    """The simulated cell holds only the sauces of its table (``sim/liquids.py``)."""
-    from sim.liquids import SAUCES
+def _check_world(name: str, mode: str) -> None:
+    """``--world``: a known world, and only for the simulated cell."""
+    from sim.world import WORLD_NAMES
 
-    known = [s.name for s in SAUCES]
+    if name not in WORLD_NAMES:
+        raise UsageError(f"--world {name!r}: unknown world; choose one of {', '.join(WORLD_NAMES)}")
+    if name != "reference" and mode != "sim":
+        raise UsageError("--world chooses the simulated cell's physics; use it with --sim")
+
+
+def require_known_sauces(sauces: Sequence[str], where: str, world: str = "reference") -> None:
+    """The simulated cell holds only the sauces of its world's shelf (``sim/world.py``)."""
+    from sim.world import world_by_name
+
+    w = world_by_name(world)
+    known = [s.name for s in (*w.train_sauces, *w.test_sauces)]
     unknown = [s for s in sauces if s not in known]
     if unknown:
+        in_world = "" if world == "reference" else f" (world {world})"
         raise UsageError(
-            f"{where}: unknown sauce(s) {', '.join(unknown)} for the simulated cell; known sauces: {', '.join(known)}"
+            f"{where}: unknown sauce(s) {', '.join(unknown)} for the simulated cell{in_world}; "
+            f"known sauces: {', '.join(known)}"
         )
 
 
@@ -593,7 +615,9 @@ def resume_check(options: DrawOptions, record: RunRecord, plan: Plan) -> list[in
             f"(the record is left as it is)"
         )
     if options.mode == "sim":
-        require_known_sauces(list(dict.fromkeys(s.sauce for s in plan.strokes)), f"{record.path / 'plan.json'}")
+        require_known_sauces(
+            list(dict.fromkeys(s.sauce for s in plan.strokes)), f"{record.path / 'plan.json'}", options.world
+        )
     if options.fault is not None and options.fault.motion == 0:
         # Cycle 0 is the exploration, and a resumed run explores nothing: it would never fire.
         raise UsageError(
@@ -630,7 +654,9 @@ def open_cell(options: DrawOptions) -> contextlib.AbstractContextManager[Cell]:
     """The cell of this run, built by its factory (:func:`run.cells.build_cell`); a factory
     that gives no cell is bad input (exit status 2)."""
     try:
-        return build_cell(options.driver, options.cell, CellOptions(options.seed, options.realtime, options.fault))
+        return build_cell(
+            options.driver, options.cell, CellOptions(options.seed, options.realtime, options.fault, options.world)
+        )
     except CellDriverError as exc:
         raise UsageError(str(exc)) from None
 

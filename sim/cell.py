@@ -18,11 +18,12 @@ import numpy as np
 from ka.cell import Motion
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE, Bottle, SqueezeProfile
 from ka.dataset_records import Exploration, Squeeze
-from sim.deposit import BeadLiquid, DepositRig, Stroke, lay_stream, stroke_widths_mm
-from sim.explore import ExploreRig, LiquidState, simulate_exploration
-from sim.liquids import SauceRheology, sauce
+from sim.deposit import BeadLiquid, Stroke
+from sim.explore import LiquidState
+from sim.liquids import SauceRheology
 from sim.loop import Faults, PeriodicLoop
-from sim.squeeze import FlowLiquid, SqueezeRig, profile_command, simulate_squeeze
+from sim.squeeze import FlowLiquid
+from sim.world import REFERENCE, World, sauce_in
 
 G_M_S2 = 9.81
 # Temperature sensitivity of consistency, 1/K: an Arrhenius slope typical of sugar
@@ -66,7 +67,8 @@ class SimCell:
     Args:
       seed: fixes batches and noise.
       bottle, squeeze_profile: the cell's bottle and fixed squeeze.
-      explore_rig, squeeze_rig, deposit_rig: mechanics and sensor details.
+      world: the physics of exploration, squeeze and deposit and the shelf of sauces
+        (``sim/world.py``; default the reference world).
       loop: the control loop every exploration and squeeze steps through (500 Hz; paced in
         real time when ``loop.realtime``), as the real cell streams on the UR's clock.
       faults: a fault to inject (``sim/loop.py``), or None.
@@ -78,9 +80,7 @@ class SimCell:
         seed: int = 0,
         bottle: Bottle = DEFAULT_BOTTLE,
         squeeze_profile: SqueezeProfile = DEFAULT_SQUEEZE,
-        explore_rig: ExploreRig = ExploreRig(),
-        squeeze_rig: SqueezeRig = SqueezeRig(),
-        deposit_rig: DepositRig = DepositRig(),
+        world: World = REFERENCE,
         loop: PeriodicLoop | None = None,
         faults: Faults | None = None,
         ft_saturation_nm: float = 10.0,
@@ -92,9 +92,7 @@ class SimCell:
         self._motions = 0  # squeeze cycles run so far (fault timing)
         self.bottle = bottle
         self.squeeze_profile = squeeze_profile
-        self.explore_rig = explore_rig
-        self.squeeze_rig = squeeze_rig
-        self.deposit_rig = deposit_rig
+        self.world = world
         self._loads: dict[tuple[str, float], int] = {}
         self._state: BottleState | None = None
         self._rack: dict[str, BottleState] = {}  # bottles taken out of the gripper
@@ -109,7 +107,7 @@ class SimCell:
     # -- batches ---------------------------------------------------------------------
     def batch_factors(self, liquid: str) -> tuple[float, float, float]:
         """This cell's batch of ``liquid``: factors on tau_y and K, and on density."""
-        s = sauce(liquid)
+        s = sauce_in(self.world, liquid)
         rng = np.random.default_rng([self.seed, _stable_hash(liquid), 1])
         tau_f, k_f = np.exp(s.batch_cv * rng.standard_normal(2))
         rho_f = 1.0 + 0.005 * rng.standard_normal()
@@ -117,11 +115,11 @@ class SimCell:
 
     def density_g_ml(self, liquid: str) -> float:
         """True density of this cell's batch of ``liquid``, g/ml."""
-        return sauce(liquid).density_g_ml * self.batch_factors(liquid)[2]
+        return sauce_in(self.world, liquid).density_g_ml * self.batch_factors(liquid)[2]
 
     def viscometer_cp(self, liquid: str) -> float:
         """A viscometer reading of this batch at 10 1/s, cP (5 % reading noise)."""
-        s = sauce(liquid)
+        s = sauce_in(self.world, liquid)
         tau_f, k_f, _ = self.batch_factors(liquid)
         eta = s.yield_stress_pa * tau_f / 10.0 + s.consistency_pa_sn * k_f * 10.0 ** (s.flow_index - 1.0)
         rng = np.random.default_rng([self.seed, _stable_hash(liquid), 2])
@@ -139,7 +137,7 @@ class SimCell:
                 raise ValueError(f"no bottle of {liquid} was loaded before; give its fill")
             self._state = self._rack[liquid]
             return
-        s = sauce(liquid)
+        s = sauce_in(self.world, liquid)
         capacity = self.bottle.capacity_ml
         if not 0.0 < fill_ml < capacity:
             raise ValueError(f"fill {fill_ml} ml is outside 0..{capacity} ml of the bottle")
@@ -173,7 +171,7 @@ class SimCell:
     def explore(self) -> Exploration:
         st = self._require_bottle()
         rise = 1.0 + st.sauce.thixotropy * st.structure
-        record = simulate_exploration(
+        record = self.world.explore(
             LiquidState(
                 fill_ml=st.fill_ml,
                 density_g_ml=self.density_g_ml(st.sauce.name),
@@ -181,11 +179,8 @@ class SimCell:
                 consistency_pa_sn=st.consistency_pa_sn * rise,
                 flow_index=st.sauce.flow_index,
             ),
-            radius_m=self.bottle.inner_diameter_mm / 2000.0,
-            length_m=self.bottle.height_mm / 1000.0,
-            bottle_mass_kg=self.bottle.mass_empty_g / 1000.0,
-            rng=self._rng,
-            rig=self.explore_rig,
+            self.bottle,
+            self._rng,
         )
         record = self._explore_through_loop(record)
         # 11 s at rest rebuild some structure.
@@ -244,12 +239,26 @@ class SimCell:
             flow_index=st.sauce.flow_index,
         )
 
+    def _flow_liquid(self, st: BottleState) -> FlowLiquid:
+        """The squeeze's view of the bottle ``st`` (the oracle's noise-free squeeze uses it too)."""
+        return FlowLiquid(
+            fill_ml=st.fill_ml,
+            density_g_ml=self.density_g_ml(st.sauce.name),
+            yield_stress_pa=st.yield_stress_pa,
+            consistency_pa_sn=st.consistency_pa_sn,
+            flow_index=st.sauce.flow_index,
+            thixotropy=st.sauce.thixotropy,
+            thixotropy_time_s=st.sauce.thixotropy_time_s,
+            structure=st.structure,
+            surface_tension_n_m=st.sauce.surface_tension_n_m,
+        )
+
     def squeeze(self, motion: Motion, *, dispense: bool = True) -> Squeeze:
         st = self._require_bottle()
         if motion.gripper_mm is not None:
             cmd_t, cmd_d = np.asarray(motion.t_s, float), np.asarray(motion.gripper_mm, float)
         else:
-            cmd_t, cmd_d = profile_command(self.squeeze_profile, self.squeeze_rig)
+            cmd_t, cmd_d = self.world.profile_command(self.squeeze_profile)
         if not dispense:
             cmd_d = np.full_like(cmd_d, cmd_d[0])
         self._motions += 1
@@ -263,36 +272,25 @@ class SimCell:
             # Cut short: the fingers let go where the loop stopped and the nozzle stays put;
             # what flowed until then (and the drip) is on the plate before the fault is raised.
             keep = cmd_t < abort_s
-            open_mm = self.squeeze_profile.gripper_mm[0] + self.squeeze_rig.release_open_mm
+            open_mm = self.squeeze_profile.gripper_mm[0] + self.world.release_open_mm
             held = float(np.interp(abort_s, cmd_t, cmd_d))
             cmd_t = np.concatenate([cmd_t[keep], [abort_s, abort_s + 0.3, max(duration, abort_s + 0.6)]])
             cmd_d = np.concatenate([cmd_d[keep], [held, open_mm, open_mm]])
             x, y, z = motion.position_at(np.minimum(motion.t_s, abort_s))
             motion = Motion(motion.t_s, x, y, z, None)
         rho = self.density_g_ml(st.sauce.name)
-        out = simulate_squeeze(
-            FlowLiquid(
-                fill_ml=st.fill_ml,
-                density_g_ml=rho,
-                yield_stress_pa=st.yield_stress_pa,
-                consistency_pa_sn=st.consistency_pa_sn,
-                flow_index=st.sauce.flow_index,
-                thixotropy=st.sauce.thixotropy,
-                thixotropy_time_s=st.sauce.thixotropy_time_s,
-                structure=st.structure,
-                surface_tension_n_m=st.sauce.surface_tension_n_m,
-            ),
+        out = self.world.squeeze(
+            self._flow_liquid(st),
             self.bottle,
             cmd_t,
             cmd_d,
             self._rng,
-            self.squeeze_rig,
         )
         self.last_true_flow = (out.t_s, out.flow_ml_s)
         # The nozzle follows the motion (the arm's own tracking error is small at these speeds).
         x, y, z = motion.position_at(out.t_s)
         fall_s = math.sqrt(2.0 * max(float(np.mean(z)), 1.0) / 1000.0 / G_M_S2)
-        stroke = lay_stream(out.t_s, out.flow_ml_s, x, y, fall_s, self._rng, self.deposit_rig)
+        stroke = self.world.lay_stream(out.t_s, out.flow_ml_s, x, y, fall_s, self._rng)
         bead = self._bead_liquid(st)
         self._last_stroke = (stroke, float(out.t_s[-1]))
         self.strokes.append((stroke, float(out.t_s[-1]), bead))
@@ -319,7 +317,7 @@ class SimCell:
     def travel(self, x_mm: np.ndarray, y_mm: np.ndarray, z_mm: np.ndarray) -> None:
         """Travel moves dispense nothing on the simulated cell (the fingers are released and
         the drip after a release lands at the stroke's end, ``sim/squeeze.py``)."""
-        self._gripper_mm = float(self.squeeze_profile.gripper_mm[0] + self.squeeze_rig.release_open_mm)
+        self._gripper_mm = float(self.squeeze_profile.gripper_mm[0] + self.world.release_open_mm)
 
     def read_scale_g(self) -> float:
         return float(np.round(self._scale_g + 0.03 * self._rng.standard_normal(), 1))
@@ -335,16 +333,11 @@ class SimCell:
             raise RuntimeError("nothing has been drawn yet")
         stroke, end_s = self._last_stroke
         st = self._require_bottle()
-        true = stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, self._bead_liquid(st), self.deposit_rig)
+        true = self.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, self._bead_liquid(st))
         length = float(np.sum(np.hypot(np.diff(motion.x_mm), np.diff(motion.y_mm))))
         s_query = np.arange(0.0, np.floor(length) + 1.0)
         widths = np.interp(s_query, stroke.s_mm, true)
-        rig = self.deposit_rig
-        bias = (
-            rig.label_bias_mm * self._rng.standard_normal() + rig.label_relative * self._rng.standard_normal() * widths
-        )
-        noisy = widths + bias + rig.label_noise_mm * self._rng.standard_normal(widths.size)
-        return np.where(widths > 0, np.maximum(noisy, 0.0), 0.0)
+        return self.world.label_widths_mm(widths, self._rng)
 
     def clear_plate(self) -> None:
         self.strokes.clear()
@@ -356,7 +349,7 @@ class SimCell:
         self._gripper_mm = float(self.squeeze_profile.gripper_mm[0])
 
     def stop(self) -> None:
-        self._gripper_mm = float(self.squeeze_profile.gripper_mm[0] + self.squeeze_rig.release_open_mm)
+        self._gripper_mm = float(self.squeeze_profile.gripper_mm[0] + self.world.release_open_mm)
 
     # -- ground truth (simulation only: scoring and oracles) -----------------------------
     @property

@@ -10,7 +10,6 @@ from matplotlib.patches import Circle, Polygon, Rectangle
 from ka.cellconfig import CellConfig
 from ka.plots import save_figure_atomic
 from sim.cell import LABEL_DELAY_S, SimCell
-from sim.deposit import stroke_widths_mm
 
 # Sauce-like colours, assigned to liquids in the order they appear on the plate.
 SAUCE_COLOURS = ("#5a2d0c", "#b3261e", "#c98b2b", "#3d5a1e", "#7a4f9a", "#1f5f8b")
@@ -49,7 +48,7 @@ def plate_figure(cell: SimCell, cfg: CellConfig, title: str = "", colours: dict[
     palette = [c for c in SAUCE_COLOURS if c not in colours.values()]
     for (stroke, end_s, bead), liquid in zip(cell.strokes, cell.stroke_liquids):
         colour = colours.setdefault(liquid, palette[len(colours) % len(palette)])
-        width = stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead, cell.deposit_rig)
+        width = cell.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead)
         wet = width > 0
         if wet.sum() < 2:
             continue
