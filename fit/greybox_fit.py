@@ -30,6 +30,8 @@ import optax
 from flax import struct
 from tqdm import tqdm
 
+from fit.bands import BandCalibration
+from fit.bands import calibrate as calibrate_bands
 from fit.data import EXPLORE_DT_S, Normaliser, TrialArrays, explore_grid_s, model_inputs
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.features import feature_matrices
@@ -40,6 +42,7 @@ from physics.params import Geometry, Liquid, LiquidRaw, raw_values
 # when a curve is off by a typical error.
 FLOW_SCALE_ML_S = 0.1
 STACKING_SCALE_ML_CM = 0.02
+VISCOMETER_SCALE_LOG10 = 0.1  # a viscosity off by 10^0.1 (26 %) costs as much as a typical curve error
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +67,20 @@ class FitConfig:
     # Weight of stacking-curve points outside the labelled streams' thickness range (there
     # the measured curve is a straight-line extension, not a measurement).
     stacking_extrapolated_weight: float = 0.0
+    # Weight of the train liquids' viscometer readings (DATA_FORMAT.md §1: a training label)
+    # on the identified and encoded viscosity at 10 1/s, per VISCOMETER_SCALE_LOG10 of error.
+    viscometer_weight: float = 0.0
+    # Amortised inversion: synthetic liquids drawn over the identified parameters' range,
+    # run through the fitted exploration physics, that the encoder also learns from (0: none),
+    # and the weight of their loss beside the real trials'.
+    synthetic_liquids: int = 0
+    synthetic_weight: float = 1.0
+    flow_residual_ml_s: float = greybox.FLOW_RESIDUAL_ML_S  # residual bounds (physics.greybox.ResidualBounds)
+    stacking_residual_log: float = greybox.STACKING_RESIDUAL_LOG
+
+    @property
+    def bounds(self) -> greybox.ResidualBounds:
+        return greybox.ResidualBounds(self.flow_residual_ml_s, self.stacking_residual_log)
 
 
 @struct.dataclass
@@ -80,6 +97,8 @@ class Batch:
     angle: jax.Array
     feature: jax.Array
     liquid_index: jax.Array
+    viscosity_log10: jax.Array  # log10 of the liquid's viscometer reading, cP (0 where none)
+    viscosity_mask: jax.Array  # 1 where the liquid has a reading
 
     @property
     def size(self) -> int:
@@ -95,6 +114,8 @@ class Batch:
             np.ones(arrays.stacking_ml_cm.shape, bool) if arrays.stacking_labelled is None else arrays.stacking_labelled
         )
         weight = np.where(labelled, 1.0, extrapolated_weight)
+        reading = np.asarray(arrays.viscosity_cp, float)
+        has_reading = np.isfinite(reading) & (reading > 0)
         return cls(
             x=jnp.asarray(model_inputs(arrays, norm)),
             mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
@@ -105,6 +126,8 @@ class Batch:
             angle=jnp.asarray(arrays.angle_rad, jnp.float32),
             feature=jnp.asarray(arrays.feature, jnp.float32),
             liquid_index=jnp.asarray(arrays.liquid_index),
+            viscosity_log10=jnp.asarray(np.log10(np.where(has_reading, reading, 1.0)), jnp.float32),
+            viscosity_mask=jnp.asarray(has_reading, jnp.float32),
         )
 
 
@@ -117,6 +140,7 @@ class Physics:
         # Converted to JAX arrays once, not at every trace.
         self.ops = slosh.feature_ops_jax(feature_matrices(explore_grid_s()))
         self.feature_std = jnp.asarray(norm.std, jnp.float32)
+        self.normaliser = norm
 
     def curves(self, params: greybox.GreyBoxParams, liquid) -> tuple[jax.Array, jax.Array]:
         return greybox.physics_curves(params, liquid, self.geom, self.command, FLOW_T_S, STACKING_WIDTHS_MM)
@@ -146,9 +170,16 @@ def train_step(loss_fn: Callable, weight_decay: float = 0.0) -> tuple[optax.Grad
     @jax.jit
     def step(p, s, data, idx, lr, *args):
         (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, data, idx, *args)
-        updates, s = opt.update(grads, s, p)
-        updates = jax.tree_util.tree_map(lambda u: -lr * u, updates)
-        return optax.apply_updates(p, updates), s, loss, parts
+        new_updates, new_s = opt.update(grads, s, p)
+        new_p = optax.apply_updates(p, jax.tree_util.tree_map(lambda u: -lr * u, new_updates))
+        # A minibatch whose loss or gradient is not finite (the physics' integrators can
+        # overflow at the edge of the parameter box) is skipped, not allowed to poison every
+        # parameter and the optimiser's moments.
+        finite = jnp.isfinite(loss) & jnp.all(
+            jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)])
+        )
+        keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+        return jax.tree.map(keep, new_p, p), jax.tree.map(keep, new_s, s), loss, parts
 
     return opt, step
 
@@ -238,12 +269,25 @@ class Stage:
         )
 
 
-def stage_loss(physics: Physics, feature_weight: float, fit_cells: bool = True) -> Callable:
+def viscometer_loss(physics: Physics, raw: jax.Array, b: Batch) -> jax.Array:
+    """Per-trial |log10| error of the viscosity at 10 1/s of raw liquid parameters [n, 5]
+    against the liquid's viscometer reading, in units of ``VISCOMETER_SCALE_LOG10`` (0 where
+    the liquid has no reading; smoothed at 0 so its gradient is defined). [n]"""
+    liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, physics.geom)
+    log_cp = jnp.log10(liquid.apparent_viscosity_pa_s(10.0) * 1000.0)
+    err = (log_cp - b.viscosity_log10) / VISCOMETER_SCALE_LOG10
+    return b.viscosity_mask * jnp.sqrt(err**2 + 1e-4)
+
+
+def stage_loss(
+    physics: Physics, feature_weight: float, fit_cells: bool = True, viscometer_weight: float = 0.0
+) -> Callable:
     """``loss_fn((table, model), data, idx, stage)`` of stages 1 and 3 on the trials ``idx``
     of the :class:`Batch` ``data``: scaled flow and stacking losses, the feature
-    reconstruction (weight ``feature_weight``) and, as ``stage`` says, the anchor of the
-    encoder to the per-liquid raw parameters ``table`` [L, 5] and the residuals' size.
-    With ``fit_cells`` False the cells get no gradient."""
+    reconstruction (weight ``feature_weight``), the viscometer readings (weight
+    ``viscometer_weight``) and, as ``stage`` says, the anchor of the encoder to the
+    per-liquid raw parameters ``table`` [L, 5] and the residuals' size. With ``fit_cells``
+    False the cells get no gradient."""
 
     def loss_fn(p, data, idx, stage: Stage):
         table, model = p
@@ -254,14 +298,17 @@ def stage_loss(physics: Physics, feature_weight: float, fit_cells: bool = True) 
         flow, stack, recon, residual = _trial_losses(physics, model, raw, b, stage.use_residuals)
         anchored = jnp.mean((raw - jax.lax.stop_gradient(table_raw)) ** 2)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
+        visc = viscometer_loss(physics, raw, b).sum() / jnp.maximum(b.viscosity_mask.sum(), 1.0)
         total = (
             flow.mean()
             + stack_mean
             + feature_weight * recon.mean()
+            + viscometer_weight * visc
             + stage.anchor_weight * anchored
             + stage.residual_weight * residual.mean()
         )
-        return total, {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean(), "anchor": anchored}
+        parts = {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean(), "anchor": anchored}
+        return total, parts | ({"visc": visc} if viscometer_weight else {})
 
     return loss_fn
 
@@ -279,7 +326,7 @@ def system_identification(
     cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
     ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
     raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
-    trainer = trainer or train_step(stage_loss(physics, cfg.feature_weight, fit_cells))
+    trainer = trainer or train_step(stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight))
     run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
     (raw, params), log = _optimise(
         trainer, (raw0, params), full, full.size, run, args=(Stage.for_system_identification(),)
@@ -374,23 +421,71 @@ def _initial_raw() -> np.ndarray:
     return sauce_raw(1.0, 1.0, 0.6)
 
 
+# Synthetic liquids reach this far (raw units, about a factor e in yield stress and
+# consistency) past the identified liquids' range on every side.
+SYNTHETIC_MARGIN_RAW = 1.0
+
+
+def synthetic_pairs(
+    physics: Physics, model: greybox.GreyBoxParams, full: Batch, table_raw: jax.Array, n: int, seed: int
+) -> tuple[jax.Array, jax.Array]:
+    """``n`` synthetic (normalised feature [n, F], raw parameters [n, 5]) pairs for the
+    encoder: raw parameters uniform over the box of the identified ones ``table_raw`` [L, 5]
+    widened by :data:`SYNTHETIC_MARGIN_RAW` (density and wetting within the identified
+    range), fills uniform over the train trials', each explored with a train trial's measured
+    rotation through the fitted torque model, plus noise with the spread per feature of
+    what that model leaves unexplained on the real trials (sensor noise and model mismatch,
+    so that the encoder does not trust a feature more than the physics explains it)."""
+    rng = np.random.default_rng([seed, 7])
+    table = np.asarray(table_raw, float)
+    lo, hi = table.min(axis=0), table.max(axis=0)
+    margin = np.array([SYNTHETIC_MARGIN_RAW] * 3 + [0.0, 0.0])
+    raw = jnp.asarray(rng.uniform(lo - margin, hi + margin, (n, table.shape[1])), jnp.float32)
+    geom = physics.geom
+    real = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(table_raw[full.liquid_index], full.mass_g, geom)
+    fill_ml = np.asarray(real.fill_ml)
+    fills = rng.uniform(fill_ml.min(), fill_ml.max(), n)
+    rho = np.asarray(jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, jnp.ones(n), geom).density_g_ml)
+    mass_g = jnp.asarray(fills * rho, jnp.float32)
+    liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, mass_g, geom)
+    angle = full.angle[jnp.asarray(rng.integers(0, full.size, n))]
+    total_g = mass_g + geom.bottle_mass_kg * 1000.0
+    feature = jax.jit(jax.vmap(physics.feature, (None, 0, 0, 0)))(model, liquid, angle, total_g)
+    explained = jax.jit(jax.vmap(physics.feature, (None, 0, 0, 0)))(model, real, full.angle, full.feature[:, -1])
+    spread = np.std(np.asarray(full.feature) - np.asarray(explained), axis=0)
+    noisy = np.asarray(feature) + spread * rng.standard_normal(np.shape(feature))
+    return jnp.asarray(physics.normaliser(noisy), jnp.float32), raw
+
+
 def fit_encoder(
-    batch: Batch, target_raw: jax.Array, params: greybox.GreyBoxParams, cfg: FitConfig
+    batch: Batch,
+    target_raw: jax.Array,
+    params: greybox.GreyBoxParams,
+    cfg: FitConfig,
+    synthetic: tuple[jax.Array, jax.Array] | None = None,
 ) -> tuple[greybox.GreyBoxParams, list]:
-    """Stage 2: the encoder regresses the identified raw parameters of each trial's liquid."""
+    """Stage 2: the encoder regresses the identified raw parameters of each trial's liquid,
+    and of the ``synthetic`` (normalised feature, raw) pairs (:func:`synthetic_pairs`) with
+    ``cfg.synthetic_weight`` when given."""
     target = target_raw[batch.liquid_index]
     params = dataclasses.replace(params, encoder_bias=jnp.mean(target_raw, axis=0))
+    x_all, y_all = batch.x, target
+    weight = jnp.ones(batch.size)
+    if synthetic is not None:
+        x_syn, y_syn = synthetic
+        x_all, y_all = jnp.concatenate([x_all, x_syn]), jnp.concatenate([y_all, y_syn])
+        # Each group's mean loss, the synthetic one scaled by its weight.
+        weight = jnp.concatenate([weight, jnp.full(x_syn.shape[0], cfg.synthetic_weight * batch.size / x_syn.shape[0])])
+    n = int(x_all.shape[0])
 
     def loss_fn(enc, data, idx):
-        x, y = data
+        x, y, w = data
         pred = jax.vmap(lambda xi: greybox.encode(dataclasses.replace(params, encoder=enc), xi))(x[idx])
-        err = jnp.mean((pred - y[idx]) ** 2)
+        err = jnp.sum(w[idx, None] * (pred - y[idx]) ** 2) / (jnp.sum(w[idx]) * y.shape[1])
         return err, {"raw_mse": err}
 
-    run = OptimiseConfig(cfg.encoder_steps, cfg.encoder_lr, batch.size, cfg.seed, "encoder")
-    enc, log = _optimise(
-        train_step(loss_fn, cfg.encoder_weight_decay), params.encoder, (batch.x, target), batch.size, run
-    )
+    run = OptimiseConfig(cfg.encoder_steps, cfg.encoder_lr, n, cfg.seed, "encoder")
+    enc, log = _optimise(train_step(loss_fn, cfg.encoder_weight_decay), params.encoder, (x_all, y_all, weight), n, run)
     return dataclasses.replace(params, encoder=enc), log
 
 
@@ -444,6 +539,8 @@ class FitResult:
       holdout: the train liquids held out for early stopping (may be empty).
       log: the loss terms of each stage ("system_identification", "encoder", "end_to_end").
       fit_seconds: wall time of the fit, s.
+      bands: the uncertainty calibration on the held-out liquids (``fit.bands``), or None
+        when none were held out.
     """
 
     params: greybox.GreyBoxParams
@@ -452,6 +549,7 @@ class FitResult:
     holdout: list[str]
     log: dict[str, list[dict[str, float]]]
     fit_seconds: float
+    bands: BandCalibration | None = None
 
 
 def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResult:
@@ -464,10 +562,10 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
     cfg = dataclasses.replace(cfg, batch_size=min(cfg.batch_size, int(np.sum(~is_held))))
     norm = Normaliser.fit(arrays.feature[~is_held])
     physics = Physics(geom, norm)
-    params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1])
+    params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
 
     full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight)
-    trainer = train_step(stage_loss(physics, cfg.feature_weight))  # stages 1 and 3
+    trainer = train_step(stage_loss(physics, cfg.feature_weight, viscometer_weight=cfg.viscometer_weight))
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
     raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg, trainer=trainer)
@@ -475,22 +573,33 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
     batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight)
-    params, log_enc = fit_encoder(batch, train_raw, params, cfg)
+    synthetic = None
+    if cfg.synthetic_liquids > 0:
+        synthetic = synthetic_pairs(physics, params, batch, train_raw, cfg.synthetic_liquids, cfg.seed)
+    params, log_enc = fit_encoder(batch, train_raw, params, cfg, synthetic)
 
     evaluate: Callable[[greybox.GreyBoxParams], jax.Array] | None = None
+    predict_held: Callable[[greybox.GreyBoxParams], tuple[jax.Array, jax.Array]] | None = None
     if held:
         held_arrays = arrays.subset(is_held)
         held_batch = Batch.of(held_arrays, norm, cfg.stacking_extrapolated_weight)
 
         @jax.jit
-        def evaluate(p):
+        def held_curves(p):
             q, lam, _ = jax.vmap(
                 lambda x, m: greybox.predict_one(p, x, m, geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM)
             )(held_batch.x, held_batch.mass_g)
+            return q, lam
+
+        @jax.jit
+        def evaluate(p):
+            q, lam = held_curves(p)
             flow_err = jnp.mean(jnp.abs(q - held_batch.flow))
             w = held_batch.stack_mask[:, None] * held_batch.stack_weight
             stack_err = jnp.sum(w * jnp.abs(lam - held_batch.stack)) / jnp.maximum(jnp.sum(w), 1.0)
             return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
+
+        predict_held = held_curves
 
     params, log_e2e = end_to_end(trainer, full, raw, params, np.flatnonzero(~is_held), cfg, evaluate)
     liquids_phys = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(
@@ -502,6 +611,22 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
         name: {k: float(np.asarray(v)[i]) for k, v in greybox.properties(liquids_phys).items() if k != "fill_ml"}
         for i, name in enumerate(arrays.liquids)
     }
+    cal = None
+    if predict_held is not None:
+        q_held, lam_held = (np.asarray(a, float) for a in predict_held(params))
+        held_arrays = arrays.subset(is_held)
+        labelled = held_arrays.has_stacking[:, None] & np.isfinite(held_arrays.stacking_ml_cm)
+        if held_arrays.stacking_labelled is not None:
+            labelled &= held_arrays.stacking_labelled
+        cal = calibrate_bands(
+            q_held,
+            held_arrays.flow_ml_s,
+            lam_held,
+            held_arrays.stacking_ml_cm,
+            labelled,
+            np.sqrt(np.mean(norm(held_arrays.feature) ** 2, axis=1)),
+            tuple(held),
+        )
     return FitResult(
         params=params,
         normaliser=norm,
@@ -509,6 +634,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
         holdout=held,
         log={"system_identification": log_sysid, "encoder": log_enc, "end_to_end": log_e2e},
         fit_seconds=time.perf_counter() - t0,
+        bands=cal,
     )
 
 

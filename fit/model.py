@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
+from fit.bands import BAND_LEVEL as BAND_LEVEL  # the share of held-out curve points a band holds
+from fit.bands import BandCalibration
 from fit.data import EXPLORE_DT_S, Normaliser
 from ka.config import Bottle, SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at
@@ -48,6 +50,7 @@ if TYPE_CHECKING:  # JAX, flax and optax load with the first model that needs th
 
 MODEL_FORMAT = "ka.model/1"
 METHODS = ("greybox", "paper-mlp", "pp", "simple", "wf")
+
 # ka.predictions/1 property keys (DATA_FORMAT.md §2), in that order.
 PROPERTY_KEYS = (
     "viscosity_cp_at_10_per_s",
@@ -233,6 +236,9 @@ class Prediction:
       flow_t_s: [18] s. flow_ml_s: [18] ml/s.
       widths_mm: [10] mm. stacking_ml_cm: [10] ml/cm.
       properties: interpretable estimates (``ka.predictions/1`` keys), None where unknown.
+      flow_band_ml_s: the central :data:`BAND_LEVEL` band of the flow curve, rows (low,
+        high), ml/s [2, T]; None for a model without calibrated uncertainty.
+      stacking_band_ml_cm: the same for the stacking curve, ml/cm [2, 10], or None.
     """
 
     flow_t_s: np.ndarray
@@ -240,6 +246,8 @@ class Prediction:
     widths_mm: np.ndarray
     stacking_ml_cm: np.ndarray
     properties: dict[str, float | None]
+    flow_band_ml_s: np.ndarray | None = None
+    stacking_band_ml_cm: np.ndarray | None = None
 
 
 class Model(Protocol):
@@ -333,11 +341,21 @@ def needs_more_than_features(method: str, what: str) -> ModelError:
 
 
 def _predictions(
-    q: ArrayLike, lam: ArrayLike, props: Mapping[str, ArrayLike], flow_t_s: np.ndarray = FLOW_T_S
+    q: ArrayLike,
+    lam: ArrayLike,
+    props: Mapping[str, ArrayLike],
+    flow_t_s: np.ndarray = FLOW_T_S,
+    *,
+    flow_band: ArrayLike | None = None,
+    stacking_band: ArrayLike | None = None,
 ) -> list[Prediction]:
-    """One :class:`Prediction` per row of batched curves [n, T], [n, 10] and properties [n]."""
+    """One :class:`Prediction` per row of batched curves [n, T], [n, 10] and properties [n];
+    ``flow_band`` [n, 2, T] and ``stacking_band`` [n, 2, 10] (rows low, high; ml/s, ml/cm)
+    are each row's :data:`BAND_LEVEL` bands, None for a model without them."""
     q_ml_s, lam_ml_cm = np.asarray(q, dtype=float), np.asarray(lam, dtype=float)
     values = {k: np.asarray(v, dtype=float) for k, v in props.items()}
+    q_band = None if flow_band is None else np.asarray(flow_band, dtype=float)
+    lam_band = None if stacking_band is None else np.asarray(stacking_band, dtype=float)
     return [
         Prediction(
             np.array(flow_t_s, dtype=float),
@@ -345,6 +363,8 @@ def _predictions(
             STACKING_WIDTHS_MM.copy(),
             lam_ml_cm[i],
             {k: float(v[i]) for k, v in values.items()},
+            flow_band_ml_s=None if q_band is None else q_band[i],
+            stacking_band_ml_cm=None if lam_band is None else lam_band[i],
         )
         for i in range(q_ml_s.shape[0])
     ]
@@ -352,11 +372,18 @@ def _predictions(
 
 def on_flow_grid(prediction: Prediction, flow_t_s: np.ndarray) -> Prediction:
     """``prediction`` with its flow curve read at ``flow_t_s`` (PCHIP between its knots, as
-    the planner joins them) — for models whose flow exists only at the contract's knots."""
+    the planner joins them) — for models whose flow exists only at the contract's knots.
+    A flow band is read the same way; PCHIP is not order-preserving between two curves, so
+    its rows are then widened to hold the flow (low ≤ flow ≤ high at every new time)."""
     if np.array_equal(prediction.flow_t_s, flow_t_s):
         return prediction
-    q = flow_at(np.asarray(flow_t_s, float), prediction.flow_t_s, prediction.flow_ml_s, extrapolate=True)
-    return dataclasses.replace(prediction, flow_t_s=np.array(flow_t_s, dtype=float), flow_ml_s=q)
+    t = np.asarray(flow_t_s, float)
+    q = flow_at(t, prediction.flow_t_s, prediction.flow_ml_s, extrapolate=True)
+    band = prediction.flow_band_ml_s
+    if band is not None:
+        low, high = flow_at(t, prediction.flow_t_s, np.asarray(band, float), extrapolate=True)
+        band = np.stack([np.minimum(low, q), np.maximum(high, q)])
+    return dataclasses.replace(prediction, flow_t_s=np.array(t), flow_ml_s=q, flow_band_ml_s=band)
 
 
 def physics_flow_at(
@@ -419,6 +446,7 @@ class GreyBoxModel:
         # physics slower, and a one-line plan traces it on every start.
         self._one: Callable[..., tuple] = jax.jit(one)
         self._batch: Callable[..., tuple] = jax.jit(jax.vmap(one, (None, 0, 0, None)))
+        self.bands = _band_calibration(config)
 
     def feature_distance(self, features: np.ndarray) -> np.ndarray:
         return rms_z_score(self.normaliser, features)
@@ -440,8 +468,28 @@ class GreyBoxModel:
             q, q_grid, lam, props = self._batch(self.params, z, mass, self._command)
         grid = np.asarray(flow_t_s, dtype=float)
         if np.array_equal(grid, FLOW_T_S):
-            return _predictions(q, lam, props)
-        return _predictions(physics_flow_at(grid, np.asarray(q), np.asarray(q_grid), DT_S), lam, props, flow_t_s=grid)
+            return self._with_bands(_predictions(q, lam, props), features)
+        preds = _predictions(physics_flow_at(grid, np.asarray(q), np.asarray(q_grid), DT_S), lam, props, flow_t_s=grid)
+        return self._with_bands(preds, features)
+
+    def _with_bands(self, preds: list[Prediction], features: np.ndarray) -> list[Prediction]:
+        """``preds`` with their calibrated uncertainty bands (``fit.bands``; unchanged for a
+        model fitted without held-out liquids, or before bands existed)."""
+        if self.bands is None or not preds:
+            return preds
+        from fit.bands import bands
+
+        flow_band, stacking_band = bands(
+            self.bands,
+            np.array([p.flow_ml_s for p in preds]),
+            np.array([p.stacking_ml_cm for p in preds]),
+            rms_z_score(self.normaliser, features),
+            flow_t_s=preds[0].flow_t_s,
+        )
+        return [
+            dataclasses.replace(p, flow_band_ml_s=fb, stacking_band_ml_cm=sb)
+            for p, fb, sb in zip(preds, flow_band, stacking_band)
+        ]
 
     @functools.cached_property
     def _physics(self) -> Physics:
@@ -479,7 +527,7 @@ class GreyBoxModel:
                 self.params, xi, ri, mi, self.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM
             )
         )(x, raw, mass)
-        return _predictions(q, lam, greybox.properties(liquid))
+        return self._with_bands(_predictions(q, lam, greybox.properties(liquid)), features)
 
     @property
     def description(self) -> str:
@@ -593,13 +641,33 @@ def shape_mismatch(template: Any, params: Any) -> str | None:
     return None
 
 
+def _band_calibration(config: ModelConfig) -> BandCalibration | None:
+    """config.json's uncertainty calibration, or None (a model fitted without held-out
+    liquids, or before bands existed). Raises ModelError on a corrupt one."""
+    from fit.bands import BandCalibration
+
+    doc = config.document.get("uncertainty")
+    if doc is None:
+        return None
+    try:
+        return BandCalibration.from_json(doc, "config.json")
+    except ValueError as exc:
+        raise ModelError(f"{exc}; train the model again") from None
+
+
 def _load_greybox(path: Path, config: ModelConfig) -> GreyBoxModel:
     from flax import serialization
 
     from physics import greybox
 
-    # The template's structure and shapes only, traced but not run (nothing compiled).
-    template = greybox.params_shapes(FEATURE_DIM)
+    # The template's structure and shapes only, traced but not run (nothing compiled); the
+    # residuals' bounds are the fit's (a model from before they were configurable: the defaults).
+    fit = config.document.get("fit") or {}
+    bounds = greybox.ResidualBounds(
+        float(fit.get("flow_residual_ml_s", greybox.FLOW_RESIDUAL_ML_S)),
+        float(fit.get("stacking_residual_log", greybox.STACKING_RESIDUAL_LOG)),
+    )
+    template = greybox.params_shapes(FEATURE_DIM, bounds)
     try:
         params = serialization.from_bytes(template, (path / "params.msgpack").read_bytes())
         problem = shape_mismatch(template, params)

@@ -10,14 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from fit.model import PROPERTY_KEYS, ModelError, load_model
+from fit.model import BAND_LEVEL, PROPERTY_KEYS, ModelError, Prediction, load_model
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import load_dataset
 from ka.dataset_records import DatasetError
 from ka.features import features_of
 from ka.files import atomic_write_json
-
-PREDICTIONS_FORMAT = "ka.predictions/1"
+from ka.predictions import FLOW_BAND_KEY, PREDICTIONS_FORMAT, STACKING_BAND_KEY
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -40,28 +39,59 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def predictions_document(model_name: str, trial_ids: list[str], predictions) -> dict:
+def band_entry(band: np.ndarray | None, curve: np.ndarray, what: str) -> dict | None:
+    """A prediction's band [2, n] (rows low, high) of ``curve`` [n] as the optional
+    ``ka.predictions/1`` entry ``{"level", "low", "high"}``, None without one.
+
+    The band is widened where needed to hold the curve (the contract's low <= prediction <=
+    high): a band clipped at a physical bound (flow >= 0 ml/s) can leave out a prediction a
+    float rounding below it. A band of another shape or with a non-finite value is a
+    ModelError (``what`` names it): the file would not read back."""
+    if band is None:
+        return None
+    b = np.asarray(band, dtype=float)
+    c = np.asarray(curve, dtype=float)
+    if b.shape != (2,) + c.shape or not np.all(np.isfinite(b)):
+        raise ModelError(
+            f"{what}: the model's uncertainty band has shape {b.shape} or non-finite values, not 2 x {c.size} "
+            f"finite numbers; train the model again"
+        )
+    low, high = np.fmin(b[0], c), np.fmax(b[1], c)  # fmin/fmax: an unknown (NaN) curve point leaves the band
+    return {"level": BAND_LEVEL, "low": low.tolist(), "high": high.tolist()}
+
+
+def predictions_document(model_name: str, trial_ids: list[str], predictions: list[Prediction]) -> dict:
     """The ``ka.predictions/1`` document; a property the model cannot estimate is null.
 
     A curve value that is not finite is written as null too: the +GT stacking entries of
-    ``simple`` and ``wf`` for a liquid without stacking measurements (JSON has no NaN)."""
+    ``simple`` and ``wf`` for a liquid without stacking measurements (JSON has no NaN). A
+    prediction with uncertainty bands adds the optional ``flow_band_ml_s`` and
+    ``stacking_band_volume_per_length_ml_cm`` entries (DATA_FORMAT.md §2; absent without)."""
 
     def number(v):
         return None if v is None or not np.isfinite(v) else float(v)
+
+    def entry(tid: str, p: Prediction) -> dict:
+        doc: dict = {
+            "flow_ml_s": [number(v) for v in p.flow_ml_s],
+            "stacking_volume_per_length_ml_cm": [number(v) for v in p.stacking_ml_cm],
+            "properties": {k: number(p.properties.get(k)) for k in PROPERTY_KEYS},
+        }
+        for key, band, curve in (
+            (FLOW_BAND_KEY, p.flow_band_ml_s, p.flow_ml_s),
+            (STACKING_BAND_KEY, p.stacking_band_ml_cm, p.stacking_ml_cm),
+        ):
+            value = band_entry(band, curve, f"trial {tid} {key}")
+            if value is not None:
+                doc[key] = value
+        return doc
 
     return {
         "format": PREDICTIONS_FORMAT,
         "model": model_name,
         "flow_t_s": FLOW_T_S.tolist(),
         "stacking_thickness_mm": [round(float(w), 6) for w in STACKING_WIDTHS_MM],
-        "trials": {
-            tid: {
-                "flow_ml_s": [number(v) for v in p.flow_ml_s],
-                "stacking_volume_per_length_ml_cm": [number(v) for v in p.stacking_ml_cm],
-                "properties": {k: number(p.properties.get(k)) for k in PROPERTY_KEYS},
-            }
-            for tid, p in zip(trial_ids, predictions)
-        },
+        "trials": {tid: entry(tid, p) for tid, p in zip(trial_ids, predictions)},
     }
 
 
@@ -89,14 +119,15 @@ def main(args: argparse.Namespace) -> int:
         if args.refine and model.method != "greybox":
             raise ModelError(f"--refine needs a greybox model, {args.model} is {model.method}; drop --refine")
         predictions = predict_trials(model, ds, trials, refine=args.refine)
+        name = f"{model.description} [{args.model.name}]"
+        if args.refine:
+            name = name.replace("encoder only", "encoder + test-time refinement on the exploration")
+        document = predictions_document(name, [t.id for t in trials], predictions)
     except (ModelError, DatasetError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    name = f"{model.description} [{args.model.name}]"
-    if args.refine:
-        name = name.replace("encoder only", "encoder + test-time refinement on the exploration")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(args.out, predictions_document(name, [t.id for t in trials], predictions))
+    atomic_write_json(args.out, document)
     print(f"wrote {args.out}: predictions for {len(trials)} trials")
     return 0
 

@@ -109,6 +109,7 @@ def fit_model(
             fit=dataclasses.asdict(cfg),
             holdout_liquids=result.holdout,
             fit_seconds=round(time.perf_counter() - t0, 2),
+            **({"uncertainty": result.bands.to_json()} if result.bands is not None else {}),
             **extra,
         )
         return GreyBoxModel(result.params, config), greybox_files(result.params, config, result.log, result.sysid)

@@ -80,6 +80,9 @@ class PlannedStroke:
       dispensed_ml: predicted volume squeezed out until the stop, ml, None when unknown.
       t_start_s, t_stop_s: when the nozzle leaves the start and stops, s (None when unknown).
       flow_ml_s: the predicted flow the schedule follows, ml/s, [P] (None when unknown).
+      predicted_width_band_mm: (low, high), mm, the band of the width this cycle lays
+        within the model's uncertainty bands (``ka.uncertainty.width_band_mm``); None for a
+        model without bands. JSON: the optional ``predicted_width_band_mm: [low, high]``.
     """
 
     sauce: str
@@ -99,6 +102,7 @@ class PlannedStroke:
     t_start_s: float | None = None
     t_stop_s: float | None = None
     flow_ml_s: np.ndarray | None = None
+    predicted_width_band_mm: tuple[float, float] | None = None
 
     def motion(self) -> Motion:
         """What ``Cell.squeeze`` executes: path and finger separation on the plan clock."""
@@ -117,6 +121,8 @@ class PlannedStroke:
             doc["predicted_width_mm"] = _round(self.predicted_width_mm)
         if self.flow_ml_s is not None:
             doc["flow_ml_s"] = _round(self.flow_ml_s)
+        if self.predicted_width_band_mm is not None:
+            doc["predicted_width_band_mm"] = _round(np.asarray(self.predicted_width_band_mm))
         doc["warnings"] = list(self.warnings)
         doc["source_stroke"] = int(self.source_stroke)
         doc["part"] = int(self.part)
@@ -150,6 +156,7 @@ class PlannedStroke:
             _array(doc, "predicted_width_mm", where, t.size) if "predicted_width_mm" in doc else np.full(t.size, np.nan)
         )
         flow = _array(doc, "flow_ml_s", where, t.size) if "flow_ml_s" in doc else None
+        band = _width_band(doc, where)
         warnings = doc.get("warnings", [])
         if not isinstance(warnings, list) or not all(isinstance(w, str) for w in warnings):
             raise PlanError(f"{where}: 'warnings' must be a list of strings")
@@ -177,7 +184,24 @@ class PlannedStroke:
             t_start_s=t_start,
             t_stop_s=t_stop,
             flow_ml_s=flow,
+            predicted_width_band_mm=band,
         )
+
+
+def _width_band(doc: dict, where: str) -> tuple[float, float] | None:
+    """The optional ``predicted_width_band_mm: [low, high]`` of a stroke, mm (0 <= low <= high)."""
+    if "predicted_width_band_mm" not in doc:
+        return None
+    value = doc["predicted_width_band_mm"]
+    if not isinstance(value, list) or len(value) != 2:
+        raise PlanError(f"{where}: 'predicted_width_band_mm' must be a list [low, high] of two widths in mm")
+    low, high = _array(doc, "predicted_width_band_mm", where)
+    if not 0.0 <= low <= high:
+        raise PlanError(
+            f"{where}: 'predicted_width_band_mm' [{low:g}, {high:g}] must satisfy 0 <= low <= high; "
+            f"plan again or remove the key"
+        )
+    return float(low), float(high)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -17,7 +17,10 @@ the next cycle's flow curve is re-predicted for that fill when a ``flow_for_fill
 
 Where the target width cannot be reached (speed or acceleration clipping, widths outside
 the stacking curve), each stroke says so with the width that will result
-(:func:`ka.curves.width_at` of the laid volume per length) — never silently. The plan's
+(:func:`ka.curves.width_at` of the laid volume per length) — never silently; with a model's
+uncertainty bands each cycle also carries the band of the width it lays
+(:func:`ka.uncertainty.width_band_mm`), and a warning where that band is wider than ±15 % of
+the target (:func:`ka.uncertainty.width_band_warning`). The plan's
 records and file are :mod:`ka.plan`; its geometry :mod:`ka.paths`; its timing :mod:`ka.timing`.
 """
 
@@ -45,6 +48,7 @@ from ka.paths import (
 )
 from ka.plan import Plan, PlanError, PlannedStroke, Travel
 from ka.timing import DEFAULT_SAMPLE_HZ, CycleConfig, CycleSchedule, squeeze_schedule, trapezoid_cumulative
+from ka.uncertainty import BAND_LEVEL, band_problem, width_band_mm, width_band_warning
 
 if TYPE_CHECKING:  # ka.drawing imports scikit-image and svgelements; the planner does not need them
     from ka.drawing import Drawing
@@ -85,6 +89,11 @@ class SauceCurves:
       widths_mm: stroke widths, mm, strictly increasing. Shape [W] (usually STACKING_WIDTHS_MM).
       stacking_ml_cm: volume per length that gives each width, ml/cm, strictly increasing. [W].
       fill_ml: the fill the flow curve holds for, ml (needed for fill tracking), or None.
+      flow_band_ml_s: the flow's uncertainty band, rows (low, high), ml/s, [2, T], or None
+        for a model without one (``fit.model.Prediction.flow_band_ml_s``).
+      stacking_band_ml_cm: the stacking curve's band, rows (low, high), ml/cm, positive,
+        [2, W], or None.
+      band_level: the share of true curves the bands are calibrated to hold, (0, 1).
     """
 
     flow_t_s: np.ndarray
@@ -92,6 +101,9 @@ class SauceCurves:
     widths_mm: np.ndarray
     stacking_ml_cm: np.ndarray
     fill_ml: float | None = None
+    flow_band_ml_s: np.ndarray | None = None
+    stacking_band_ml_cm: np.ndarray | None = None
+    band_level: float = BAND_LEVEL
 
     def __post_init__(self) -> None:
         t = np.asarray(self.flow_t_s, float)
@@ -121,11 +133,30 @@ class SauceCurves:
             raise PlanError(f"sauce curves: fill_ml must be a positive number or None, got {self.fill_ml}")
         for name, arr in (("flow_t_s", t), ("flow_ml_s", q), ("widths_mm", w), ("stacking_ml_cm", lam)):
             object.__setattr__(self, name, arr)
+        self._check_bands()
+
+    def _check_bands(self) -> None:
+        """Refuse a band of the wrong shape, non-finite, with low above high, or (stacking)
+        not positive; store the bands as float64."""
+        if not (math.isfinite(self.band_level) and 0.0 < self.band_level < 1.0):
+            raise PlanError(f"sauce curves: band_level must lie in (0, 1), got {self.band_level}")
+        for name, curve, positive in (
+            ("flow_band_ml_s", self.flow_ml_s, False),
+            ("stacking_band_ml_cm", self.stacking_ml_cm, True),
+        ):
+            band = getattr(self, name)
+            if band is None:
+                continue
+            problem = band_problem(band, curve, positive=positive)
+            if problem is not None:
+                raise PlanError(f"sauce curves: {name} {problem}; check the model's uncertainty band")
+            object.__setattr__(self, name, np.asarray(band, float))
 
     @classmethod
     def from_prediction(cls, prediction: Any, fill_ml: float | None = None) -> SauceCurves:
-        """Curves from a ``fit.model.Prediction`` (flow_t_s, flow_ml_s, widths_mm, stacking_ml_cm);
-        ``fill_ml`` defaults to the prediction's ``properties["fill_ml"]`` when it has one."""
+        """Curves from a ``fit.model.Prediction`` (flow_t_s, flow_ml_s, widths_mm, stacking_ml_cm,
+        and its bands ``flow_band_ml_s``, ``stacking_band_ml_cm`` when it has them); ``fill_ml``
+        defaults to the prediction's ``properties["fill_ml"]`` when it has one."""
         if fill_ml is None:
             fill_ml = (getattr(prediction, "properties", None) or {}).get("fill_ml")
         return cls(
@@ -134,11 +165,19 @@ class SauceCurves:
             prediction.widths_mm,
             prediction.stacking_ml_cm,
             None if fill_ml is None else float(fill_ml),
+            flow_band_ml_s=getattr(prediction, "flow_band_ml_s", None),
+            stacking_band_ml_cm=getattr(prediction, "stacking_band_ml_cm", None),
         )
 
     def with_flow(self, flow_ml_s: np.ndarray, fill_ml: float | None) -> SauceCurves:
-        """The same stacking curve with another flow curve (on the same knot times)."""
-        return dataclasses.replace(self, flow_ml_s=np.asarray(flow_ml_s, float), fill_ml=fill_ml)
+        """The same stacking curve with another flow curve (on the same knot times). A flow
+        band moves with the flow, keeping its distance from it (the re-prediction for a
+        fill gives no band of its own, and the model's error is the sauce's, not the fill's)."""
+        flow = np.asarray(flow_ml_s, float)
+        band = self.flow_band_ml_s
+        if band is not None and flow.shape == self.flow_ml_s.shape:
+            band = band + (flow - self.flow_ml_s)[None]
+        return dataclasses.replace(self, flow_ml_s=flow, fill_ml=fill_ml, flow_band_ml_s=band)
 
     def vpl_for_width(self, width_mm: float) -> float:
         """Volume per length for ``width_mm``, ml/cm (linear extension outside the curve)."""
@@ -413,6 +452,12 @@ def _plan_path(
                 f"flow too low: one squeeze covers only {reach:.0f} mm at {width_mm:g} mm{fill_note}, "
                 f"so this stroke needs many release and re-grip cycles"
             )
+        # The width band over the time this cycle's nozzle moves: a short stroke is drawn in
+        # the squeeze's first seconds, where the flow's band may be relatively wider.
+        band = width_band_mm(curves, width_mm, during_s=(schedule.t_start_s, schedule.t_stop_s))
+        band_note = width_band_warning(state.sauce, width_mm, band, curves.band_level)
+        if band_note is not None:
+            notes.append(band_note)
         stroke = PlannedStroke(
             sauce=state.sauce,
             target_width_mm=float(width_mm),
@@ -431,6 +476,7 @@ def _plan_path(
             t_start_s=schedule.t_start_s,
             t_stop_s=schedule.t_stop_s,
             flow_ml_s=schedule.flow_ml_s,
+            predicted_width_band_mm=band,
         )
         _check_inside(stroke, cell, source)
         out.append(stroke)

@@ -15,6 +15,7 @@ starts from the physics and the regulariser keeps the residuals small.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Sequence
 from typing import Any, cast
@@ -29,7 +30,7 @@ from physics import bead, nozzle, slosh
 from physics.params import Geometry, Liquid, LiquidRaw, bounds_of, liquid_from_raw
 
 Array = jax.Array
-FLOW_RESIDUAL_ML_S = 0.25  # the flow residual can move a point by at most this
+FLOW_RESIDUAL_ML_S = 0.25  # default: the flow residual can move a point by at most this
 STACKING_RESIDUAL_LOG = 0.25  # ... the stacking curve's level and each log-increment by e^±0.25
 N_LIQUID_RAW = 5  # yield stress, consistency, flow index, density, wetting height
 
@@ -66,9 +67,20 @@ FLOW_RESIDUAL = MLP(hidden=(32,), out=18, zero_init=True)
 STACKING_RESIDUAL = MLP(hidden=(32,), out=10, zero_init=True)
 
 
+@dataclasses.dataclass(frozen=True)
+class ResidualBounds:
+    """How far the residual MLPs may move the physics' curves (fixed per model, from its
+    fit configuration): a flow point by ± ``flow_ml_s`` ml/s; the stacking curve's level
+    and each of its log-increments by a factor e^± ``stacking_log``."""
+
+    flow_ml_s: float = FLOW_RESIDUAL_ML_S
+    stacking_log: float = STACKING_RESIDUAL_LOG
+
+
 @struct.dataclass
 class GreyBoxParams:
-    """Everything the grey-box model learns."""
+    """Everything the grey-box model learns, and the residuals' fixed bounds (static: not a
+    parameter, not saved in params.msgpack; config.json's fit configuration holds them)."""
 
     encoder: Any  # flax variables of ENCODER
     encoder_bias: Array  # [5]: raw-parameter offset (the system-identified mean)
@@ -77,6 +89,7 @@ class GreyBoxParams:
     bead: bead.BeadCell
     flow_residual: Any  # flax variables of FLOW_RESIDUAL
     stacking_residual: Any  # flax variables of STACKING_RESIDUAL
+    bounds: ResidualBounds = struct.field(pytree_node=False, default=ResidualBounds())
 
 
 def raw_to_liquid(raw5: Array, liquid_mass_g: Array, geom: Geometry) -> Liquid:
@@ -117,10 +130,10 @@ def physics_curves(
 def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, lam_phys: Array) -> tuple[Array, Array]:
     """Apply the bounded residual corrections to one trial's physics curves."""
     q_in = jnp.concatenate([feature_norm, q_phys])
-    q = q_phys + FLOW_RESIDUAL_ML_S * jnp.tanh(_apply(FLOW_RESIDUAL, params.flow_residual, q_in))
+    q = q_phys + params.bounds.flow_ml_s * jnp.tanh(_apply(FLOW_RESIDUAL, params.flow_residual, q_in))
     log_phys = jnp.log(jnp.maximum(lam_phys, 1e-4))
     lam_in = jnp.concatenate([feature_norm, log_phys])
-    r = STACKING_RESIDUAL_LOG * jnp.tanh(_apply(STACKING_RESIDUAL, params.stacking_residual, lam_in))
+    r = params.bounds.stacking_log * jnp.tanh(_apply(STACKING_RESIDUAL, params.stacking_residual, lam_in))
     # The residual moves the curve's level (r[0]) and scales each of its log-increments
     # (r[1:]) by a positive factor, so the corrected curve increases wherever the bead
     # law does: the planner inverts it (wider lines need more sauce).
@@ -207,7 +220,9 @@ def _init_mlps(key: Array, feature_dim: int) -> tuple[Any, Any, Any]:
     )
 
 
-def init_params(key: Array, feature_dim: int, encoder_bias: Array | None = None) -> GreyBoxParams:
+def init_params(
+    key: Array, feature_dim: int, encoder_bias: Array | None = None, bounds: ResidualBounds = ResidualBounds()
+) -> GreyBoxParams:
     """Fresh parameters: encoder and residuals from ``key``, cells at their defaults."""
     encoder, flow_residual, stacking_residual = _init_mlps(key, feature_dim)
     return GreyBoxParams(
@@ -218,10 +233,11 @@ def init_params(key: Array, feature_dim: int, encoder_bias: Array | None = None)
         bead=bead.init_bead_cell(),
         flow_residual=flow_residual,
         stacking_residual=stacking_residual,
+        bounds=bounds,
     )
 
 
-def params_shapes(feature_dim: int) -> GreyBoxParams:
+def params_shapes(feature_dim: int, bounds: ResidualBounds = ResidualBounds()) -> GreyBoxParams:
     """The structure of :func:`init_params` with ``jax.ShapeDtypeStruct`` leaves, nothing
     traced or compiled: the template to read a saved model into."""
     params = GreyBoxParams(
@@ -232,6 +248,7 @@ def params_shapes(feature_dim: int) -> GreyBoxParams:
         bead=bead.init_bead_cell(),
         flow_residual=FLOW_RESIDUAL.variable_shapes(feature_dim + FLOW_RESIDUAL.out),
         stacking_residual=STACKING_RESIDUAL.variable_shapes(feature_dim + STACKING_RESIDUAL.out),
+        bounds=bounds,
     )
     return jax.tree.map(lambda a: jax.ShapeDtypeStruct(np.shape(a), a.dtype), params)
 

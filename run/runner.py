@@ -26,6 +26,7 @@ from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Trial
 from ka.features import liquid_feature
 from ka.plan import Plan, PlanError
 from ka.planner import SauceCurves, plan_drawing, plan_line
+from ka.uncertainty import plan_width_bands, width_band_text
 from run.record import EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_OK, EXIT_REFUSED, RunRecord
 from run.safety import Reachable, SafetyError, require_safe
 
@@ -319,8 +320,10 @@ def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg:
 
 
 def summary_lines(explored: Mapping[str, ExploredSauce], plan: Plan) -> list[str]:
-    """What a person reads before confirming: the sauce estimates, the time, the warnings."""
+    """What a person reads before confirming: the sauce estimates (with the band of the
+    width at each target, from a model with uncertainty bands), the time, the warnings."""
     lines = []
+    bands = plan_width_bands(plan)
     for s in explored.values():
         p = s.prediction.properties
 
@@ -333,6 +336,9 @@ def summary_lines(explored: Mapping[str, ExploredSauce], plan: Plan) -> list[str
             f"{fmt('yield_stress_pa', 'Pa')}, fill ≈ {fmt('fill_ml', 'ml', '.0f')}, "
             f"feature distance {s.distance:.2f}"
         )
+        if s.name in bands:
+            texts = (width_band_text(t, b, s.curves.band_level) for t, b in bands[s.name].items())
+            lines.append(f"{s.name}: " + "; ".join(texts))
     lines.append(
         f"plan: {len(plan.strokes)} squeeze cycle(s), {plan.duration_s:.0f} s of drawing, "
         f"{len(plan.warnings)} warning(s)"
