@@ -197,6 +197,8 @@ REFERENCE = ReferenceWorld()
 # be heavy, and a run uses one).
 _REGISTRY: dict[str, str] = {
     "reference": "sim.world:REFERENCE",
+    "springback": "sim.world_springback:WORLD",
+    "meniscus": "sim.world_meniscus:WORLD",
 }
 WORLD_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
