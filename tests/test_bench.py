@@ -75,3 +75,46 @@ def test_greybox_bench_tables_carry_every_run(bench):
         ["paper MLP, all train trials", 420, 0.103, 0.055, None, None, 3.8, None],
     ]
     assert per_sauce["rows"] == [["maple_syrup", 0.035, None, "152 / 233", 3.0]]
+
+
+def test_worlds_validation_split_hides_the_test_sauces(bench):
+    from sim.world import REFERENCE
+
+    worlds = bench("worlds")
+    shelf = [s.name for s in REFERENCE.train_sauces]
+    from ka.dataset_records import Dataset, Liquid
+
+    liquids = {n: Liquid(n, "train", 1.0, 10.0) for n in shelf} | {"maple_syrup": Liquid("maple_syrup", "test", 1.3, 1)}
+    ds = Dataset(None, None, "simulated cell seed 0", liquids, {})  # type: ignore[arg-type]
+    val = worlds.validation_split(ds, shelf)
+    held = sorted(n for n, liq in val.liquids.items() if liq.split == "test")
+    assert held == sorted(shelf[i] for i in worlds.VALIDATION_POSITIONS)
+    assert "maple_syrup" not in val.liquids
+
+
+@pytest.mark.slow
+def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
+    """The cross-world benchmark on a few liquids of a quick world: it collects, fits both
+    methods, scores against truth and the measurement, draws the lines and writes a result
+    that bench/make_docs.py renders."""
+    out = tmp_path / "worlds.json"
+    argv = ["--worlds", "meniscus", "--quick", "--data-dir", str(tmp_path), "--out", str(out)]
+    argv += ["--liquids", "ketchup,honey_bbq,ranch,sour_cream,hollandaise"]
+    assert bench("worlds").main(argv) == 0
+    import json
+
+    doc = json.loads(out.read_text())
+    scores = doc["details"]["worlds"]["meniscus"]["scores"]
+    assert set(scores) == {"greybox", "paper-mlp", "oracle"}
+    for method in ("greybox", "paper-mlp"):
+        s = scores[method]
+        assert 0 < s["flow_truth_ml_s"] < 5 and 0 < s["stacking_truth_ml_cm"] < 5
+        assert s["drawn"] > 0 and s["lines"] == 2 * 4  # 2 test trials (quick) x 4 widths
+    assert 0.0 <= scores["greybox"]["band_coverage_flow"] <= 1.0
+    assert scores["oracle"]["width_error_pct"] < scores["greybox"]["width_error_pct"] + 50
+    ratios = doc["details"]["worlds"]["meniscus"]["ratios"]
+    assert ratios["flow_truth_ml_s"] == pytest.approx(
+        scores["greybox"]["flow_truth_ml_s"] / scores["paper-mlp"]["flow_truth_ml_s"]
+    )
+    make_docs = bench("make_docs")
+    assert "Grey-box / paper-MLP error ratio" in "\n".join(make_docs.render_result(doc))

@@ -104,6 +104,34 @@ def test_collect_refuses_to_overwrite(tmp_path, capsys):
     assert "exists; pass --overwrite" in capsys.readouterr().err
 
 
+def test_collect_in_another_world_records_its_physics_and_shelf(tmp_path):
+    from sim.world import world_of_source
+
+    out = tmp_path / "meniscus.h5"
+    argv = ["--sim", "--world", "meniscus", "--out", str(out), "--quick", "--jobs", "1", "--figure", "none"]
+    assert main(parse_args([*argv, "--liquids", "ketchup,hot_fudge"])) == 0
+    ds = load_dataset(out)
+    assert world_of_source(ds.source) == "meniscus" and ds.source.startswith("simulated cell seed 0 world meniscus")
+    assert ds.liquids["hot_fudge"].split == "test" and ds.liquids["ketchup"].split == "train"
+    # The same bottle in the reference world explores differently: the world's physics ran.
+    ref_out, rc = _run(tmp_path, "--overwrite")
+    assert rc == 0
+    ref = load_dataset(ref_out)
+    (ketchup,) = [t for t in ds.trials.values() if t.liquid == "ketchup" and t.fill_ml == 130.0]
+    (ketchup_ref,) = [t for t in ref.trials.values() if t.liquid == "ketchup" and t.fill_ml == 130.0]
+    assert np.max(np.abs(ketchup.explore.torque_nm - ketchup_ref.explore.torque_nm)) > 0.01
+
+
+def test_a_world_needs_the_simulated_cell_and_a_known_name(tmp_path, capsys):
+    out = tmp_path / "x.h5"
+    rc = main(parse_args(["--cell-driver", "run.cells:sim_cell", "--world", "meniscus", "--out", str(out)]))
+    assert rc == 2 and "--world chooses the simulated cell's physics; use it with --sim" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--sim", "--world", "mars", "--out", str(out)])
+    assert exc.value.code == 2 and "invalid choice: 'mars'" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_collect_rejects_unknown_liquid(tmp_path, capsys):
     rc = main(parse_args(["--sim", "--out", str(tmp_path / "x.h5"), "--liquids", "mayo"]))
     assert rc == 2

@@ -69,6 +69,12 @@ def _refused(argv, capsys, runs, *message):
         (["--inject-fault", "protective-stop@1:1e9"], ("squeeze cycle 1 lasts 17 s; give a time from 0 to 17 s",)),
         (["--inject-fault", "ft-nan@0:12"], ("the exploration lasts 11 s",)),
         (["--inject-fault", "slip@-1:2"], ("the cycle must be 0 or more",)),
+        # A world that does not exist, and a sauce that is not on a world's shelf.
+        (["--world", "mars"], ("--world 'mars': unknown world; choose one of reference, springback, meniscus",)),
+        (
+            ["--world", "meniscus", "--sauces", "maple_syrup"],
+            ("unknown sauce(s) maple_syrup for the simulated cell (world meniscus)", "known sauces: water"),
+        ),
     ],
 )
 def test_bad_numbers_sauces_and_faults_are_refused_before_anything(tmp_path, capsys, argv, message):
@@ -78,6 +84,18 @@ def test_bad_numbers_sauces_and_faults_are_refused_before_anything(tmp_path, cap
 def test_the_line_needs_positive_numbers(tmp_path, capsys):
     _refused(["--sim", "--line-mm", "nan", "--width-mm", "10"], capsys, tmp_path / "runs", "--line-mm nan:")
     _refused(["--sim", "--line-mm", "100"], capsys, tmp_path / "runs", "--line-mm needs the target width")
+
+
+def test_a_world_off_the_simulated_cell_is_refused(tmp_path, capsys):
+    argv = ["--plan-only", "--explore-from", "x.h5:t1", "--out", str(tmp_path / "plan.json"), *LINE]
+    _refused([*argv, "--world", "springback"], capsys, tmp_path / "runs", "--world chooses the simulated cell's")
+    assert not (tmp_path / "plan.json").exists()
+
+
+def test_a_world_and_its_own_sauces_are_accepted():
+    options = parse_args(["--sim", *LINE, "--world", "meniscus", "--sauces", "hollandaise"])
+    assert options.world == "meniscus" and options.sauces == ("hollandaise",)
+    assert parse_args(["--sim", *LINE]).world == "reference"
 
 
 def test_a_colour_map_naming_an_unknown_sauce_is_refused(tmp_path, capsys):

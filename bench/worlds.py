@@ -1,0 +1,313 @@
+"""Cross-world benchmark: does the grey-box model beat the black box on worlds it was not
+written for? (issue 13)
+
+    python bench/worlds.py [--worlds reference,springback,meniscus] [--quick] [--seed 0]
+                           [--data-dir data/worlds] [--greybox KEY=VALUE ...] [--out PATH]
+
+For each world variant of the simulated cell (``sim/world.py``): collect its benchmark
+(``python -m run.collect --sim --world W``; reused when the file is there and was collected
+with the same options), fit every method on its train liquids, predict its test sauces and
+score them with the paper's metrics, both against the measured curves and against the
+world's noise-free true curves (``sim/oracle.py``); draw the 10 cm lines at 5–20 mm on that
+world's cell (``fit.evaluate``). Reports per world and the worst world, and the grey-box /
+paper-MLP ratios the issue's targets are written in. Writes ``bench/results/worlds.json``
+(rendered into ``docs/benchmarks.md`` by ``python bench/make_docs.py``).
+
+Honesty rules (issue 13): model code never branches on the world; hyper-parameters are
+chosen on held-out train liquids; the test sauces are looked at only here, to report.
+``--greybox KEY=VALUE`` changes a ``fit.greybox_fit.FitConfig`` field for the grey-box fit
+(for measuring candidate settings; the result's command line records it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import benchmeta
+import numpy as np
+
+from fit.bands import coverage
+from fit.evaluate import ORACLE, EvalConfig, evaluate
+from fit.metrics import flow_curve_errors, log10_errors, mean_scores, stacking_curve_errors
+from ka.dataset import load_dataset
+from ka.dataset_records import Dataset
+from sim.world import WORLD_NAMES, world_by_name
+
+METHODS = ("greybox", "paper-mlp")
+# --validate: these train liquids (positions in the world's train shelf, least to most
+# viscous) play the test sauces, and the test sauces are dropped, so settings can be chosen
+# without looking at the test sauces (issue 13's rule).
+VALIDATION_POSITIONS = (2, 7, 12, 17)
+TARGET_RATIO = 0.8  # the grey-box's errors at most this share of the paper MLP's (issue 13)
+
+
+def collect(world: str, out: Path, seed: int, quick: bool, liquids: str | None = None) -> None:
+    """Collect ``world``'s benchmark into ``out`` unless it is there already (run.collect
+    resumes or refuses a file collected with other options)."""
+    if out.exists():
+        return
+    cmd = [sys.executable, "-m", "run.collect", "--sim", "--world", world, "--seed", str(seed), "--out", str(out)]
+    cmd += ["--figure", "none"] + (["--quick"] if quick else []) + (["--liquids", liquids] if liquids else [])
+    subprocess.run(cmd, check=True, cwd=benchmeta.REPO)
+
+
+def _median(values: np.ndarray) -> float:
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else float("nan")
+
+
+def _mean(values: np.ndarray) -> float:
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(np.mean(v)) if v.size else float("nan")
+
+
+def sysid_log10_error(sysid: dict | None, viscometer_cp: dict[str, float]) -> float:
+    """Median |log10| error of the identified train liquids' viscosity at 10 1/s against
+    their viscometer readings (NaN without a system identification)."""
+    if not sysid:
+        return float("nan")
+    names = [n for n in sysid if np.isfinite(viscometer_cp.get(n, np.nan))]
+    est = np.array([sysid[n]["viscosity_cp_at_10_per_s"] for n in names])
+    return _median(log10_errors(est, np.array([viscometer_cp[n] for n in names])))
+
+
+def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
+    """Per method: curve errors against truth and measurement, width, viscosity and fill."""
+    test = result["test"]
+    true_q = np.array([result["oracle"][t].flow_ml_s for t in test.ids])
+    true_lam = np.array([result["oracle"][t].stacking_ml_cm for t in test.ids])
+    has = np.asarray(test.has_stacking, bool)
+    out: dict[str, dict] = {}
+    for method in (*result["runs"], ORACLE):
+        rows = result["strokes"][method]
+        scores = [r["result"].score for r in rows if r["result"].score is not None]
+        width = mean_scores(scores)
+        per_sauce = {}
+        for name in test.liquids:
+            sel = [r["result"].score for r in rows if r["liquid"] == name and r["result"].score is not None]
+            per_sauce[name] = {"width_error_pct": mean_scores(sel)["error_pct"]}
+        entry = {"width_error_pct": width["error_pct"], "width_std_pct": width["std_pct"]}
+        entry["lines"], entry["drawn"] = len(rows), len(scores)
+        if method != ORACLE:
+            c = result["curves"][method]
+            q, lam = c["flow_ml_s"], c["stacking_ml_cm"]
+            flow_truth = flow_curve_errors(q, true_q)
+            stack_truth = stacking_curve_errors(lam[has], true_lam[has])
+            names = np.array(test.liquid_names)
+            for name in test.liquids:
+                sel = names == name
+                per_sauce[name].update(
+                    flow_truth_ml_s=_mean(flow_truth[sel]),
+                    stacking_truth_ml_cm=_mean(stacking_curve_errors(lam[sel & has], true_lam[sel & has])),
+                    viscosity_log10=_median(c["viscosity_log10_error"][sel]),
+                )
+            run = result["runs"][method]
+            preds = run["predictions"]
+            if preds and preds[0].flow_band_ml_s is not None:
+                flow_band = np.array([p.flow_band_ml_s for p in preds])
+                stacking_band = np.array([p.stacking_band_ml_cm for p in preds])
+                entry.update(
+                    band_coverage_flow=coverage(flow_band, true_q),
+                    band_coverage_stacking=coverage(stacking_band[has], true_lam[has]),
+                )
+            entry.update(
+                flow_truth_ml_s=_mean(flow_truth),
+                flow_measured_ml_s=_mean(c["flow_error_ml_s"]),
+                stacking_truth_ml_cm=_mean(stack_truth),
+                stacking_measured_ml_cm=_mean(c["stacking_error_ml_cm"]),
+                viscosity_log10_median=_median(c["viscosity_log10_error"]),
+                sysid_viscosity_log10_median=sysid_log10_error(run.get("sysid"), viscometer_cp),
+                fill_error_pct=_mean(c["fill_error_pct"]),
+                fit_s=run["fit_s"],
+                predict_ms=run["predict_ms"],
+            )
+        entry["per_sauce"] = per_sauce
+        out[method] = entry
+    return out
+
+
+def ratios(scores: dict) -> dict[str, float]:
+    """Grey-box / paper-MLP error ratios of one world (the issue's targets: ≤ 0.8); empty
+    unless both were run."""
+    if "greybox" not in scores or "paper-mlp" not in scores:
+        return {}
+    g, m = scores["greybox"], scores["paper-mlp"]
+    return {
+        key: g[key] / m[key] if m[key] > 0 else float("nan")
+        for key in ("flow_truth_ml_s", "stacking_truth_ml_cm", "width_error_pct")
+    }
+
+
+def validation_split(ds: Dataset, train_shelf: list[str]) -> Dataset:
+    """``ds`` with the train liquids at :data:`VALIDATION_POSITIONS` of ``train_shelf`` as the
+    test split and its test sauces (and their trials) removed."""
+    held = {train_shelf[i] for i in VALIDATION_POSITIONS if i < len(train_shelf)}
+    liquids = {
+        n: dataclasses.replace(liq, split="test" if n in held else "train")
+        for n, liq in ds.liquids.items()
+        if liq.split == "train"
+    }
+    trials = {i: t for i, t in ds.trials.items() if t.liquid in liquids}
+    return dataclasses.replace(ds, liquids=liquids, trials=trials)
+
+
+def _override(text: str) -> tuple[str, object]:
+    from fit.greybox_fit import FitConfig
+
+    name, eq, value = text.partition("=")
+    fields = {f.name for f in dataclasses.fields(FitConfig)}
+    if not eq or name not in fields:
+        raise argparse.ArgumentTypeError(f"--greybox {text!r}: write FIELD=VALUE with a FitConfig field")
+    try:
+        return name, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return name, value
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--worlds", default=",".join(WORLD_NAMES), help="comma-separated world names")
+    p.add_argument("--quick", action="store_true", help="quick datasets and reduced fits (tests, smoke runs)")
+    p.add_argument("--seed", type=int, default=0, help="cell and fit seed")
+    p.add_argument("--data-dir", type=Path, default=Path("data/worlds"), help="where the worlds' datasets go")
+    p.add_argument("--greybox", type=_override, action="append", default=[], help="FitConfig FIELD=VALUE")
+    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods (greybox, paper-mlp)")
+    p.add_argument(
+        "--validate",
+        action="store_true",
+        help="score held-out train liquids instead of the test sauces (choosing settings); no lines drawn",
+    )
+    p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
+    p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
+    args = p.parse_args(argv)
+    args.worlds = [w.strip() for w in args.worlds.split(",") if w.strip()]
+    unknown = [w for w in args.worlds if w not in WORLD_NAMES]
+    if unknown:
+        p.error(f"unknown world(s) {', '.join(unknown)}; known: {', '.join(WORLD_NAMES)}")
+    args.methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    if not args.methods or any(m not in METHODS for m in args.methods):
+        p.error(f"--methods: choose from {', '.join(METHODS)}")
+    if args.validate and args.out is None:
+        p.error("--validate writes no committed result: give --out PATH")
+    return args
+
+
+def _fmt(x: float, digits: int = 3) -> float | None:
+    return None if not np.isfinite(x) else round(float(x), digits)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    header = benchmeta.start(
+        "worlds",
+        "Cross-world benchmark (issue 13): grey-box vs paper MLP on every world variant",
+        "Each world's benchmark collected on that world's simulated cell, every method fitted on its "
+        "train liquids, its test sauces (never used in training) scored against the noise-free truth "
+        "and the measured curves; 10 cm lines at 5, 10, 15, 20 mm drawn on that world's cell.",
+        argv=None if argv is None else ["bench/worlds.py", *argv],
+    )
+    cfg = EvalConfig(
+        seed=args.seed,
+        methods=args.methods,
+        fractions=(1.0,),
+        quick=args.quick,
+        greybox_overrides=tuple(args.greybox),
+        widths_mm=() if args.validate else EvalConfig.widths_mm,
+    )
+    per_world: dict[str, dict] = {}
+    for world in args.worlds:
+        subset = "" if args.liquids is None else f"-{len(args.liquids.split(','))}liquids"
+        path = args.data_dir / f"{world}{'-quick' if args.quick else ''}{subset}-seed{args.seed}.h5"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        collect(world, path, args.seed, args.quick, args.liquids)
+        ds = load_dataset(path)
+        if args.validate:
+            ds = validation_split(ds, [s.name for s in world_by_name(world).train_sauces])
+        print(f"[{world}] {len(ds.trials)} trials from {path} ({time.perf_counter() - t0:.0f} s)")
+        result = evaluate(ds, cfg, progress=lambda msg, w=world: print(f"[{w}] {msg}", flush=True))
+        viscometer = {name: liq.viscosity_cp for name, liq in ds.liquids.items()}
+        scores = score_world(result, viscometer)
+        per_world[world] = {"dataset": str(path), "source": ds.source, "scores": scores, "ratios": ratios(scores)}
+        for method in args.methods:
+            s = scores[method]
+            print(
+                f"[{world}] {method}: flow {s['flow_truth_ml_s']:.3f} (truth) {s['flow_measured_ml_s']:.3f} "
+                f"(measured) ml/s, stacking {s['stacking_truth_ml_cm']:.3f} / {s['stacking_measured_ml_cm']:.3f} "
+                f"ml/cm, width {s['width_error_pct']:.1f} %, viscosity {s['viscosity_log10_median']:.2f}, "
+                f"sysid {s['sysid_viscosity_log10_median']:.2f}, fill {s['fill_error_pct']:.1f} %, "
+                f"80 % band holds {s.get('band_coverage_flow', np.nan):.2f} (flow) "
+                f"{s.get('band_coverage_stacking', np.nan):.2f} (stacking)",
+                flush=True,
+            )
+
+    rows = []
+    for world, w in per_world.items():
+        for method in (*args.methods, ORACLE):
+            s = w["scores"][method]
+            rows.append(
+                [
+                    world,
+                    method,
+                    _fmt(s.get("flow_truth_ml_s", np.nan)),
+                    _fmt(s.get("flow_measured_ml_s", np.nan)),
+                    _fmt(s.get("stacking_truth_ml_cm", np.nan)),
+                    _fmt(s.get("stacking_measured_ml_cm", np.nan)),
+                    _fmt(s["width_error_pct"], 1),
+                    f"{s['drawn']}/{s['lines']}",
+                    _fmt(s.get("viscosity_log10_median", np.nan), 2),
+                    _fmt(s.get("sysid_viscosity_log10_median", np.nan), 2),
+                    _fmt(s.get("fill_error_pct", np.nan), 1),
+                    _fmt(s.get("band_coverage_flow", np.nan), 2),
+                    _fmt(s.get("band_coverage_stacking", np.nan), 2),
+                    _fmt(s.get("fit_s", np.nan), 1),
+                ]
+            )
+    columns = [
+        "world",
+        "method",
+        "flow vs truth, ml/s",
+        "flow vs measured, ml/s",
+        "stacking vs truth, ml/cm",
+        "stacking vs measured, ml/cm",
+        "width error, %",
+        "lines drawn",
+        "viscosity |log10| (test, median)",
+        "system id. |log10| (train, median)",
+        "fill error, %",
+        "80 % band coverage, flow (truth)",
+        "80 % band coverage, stacking (truth)",
+        "fit, s",
+    ]
+    ratio_rows = [
+        [world, *(_fmt(v, 2) for v in w["ratios"].values())]
+        + [all(v <= TARGET_RATIO for v in w["ratios"].values() if np.isfinite(v))]
+        for world, w in per_world.items()
+        if w["ratios"]
+    ]
+    if ratio_rows:
+        worst = [max(w["ratios"][k] for w in per_world.values()) for k in next(iter(per_world.values()))["ratios"]]
+        ratio_rows.append(["worst world", *(_fmt(v, 2) for v in worst), all(v <= TARGET_RATIO for v in worst)])
+    tables = [
+        benchmeta.table("Per world and method (test sauces only)", columns, rows),
+        benchmeta.table(
+            f"Grey-box / paper-MLP error ratio (target ≤ {TARGET_RATIO} on every world)",
+            ["world", "flow vs truth", "stacking vs truth", "width error", f"all ≤ {TARGET_RATIO}"],
+            ratio_rows,
+        ),
+    ]
+    details = {"config": {"seed": args.seed, "quick": args.quick, "greybox": dict(args.greybox)}, "worlds": per_world}
+    benchmeta.write(header, tables, details, out=args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
