@@ -22,6 +22,8 @@ DOC = benchmeta.REPO / "docs" / "benchmarks.md"
 # Where each result goes on the page; results not listed follow in name order.
 ORDER = (
     "report",
+    "worlds",
+    "worlds_selection",
     "jobs_bench",
     "quickstart_install",
     "plan_bench",

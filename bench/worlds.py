@@ -32,7 +32,7 @@ from pathlib import Path
 import benchmeta
 import numpy as np
 
-from fit.bands import coverage
+from fit.bands import BAND_LEVEL, coverage
 from fit.evaluate import ORACLE, EvalConfig, evaluate
 from fit.metrics import flow_curve_errors, log10_errors, mean_scores, stacking_curve_errors
 from ka.dataset import load_dataset
@@ -117,6 +117,10 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
                 entry.update(
                     band_coverage_flow=coverage(flow_band, true_q),
                     band_coverage_stacking=coverage(stacking_band[has], true_lam[has]),
+                    band_scale_for_level_flow=scale_for_level(q, flow_band[:, 1] - q, true_q),
+                    band_scale_for_level_stacking=scale_for_level(
+                        np.log(lam[has]), np.log(stacking_band[has, 1] / lam[has]), np.log(true_lam[has])
+                    ),
                 )
             entry.update(
                 flow_truth_ml_s=_mean(flow_truth),
@@ -132,6 +136,33 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
         entry["per_sauce"] = per_sauce
         out[method] = entry
     return out
+
+
+def scale_for_level(pred: np.ndarray, half: np.ndarray, truth: np.ndarray, level: float = BAND_LEVEL) -> float:
+    """By how much the bands' half-widths ``half`` [n, k] around ``pred`` [n, k] would have to
+    be scaled to hold ``level`` of the true points [n, k] (> 1: the band is too narrow)."""
+    ratio = np.abs(np.asarray(truth) - np.asarray(pred)) / np.maximum(np.asarray(half), 1e-9)
+    ratio = ratio[np.isfinite(ratio)]
+    return float(np.quantile(ratio, level)) if ratio.size else float("nan")
+
+
+def score_refined(result: dict, ds: Dataset) -> dict:
+    """The grey-box's errors against truth after test-time refinement on each trial's own
+    exploration (``fit.predict --refine``)."""
+    test = result["test"]
+    model = result["runs"]["greybox"]["model"]
+    preds = model.predict_refined([ds.trials[i] for i in test.ids])
+    q = np.array([p.flow_ml_s for p in preds])
+    lam = np.array([p.stacking_ml_cm for p in preds])
+    true_q = np.array([result["oracle"][t].flow_ml_s for t in test.ids])
+    true_lam = np.array([result["oracle"][t].stacking_ml_cm for t in test.ids])
+    has = np.asarray(test.has_stacking, bool)
+    visc = np.array([p.properties["viscosity_cp_at_10_per_s"] for p in preds], float)
+    return {
+        "flow_truth_ml_s": _mean(flow_curve_errors(q, true_q)),
+        "stacking_truth_ml_cm": _mean(stacking_curve_errors(lam[has], true_lam[has])),
+        "viscosity_log10_median": _median(log10_errors(visc, test.viscosity_cp)),
+    }
 
 
 def ratios(scores: dict) -> dict[str, float]:
@@ -185,6 +216,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="score held-out train liquids instead of the test sauces (choosing settings); no lines drawn",
     )
+    p.add_argument("--refine", action="store_true", help="also score the grey-box after test-time refinement")
     p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
     p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
     args = p.parse_args(argv)
@@ -236,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate(ds, cfg, progress=lambda msg, w=world: print(f"[{w}] {msg}", flush=True))
         viscometer = {name: liq.viscosity_cp for name, liq in ds.liquids.items()}
         scores = score_world(result, viscometer)
+        if args.refine and "greybox" in result["runs"]:
+            scores["greybox"]["refined"] = score_refined(result, ds)
         per_world[world] = {"dataset": str(path), "source": ds.source, "scores": scores, "ratios": ratios(scores)}
         for method in args.methods:
             s = scores[method]
@@ -248,6 +282,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{s.get('band_coverage_stacking', np.nan):.2f} (stacking)",
                 flush=True,
             )
+            if "refined" in s:
+                r = s["refined"]
+                print(
+                    f"[{world}] {method} refined: flow {r['flow_truth_ml_s']:.3f} (truth) ml/s, stacking "
+                    f"{r['stacking_truth_ml_cm']:.3f} ml/cm, viscosity {r['viscosity_log10_median']:.2f}",
+                    flush=True,
+                )
 
     rows = []
     for world, w in per_world.items():

@@ -80,13 +80,25 @@ class BandCalibration:
         return cal
 
 
-def _quantile_rows(abs_err: np.ndarray, mask: np.ndarray, level: float, floor: float) -> np.ndarray:
+# Fewest held-out points for a knot's own quantile; a knot with fewer takes the quantile of
+# every knot's points together (widths outside the held-out liquids' labelled range).
+_MIN_POINTS_PER_KNOT = 8
+# The stacking band's half-width, log units, when no held-out liquid has stacking data: a
+# factor of 2 either way, about the spread of stacking curves between sauces (it is wide on
+# purpose: nothing measured it).
+UNCALIBRATED_STACKING_HALF_LOG = float(np.log(2.0))
+
+
+def _quantile_rows(abs_err: np.ndarray, mask: np.ndarray, level: float, floor: float, empty: float) -> np.ndarray:
     """Per column, the ``level`` quantile of ``abs_err`` [n, k] over rows where ``mask``
-    [n, k]; ``floor`` where a column has no row (or the quantile is smaller). [k]"""
-    out = np.full(abs_err.shape[1], floor)
+    [n, k] (the pooled quantile of all columns where a column has fewer than
+    ``_MIN_POINTS_PER_KNOT``; ``empty`` when nothing is masked in), at least ``floor``. [k]"""
+    pooled = abs_err[mask]
+    fallback = float(np.quantile(pooled, level)) if pooled.size else empty
+    out = np.full(abs_err.shape[1], max(fallback, floor))
     for j in range(abs_err.shape[1]):
         v = abs_err[mask[:, j], j]
-        if v.size:
+        if v.size >= _MIN_POINTS_PER_KNOT:
             out[j] = max(float(np.quantile(v, level)), floor)
     return out
 
@@ -100,8 +112,15 @@ def calibrate(
     distance: np.ndarray,
     liquids: tuple[str, ...],
     level: float = BAND_LEVEL,
+    widen_flow: float = 1.0,
+    widen_stacking: float = 1.0,
 ) -> BandCalibration:
     """The band calibration from predictions of held-out trials and their measured curves.
+
+    ``widen_flow`` and ``widen_stacking`` multiply the half-widths: the held-out liquids are
+    few (3 of 20) and from the train shelf, so their errors understate a new sauce's; the
+    factors are fit settings chosen on the held-out train liquids of every world
+    (``bench/worlds.py --validate``), never on test sauces.
 
     Args:
       flow_pred_ml_s, flow_true_ml_s: [n, 18] ml/s.
@@ -121,8 +140,10 @@ def calibrate(
     stack_err = np.abs(np.log(np.maximum(pred, 1e-6)) - np.log(np.maximum(true, 1e-6))) / scale
     return BandCalibration(
         level=level,
-        flow_half_ml_s=_quantile_rows(flow_err, np.ones_like(flow_err, bool), level, _MIN_FLOW_HALF_ML_S),
-        stacking_half_log=_quantile_rows(stack_err, mask, level, _MIN_STACKING_HALF_LOG),
+        flow_half_ml_s=widen_flow
+        * _quantile_rows(flow_err, np.ones_like(flow_err, bool), level, _MIN_FLOW_HALF_ML_S, np.nan),
+        stacking_half_log=widen_stacking
+        * _quantile_rows(stack_err, mask, level, _MIN_STACKING_HALF_LOG, UNCALIBRATED_STACKING_HALF_LOG),
         distance_ref=max(float(np.median(d)), 1e-6),
         liquids=tuple(liquids),
         trials=int(d.size),

@@ -69,14 +69,21 @@ class FitConfig:
     stacking_extrapolated_weight: float = 0.0
     # Weight of the train liquids' viscometer readings (DATA_FORMAT.md §1: a training label)
     # on the identified and encoded viscosity at 10 1/s, per VISCOMETER_SCALE_LOG10 of error.
-    viscometer_weight: float = 0.0
+    # The defaults below were chosen on held-out train liquids of every world
+    # (bench/results/worlds_selection.json, docs/benchmarks.md), never on test sauces.
+    viscometer_weight: float = 1.0
     # Amortised inversion: synthetic liquids drawn over the identified parameters' range,
     # run through the fitted exploration physics, that the encoder also learns from (0: none),
     # and the weight of their loss beside the real trials'.
     synthetic_liquids: int = 0
     synthetic_weight: float = 1.0
-    flow_residual_ml_s: float = greybox.FLOW_RESIDUAL_ML_S  # residual bounds (physics.greybox.ResidualBounds)
-    stacking_residual_log: float = greybox.STACKING_RESIDUAL_LOG
+    # The uncertainty bands' half-widths over the held-out liquids' error quantiles (fit.bands).
+    band_widen_flow: float = 1.3
+    band_widen_stacking: float = 2.9
+    # The residuals' bounds (physics.greybox.ResidualBounds): wide enough to correct blocks
+    # that do not describe a world's physics.
+    flow_residual_ml_s: float = 1.0
+    stacking_residual_log: float = 1.0
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -518,13 +525,20 @@ def end_to_end(
     return params, log
 
 
-def holdout_split(liquids: list[str], fraction: float, seed: int) -> list[str]:
-    """Train liquids held out for early stopping (at least one when there are > 2)."""
+def holdout_split(liquids: list[str], fraction: float, seed: int, with_stacking: list[str] | None = None) -> list[str]:
+    """Train liquids held out for early stopping (at least one when there are > 2). When
+    ``with_stacking`` names the liquids with stacking data, at least one of them is held out
+    (when there are two or more: one stays in training): the stacking band is calibrated on
+    the held-out liquids."""
     if len(liquids) <= 2 or fraction <= 0.0:
         return []
     rng = np.random.default_rng(seed)
     k = max(1, int(round(fraction * len(liquids))))
-    return sorted(rng.choice(liquids, size=k, replace=False).tolist())
+    held = rng.choice(liquids, size=k, replace=False).tolist()
+    stacking = [n for n in (with_stacking or []) if n in liquids]
+    if len(stacking) >= 2 and not set(held) & set(stacking):
+        held[-1] = str(rng.choice(stacking))
+    return sorted(held)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -555,7 +569,8 @@ class FitResult:
 def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResult:
     """Run the three stages on the train trials ``arrays`` of the cell ``geom``."""
     t0 = time.perf_counter()
-    held = holdout_split(arrays.liquids, cfg.holdout_fraction, cfg.seed)
+    stacking_liquids = sorted({n for n, has in zip(arrays.liquid_names, arrays.has_stacking) if has})
+    held = holdout_split(arrays.liquids, cfg.holdout_fraction, cfg.seed, stacking_liquids)
     is_held = np.isin(arrays.liquid_names, held)
     # One minibatch size for stages 1 and 3 (the end-to-end stage draws from fewer trials,
     # without the held-out ones): another shape would compile their shared step again.
@@ -626,6 +641,8 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
             labelled,
             np.sqrt(np.mean(norm(held_arrays.feature) ** 2, axis=1)),
             tuple(held),
+            widen_flow=cfg.band_widen_flow,
+            widen_stacking=cfg.band_widen_stacking,
         )
     return FitResult(
         params=params,

@@ -118,3 +118,32 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     )
     make_docs = bench("make_docs")
     assert "Grey-box / paper-MLP error ratio" in "\n".join(make_docs.render_result(doc))
+
+
+def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_path, capsys):
+    import json
+
+    def run(greybox: dict, flow: float) -> dict:
+        scores = {"greybox": {"flow_truth_ml_s": flow}, "paper-mlp": {"flow_truth_ml_s": 0.2}, "oracle": {}}
+        return {
+            "command": "python bench/worlds.py --validate --out x.json",
+            "details": {"config": {"greybox": greybox}, "worlds": {"meniscus": {"scores": scores}}},
+        }
+
+    selection = bench("worlds_selection")
+    paths = []
+    for i, (greybox, flow) in enumerate([({}, 0.1), ({"viscometer_weight": 1.0}, 0.09)]):
+        paths.append(tmp_path / f"v{i}.json")
+        paths[-1].write_text(json.dumps(run(greybox, flow)))
+    out = tmp_path / "sel.json"
+    assert selection.main([*map(str, paths), "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["tables"][0]["rows"]
+    assert [(r[0], r[1], r[2]) for r in rows] == [
+        ("defaults", "meniscus", 0.1),
+        ("(paper MLP)", "meniscus", 0.2),  # once, whichever run had it first
+        ("viscometer_weight=1.0", "meniscus", 0.09),
+    ]
+    not_validation = tmp_path / "test.json"
+    not_validation.write_text(json.dumps({**run({}, 0.1), "command": "python bench/worlds.py"}))
+    assert selection.main([str(not_validation), "--out", str(out)]) == 2
+    assert "not bench/worlds.py --validate results" in capsys.readouterr().err

@@ -56,9 +56,20 @@ def test_stacking_mask_leaves_out_missing_points():
     lam_true[:, 5:] = 1e3  # wildly off where nothing was measured
     mask = np.zeros(lam.shape, bool)
     mask[:, :5] = True
+    mask[:3, 5] = True  # too few points for a knot of its own: it takes the pooled quantile
+    lam_true[:3, 5] = lam[:3, 5]
     cal = calibrate(q, q_true, lam, np.where(mask, lam_true, np.nan), mask, np.ones(50), ("a",))
-    assert np.all(cal.stacking_half_log[5:] == pytest.approx(1e-3))
+    pooled = np.quantile(np.abs(np.log(lam[:, :5] / lam_true[:, :5])).ravel().tolist() + [0.0] * 3, 0.8)
+    np.testing.assert_allclose(cal.stacking_half_log[5:], pooled)
     assert np.all(cal.stacking_half_log[:5] > 0.1)
+
+
+def test_no_held_out_stacking_gives_the_wide_uncalibrated_band():
+    from fit.bands import UNCALIBRATED_STACKING_HALF_LOG
+
+    q, q_true, lam, lam_true = _held_out(n=20)
+    cal = calibrate(q, q_true, lam, lam_true, np.zeros(lam.shape, bool), np.ones(20), ("water",))
+    np.testing.assert_allclose(cal.stacking_half_log, UNCALIBRATED_STACKING_HALF_LOG)
 
 
 def test_flow_band_on_another_grid_interpolates_the_knots():

@@ -410,3 +410,15 @@ def test_each_liquid_starts_from_the_candidate_that_explains_it():
     assert consistency[0] == pytest.approx(2e-3, rel=1e-3)
     assert consistency[1] == pytest.approx(10.0, rel=1e-3)
     assert float(start.yield_stress_pa[1]) == pytest.approx(30.0, rel=1e-3)
+
+
+def test_holdout_keeps_a_liquid_with_stacking_data_out_when_there_are_two():
+    liquids = [f"l{i:02d}" for i in range(20)]
+    for seed in range(10):
+        plain = gf.holdout_split(liquids, 0.15, seed)
+        assert len(plain) == 3 and set(plain) <= set(liquids)
+        for stacking in (["l00", "l01"], liquids[10:]):
+            held = gf.holdout_split(liquids, 0.15, seed, stacking)
+            assert len(set(held)) == 3 and set(held) & set(stacking)
+            assert set(stacking) - set(held)  # one stays in training
+    assert gf.holdout_split(liquids, 0.15, 0, ["l05"]) == gf.holdout_split(liquids, 0.15, 0)

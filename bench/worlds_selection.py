@@ -1,0 +1,107 @@
+"""The record of how the grey-box's fit settings were chosen: on held-out *train* liquids of
+every world, never on the test sauces (issue 13's rule).
+
+    python bench/worlds_selection.py VALIDATION.json [VALIDATION.json ...] [--out PATH]
+
+Each input is a ``python bench/worlds.py --validate --greybox KEY=VALUE ... --out FILE`` result
+(the train liquids at ``bench/worlds.py``'s ``VALIDATION_POSITIONS`` play the test sauces, the
+test sauces are dropped). This merges them into one table — setting, world, the errors
+against the noise-free truth, viscosity, band coverage and the band widening each world would
+need — and writes ``bench/results/worlds_selection.json`` (rendered by
+``python bench/make_docs.py``), keeping each run's command, machine and commit in its details.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import benchmeta
+import numpy as np
+
+
+def _fmt(x: object, digits: int = 3) -> float | None:
+    return None if not isinstance(x, (int, float)) or not np.isfinite(x) else round(float(x), digits)
+
+
+def setting_label(doc: dict) -> str:
+    """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs (or "defaults")."""
+    overrides = doc.get("details", {}).get("config", {}).get("greybox") or {}
+    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or "defaults"
+
+
+def rows_of(doc: dict) -> list[list]:
+    """One row per world and method of one validation run."""
+    rows = []
+    for world, w in doc["details"]["worlds"].items():
+        for method, s in w["scores"].items():
+            if method == "oracle":
+                continue
+            label = setting_label(doc) if method == "greybox" else "(paper MLP)"
+            rows.append(
+                [
+                    label,
+                    world,
+                    _fmt(s.get("flow_truth_ml_s")),
+                    _fmt(s.get("stacking_truth_ml_cm")),
+                    _fmt(s.get("viscosity_log10_median"), 2),
+                    _fmt(s.get("sysid_viscosity_log10_median"), 2),
+                    _fmt(s.get("band_coverage_flow"), 2),
+                    _fmt(s.get("band_coverage_stacking"), 2),
+                    _fmt(s.get("band_scale_for_level_flow"), 2),
+                    _fmt(s.get("band_scale_for_level_stacking"), 2),
+                ]
+            )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", type=Path, nargs="+", help="bench/worlds.py --validate result files")
+    p.add_argument("--out", type=Path, default=None, help="default bench/results/worlds_selection.json")
+    args = p.parse_args(argv)
+    docs = [json.loads(path.read_text()) for path in args.runs]
+    not_validation = [str(path) for path, d in zip(args.runs, docs) if "--validate" not in d.get("command", "")]
+    if not_validation:
+        print(f"error: not bench/worlds.py --validate results: {', '.join(not_validation)}", file=sys.stderr)
+        return 2
+    header = benchmeta.start(
+        "worlds_selection",
+        "How the grey-box settings were chosen: held-out train liquids of every world",
+        "Each world's train liquids at positions 2, 7, 12, 17 of its shelf (least to most viscous) held out "
+        "and scored against the world's noise-free truth; the test sauces were not used. 'band widening "
+        "needed': by how much the 80 % bands' half-widths would have to grow to hold 80 % of the held-out "
+        "truth (> 1: too narrow).",
+        argv=None if argv is None else ["bench/worlds_selection.py", *argv],
+    )
+    seen_mlp: set[str] = set()
+    rows: list[list] = []
+    for doc in docs:
+        for row in rows_of(doc):
+            if row[0] == "(paper MLP)":
+                if row[1] in seen_mlp:
+                    continue
+                seen_mlp.add(row[1])
+            rows.append(row)
+    columns = [
+        "setting",
+        "world",
+        "flow vs truth, ml/s",
+        "stacking vs truth, ml/cm",
+        "viscosity |log10| (median)",
+        "system id. |log10| (median)",
+        "band coverage, flow",
+        "band coverage, stacking",
+        "band widening needed, flow",
+        "band widening needed, stacking",
+    ]
+    details = {"runs": [{k: d[k] for k in ("command", "machine", "run") if k in d} for d in docs]}
+    table = benchmeta.table("Validation (held-out train liquids) per setting and world", columns, rows)
+    benchmeta.write(header, [table], details, out=args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
