@@ -27,9 +27,11 @@ def _fmt(x: object, digits: int = 3) -> float | None:
 
 
 def setting_label(doc: dict) -> str:
-    """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs (or "defaults")."""
+    """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs, or the defaults of
+    the commit it ran at (defaults change: the label must say which)."""
     overrides = doc.get("details", {}).get("config", {}).get("greybox") or {}
-    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or "defaults"
+    commit = (doc.get("run") or {}).get("commit")
+    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or f"defaults of commit {commit}"
 
 
 def rows_of(doc: dict) -> list[list]:

@@ -139,7 +139,7 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
     assert selection.main([*map(str, paths), "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["tables"][0]["rows"]
     assert [(r[0], r[1], r[2]) for r in rows] == [
-        ("defaults", "meniscus", 0.1),
+        ("defaults of commit None", "meniscus", 0.1),
         ("(paper MLP)", "meniscus", 0.2),  # once, whichever run had it first
         ("viscometer_weight=1.0", "meniscus", 0.09),
     ]
