@@ -110,6 +110,10 @@ def _increasing_edge(edge: np.ndarray, curve: np.ndarray, *, low: bool) -> np.nd
     return (1.0 - _INCREASING_BLEND) * monotone + _INCREASING_BLEND * curve
 
 
+# The width band's ceiling, in units of the stacking curve's widest width.
+WIDTH_BAND_CEILING = 2.0
+
+
 def width_band_mm(
     curves: SauceCurves, target_width_mm: float, *, during_s: tuple[float, float] | None = None
 ) -> tuple[float, float] | None:
@@ -124,8 +128,10 @@ def width_band_mm(
       high = width_at(λ(w) · ratio_high, stacking band low)    most sauce, spreads widest
       low  = width_at(λ(w) · ratio_low,  stacking band high)   least sauce, stacks narrowest
 
-    (read linearly outside the 5–20 mm curve, as the planner does; low clipped at 0 mm). A
-    curve without one of the two bands takes that one as exact.
+    (read linearly outside the 5–20 mm curve, as the planner does; low clipped at 0 mm, high
+    at :data:`WIDTH_BAND_CEILING` times the curve's widest width: a nearly flat band edge read
+    linearly gives widths no bead reaches). A curve without one of the two bands takes that
+    one as exact.
     """
     if curves.flow_band_ml_s is None and curves.stacking_band_ml_cm is None:
         return None
@@ -139,7 +145,8 @@ def width_band_mm(
     laid_ml_cm = curves.vpl_for_width(target_width_mm)
     widest = float(width_at(laid_ml_cm * ratio_high, curves.widths_mm, lam_low, extrapolate=True))
     narrowest = float(width_at(laid_ml_cm * ratio_low, curves.widths_mm, lam_high, extrapolate=True))
-    return max(narrowest, 0.0), max(widest, 0.0)
+    ceiling_mm = WIDTH_BAND_CEILING * float(curves.widths_mm[-1])
+    return min(max(narrowest, 0.0), ceiling_mm), min(max(widest, 0.0), ceiling_mm)
 
 
 def band_is_wide(target_width_mm: float, band_mm: tuple[float, float]) -> bool:
@@ -152,7 +159,7 @@ def band_is_wide(target_width_mm: float, band_mm: tuple[float, float]) -> bool:
 def width_band_text(target_width_mm: float, band_mm: tuple[float, float], level: float = BAND_LEVEL) -> str:
     """The run summary's words for a width band (low, high), mm, at a target, mm: e.g.
     "width 10 mm target: 80 % band 8.9-11.4 mm"."""
-    return f"width {target_width_mm:g} mm target: {100 * level:.0f} % band {band_mm[0]:.1f}-{band_mm[1]:.1f} mm"
+    return f"width {target_width_mm:.3g} mm target: {100 * level:.0f} % band {band_mm[0]:.1f}-{band_mm[1]:.1f} mm"
 
 
 def plan_width_bands(plan: Plan) -> dict[str, dict[float, tuple[float, float]]]:
@@ -179,7 +186,7 @@ def width_band_warning(
     if band_mm is None or not band_is_wide(target_width_mm, band_mm):
         return None
     return (
-        f"sauce {sauce}: predicted width {band_mm[0]:.1f}-{band_mm[1]:.1f} mm at a {target_width_mm:g} mm target "
+        f"sauce {sauce}: predicted width {band_mm[0]:.1f}-{band_mm[1]:.1f} mm at a {target_width_mm:.3g} mm target "
         f"({100 * level:.0f} % band wider than ±{100 * WIDTH_BAND_WARN_FRACTION:.0f} %): the model is unsure of "
         f"this sauce; draw a test line first, or record a calibration trial (run.draw --calibrate) and fit "
         f"the model on it"

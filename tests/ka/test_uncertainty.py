@@ -214,3 +214,17 @@ def test_plan_width_bands_span_each_targets_cycles():
     (bands,) = plan_width_bands(plan).values()
     lows, highs = zip(*(s.predicted_width_band_mm for s in plan.strokes))
     assert bands == {16.0: (min(lows), max(highs))}
+
+
+def test_width_band_is_capped_where_a_flat_band_edge_is_read_linearly():
+    from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
+    from ka.planner import SauceCurves
+    from ka.uncertainty import WIDTH_BAND_CEILING, width_band_mm
+
+    lam = np.linspace(0.1, 0.5, STACKING_WIDTHS_MM.size)
+    flat_low = np.full_like(lam, 0.02)  # a band edge that barely rises: linear reading runs off
+    q = np.full(FLOW_T_S.size, 1.0)
+    curves = SauceCurves(FLOW_T_S, q, STACKING_WIDTHS_MM, lam, stacking_band_ml_cm=np.stack([flat_low, lam * 3.0]))
+    low, high = width_band_mm(curves, 10.0)
+    assert high == pytest.approx(WIDTH_BAND_CEILING * STACKING_WIDTHS_MM[-1])
+    assert 0.0 <= low < 10.0
