@@ -346,7 +346,10 @@ def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
     deadline = time.monotonic() + 60.0
     while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
-    time.sleep(0.5)  # the workers are starting up; the parent handles SIGINT again
+    # The workers are starting up; the parent handles SIGINT again once the pool is made (it
+    # ignores it while it starts them, run.collect.worker_pool): a loaded machine (CI, under
+    # xdist) needs longer than an idle one.
+    time.sleep(1.0)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
