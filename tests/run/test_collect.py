@@ -311,20 +311,25 @@ def test_pool_workers_ignore_sigint_and_the_parent_keeps_its_handler():
 
 
 def _children(pid: int) -> list[str]:
-    try:
-        return Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-    except OSError:
-        return []
+    """The child processes of ``pid``, started from any of its threads."""
+    found: list[str] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            found += (task / "children").read_text().split()
+        except OSError:
+            continue
+    return found
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the worker processes in /proc (Linux)")
 def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
     # Ctrl-C sends SIGINT to the whole process group: the workers too, while they start
-    # (where a traceback used to come from the spawn bootstrap) or while they collect.
+    # (where a traceback used to come from the spawn bootstrap) or while they collect. The
+    # full protocol of two liquids (25 tasks), so that the collection is still running when
+    # the signal comes on a loaded machine.
     out = tmp_path / "mini.h5"
     argv = [
         "--sim",
-        "--quick",
         "--jobs",
         "2",
         "--figure",
@@ -348,8 +353,8 @@ def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
         time.sleep(0.05)
     # The workers are starting up; the parent handles SIGINT again once the pool is made (it
     # ignores it while it starts them, run.collect.worker_pool): a loaded machine (CI, under
-    # xdist) needs longer than an idle one.
-    time.sleep(1.0)
+    # xdist, its workers importing NumPy and SciPy) needs far longer than an idle one.
+    time.sleep(3.0)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
