@@ -347,6 +347,9 @@ def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a terminal's foreground job
+        # A terminal's job takes Ctrl-C; a shell's background job (a CI runner's `cmd &`)
+        # inherits SIGINT ignored, and Python then never installs its handler.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 60.0
     while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
