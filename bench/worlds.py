@@ -2,7 +2,8 @@
 written for? (issue 13)
 
     python bench/worlds.py [--worlds reference,springback,meniscus] [--quick] [--seed 0]
-                           [--data-dir data/worlds] [--greybox KEY=VALUE ...] [--out PATH]
+                           [--data-dir data/worlds] [--greybox KEY=VALUE ...] [--calibrate]
+                           [--out PATH]
 
 For each world variant of the simulated cell (``sim/world.py``): collect its benchmark
 (``python -m run.collect --sim --world W``; reused when the file is there and was collected
@@ -10,7 +11,9 @@ with the same options), fit every method on its train liquids, predict its test 
 score them with the paper's metrics, both against the measured curves and against the
 world's noise-free true curves (``sim/oracle.py``); draw the 10 cm lines at 5–20 mm on that
 world's cell (``fit.evaluate``). Reports per world and the worst world, and the grey-box /
-paper-MLP ratios the issue's targets are written in. Writes ``bench/results/worlds.json``
+paper-MLP ratios the issue's targets are written in. ``--calibrate`` also scores the grey-box
+calibrated on each test trial's own squeeze and on another fill's (issue 15 §1), open loop,
+calibrated and oracle side by side. Writes ``bench/results/worlds.json``
 (rendered into ``docs/benchmarks.md`` by ``python bench/make_docs.py``).
 
 Honesty rules (issue 13): model code never branches on the world; hyper-parameters are
@@ -33,7 +36,7 @@ import benchmeta
 import numpy as np
 
 from fit.bands import BAND_LEVEL, coverage
-from fit.evaluate import ORACLE, EvalConfig, evaluate
+from fit.evaluate import CALIBRATED, CALIBRATED_OTHER_FILL, ORACLE, EvalConfig, evaluate
 from fit.metrics import flow_curve_errors, log10_errors, mean_scores, stacking_curve_errors
 from ka.dataset import load_dataset
 from ka.dataset_records import Dataset
@@ -45,6 +48,9 @@ METHODS = ("greybox", "paper-mlp")
 # without looking at the test sauces (issue 13's rule).
 VALIDATION_POSITIONS = (2, 7, 12, 17)
 TARGET_RATIO = 0.8  # the grey-box's errors at most this share of the paper MLP's (issue 13)
+# Issue 15's targets: the width error calibrated on the trial's own squeeze within this many
+# percentage points of the oracle's, and calibrated at another fill within the second.
+CALIBRATED_MARGIN_PTS = (3.0, 6.0)
 
 
 def collect(world: str, out: Path, seed: int, quick: bool, liquids: str | None = None) -> None:
@@ -217,6 +223,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="score held-out train liquids instead of the test sauces (choosing settings); no lines drawn",
     )
     p.add_argument("--refine", action="store_true", help="also score the grey-box after test-time refinement")
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="also score the grey-box calibrated on a squeeze: each trial's own, and another fill's",
+    )
     p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
     p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
     args = p.parse_args(argv)
@@ -230,6 +241,51 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.validate and args.out is None:
         p.error("--validate writes no committed result: give --out PATH")
     return args
+
+
+def calibration_tables(per_world: dict) -> list[dict]:
+    """Open loop, calibrated and oracle side by side (issue 15's targets), for the worlds
+    scored with ``--calibrate``; empty without."""
+    rows = []
+    for world, w in per_world.items():
+        sc = w["scores"]
+        if CALIBRATED not in sc:
+            continue
+        oracle = sc[ORACLE]["width_error_pct"]
+        own, other = sc[CALIBRATED]["width_error_pct"], sc[CALIBRATED_OTHER_FILL]["width_error_pct"]
+        rows.append(
+            [
+                world,
+                _fmt(sc["greybox"]["width_error_pct"], 1),
+                _fmt(own, 1),
+                _fmt(other, 1),
+                _fmt(oracle, 1),
+                _fmt(sc["greybox"]["flow_truth_ml_s"]),
+                _fmt(sc[CALIBRATED]["flow_truth_ml_s"]),
+                _fmt(sc[CALIBRATED_OTHER_FILL]["flow_truth_ml_s"]),
+                bool(own <= oracle + CALIBRATED_MARGIN_PTS[0] and other <= oracle + CALIBRATED_MARGIN_PTS[1]),
+            ]
+        )
+    if not rows:
+        return []
+    own_pts, other_pts = CALIBRATED_MARGIN_PTS
+    return [
+        benchmeta.table(
+            "Calibrated on one squeeze over the scale (issue 15): grey-box width error, %, and flow vs truth, ml/s",
+            [
+                "world",
+                "width, open loop",
+                "width, calibrated (own squeeze)",
+                "width, calibrated at another fill",
+                "width, oracle",
+                "flow, open loop",
+                "flow, calibrated",
+                "flow, calibrated at another fill",
+                f"calibrated ≤ oracle + {own_pts:g} and other fill ≤ oracle + {other_pts:g} points",
+            ],
+            rows,
+        )
+    ]
 
 
 def _fmt(x: float, digits: int = 3) -> float | None:
@@ -253,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         quick=args.quick,
         greybox_overrides=tuple(args.greybox),
         widths_mm=() if args.validate else EvalConfig.widths_mm,
+        calibrate=args.calibrate,
     )
     per_world: dict[str, dict] = {}
     for world in args.worlds:
@@ -271,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.refine and "greybox" in result["runs"]:
             scores["greybox"]["refined"] = score_refined(result, ds)
         per_world[world] = {"dataset": str(path), "source": ds.source, "scores": scores, "ratios": ratios(scores)}
-        for method in args.methods:
+        for method in [m for m in scores if m != ORACLE]:
             s = scores[method]
             print(
                 f"[{world}] {method}: flow {s['flow_truth_ml_s']:.3f} (truth) {s['flow_measured_ml_s']:.3f} "
@@ -292,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = []
     for world, w in per_world.items():
-        for method in (*args.methods, ORACLE):
+        for method in w["scores"]:
             s = w["scores"][method]
             rows.append(
                 [
@@ -339,13 +396,17 @@ def main(argv: list[str] | None = None) -> int:
         ratio_rows.append(["worst world", *(_fmt(v, 2) for v in worst), all(v <= TARGET_RATIO for v in worst)])
     tables = [
         benchmeta.table("Per world and method (test sauces only)", columns, rows),
+        *calibration_tables(per_world),
         benchmeta.table(
             f"Grey-box / paper-MLP error ratio (target ≤ {TARGET_RATIO} on every world)",
             ["world", "flow vs truth", "stacking vs truth", "width error", f"all ≤ {TARGET_RATIO}"],
             ratio_rows,
         ),
     ]
-    details = {"config": {"seed": args.seed, "quick": args.quick, "greybox": dict(args.greybox)}, "worlds": per_world}
+    details = {
+        "config": {"seed": args.seed, "quick": args.quick, "greybox": dict(args.greybox), "calibrate": args.calibrate},
+        "worlds": per_world,
+    }
     benchmeta.write(header, tables, details, out=args.out)
     return 0
 

@@ -14,6 +14,11 @@ test trial (timed), and score
   same bottle; widths are read along the line (``SimCell.measure_widths_mm``) and scored
   on its interior (``fit.metrics.LINE_END_TRIM``);
 - the oracle: the same lines planned with the cell's true curves (``sim/oracle.py``);
+- with ``EvalConfig.calibrate``, the grey-box again after calibrating each test sauce on a
+  squeeze over the scale (issue 15 §1): on the trial's own squeeze record
+  (:data:`CALIBRATED`), and on another trial of the same sauce at another fill
+  (:data:`CALIBRATED_OTHER_FILL`, ``fit.predict.calibration_partners``), planned and
+  drawn as the others;
 - viscosity and fill estimates of the methods that give them;
 - data efficiency: grey-box vs paper MLP on a fraction of the train trials.
 
@@ -43,7 +48,7 @@ from fit.metrics import (
     width_score,
 )
 from fit.model import METHODS, PLAN_FLOW_T_S, Prediction
-from fit.predict import predict_trials
+from fit.predict import calibration_partners, predict_trials
 from fit.train import fit_model, subsample
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve
 from ka.dataset_records import Dataset
@@ -53,6 +58,8 @@ TARGET_WIDTHS_MM = (5.0, 10.0, 15.0, 20.0)
 LINE_LENGTH_MM = 100.0
 FRACTIONS = (0.1, 0.25, 0.5, 1.0)
 ORACLE = "oracle"
+CALIBRATED = "greybox-calibrated"
+CALIBRATED_OTHER_FILL = "greybox-calibrated-other-fill"
 # Exploration of the re-created cell vs the file: the same seeded draws give the same
 # numbers up to float round-off of the HDF5 round trip.
 _EXPLORE_MATCH_NM = 1e-9
@@ -79,6 +86,8 @@ class EvalConfig:
     # FitConfig fields to change for the grey-box fit, as (name, value) pairs (benchmarks of
     # candidate settings; empty: the shipped configuration).
     greybox_overrides: tuple[tuple[str, object], ...] = ()
+    # Also score the grey-box calibrated on a squeeze (CALIBRATED, CALIBRATED_OTHER_FILL).
+    calibrate: bool = False
 
 
 def cell_seed(ds: Dataset) -> int:
@@ -235,6 +244,45 @@ def planning_flows(model, preds: list[Prediction], trials: list) -> list[tuple[n
     return [(p.flow_t_s, p.flow_ml_s) for p in fine]
 
 
+def calibrated_runs(run: dict, ds: Dataset, test: TrialArrays) -> dict[str, dict]:
+    """The grey-box ``run`` calibrated on squeezes: :data:`CALIBRATED` (each test trial on
+    its own squeeze record) and :data:`CALIBRATED_OTHER_FILL` (each on the squeeze of the
+    trial of its sauce that ``fit.predict.calibration_partners`` picks, at another fill;
+    a trial without one keeps the encoder's prediction and is flagged in ``uncalibrated``).
+    Each entry has the keys of :func:`fit_and_predict`'s result; ``fit_s`` is the fit's,
+    ``predict_ms`` the calibration's wall time per trial."""
+    model = run["model"]
+    trials = [ds.trials[i] for i in test.ids]
+    t0 = time.perf_counter()
+    cals = model.calibrate(trials, [ds.liquids[t.liquid].density_g_ml for t in trials])
+    cal_ms = (time.perf_counter() - t0) / len(trials) * 1000.0
+    feats = features_of(trials)
+    partners = calibration_partners(trials)
+    out = {}
+    for name, picked in ((CALIBRATED, list(range(len(trials)))), (CALIBRATED_OTHER_FILL, partners)):
+        have = [i for i, j in enumerate(picked) if j is not None]
+        preds, fine = list(run["predictions"]), list(run["plan_flows"])
+        if have:
+            chosen = [cals[picked[i]] for i in have]
+            for i, p, f in zip(
+                have,
+                model.predict_calibrated(feats[have], chosen),
+                model.predict_calibrated(feats[have], chosen, flow_t_s=PLAN_FLOW_T_S),
+            ):
+                preds[i], fine[i] = p, (f.flow_t_s, f.flow_ml_s)
+        out[name] = {
+            "model": model,
+            "predictions": preds,
+            "fit_s": run["fit_s"],
+            "predict_ms": cal_ms,
+            "plan_flows": fine,
+            "sysid": None,
+            "uncalibrated": [test.ids[i] for i, j in enumerate(picked) if j is None],
+            "calibrated_on": [None if j is None else test.ids[j] for j in picked],
+        }
+    return out
+
+
 def curve_table(method: str, preds: list[Prediction], flow_true: np.ndarray, test: TrialArrays) -> dict:
     """Per-trial curve errors of one method; Simple and WF copy the true stacking curve, so
     their stacking error is not reported (the paper's N/A)."""
@@ -280,6 +328,9 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
     for method in cfg.methods:
         progress(f"fitting {method}")
         runs[method] = fit_and_predict(method, ds, train, test.ids, cfg)
+    if cfg.calibrate and "greybox" in runs:
+        progress(f"calibrating the {len(test.ids)} test bottles on squeezes")
+        runs.update(calibrated_runs(runs["greybox"], ds, test))
 
     # Ground truth for the curve errors: the measured curves; for Simple, measured under its profile.
     flow_truth = {m: test.flow_ml_s for m in cfg.methods}
@@ -288,7 +339,7 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         flow_truth["simple"] = np.array(
             [measured_flow_under(cells[t], prof, test.density_g_ml[i]) for i, t in enumerate(test.ids)]
         )
-    curves = {m: curve_table(m, runs[m]["predictions"], flow_truth[m], test) for m in cfg.methods}
+    curves = {m: curve_table(m, r["predictions"], flow_truth.get(m, test.flow_ml_s), test) for m, r in runs.items()}
 
     oracle = {
         tid: SauceCurves(FLOW_T_S, true_flow_ml_s(c), STACKING_WIDTHS_MM, true_stacking_ml_cm(c))
@@ -322,7 +373,7 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         return SauceCurves(t_s, q, STACKING_WIDTHS_MM, lam), cell_cfg, fixed
 
     strokes = {}
-    for method in (*cfg.methods, ORACLE):
+    for method in (*runs, ORACLE):
         progress(f"drawing {len(test.ids) * len(cfg.widths_mm)} lines with {method}")
         rows: list[dict] = []
         for i, tid in enumerate(test.ids):

@@ -679,30 +679,75 @@ def refine_liquids(
     quadratic prior on the raw parameters (weight ``prior_weight``) that keeps them near
     the encoder's estimate; ``steps`` of Adam at ``lr``. Inputs as :class:`Batch`'s
     ``x``, ``mass_g``, ``angle``, ``feature`` [n, ...]. Returns refined raw [n, 5]."""
-    return _refiner(physics, steps, lr, prior_weight)(params, x, mass_g, angle, feature)
+    flow = jnp.zeros((x.shape[0], FLOW_T_S.size), jnp.float32)
+    return _refiner(physics, steps, lr, prior_weight, 0.0)(params, x, mass_g, angle, feature, flow)
+
+
+# Calibration on one squeeze over the scale (issue 15 §1): the measured flow curve weighs
+# as much as the exploration (each term is ~1 at a typical error), and the prior is the
+# refinement's. Of priors 0.003/0.03/0.3, flow weights 1/3, 300/600 steps and lr 0.05/0.1,
+# all within 0.003 ml/s of each other on the shipped model's held-out train liquids.
+CALIBRATE_STEPS = 300
+CALIBRATE_FLOW_WEIGHT = 1.0
+CALIBRATE_PRIOR_WEIGHT = REFINE_PRIOR_WEIGHT
+# Share of what the calibrated model still misses of the calibration squeeze (measured −
+# model flow, per knot) that is carried into its predictions: the model's shape error
+# carries over to another fill, the scale's noise does not. On held-out train liquids of
+# the three worlds, calibrated at another fill (flow vs truth, ml/s), carrying 0 / 0.5 / 1:
+# reference 0.042 / 0.037 / 0.046, springback 0.059 / 0.053 / 0.062, meniscus 0.067 /
+# 0.054 / 0.067 (the encoder alone 0.104 / 0.118 / 0.103).
+CALIBRATE_FLOW_CARRY = 0.5
+
+
+def calibrate_liquids(
+    params: greybox.GreyBoxParams,
+    physics: Physics,
+    x: jax.Array,
+    mass_g: jax.Array,
+    angle: jax.Array,
+    feature: jax.Array,
+    flow_ml_s: jax.Array,
+    steps: int = CALIBRATE_STEPS,
+    lr: float = 0.05,
+    prior_weight: float = CALIBRATE_PRIOR_WEIGHT,
+    flow_weight: float = CALIBRATE_FLOW_WEIGHT,
+) -> jax.Array:
+    """Calibration on a squeeze: :func:`refine_liquids` with the trial's measured flow curve
+    ``flow_ml_s`` [n, 18] (ml/s at :data:`ka.curves.FLOW_T_S`; NaN where unmeasured) as a
+    second term — the model's flow (physics and residuals) against it, scaled L1, weight
+    ``flow_weight`` — so the sauce's parameters explain both its exploration and what came
+    out of the bottle. Returns calibrated raw [n, 5] (the fill follows each trial's mass)."""
+    return _refiner(physics, steps, lr, prior_weight, flow_weight)(params, x, mass_g, angle, feature, flow_ml_s)
 
 
 @functools.lru_cache(maxsize=8)
-def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float) -> Callable:
-    """The jitted refinement for one cell and setting, built once: every later call with
-    the same shapes runs without compiling again."""
+def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float, flow_weight: float) -> Callable:
+    """The jitted refinement (``flow_weight`` 0) or calibration for one cell and setting,
+    built once: every later call with the same shapes runs without compiling again."""
     opt = optax.adam(lr)
 
-    def loss(raw, raw_enc, params, m, a, f):
+    def loss(raw, raw_enc, params, x, m, a, f, q_meas):
         liquid = greybox.raw_to_liquid(raw, m, physics.geom)
         feat = physics.feature(params, liquid, a, f[-1])
-        return jnp.mean(jnp.abs(feat - f) / physics.feature_std) + prior_weight * jnp.mean((raw - raw_enc) ** 2)
+        value = jnp.mean(jnp.abs(feat - f) / physics.feature_std) + prior_weight * jnp.mean((raw - raw_enc) ** 2)
+        if flow_weight:
+            q_phys, lam_phys = physics.curves(params, liquid)
+            q, _ = greybox.with_residuals(params, x, q_phys, lam_phys)
+            seen = jnp.isfinite(q_meas)
+            miss = jnp.where(seen, jnp.abs(q - jnp.where(seen, q_meas, 0.0)), 0.0)
+            value = value + flow_weight * jnp.sum(miss) / jnp.maximum(jnp.sum(seen), 1) / FLOW_SCALE_ML_S
+        return value
 
-    def one(params, x, m, a, f):
+    def one(params, x, m, a, f, q_meas):
         raw_enc = greybox.encode(params, x)
 
         def step(carry, _):
             raw, s = carry
-            g = jax.grad(loss)(raw, raw_enc, params, m, a, f)
+            g = jax.grad(loss)(raw, raw_enc, params, x, m, a, f, q_meas)
             u, s = opt.update(g, s, raw)
             return (optax.apply_updates(raw, u), s), None
 
         (raw, _), _ = jax.lax.scan(step, (raw_enc, opt.init(raw_enc)), None, length=steps)
         return raw
 
-    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0)))
+    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0, 0)))

@@ -37,7 +37,7 @@ from fit.bands import BAND_LEVEL as BAND_LEVEL  # the share of held-out curve po
 from fit.bands import BandCalibration
 from fit.data import EXPLORE_DT_S, Normaliser
 from ka.config import Bottle, SqueezeProfile
-from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at
+from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at, measured_flow_curve
 from ka.dataset_records import Liquid as DatasetLiquid
 from ka.dataset_records import Trial
 from ka.features import FEATURE_DIM, liquid_feature
@@ -239,6 +239,8 @@ class Prediction:
       flow_band_ml_s: the central :data:`BAND_LEVEL` band of the flow curve, rows (low,
         high), ml/s [2, T]; None for a model without calibrated uncertainty.
       stacking_band_ml_cm: the same for the stacking curve, ml/cm [2, 10], or None.
+      calibration: how the sauce was calibrated on a squeeze (:class:`SauceCalibration`),
+        or None for a prediction from the exploration alone.
     """
 
     flow_t_s: np.ndarray
@@ -248,6 +250,43 @@ class Prediction:
     properties: dict[str, float | None]
     flow_band_ml_s: np.ndarray | None = None
     stacking_band_ml_cm: np.ndarray | None = None
+    calibration: SauceCalibration | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class SauceCalibration:
+    """A sauce's parameters fitted to one squeeze over the scale (issue 15 §1;
+    ``fit.greybox_fit.calibrate_liquids``).
+
+    Attributes:
+      trial_id: the trial whose exploration and squeeze they were fitted to.
+      raw: the calibrated raw liquid parameters [5] (``physics.params.LiquidRaw``'s fields).
+      before, after: the properties (``ka.predictions/1`` keys) of the encoder's estimate and
+        of the calibrated one, both at the calibration trial's fill.
+      flow_error_before_ml_s, flow_error_after_ml_s: mean |model − measured| flow over that
+        squeeze's knots, ml/s: how much better the calibrated sauce explains it.
+      flow_offset_ml_s: added to every calibrated flow curve at :data:`ka.curves.FLOW_T_S`
+        (linear between the knots): ``fit.greybox_fit.CALIBRATE_FLOW_CARRY`` of what the
+        calibrated model still missed of that squeeze, ml/s [18].
+    """
+
+    trial_id: str
+    raw: np.ndarray
+    before: dict[str, float | None]
+    after: dict[str, float | None]
+    flow_error_before_ml_s: float
+    flow_error_after_ml_s: float
+    flow_offset_ml_s: np.ndarray
+
+    def to_json(self) -> dict:
+        """The predictions file's ``calibration`` entry (DATA_FORMAT.md §2 allows extra keys)."""
+        return {
+            "trial": self.trial_id,
+            "before": dict(self.before),
+            "after": dict(self.after),
+            "flow_error_before_ml_s": self.flow_error_before_ml_s,
+            "flow_error_after_ml_s": self.flow_error_after_ml_s,
+        }
 
 
 class Model(Protocol):
@@ -435,17 +474,19 @@ class GreyBoxModel:
         self._command = jnp.asarray(nozzle.command_on_grid(self.geom), jnp.float32)
         geom = self.geom
 
-        def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array) -> tuple:
+        def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array, raw=None) -> tuple:
+            raw5 = greybox.encode(p, x) if raw is None else raw
             q, q_grid, lam, liquid = greybox.predict_with_flow_grid(
-                p, x, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
+                p, x, raw5, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
             )
             return q, q_grid, lam, greybox.properties(liquid)
 
         # The parameters are an argument, not a closure: XLA does not fold them as constants.
         # One trial (a plan, a refill) runs unbatched: vmap's batching makes tracing the
-        # physics slower, and a one-line plan traces it on every start.
+        # physics slower, and a one-line plan traces it on every start. ``raw`` None: the
+        # encoder's estimate (traced apart from given raw parameters, and only when used).
         self._one: Callable[..., tuple] = jax.jit(one)
-        self._batch: Callable[..., tuple] = jax.jit(jax.vmap(one, (None, 0, 0, None)))
+        self._batch: Callable[..., tuple] = jax.jit(jax.vmap(one, (None, 0, 0, None, 0)))
         self.bands = _band_calibration(config)
 
     def feature_distance(self, features: np.ndarray) -> np.ndarray:
@@ -454,6 +495,11 @@ class GreyBoxModel:
     def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
         """Predictions for features [n, 33] (their last column is the total mass, g), the
         flow curve at ``flow_t_s`` (s; default the contract's 0..17 s)."""
+        return self._with_bands(self._predict(features, None, flow_t_s), features)
+
+    def _predict(self, features: np.ndarray, raw: np.ndarray | None, flow_t_s: np.ndarray = FLOW_T_S) -> list:
+        """Predictions (without bands) for features [n, 33] from the encoder's raw liquid
+        parameters (``raw`` None) or the given ones [n, 5]; flow at ``flow_t_s``, s."""
         import jax
 
         from physics.nozzle import DT_S
@@ -461,16 +507,16 @@ class GreyBoxModel:
         x = feature_rows(self.normaliser, features)
         z = self.normaliser(x).astype(np.float32)
         mass = (x[:, -1] - self.bottle.mass_empty_g).astype(np.float32)
+        r = None if raw is None else np.asarray(raw, np.float32).reshape(x.shape[0], -1)
         if x.shape[0] == 1:  # unbatched, then a batch of one
-            one = self._one(self.params, z[0], mass[0], self._command)
+            one = self._one(self.params, z[0], mass[0], self._command, None if r is None else r[0])
             q, q_grid, lam, props = jax.tree.map(lambda a: np.asarray(a)[None], one)
         else:
-            q, q_grid, lam, props = self._batch(self.params, z, mass, self._command)
+            q, q_grid, lam, props = self._batch(self.params, z, mass, self._command, r)
         grid = np.asarray(flow_t_s, dtype=float)
         if np.array_equal(grid, FLOW_T_S):
-            return self._with_bands(_predictions(q, lam, props), features)
-        preds = _predictions(physics_flow_at(grid, np.asarray(q), np.asarray(q_grid), DT_S), lam, props, flow_t_s=grid)
-        return self._with_bands(preds, features)
+            return _predictions(q, lam, props)
+        return _predictions(physics_flow_at(grid, np.asarray(q), np.asarray(q_grid), DT_S), lam, props, flow_t_s=grid)
 
     def _with_bands(self, preds: list[Prediction], features: np.ndarray) -> list[Prediction]:
         """``preds`` with their calibrated uncertainty bands (``fit.bands``; unchanged for a
@@ -498,36 +544,121 @@ class GreyBoxModel:
 
         return Physics(self.geom, self.normaliser)
 
+    def _exploration_inputs(self, trials: list[Trial]) -> tuple[np.ndarray, Any, Any, Any]:
+        """Features [n, 33] and, for the refinement's physics, the normalised features, liquid
+        masses (g) and exploration angles on the model's grid (JAX arrays) of ``trials``."""
+        import jax.numpy as jnp
+
+        from fit.data import explore_grid
+
+        try:
+            features = np.array([liquid_feature(t.explore.t_s, t.explore.torque_nm, t.total_mass_g) for t in trials])
+        except ValueError as exc:
+            raise ModelError(str(exc)) from None
+        x = jnp.asarray(self.normaliser(feature_rows(self.normaliser, features)), jnp.float32)
+        mass = jnp.asarray(features[:, -1] - self.bottle.mass_empty_g, jnp.float32)
+        angle = jnp.asarray(np.array([explore_grid(t.explore.t_s, t.explore.angle_rad) for t in trials]), jnp.float32)
+        return features, x, mass, angle
+
     def predict_refined(self, trials: list[Trial], steps: int | None = None) -> list[Prediction]:
         """Predictions after test-time refinement: each trial's liquid parameters are
         fitted to its own exploration through the torque model, starting from (and held
         near) the encoder's estimate (``fit.greybox_fit.refine_liquids``; ``steps``
         default ``REFINE_STEPS``). What it gains, and where it does not, is measured by
         ``bench/refine_bench.py`` (docs/benchmarks.md)."""
-        import jax
         import jax.numpy as jnp
 
-        from fit.data import explore_grid
         from fit.greybox_fit import REFINE_STEPS, refine_liquids
-        from physics import greybox
 
+        features, x, mass, angle = self._exploration_inputs(trials)
         steps = REFINE_STEPS if steps is None else steps
+        raw = refine_liquids(
+            self.params, self._physics, x, mass, angle, jnp.asarray(features, jnp.float32), steps=steps
+        )
+        return self._with_bands(self._predict(features, np.asarray(raw)), features)
 
-        try:
-            features = np.array([liquid_feature(t.explore.t_s, t.explore.torque_nm, t.total_mass_g) for t in trials])
-        except ValueError as exc:
-            raise ModelError(str(exc)) from None
-        physics = self._physics
-        x = jnp.asarray(self.normaliser(features), jnp.float32)
-        mass = jnp.asarray(features[:, -1] - self.bottle.mass_empty_g, jnp.float32)
-        angle = jnp.asarray(np.array([explore_grid(t.explore.t_s, t.explore.angle_rad) for t in trials]), jnp.float32)
-        raw = refine_liquids(self.params, physics, x, mass, angle, jnp.asarray(features, jnp.float32), steps=steps)
-        q, lam, liquid = jax.vmap(
-            lambda xi, ri, mi: greybox.predict_from_raw(
-                self.params, xi, ri, mi, self.geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM
+    def calibrate(
+        self, trials: list[Trial], density_g_ml: list[float], steps: int | None = None
+    ) -> list[SauceCalibration]:
+        """Calibrate each trial's sauce on its own exploration and squeeze over the scale
+        (``fit.greybox_fit.calibrate_liquids``): the measured flow is d(scale mass)/dt over
+        ``density_g_ml`` (g/ml, one per trial: the sauce's known density, or the model's
+        estimate). Returns one :class:`SauceCalibration` per trial; a squeeze record that
+        gives no flow curve is a ModelError naming the trial."""
+        import jax.numpy as jnp
+
+        from fit.greybox_fit import CALIBRATE_FLOW_CARRY, CALIBRATE_STEPS, calibrate_liquids
+
+        if len(density_g_ml) != len(trials):
+            raise ModelError(f"calibration: {len(trials)} trials but {len(density_g_ml)} densities")
+        measured = []
+        for t, rho in zip(trials, density_g_ml):
+            if not (np.isfinite(rho) and rho > 0):
+                raise ModelError(f"trial {t.id}: density {rho} g/ml cannot turn its scale record into a flow curve")
+            try:
+                measured.append(measured_flow_curve(t.squeeze.scale_t_s, t.squeeze.scale_mass_g, float(rho)))
+            except ValueError as exc:
+                raise ModelError(f"trial {t.id}: its squeeze gives no flow curve to calibrate on ({exc})") from None
+        flow = np.array(measured, float)
+        features, x, mass, angle = self._exploration_inputs(trials)
+        steps = CALIBRATE_STEPS if steps is None else steps
+        raw = np.asarray(
+            calibrate_liquids(
+                self.params,
+                self._physics,
+                x,
+                mass,
+                angle,
+                jnp.asarray(features, jnp.float32),
+                jnp.asarray(flow, jnp.float32),
+                steps=steps,
             )
-        )(x, raw, mass)
-        return self._with_bands(_predictions(q, lam, greybox.properties(liquid)), features)
+        )
+        before, after = self._predict(features, None), self._predict(features, raw)
+
+        def miss(p: Prediction, q: np.ndarray) -> float:
+            return float(np.nanmean(np.abs(p.flow_ml_s - q)))
+
+        return [
+            SauceCalibration(
+                t.id,
+                raw[i],
+                dict(b.properties),
+                dict(a.properties),
+                miss(b, flow[i]),
+                miss(a, flow[i]),
+                CALIBRATE_FLOW_CARRY * np.nan_to_num(flow[i] - a.flow_ml_s),
+            )
+            for i, (t, b, a) in enumerate(zip(trials, before, after))
+        ]
+
+    def predict_calibrated(
+        self, features: np.ndarray, calibrations: list[SauceCalibration], flow_t_s: np.ndarray = FLOW_T_S
+    ) -> list[Prediction]:
+        """Predictions for features [n, 33] (each the exploration and total mass of the bottle
+        to plan for, e.g. after the calibration squeeze or at another fill) with the sauce
+        parameters of ``calibrations`` [n] (:meth:`calibrate`) instead of the encoder's; flow
+        at ``flow_t_s``, s, plus each calibration's ``flow_offset_ml_s`` (floored at 0).
+
+        The stacking curve stays the encoder's: a squeeze measures the flow, not the beads,
+        and on held-out train liquids the calibrated parameters' stacking was worse on two
+        worlds of three (springback 0.105 → 0.123, meniscus 0.112 → 0.117 ml/cm; reference
+        0.077 → 0.062). They carry their calibration and no uncertainty band: the bands are
+        calibrated for the encoder's errors, which a calibrated sauce no longer has."""
+        if len(calibrations) != np.atleast_2d(features).shape[0]:
+            raise ModelError(f"{len(calibrations)} calibrations for {np.atleast_2d(features).shape[0]} features")
+        raw = np.stack([c.raw for c in calibrations])
+        grid = np.asarray(flow_t_s, float)
+        calibrated, encoder = self._predict(features, raw, grid), self._predict(features, None, grid)
+        return [
+            dataclasses.replace(
+                p,
+                flow_ml_s=np.maximum(p.flow_ml_s + np.interp(grid, FLOW_T_S, c.flow_offset_ml_s), 0.0),
+                stacking_ml_cm=e.stacking_ml_cm,
+                calibration=c,
+            )
+            for p, e, c in zip(calibrated, encoder, calibrations)
+        ]
 
     @property
     def description(self) -> str:

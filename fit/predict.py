@@ -1,5 +1,13 @@
 """``python -m fit.predict --model MODEL_DIR --data DATA.h5 --out PRED.json``: predictions
-(``ka.predictions/1``, DATA_FORMAT.md §2) for every trial of a dataset."""
+(``ka.predictions/1``, DATA_FORMAT.md §2) for every trial of a dataset.
+
+``--calibrate`` calibrates each trial's sauce on a squeeze over the scale before predicting
+(issue 15 §1; a grey-box model): on the trial's own squeeze (``--calibrate-with own``), or
+— the honest test of what a calibration carries — on another trial of the same liquid at
+another fill (``--calibrate-with other-fill``, :func:`calibration_partners`). Each trial's
+entry then says ``"calibrated": true`` and holds a ``calibration`` object (the trial it was
+calibrated on and the sauce's properties before and after; readers ignore keys they do not
+know, DATA_FORMAT.md §3)."""
 
 from __future__ import annotations
 
@@ -13,7 +21,7 @@ import numpy as np
 from fit.model import BAND_LEVEL, PROPERTY_KEYS, ModelError, Prediction, load_model
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.dataset import load_dataset
-from ka.dataset_records import DatasetError
+from ka.dataset_records import DatasetError, Trial
 from ka.features import features_of
 from ka.files import atomic_write_json
 from ka.predictions import FLOW_BAND_KEY, PREDICTIONS_FORMAT, STACKING_BAND_KEY
@@ -35,8 +43,65 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="refine each sauce's parameters by fitting the torque model to its exploration "
         "(slower than the encoder alone; its cost and effect are in docs/benchmarks.md)",
     )
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="calibrate each sauce on a squeeze over the scale (its exploration and measured flow) "
+        "before predicting; greybox models",
+    )
+    p.add_argument(
+        "--calibrate-with",
+        choices=CALIBRATE_WITH,
+        default=None,
+        help="with --calibrate: each trial's own squeeze (own, the default) or another trial of the "
+        "same liquid at another fill (other-fill: the nearest larger fill, else the nearest smaller)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.calibrate_with is not None and not args.calibrate:
+        p.error("--calibrate-with needs --calibrate; add --calibrate or drop --calibrate-with")
+    if args.calibrate and args.refine:
+        p.error("--calibrate and --refine are two ways to fit the sauce; choose one")
+    args.calibrate_with = args.calibrate_with or "own"
+    return args
+
+
+CALIBRATE_WITH = ("own", "other-fill")
+
+
+def calibration_partners(trials: Sequence[Trial]) -> list[int | None]:
+    """For each trial, the index of the trial it is calibrated on with ``--calibrate-with
+    other-fill``: of the other trials of its liquid at another fill, the one with the nearest
+    larger fill (a calibration squeeze comes before the drawing, which has less left), else
+    the nearest smaller; None where the liquid has no trial at another fill."""
+    out: list[int | None] = []
+    for t in trials:
+        others = [j for j, o in enumerate(trials) if o.liquid == t.liquid and o.fill_ml != t.fill_ml]
+        larger = [j for j in others if trials[j].fill_ml > t.fill_ml]
+        pool = larger or others
+        out.append(min(pool, key=lambda j: (abs(trials[j].fill_ml - t.fill_ml), j)) if pool else None)
+    return out
+
+
+def calibrated_predictions(model, ds, trials: list[Trial], calibrate_with: str = "own") -> list:
+    """Predictions for ``trials`` with each sauce calibrated on a squeeze (:data:`CALIBRATE_WITH`):
+    its own, or its :func:`calibration_partners` trial's (every partner is calibrated once).
+    The measured flow divides the scale mass by the liquid's known density (the dataset's,
+    DATA_FORMAT.md §1). A trial with no partner is a ModelError naming it and the fix."""
+    if calibrate_with == "own":
+        picked: list[int | None] = list(range(len(trials)))
+    else:
+        picked = calibration_partners(trials)
+    missing = [trials[i].id for i, j in enumerate(picked) if j is None]
+    if missing:
+        raise ModelError(
+            f"trial {missing[0]}: no other trial of liquid {trials[int(picked.index(None))].liquid!r} at another fill "
+            f"to calibrate on ({len(missing)} such trial(s)); use --calibrate-with own"
+        )
+    sources = sorted({j for j in picked if j is not None})
+    cals = model.calibrate([trials[j] for j in sources], [ds.liquids[trials[j].liquid].density_g_ml for j in sources])
+    by_index = dict(zip(sources, cals))
+    return model.predict_calibrated(features_of(trials), [by_index[j] for j in picked if j is not None])
 
 
 def band_entry(band: np.ndarray | None, curve: np.ndarray, what: str) -> dict | None:
@@ -84,6 +149,14 @@ def predictions_document(model_name: str, trial_ids: list[str], predictions: lis
             value = band_entry(band, curve, f"trial {tid} {key}")
             if value is not None:
                 doc[key] = value
+        if p.calibration is not None:
+            doc["calibrated"] = True
+            c = p.calibration.to_json()
+            for side in ("before", "after"):
+                c[side] = {k: number(c[side].get(k)) for k in PROPERTY_KEYS}
+            for key in ("flow_error_before_ml_s", "flow_error_after_ml_s"):
+                c[key] = number(c[key])
+            doc["calibration"] = c
         return doc
 
     return {
@@ -116,12 +189,19 @@ def main(args: argparse.Namespace) -> int:
         trials = list(ds.trials.values())
         if not trials:
             raise DatasetError(f"{args.data}: no trials to predict")
-        if args.refine and model.method != "greybox":
-            raise ModelError(f"--refine needs a greybox model, {args.model} is {model.method}; drop --refine")
-        predictions = predict_trials(model, ds, trials, refine=args.refine)
+        for flag, wanted in (("--refine", args.refine), ("--calibrate", args.calibrate)):
+            if wanted and model.method != "greybox":
+                raise ModelError(f"{flag} needs a greybox model, {args.model} is {model.method}; drop {flag}")
+        if args.calibrate:
+            predictions = calibrated_predictions(model, ds, trials, args.calibrate_with)
+        else:
+            predictions = predict_trials(model, ds, trials, refine=args.refine)
         name = f"{model.description} [{args.model.name}]"
         if args.refine:
             name = name.replace("encoder only", "encoder + test-time refinement on the exploration")
+        if args.calibrate:
+            how = "its own squeeze" if args.calibrate_with == "own" else "a squeeze at another fill"
+            name = name.replace("encoder only", f"encoder + calibration on {how}")
         document = predictions_document(name, [t.id for t in trials], predictions)
     except (ModelError, DatasetError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

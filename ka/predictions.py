@@ -3,7 +3,9 @@
 ``python -m fit.predict`` (and every run's ``predictions.json``) writes one; any other tool
 may too. :func:`read_predictions` validates a whole file — the format, the 18 flow knots and
 10 stacking widths, every trial's curves and property keys, and the optional uncertainty
-bands (``flow_band_ml_s``, ``stacking_band_volume_per_length_ml_cm``) — and raises
+bands (``flow_band_ml_s``, ``stacking_band_volume_per_length_ml_cm``) and calibration
+(``"calibrated": true`` with a ``calibration`` object, written by ``fit.predict --calibrate``
+and ``run.draw --calibrate``) — and raises
 :class:`PredictionsError` naming the first problem, the trial and key, and the fix. Keys it
 does not know are ignored, as the contract says.
 """
@@ -77,6 +79,8 @@ class TrialPredictions:
         any other numeric property the file holds.
       flow_band: the flow's band, ml/s, or None when the model has none.
       stacking_band: the stacking curve's band, ml/cm, or None.
+      calibration: for a sauce calibrated on a squeeze, the trial it was calibrated on and
+        its properties before and after; None for a prediction from the exploration alone.
     """
 
     flow_ml_s: np.ndarray
@@ -84,6 +88,21 @@ class TrialPredictions:
     properties: dict[str, float | None]
     flow_band: Band | None = None
     stacking_band: Band | None = None
+    calibration: Calibration | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """A trial entry's ``calibration`` object.
+
+    Attributes:
+      trial: the id of the trial whose squeeze the sauce was calibrated on.
+      before, after: the :data:`PROPERTY_KEYS` estimates before and after (None where unknown).
+    """
+
+    trial: str
+    before: dict[str, float | None]
+    after: dict[str, float | None]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -175,6 +194,22 @@ def _properties(entry: dict, where: str) -> dict[str, float | None]:
     return out
 
 
+def _calibration(entry: dict, where: str) -> Calibration | None:
+    """The optional ``"calibrated": true`` and its ``calibration`` object, or None."""
+    flag = entry.get("calibrated", False)
+    if flag is not True and flag is not False:
+        raise PredictionsError(f"{where}: 'calibrated' must be true or false, got {flag!r}; {_FIX}")
+    if not flag:
+        return None
+    doc = entry.get("calibration")
+    here = f"{where}: 'calibration'"
+    if not isinstance(doc, dict) or not isinstance(doc.get("trial"), str):
+        raise PredictionsError(f"{here} must be an object naming its 'trial' (a calibrated entry has one); {_FIX}")
+    before = _properties({"properties": doc.get("before")}, f"{here} 'before'")
+    after = _properties({"properties": doc.get("after")}, f"{here} 'after'")
+    return Calibration(doc["trial"], before, after)
+
+
 def _trial(entry: Any, where: str, n_flow: int, n_widths: int) -> TrialPredictions:
     if not isinstance(entry, dict):
         raise PredictionsError(f"{where}: a trial's predictions must be a JSON object; {_FIX}")
@@ -189,6 +224,7 @@ def _trial(entry: Any, where: str, n_flow: int, n_widths: int) -> TrialPredictio
         properties,
         _band(entry, FLOW_BAND_KEY, flow, where, positive=False),
         _band(entry, STACKING_BAND_KEY, stacking, where, positive=True),
+        _calibration(entry, where),
     )
 
 

@@ -189,18 +189,20 @@ def predict_from_raw(
 def predict_with_flow_grid(
     params: GreyBoxParams,
     feature_norm: Array,
+    raw5: Array,
     liquid_mass_g: Array,
     geom: Geometry,
     command_mm: Array,
     flow_t_s: np.ndarray,
     widths_mm: np.ndarray,
 ) -> tuple[Array, Array, Array, Liquid]:
-    """:func:`predict_one` (with the residuals) that also returns the physics' measured flow
-    on the whole integration grid (``nozzle.time_grid``), from the same one squeeze, so a
-    caller can read the flow at other times without another rollout: (flow at
+    """:func:`predict_from_raw` (with the residuals) that also returns the physics' measured
+    flow on the whole integration grid (``nozzle.time_grid``), from the same one squeeze, so
+    a caller can read the flow at other times without another rollout: (flow at
     ``flow_t_s`` [18] ml/s, physics flow on the grid [T] ml/s, stacking curve
-    [len(widths_mm)] ml/cm, liquid)."""
-    liquid = raw_to_liquid(encode(params, feature_norm), liquid_mass_g, geom)
+    [len(widths_mm)] ml/cm, liquid). ``raw5`` [5]: the encoder's (:func:`encode`), refined
+    or calibrated raw liquid parameters."""
+    liquid = raw_to_liquid(raw5, liquid_mass_g, geom)
     q_grid = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)["measured_flow_ml_s"]
     q_phys = q_grid[nozzle.grid_index(flow_t_s, command_mm.shape[0])]
     lam_phys = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))

@@ -45,9 +45,11 @@ from sim.loop import FAULT_KINDS, Faults
 if TYPE_CHECKING:  # the runner and the model import the planner and JAX: after the options are checked
     from fit.model import Model
     from ka.cell import Cell
+    from ka.dataset_records import Dataset
     from ka.drawing import Drawing
     from ka.plan import Plan
     from run import runner
+    from run.runner import ExploredSauce
     from run.safety import Reachable
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "data" / "models" / "greybox-sim"
@@ -83,6 +85,9 @@ class DrawOptions:
       scale: the drawing's scale, mm per drawing unit (finite, > 0), or None to fit the plate.
       offset_mm: the drawing's offset (x, y) on the plate, mm, or None.
       explore_from: (dataset file, trial id) to plan from (``--plan-only``), or None.
+      calibrate_from: (dataset file, trial id) whose exploration and squeeze over the scale
+        calibrate the sauce before planning (``--plan-only --calibrate-from``; it may be the
+        ``explore_from`` trial itself), or None.
       out: the plan file to write (``--plan-only``); overwrite: replace it.
       resume: the run folder to continue, or None.
       runs_dir: where run records go.
@@ -110,6 +115,7 @@ class DrawOptions:
     scale: float | None = None
     offset_mm: tuple[float, float] | None = None
     explore_from: tuple[Path, str] | None = None
+    calibrate_from: tuple[Path, str] | None = None
     out: Path | None = None
     overwrite: bool = False
     resume: Path | None = None
@@ -179,6 +185,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", type=float, help="drawing scale, mm per drawing unit (default: fit the plate)")
     p.add_argument("--offset-mm", help="drawing offset X,Y on the plate, mm")
     p.add_argument("--explore-from", metavar="DATA.h5:TRIAL_ID", help="plan from this recorded exploration")
+    p.add_argument(
+        "--calibrate-from",
+        metavar="DATA.h5:TRIAL_ID",
+        help="--plan-only: calibrate the sauce on this recorded trial's squeeze over the scale first "
+        "(the --explore-from trial itself, or another of the same sauce; a greybox model)",
+    )
     p.add_argument("--out", type=Path, help="--plan-only: the plan file to write (a preview PNG goes beside it)")
     p.add_argument("--overwrite", action="store_true", help="--plan-only: replace an existing --out")
     p.add_argument("--yes", action="store_true", help="draw without asking for confirmation")
@@ -189,7 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--calibrate",
         action="store_true",
-        help="squeeze once over the scale after exploring: the run record then holds a complete ka.dataset/1 trial",
+        help="squeeze once over the scale after exploring and calibrate the sauce on it (a greybox model); "
+        "the run record also keeps it as a complete ka.dataset/1 trial",
     )
     p.add_argument(
         "--allow-unseen", action="store_true", help="draw even when the sauce is far outside the training data"
@@ -270,6 +283,7 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
         scale=ns.scale,
         offset_mm=parse_offset(ns.offset_mm),
         explore_from=_plan_only_io(ns) if mode == "plan-only" else None,
+        calibrate_from=_calibrate_from(ns, mode),
         out=ns.out,
         overwrite=ns.overwrite,
         resume=ns.resume,
@@ -396,13 +410,29 @@ def _check_what(ns: argparse.Namespace, mode: str, sauces: tuple[str, ...], colo
         raise UsageError("a straight line is drawn with one sauce; give one name in --sauces")
 
 
+def trial_ref(text: str, flag: str) -> tuple[Path, str]:
+    """``DATA.h5:TRIAL_ID`` as (dataset file, trial id); ``flag`` names the option in the error."""
+    path, _, trial_id = text.rpartition(":")
+    if not path or not trial_id:
+        raise UsageError(f"{flag} {text!r}: write DATA.h5:TRIAL_ID, e.g. data/bench.h5:t00420")
+    return Path(path), trial_id
+
+
+def _calibrate_from(ns: argparse.Namespace, mode: str) -> tuple[Path, str] | None:
+    if ns.calibrate_from is None:
+        return None
+    if mode != "plan-only":
+        raise UsageError("--calibrate-from plans from a recording (--plan-only); on a cell use --calibrate")
+    if ns.calibrate:
+        raise UsageError("--calibrate squeezes on a cell; with --plan-only give the recorded squeeze --calibrate-from")
+    return trial_ref(ns.calibrate_from, "--calibrate-from")
+
+
 def _plan_only_io(ns: argparse.Namespace) -> tuple[Path, str]:
     """``--explore-from`` as (dataset file, trial id), and ``--out`` a file that may be written."""
     if ns.out is None or ns.explore_from is None:
         raise UsageError("--plan-only needs --explore-from DATA.h5:TRIAL_ID and --out PLAN.json")
-    path, _, trial_id = ns.explore_from.rpartition(":")
-    if not path or not trial_id:
-        raise UsageError(f"--explore-from {ns.explore_from!r}: write DATA.h5:TRIAL_ID, e.g. data/bench.h5:t00420")
+    ref = trial_ref(ns.explore_from, "--explore-from")
     out: Path = ns.out
     if out.is_dir():
         raise UsageError(f"--out {out} is a directory; give the plan's file name, e.g. {out / 'plan.json'}")
@@ -410,7 +440,7 @@ def _plan_only_io(ns: argparse.Namespace) -> tuple[Path, str]:
         raise UsageError(f"{out} exists; pass --overwrite to replace it or choose another --out")
     if not out.parent.is_dir():
         raise UsageError(f"--out {out}: no folder {out.parent}; create it or choose another --out")
-    return Path(path), trial_id
+    return ref
 
 
 def parse_fault(text: str | None, mode: str, cell: CellConfig) -> Faults | None:
@@ -541,6 +571,8 @@ def plan_only(options: DrawOptions) -> int:
     sauce = request.sauces[0]
     explored = {sauce: runner.predicted_sauce(model, sauce, trial.explore, trial.total_mass_g)}
     runner.refuse_unseen(sauce, explored[sauce].distance, options.allow_unseen)
+    if options.calibrate_from is not None:
+        explored[sauce] = calibrated_from_recording(model, explored[sauce], options.calibrate_from, ds)
     plan = runner.build_plan(request, explored, options.cell, model)
     require_safe(plan, options.cell, arm_reachable(options.cell))
     preview = out.with_suffix(".png")
@@ -551,6 +583,32 @@ def plan_only(options: DrawOptions) -> int:
         print(line)
     print(f"wrote {out} ({len(plan.strokes)} cycle(s)) and the preview {preview}")
     return EXIT_OK
+
+
+def calibrated_from_recording(
+    model: Model, sauce: ExploredSauce, ref: tuple[Path, str], explored_ds: Dataset
+) -> ExploredSauce:
+    """``sauce`` (a ``runner.ExploredSauce``) calibrated on the recorded trial ``ref``
+    (``--calibrate-from``): the measured flow divides its scale mass by its liquid's density
+    in that file. A recording from another bottle or squeeze profile than the exploration's,
+    or a model that cannot calibrate, is refused (:class:`UsageError`)."""
+    from ka.dataset import load_dataset
+    from run import runner
+
+    path, trial_id = ref
+    ds = load_dataset(path, [trial_id])
+    if (ds.bottle, ds.squeeze_profile) != (explored_ds.bottle, explored_ds.squeeze_profile):
+        raise UsageError(
+            f"--calibrate-from {path}:{trial_id} was recorded with another bottle or squeeze profile than "
+            f"--explore-from; calibrate on a squeeze of the same cell"
+        )
+    trial = ds.trials[trial_id]
+    if not runner.can_calibrate(model):
+        raise UsageError(f"--calibrate-from: a {model.method} model cannot calibrate a sauce; use a greybox model")
+    try:
+        return runner.calibrated_sauce(model, sauce, trial, ds.liquids[trial.liquid].density_g_ml)
+    except runner.RunRefused as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _check_model_cell(model: Model, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool) -> None:

@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from ka.cell import Cell, CellFault, Motion, SensorFault
 from ka.cellconfig import CellConfig
+from ka.curves import FLOW_T_S
 from ka.dataset import save_dataset
 from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Trial
 from ka.features import liquid_feature
@@ -31,7 +32,7 @@ from run.record import EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_OK, EXIT_REFUSED, RunR
 from run.safety import Reachable, SafetyError, require_safe
 
 if TYPE_CHECKING:  # fit.model imports JAX: loaded with the model, not with the runner
-    from fit.model import Model, Prediction
+    from fit.model import Model, Prediction, SauceCalibration
     from ka.drawing import Drawing
 
 # Feature distance (RMS z-score of the 33-D feature under the model's normaliser) above which
@@ -97,6 +98,9 @@ class ExploredSauce:
     distance: float  # RMS z-score against the training data
     prediction: Prediction
     curves: SauceCurves
+    # The sauce's calibration on a squeeze over the scale (fit.model.SauceCalibration), or
+    # None: then the prediction is the exploration's alone.
+    calibration: SauceCalibration | None = None
 
 
 # -- exploration --------------------------------------------------------------------------
@@ -161,12 +165,24 @@ def check_squeeze(cycle: int, squeeze: Squeeze) -> None:
         )
 
 
+def predict_sauce(
+    model: Model, feature: np.ndarray, flow_t_s: np.ndarray, calibration: SauceCalibration | None = None
+) -> Prediction:
+    """The prediction for one feature [33] with the flow at ``flow_t_s`` (s): from the
+    exploration alone, or with the sauce's ``calibration`` (``fit.model.SauceCalibration``;
+    a grey-box model's ``predict_calibrated``)."""
+    if calibration is None:
+        return model.predict_features(feature[None], flow_t_s=flow_t_s)[0]
+    return model.predict_calibrated(feature[None], [calibration], flow_t_s=flow_t_s)[0]  # type: ignore[attr-defined]
+
+
 def flow_for_fill(
-    model: Model, feature: np.ndarray, density_g_ml: float | None
+    model: Model, feature: np.ndarray, density_g_ml: float | None, calibration: SauceCalibration | None = None
 ) -> Callable[[float], np.ndarray] | None:
     """Re-predict the flow curve at another fill: the same exploration feature with the
-    total mass of that fill (the model reads the fill from the mass). None when the model
-    gives no density to convert volume to mass."""
+    total mass of that fill (the model reads the fill from the mass), with the sauce's
+    ``calibration`` where it has one. None when the model gives no density to convert
+    volume to mass."""
     from fit.model import PLAN_FLOW_T_S
 
     if density_g_ml is None or not np.isfinite(density_g_ml):
@@ -176,7 +192,7 @@ def flow_for_fill(
     def flow(fill_ml: float) -> np.ndarray:
         x = np.array(feature, float)
         x[-1] = empty_g + max(fill_ml, 0.0) * density_g_ml
-        return np.asarray(model.predict_features(x[None], flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s, float)
+        return np.asarray(predict_sauce(model, x, PLAN_FLOW_T_S, calibration).flow_ml_s, float)
 
     return flow
 
@@ -240,15 +256,58 @@ def predicted_sauce(model: Model, sauce: str, explore: Exploration, total_mass_g
     return ExploredSauce(sauce, explore, total_mass_g, feature, feature_distance(model, feature), prediction, curves)
 
 
-def predict_for_planning(model: Model, feature: np.ndarray) -> tuple[Prediction, SauceCurves]:
+def predict_for_planning(
+    model: Model, feature: np.ndarray, calibration: SauceCalibration | None = None
+) -> tuple[Prediction, SauceCurves]:
     """The contract's prediction (1 s flow knots, for the record) and the curves the planner
     uses (the flow on the finer :data:`fit.model.PLAN_FLOW_T_S`: the onset of the flow in
-    the first 2 s is what a thin, fast line is drawn in)."""
+    the first 2 s is what a thin, fast line is drawn in); with the sauce's ``calibration``
+    where it has one."""
     from fit.model import PLAN_FLOW_T_S
 
-    prediction = model.predict_features(feature[None])[0]
-    fine = model.predict_features(feature[None], flow_t_s=PLAN_FLOW_T_S)[0]
+    prediction = predict_sauce(model, feature, FLOW_T_S, calibration)
+    fine = predict_sauce(model, feature, PLAN_FLOW_T_S, calibration)
     return prediction, SauceCurves.from_prediction(fine)
+
+
+def can_calibrate(model: Model) -> bool:
+    """Whether ``model`` calibrates a sauce on a squeeze (a grey-box model does)."""
+    return callable(getattr(model, "calibrate", None))
+
+
+def calibrated_sauce(model: Model, sauce: ExploredSauce, trial: Trial, density_g_ml: float) -> ExploredSauce:
+    """``sauce`` (its exploration, e.g. after the calibration squeeze) predicted with its
+    parameters calibrated on ``trial``'s exploration and squeeze over the scale (issue 15
+    §1; the measured flow uses ``density_g_ml``, g/ml). Raises :class:`RunRefused` for a
+    model that cannot calibrate or a squeeze that gives no flow curve."""
+    from fit.model import ModelError
+
+    if not can_calibrate(model):
+        raise RunRefused(f"a {model.method} model cannot calibrate a sauce on a squeeze; use a greybox model")
+    try:
+        calibration = model.calibrate([trial], [density_g_ml])[0]  # type: ignore[attr-defined]
+    except ModelError as exc:
+        raise RunRefused(f"{sauce.name}: calibration failed: {exc}") from None
+    prediction, curves = predict_for_planning(model, sauce.feature, calibration)
+    return dataclasses.replace(sauce, prediction=prediction, curves=curves, calibration=calibration)
+
+
+def calibration_lines(sauce: ExploredSauce) -> list[str]:
+    """The summary's before → after of a calibrated sauce (nothing for an uncalibrated one)."""
+    c = sauce.calibration
+    if c is None:
+        return []
+
+    def change(key: str, unit: str) -> str:
+        a, b = c.before.get(key), c.after.get(key)
+        return "?" if a is None or b is None else f"{a:.3g} → {b:.3g} {unit}"
+
+    return [
+        f"{sauce.name}: calibrated on the squeeze over the scale ({c.trial_id}): viscosity "
+        f"{change('viscosity_cp_at_10_per_s', 'cP')}, yield stress {change('yield_stress_pa', 'Pa')}, "
+        f"flow index {change('flow_index', '')}; its flow explained to "
+        f"{c.flow_error_before_ml_s:.3f} → {c.flow_error_after_ml_s:.3f} ml/s"
+    ]
 
 
 def calibration_trial(cell: Cell, cfg: CellConfig, sauce: ExploredSauce, density_g_ml: float, fill_ml: float) -> Trial:
@@ -288,7 +347,7 @@ def save_calibration(record: RunRecord, cfg: CellConfig, trial: Trial, density_g
 def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg: CellConfig, model: Model) -> Plan:
     """The whole plan for the request, with fill tracking through the model."""
     refill = {
-        name: flow_for_fill(model, s.feature, s.prediction.properties.get("density_g_ml"))
+        name: flow_for_fill(model, s.feature, s.prediction.properties.get("density_g_ml"), s.calibration)
         for name, s in explored.items()
     }
     flows = {k: v for k, v in refill.items() if v is not None}
@@ -336,6 +395,7 @@ def summary_lines(explored: Mapping[str, ExploredSauce], plan: Plan) -> list[str
             f"{fmt('yield_stress_pa', 'Pa')}, fill ≈ {fmt('fill_ml', 'ml', '.0f')}, "
             f"feature distance {s.distance:.2f}"
         )
+        lines += calibration_lines(s)
         if s.name in bands:
             texts = (width_band_text(t, b, s.curves.band_level) for t, b in bands[s.name].items())
             lines.append(f"{s.name}: " + "; ".join(texts))
@@ -454,7 +514,7 @@ def prepare(
             trial = calibration_trial(cell, cfg, s, rho, request.fill_ml)
             record.log(f"{sauce}: calibration squeeze saved to {save_calibration(record, cfg, trial, rho).name}")
             # Explored again at the fill the calibration left (kept beside the first, never over it).
-            explored[sauce] = s = explore_sauce(
+            s = explore_sauce(
                 cell,
                 model,
                 cfg,
@@ -463,6 +523,13 @@ def prepare(
                 allow_unseen=request.allow_unseen,
                 record_name=f"{sauce}_after_calibration",
             )
+            if can_calibrate(model):
+                s = calibrated_sauce(model, s, trial, rho)
+                for line in calibration_lines(s):
+                    record.log(line)
+            else:
+                record.log(f"{sauce}: a {model.method} model cannot calibrate; planning from the exploration")
+            explored[sauce] = s
         cell.clear_plate()
     record.write_json("predictions.json", _predictions_doc(model, explored))
     plan = build_plan(request, explored, cfg, model)

@@ -95,21 +95,24 @@ def test_worlds_validation_split_hides_the_test_sauces(bench):
 @pytest.mark.slow
 def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     """The cross-world benchmark on a few liquids of a quick world: it collects, fits both
-    methods, scores against truth and the measurement, draws the lines and writes a result
-    that bench/make_docs.py renders."""
+    methods, scores against truth and the measurement (and the grey-box calibrated on
+    squeezes), draws the lines and writes a result that bench/make_docs.py renders."""
     out = tmp_path / "worlds.json"
-    argv = ["--worlds", "meniscus", "--quick", "--data-dir", str(tmp_path), "--out", str(out)]
+    argv = ["--worlds", "meniscus", "--quick", "--data-dir", str(tmp_path), "--out", str(out), "--calibrate"]
     argv += ["--liquids", "ketchup,honey_bbq,ranch,sour_cream,hollandaise"]
     assert bench("worlds").main(argv) == 0
     import json
 
     doc = json.loads(out.read_text())
     scores = doc["details"]["worlds"]["meniscus"]["scores"]
-    assert set(scores) == {"greybox", "paper-mlp", "oracle"}
-    for method in ("greybox", "paper-mlp"):
+    calibrated = ("greybox-calibrated", "greybox-calibrated-other-fill")
+    assert set(scores) == {"greybox", "paper-mlp", "oracle", *calibrated}
+    for method in ("greybox", "paper-mlp", *calibrated):
         s = scores[method]
         assert 0 < s["flow_truth_ml_s"] < 5 and 0 < s["stacking_truth_ml_cm"] < 5
         assert s["drawn"] > 0 and s["lines"] == 2 * 4  # 2 test trials (quick) x 4 widths
+    # Calibrated on its own squeeze, the flow is nearer what that squeeze measured.
+    assert scores["greybox-calibrated"]["flow_measured_ml_s"] < scores["greybox"]["flow_measured_ml_s"]
     assert 0.0 <= scores["greybox"]["band_coverage_flow"] <= 1.0
     assert scores["oracle"]["width_error_pct"] < scores["greybox"]["width_error_pct"] + 50
     ratios = doc["details"]["worlds"]["meniscus"]["ratios"]
@@ -117,7 +120,8 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
         scores["greybox"]["flow_truth_ml_s"] / scores["paper-mlp"]["flow_truth_ml_s"]
     )
     make_docs = bench("make_docs")
-    assert "Grey-box / paper-MLP error ratio" in "\n".join(make_docs.render_result(doc))
+    rendered = "\n".join(make_docs.render_result(doc))
+    assert "Grey-box / paper-MLP error ratio" in rendered and "Calibrated on one squeeze" in rendered
 
 
 def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_path, capsys):

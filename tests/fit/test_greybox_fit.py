@@ -315,7 +315,7 @@ def test_refinement_fits_the_exploration_better_than_the_encoder():
     assert after < 0.5 * before
     # A second call with the same cell, setting and shapes (new parameter values) reuses
     # the compiled refinement instead of tracing it again.
-    refiner = gf._refiner(physics, 150, 0.05, 0.01)
+    refiner = gf._refiner(physics, 150, 0.05, 0.01, 0.0)
     compiled = refiner._cache_size()
     moved = params.replace(encoder_bias=params.encoder_bias + 0.1)
     gf.refine_liquids(moved, physics, b.x, b.mass_g, b.angle, b.feature, steps=150, prior_weight=0.01)
@@ -422,3 +422,42 @@ def test_holdout_keeps_a_liquid_with_stacking_data_out_when_there_are_two():
             assert len(set(held)) == 3 and set(held) & set(stacking)
             assert set(stacking) - set(held)  # one stays in training
     assert gf.holdout_split(liquids, 0.15, 0, ["l05"]) == gf.holdout_split(liquids, 0.15, 0)
+
+
+@pytest.mark.slow
+def test_calibration_on_one_squeeze_recovers_a_known_sauce():
+    """Issue 15 §1: from one trial's exploration and flow curve, calibration finds a sauce
+    the encoder knows nothing of (every trial starts at a middling sauce), well enough to
+    predict its flow at another fill — which the exploration alone does not."""
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    truth = Liquid(f(8.0), f(12.0), f(0.4), f(1.10), f(0.0), f(1.5))
+    arrays = _synthetic_arrays([truth])  # fills 180, 320, 460 ml
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM, jnp.asarray(gf._initial_raw(), jnp.float32))
+    params = params.replace(encoder=jax.tree_util.tree_map(jnp.zeros_like, params.encoder))
+    b = gf.Batch.of(arrays, norm)
+    one = jnp.asarray([1])  # calibrate on the 320 ml trial only
+    cal = b.take(one)
+    raw = gf.calibrate_liquids(params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, cal.flow, steps=400)
+    refined = gf.refine_liquids(params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, steps=400)
+    found = greybox.raw_to_liquid(raw[0], cal.mass_g[0], GEOM)
+    # One squeeze fixes the apparent viscosity in the middle of the nozzle's shear rates
+    # (5 % seen at 100 1/s); the flow index trades against the consistency along the
+    # squeeze's narrow range of rates (30 % seen at 30 1/s), so only the middle is asserted.
+    got = float(found.apparent_viscosity_pa_s(100.0))
+    assert got == pytest.approx(float(truth.apparent_viscosity_pa_s(100.0)), rel=0.15)
+
+    def flow_error_at(raw5, i):  # mean |flow - truth| at trial i's fill, ml/s
+        liquid = greybox.raw_to_liquid(raw5, b.mass_g[i], GEOM)
+        q, _ = physics.curves(params, liquid)
+        return float(jnp.mean(jnp.abs(q - b.flow[i])))
+
+    for other in (0, 2):  # 180 and 460 ml: fills the calibration never saw
+        assert flow_error_at(raw[0], other) < 0.05  # 0.027, 0.041 seen; refined 0.11, 0.23
+        assert flow_error_at(raw[0], other) < 0.4 * flow_error_at(refined[0], other)
+    # A measured curve with unmeasured (NaN) knots calibrates on the others.
+    gaps = cal.flow.at[:, ::3].set(jnp.nan)
+    raw_gaps = gf.calibrate_liquids(params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, gaps, steps=400)
+    assert np.all(np.isfinite(np.asarray(raw_gaps)))
+    assert flow_error_at(raw_gaps[0], 0) < 0.05

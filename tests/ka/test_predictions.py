@@ -141,3 +141,39 @@ def test_a_missing_or_unreadable_file_says_so(tmp_path):
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(PredictionsError, match="not a readable JSON"):
         read_predictions(tmp_path / "bad.json")
+
+
+def _calibrated_doc() -> dict:
+    from fit.model import SauceCalibration
+
+    after = {**PROPS, "viscosity_cp_at_10_per_s": 6100.0}
+    cal = SauceCalibration("t9", np.zeros(5), dict(PROPS), after, 0.21, 0.04, np.zeros(FLOW_T_S.size))
+    p = Prediction(FLOW_T_S.copy(), Q, STACKING_WIDTHS_MM.copy(), LAM, after, calibration=cal)
+    return json.loads(json.dumps(predictions_document("m", ["t1"], [p])))
+
+
+def test_a_calibrated_entry_reads_back_with_its_calibration():
+    doc = _calibrated_doc()
+    assert doc["trials"]["t1"]["calibrated"] is True
+    cal = predictions_from_document(doc).trials["t1"].calibration
+    assert cal is not None and cal.trial == "t9"
+    assert cal.before["viscosity_cp_at_10_per_s"] == 5000.0 and cal.after["viscosity_cp_at_10_per_s"] == 6100.0
+    assert cal.before["yield_stress_pa"] is None  # unknown keys are written as null, never omitted
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda t: t.update(calibrated="yes"), "'calibrated' must be true or false"),
+        (lambda t: t.pop("calibration"), "'calibration' must be an object naming its 'trial'"),
+        (lambda t: t["calibration"].pop("trial"), "'calibration' must be an object naming its 'trial'"),
+        (lambda t: t["calibration"]["after"].pop("fill_ml"), "lacks fill_ml"),
+        (lambda t: t["calibration"]["before"].update(fill_ml="full"), "property 'fill_ml' is 'full'"),
+    ],
+)
+def test_a_broken_calibration_is_refused_naming_the_trial(edit, message):
+    doc = _calibrated_doc()
+    edit(doc["trials"]["t1"])
+    with pytest.raises(PredictionsError, match="trial t1") as exc:
+        predictions_from_document(doc)
+    assert message in str(exc.value) and "\n" not in str(exc.value)

@@ -63,7 +63,7 @@ def test_the_flow_grid_prediction_is_the_one_trial_prediction():
     x = jnp.asarray(np.random.default_rng(1).normal(size=33), jnp.float32)
     mass = jnp.asarray(350.0)
     q, q_grid, lam, liquid = greybox.predict_with_flow_grid(
-        params, x, mass, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
+        params, x, greybox.encode(params, x), mass, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
     )
     q1, lam1, liquid1 = greybox.predict_one(params, x, mass, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
     np.testing.assert_allclose(q, q1, rtol=1e-6, atol=1e-7)

@@ -118,6 +118,38 @@ def test_plan_only_never_overwrites(recorded, tmp_path, capsys):
     assert out.read_text() == "keep me"
 
 
+def test_plan_only_calibrated_on_the_recorded_squeeze(shared_model, recorded, tmp_path, capsys):
+    line = ["--line-mm", "100", "--width-mm", "10", "--plan-only", "--explore-from", f"{recorded}:t00001"]
+    plain, calibrated = tmp_path / "plain.json", tmp_path / "calibrated.json"
+    assert _draw([*line, "--out", str(plain)]) == 0
+    capsys.readouterr()
+    assert _draw([*line, "--out", str(calibrated), "--calibrate-from", f"{recorded}:t00001"]) == 0
+    out = capsys.readouterr().out
+    assert "maple_syrup: calibrated on the squeeze over the scale (t00001)" in out
+    # The calibrated sauce flows otherwise, so the line is laid at other speeds.
+    v_plain = np.concatenate([s.speed_mm_s for s in read_plan(plain).strokes])
+    v_cal = np.concatenate([s.speed_mm_s for s in read_plan(calibrated).strokes])
+    assert v_plain.size != v_cal.size or np.max(np.abs(v_plain - v_cal)) > 0.01 * np.max(v_plain)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--plan-only", "--calibrate-from", "{data}:t99999"], "no trial 't99999'"),
+        (["--plan-only", "--calibrate-from", "{data}"], "--calibrate-from '{data}': write DATA.h5:TRIAL_ID"),
+        (["--sim", "--calibrate-from", "{data}:t00001"], "on a cell use --calibrate"),
+        (["--plan-only", "--calibrate", "--calibrate-from", "{data}:t00001"], "give the recorded squeeze"),
+    ],
+)
+def test_bad_calibrate_from_writes_nothing(shared_model, recorded, tmp_path, capsys, argv, message):
+    out = tmp_path / "plan.json"
+    argv = [a.replace("{data}", str(recorded)) for a in argv]
+    rc = _draw([*argv, "--explore-from", f"{recorded}:t00001", "--out", str(out), "--line-mm", "60", "--width-mm", "8"])
+    err = capsys.readouterr().err
+    assert rc == runner.EXIT_BAD_INPUT and message.replace("{data}", str(recorded)) in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+
+
 # -- on the simulated cell ----------------------------------------------------------------------
 
 
@@ -295,6 +327,16 @@ def test_calibration_makes_a_training_trial(model, tmp_path):
     first = np.load(record.path / "exploration_ketchup.npz")
     np.testing.assert_array_equal(first["torque_nm"], trial.explore.torque_nm)
     assert (record.path / "exploration_ketchup_after_calibration.npz").is_file()
+    # The squeeze calibrated the sauce (issue 15 §1): the plan's prediction says so, through
+    # the contract's reader, and explains the squeeze better than the exploration alone did.
+    from ka.predictions import read_predictions
+
+    entry = read_predictions(record.path / "predictions.json").trials["ketchup"]
+    assert entry.calibration is not None and entry.calibration.trial == trial.id
+    assert entry.calibration.after["viscosity_cp_at_10_per_s"] != entry.calibration.before["viscosity_cp_at_10_per_s"]
+    doc = json.loads((record.path / "predictions.json").read_text())["trials"]["ketchup"]["calibration"]
+    assert doc["flow_error_after_ml_s"] < doc["flow_error_before_ml_s"]
+    assert "ketchup: calibrated on the squeeze over the scale" in (record.path / "events.log").read_text()
 
 
 def test_usage_errors_exit_2_before_anything(capsys, tmp_path):
@@ -434,6 +476,14 @@ def test_every_exploration_model_plans_and_draws(method, shared_model, paper_mlp
     assert outcome["status"] == "completed" and outcome["cycles_done"] == list(range(len(plan.strokes)))
     doc = json.loads((run_dir / "predictions.json").read_text())
     assert doc["model"].startswith(method)
+
+
+def test_a_model_that_cannot_calibrate_is_refused(paper_mlp_dir, recorded, tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    argv = ["--plan-only", "--explore-from", f"{recorded}:t00001", "--calibrate-from", f"{recorded}:t00001"]
+    rc = _draw([*argv, "--model", str(paper_mlp_dir), "--line-mm", "60", "--width-mm", "10", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == runner.EXIT_BAD_INPUT and "paper-mlp model cannot calibrate" in err and not out.exists()
 
 
 def test_plan_only_refuses_an_unseen_sauce(shared_model, recorded, tmp_path, capsys, monkeypatch):
