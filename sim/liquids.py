@@ -134,7 +134,9 @@ class SauceRheology:
         return float(self.apparent_viscosity_pa_s(10.0)) * 1.0e3
 
 
-def _row(name, split, tau_y, k, n, rho, sigma, theta, thixo, thixo_t, cv, source):
+def sauce_row(name, split, tau_y, k, n, rho, sigma, theta, thixo, thixo_t, cv, source) -> SauceRheology:
+    """One sauce of a shelf from its table columns (the order of the comment above
+    :data:`SAUCES`): a world module's test sauces are written with it too."""
     return SauceRheology(
         name=name,
         split=split,
@@ -159,7 +161,7 @@ _NEWT_THIXO = "thixotropy 0 (Newtonian; time 1 s is a placeholder)"
 # theta [deg], thixotropy, thixotropy_time [s], batch_cv, source.
 SAUCES: tuple[SauceRheology, ...] = (
     # ---------------- train, least to most viscous (paper's Table) ----------------
-    _row(
+    sauce_row(
         "water",
         "train",
         0.0,
@@ -177,7 +179,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "per astarmathsandphysics.com 'angle of contact'; a used glazed plate is less "
         "clean); batch_cv 0.02 stands for temperature drift only; " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "soy_sauce",
         "train",
         0.0,
@@ -196,7 +198,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "45 mN/m (fermented, surface-active peptides lower water's 72); theta 25 deg like "
         "water; " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "blueberry_syrup",
         "train",
         0.0,
@@ -214,7 +216,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "68 mN/m (sugar solutions are near or above water's value, flavourings lower it); "
         "theta 45 deg (sugar syrups bead more than water); " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "corn_oil",
         "train",
         0.0,
@@ -232,7 +234,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "30 cP (low end) chosen so corn oil stays below heavy cream as in the paper; "
         "theta 20 deg (oils wet glass/glaze well); " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "heavy_cream",
         "train",
         0.0,
@@ -251,7 +253,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "rho 1.00 (fat lowers PHYSICS_NOTES' 1.00-1.02); sigma 45 mN/m like milk "
         "products; theta 35 deg; batch_cv 0.08 for fat % and temperature; " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "strawberry_syrup",
         "train",
         0.0,
@@ -267,7 +269,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "liquids and below butter syrup in the paper's order; rho 1.28 for ~60 Brix; "
         "sigma and theta as blueberry syrup; " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "butter_syrup",
         "train",
         0.0,
@@ -284,7 +286,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "150 cP, below kefir as the paper orders it); rho 1.33 like a 66-68 Brix syrup; "
         "sigma 65 mN/m (butter flavour/emulsifier lowers it slightly); theta 50 deg; " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "kefir",
         "train",
         1.0,
@@ -306,7 +308,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "sigma 45 mN/m (dairy); thixotropy 0.4 with 60 s rebuild (acid milk gels rebuild "
         "slowly); batch_cv 0.2 after Ares et al.",
     ),
-    _row(
+    sauce_row(
         "orange_sauce",
         "train",
         2.0,
@@ -323,7 +325,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "katsu sauce as in the paper; rho 1.20 (sugar-rich); sigma 60 mN/m; theta 55 deg; "
         "thixotropy 0.2 / 20 s (starch pastes recover fast).",
     ),
-    _row(
+    sauce_row(
         "katsu_sauce",
         "train",
         4.0,
@@ -340,7 +342,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "10 1/s) " + _ORDER + " (between orange sauce and French dressing); rho 1.15; "
         "sigma 50 mN/m; theta 50 deg; thixotropy 0.2 / 20 s.",
     ),
-    _row(
+    sauce_row(
         "french_sauce",
         "train",
         5.0,
@@ -359,7 +361,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "sigma 35 mN/m (emulsion, PHYSICS_NOTES 30-50 [G]); theta 45 deg; thixotropy "
         "0.4 / 30 s after Parker et al.",
     ),
-    _row(
+    sauce_row(
         "fry_sauce",
         "train",
         15.0,
@@ -380,7 +382,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "(mayonnaise 0.91-0.95 + ketchup 1.10-1.15); sigma 35 mN/m; theta 55 deg; "
         "thixotropy 0.5 / 30 s.",
     ),
-    _row(
+    sauce_row(
         "oyster_sauce",
         "train",
         3.0,
@@ -400,7 +402,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "0.3-0.8), " + _ORDER + "; rho 1.25 (PHYSICS_NOTES 1.2-1.3 [G]); sigma 55 mN/m; "
         "theta 55 deg; thixotropy 0.2 / 20 s (starch).",
     ),
-    _row(
+    sauce_row(
         "ranch",
         "train",
         15.0,
@@ -419,7 +421,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         + "; rho 0.98 (oil-rich emulsion); sigma 35 mN/m; theta 50 deg; "
         "thixotropy 0.5 / 30 s like other xanthan dressings (Parker et al. 1995).",
     ),
-    _row(
+    sauce_row(
         "ketchup",
         "train",
         20.0,
@@ -444,7 +446,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "0.33 Pa s at 236 1/s against NETZSCH's 0.4; rho 1.12 (PHYSICS_NOTES "
         "1.10-1.15); sigma 55 mN/m; theta 65 deg; thixotropy 0.3 / 15 s.",
     ),
-    _row(
+    sauce_row(
         "honey_bbq",
         "train",
         10.0,
@@ -463,7 +465,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "0.3-0.5), " + _ORDER + " (just above ketchup); rho 1.22 (honey/sugar rich); "
         "sigma 55 mN/m; theta 60 deg; thixotropy 0.3 / 20 s.",
     ),
-    _row(
+    sauce_row(
         "hoisin_sauce",
         "train",
         40.0,
@@ -480,7 +482,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "rho 1.28 (PHYSICS_NOTES 1.2-1.3 [G]); sigma 55 mN/m; theta 65 deg; thixotropy "
         "0.3 / 30 s.",
     ),
-    _row(
+    sauce_row(
         "sour_cream",
         "train",
         30.0,
@@ -502,7 +504,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "1.00-1.03); sigma 40 mN/m; theta 70 deg (apparent, for a paste); thixotropy "
         "0.6 / 60 s; batch_cv 0.2.",
     ),
-    _row(
+    sauce_row(
         "char_shiu_sauce",
         "train",
         35.0,
@@ -520,7 +522,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "sour cream and sweet-bean sauce); rho 1.30; sigma 55 mN/m; theta 65 deg; "
         "thixotropy 0.3 / 30 s.",
     ),
-    _row(
+    sauce_row(
         "sweet_bean_sauce",
         "train",
         40.0,
@@ -541,7 +543,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "(apparent, for a paste); thixotropy 0.3 / 45 s.",
     ),
     # ---------------- test, least to most viscous (paper's Table) ----------------
-    _row(
+    sauce_row(
         "maple_syrup",
         "test",
         0.0,
@@ -560,7 +562,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "0.4 ml/cm at 20 mm with puddle height 2 l_c sin(theta/2) (w = 20.7 mm); "
         "batch_cv 0.08 for the 66-68 Brix spread; " + _NEWT_THIXO + ".",
     ),
-    _row(
+    sauce_row(
         "chocolate_syrup",
         "test",
         0.0,
@@ -579,7 +581,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "rho 1.35 (PHYSICS_NOTES 1.30-1.37 [G]); sigma 60 mN/m; theta 55 deg; "
         "thixotropy 0.05 / 10 s.",
     ),
-    _row(
+    sauce_row(
         "sriracha",
         "test",
         8.0,
@@ -599,7 +601,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "(arrested bead: w = 19.7 mm); K 12 Pa s^n, n 0.32 (~3,310 cP) above chocolate "
         "syrup; rho 1.10; sigma 50 mN/m; theta 60 deg; thixotropy 0.3 / 15 s (xanthan).",
     ),
-    _row(
+    sauce_row(
         "honey_mustard",
         "test",
         10.0,
@@ -619,7 +621,7 @@ SAUCES: tuple[SauceRheology, ...] = (
         "20-60 Pa [L]; K 15 Pa s^n, n 0.38 (~4,600 cP) between sriracha and horseradish "
         "as in the paper; rho 1.15; sigma 40 mN/m; theta 60 deg; thixotropy 0.4 / 30 s.",
     ),
-    _row(
+    sauce_row(
         "horseradish_sauce",
         "test",
         12.0,

@@ -94,7 +94,7 @@ from ka.dataset_records import Exploration
 from sim.deposit import ML_CM_TO_MM2, BeadLiquid, Stroke
 from sim.explore import PAUSE_S, ROTATION_RAD, ROTATION_S, LiquidState, horizontal_depth_m
 from sim.geometry import FILL_GRID, THETA_GRID_RAD, liquid_com_table
-from sim.liquids import TRAIN_SAUCES, WATERY_SAUCES, SauceRheology
+from sim.liquids import TRAIN_SAUCES, WATERY_SAUCES, SauceRheology, sauce_row
 from sim.squeeze import FlowLiquid, SqueezeOutcome
 from sim.world import mean_draws
 
@@ -193,42 +193,13 @@ class MeniscusDepositRig:
 
 
 # ----------------------------------------------------------------------------- shelf
-def _test_sauce(
-    name: str,
-    tau_y: float,
-    k: float,
-    n: float,
-    rho: float,
-    sigma: float,
-    theta: float,
-    thixo: float,
-    thixo_t: float,
-    cv: float,
-    source: str,
-) -> SauceRheology:
-    """A test-split row (the columns of :data:`TEST_SAUCES`)."""
-    return SauceRheology(
-        name=name,
-        split="test",
-        yield_stress_pa=tau_y,
-        consistency_pa_sn=k,
-        flow_index=n,
-        density_g_ml=rho,
-        surface_tension_n_m=sigma,
-        contact_angle_deg=theta,
-        thixotropy=thixo,
-        thixotropy_time_s=thixo_t,
-        batch_cv=cv,
-        source=source,
-    )
-
-
 _NEWT = "thixotropy 0 (Newtonian; time 1 s is a placeholder)"
-# Columns: name, tau_y [Pa], K [Pa s^n], n, rho [g/ml], sigma [N/m], theta [deg],
+# Columns: name, split, tau_y [Pa], K [Pa s^n], n, rho [g/ml], sigma [N/m], theta [deg],
 # thixotropy, thixotropy time [s], batch_cv, source. Least to most viscous at 10 1/s.
 TEST_SAUCES: tuple[SauceRheology, ...] = (
-    _test_sauce(
+    sauce_row(
         "thick_ponzu",
+        "test",
         0.0,
         0.10,
         1.0,
@@ -242,8 +213,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "~100 cP, taken as Newtonian (n 1, no yield); rho 1.08 (salt and sugar); sigma "
         "48 mN/m like soy sauce; theta 30 deg; " + _NEWT + ".",
     ),
-    _test_sauce(
+    sauce_row(
         "hot_fudge",
+        "test",
         6.0,
         4.0,
         0.55,
@@ -258,8 +230,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "(~2,000 cP at 10 1/s); rho 1.30 (sugar-rich); sigma 55 mN/m; theta 60 deg; "
         "thixotropy 0.2 / 20 s.",
     ),
-    _test_sauce(
+    sauce_row(
         "balsamic_glaze",
+        "test",
         0.0,
         3.4,
         0.95,
@@ -273,8 +246,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "K 3.4 Pa s^n (~3,000 cP at 10 1/s), no yield stress; rho 1.30 like a 60-65 Brix "
         "syrup; sigma 60 mN/m; theta 55 deg; " + _NEWT + ".",
     ),
-    _test_sauce(
+    sauce_row(
         "hollandaise",
+        "test",
         18.0,
         13.0,
         0.40,
@@ -289,8 +263,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "warmer and looser): tau_y 18 Pa, K 13 Pa s^n, n 0.40 (~5,000 cP at 10 1/s); rho 0.98 "
         "(butterfat); sigma 35 mN/m (emulsion); theta 65 deg; thixotropy 0.5 / 30 s.",
     ),
-    _test_sauce(
+    sauce_row(
         "tahini",
+        "test",
         25.0,
         33.0,
         0.35,
@@ -305,8 +280,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "n 0.35 (~10,000 cP at 10 1/s); rho 1.10; sigma 35 mN/m (oil-continuous); theta "
         "40 deg (oil wets the glaze); thixotropy 0.3 / 40 s.",
     ),
-    _test_sauce(
+    sauce_row(
         "thick_caramel",
+        "test",
         0.0,
         20.5,
         0.95,

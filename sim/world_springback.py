@@ -91,7 +91,7 @@ from ka.dataset_records import Exploration
 from sim.deposit import BeadLiquid, Stroke
 from sim.explore import PAUSE_S, ROTATION_RAD, ROTATION_S, LiquidState, horizontal_depth_m, min_jerk
 from sim.geometry import FILL_GRID, THETA_GRID_RAD, liquid_com_table
-from sim.liquids import TRAIN_SAUCES, WATERY_SAUCES, SauceRheology
+from sim.liquids import TRAIN_SAUCES, WATERY_SAUCES, SauceRheology, sauce_row
 from sim.squeeze import FlowLiquid, SqueezeOutcome
 from sim.world import mean_draws
 
@@ -105,27 +105,11 @@ ML_CM_TO_MM2 = 100.0  # 1 ml/cm = 1000 mm³ / 10 mm
 # ---------------------------------------------------------------------------------------
 
 
-def _test_row(name, tau_y, k, n, rho, sigma, theta, thixo, thixo_t, cv, source) -> SauceRheology:
-    return SauceRheology(
-        name=name,
-        split="test",
-        yield_stress_pa=tau_y,
-        consistency_pa_sn=k,
-        flow_index=n,
-        density_g_ml=rho,
-        surface_tension_n_m=sigma,
-        contact_angle_deg=theta,
-        thixotropy=thixo,
-        thixotropy_time_s=thixo_t,
-        batch_cv=cv,
-        source=source,
-    )
-
-
 # Least to most viscous at 10 1/s.
 TEST_SAUCES: tuple[SauceRheology, ...] = (
-    _test_row(
+    sauce_row(
         "teriyaki_sauce",
+        "test",
         0.0,
         0.15,
         0.98,
@@ -139,8 +123,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "(~140 cP at 10 1/s, between soy sauce and maple syrup); rho 1.15 (salt and sugar); "
         "sigma 50 mN/m; theta 40 deg; no yield stress, no thixotropy (time 1 s a placeholder).",
     ),
-    _test_row(
+    sauce_row(
         "raspberry_coulis",
+        "test",
         3.0,
         9.0,
         0.30,
@@ -154,8 +139,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "shear-thinning (n 0.30) with a small yield stress 3 Pa; K 9 Pa s^n (~2,100 cP at "
         "10 1/s); rho 1.10; sigma 60 mN/m; theta 55 deg; thixotropy 0.2 / 20 s (pulp network).",
     ),
-    _test_row(
+    sauce_row(
         "citrus_fluid_gel",
+        "test",
         12.0,
         6.0,
         0.50,
@@ -169,8 +155,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "tau_y 12 Pa, K 6 Pa s^n, n 0.5 (~3,100 cP at 10 1/s); rho 1.05 (juice base); "
         "sigma 55 mN/m; theta 60 deg; thixotropy 0.4 / 20 s (particle network re-forms).",
     ),
-    _test_row(
+    sauce_row(
         "cane_molasses",
+        "test",
         0.0,
         6.6,
         0.96,
@@ -184,8 +171,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "cP at 10 1/s, within honey's 2-40 Pa s of PHYSICS_NOTES §1); rho 1.40 (~78 Brix); "
         "sigma 65 mN/m; theta 55 deg; no yield stress, no thixotropy (time 1 s a placeholder).",
     ),
-    _test_row(
+    sauce_row(
         "tahini_sauce",
+        "test",
         25.0,
         20.0,
         0.45,
@@ -199,8 +187,9 @@ TEST_SAUCES: tuple[SauceRheology, ...] = (
         "suspension in oil: tau_y 25 Pa, K 20 Pa s^n, n 0.45 (~8,100 cP at 10 1/s); rho 1.10; "
         "sigma 40 mN/m (oil-rich); theta 60 deg (apparent, paste); thixotropy 0.2 / 40 s.",
     ),
-    _test_row(
+    sauce_row(
         "garlic_aioli",
+        "test",
         60.0,
         44.0,
         0.38,
