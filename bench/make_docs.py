@@ -23,6 +23,7 @@ DOC = benchmeta.REPO / "docs" / "benchmarks.md"
 ORDER = (
     "report",
     "worlds",
+    "worlds-calibrated",
     "worlds_selection",
     "jobs_bench",
     "quickstart_install",

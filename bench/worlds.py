@@ -14,7 +14,8 @@ world's cell (``fit.evaluate``). Reports per world and the worst world, and the 
 paper-MLP ratios the issue's targets are written in. ``--calibrate`` also scores the grey-box
 calibrated on each test trial's own squeeze and on another fill's (issue 15 §1), open loop,
 calibrated and oracle side by side. Writes ``bench/results/worlds.json``
-(rendered into ``docs/benchmarks.md`` by ``python bench/make_docs.py``).
+(``bench/results/worlds-calibrated.json`` with ``--calibrate``; rendered into
+``docs/benchmarks.md`` by ``python bench/make_docs.py``).
 
 Honesty rules (issue 13): model code never branches on the world; hyper-parameters are
 chosen on held-out train liquids; the test sauces are looked at only here, to report.
@@ -295,8 +296,9 @@ def _fmt(x: float, digits: int = 3) -> float | None:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     header = benchmeta.start(
-        "worlds",
-        "Cross-world benchmark (issue 13): grey-box vs paper MLP on every world variant",
+        "worlds-calibrated" if args.calibrate else "worlds",
+        "Cross-world benchmark (issue 13): grey-box vs paper MLP on every world variant"
+        + (", and the grey-box calibrated on one squeeze (issue 15)" if args.calibrate else ""),
         "Each world's benchmark collected on that world's simulated cell, every method fitted on its "
         "train liquids, its test sauces (never used in training) scored against the noise-free truth "
         "and the measured curves; 10 cm lines at 5, 10, 15, 20 mm drawn on that world's cell.",
