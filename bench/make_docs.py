@@ -24,6 +24,7 @@ ORDER = (
     "report",
     "worlds",
     "worlds-calibrated",
+    "adapt_bench",
     "worlds_selection",
     "jobs_bench",
     "quickstart_install",

@@ -83,6 +83,28 @@ class Motion:
         )
 
 
+@dataclasses.dataclass(frozen=True)
+class Weighing:
+    """The bottle weighed at rest with the wrist F/T.
+
+    Attributes:
+      mass_g: bottle and liquid, g (NaN when the reading failed).
+      sem_g: its standard error, g: the samples' spread over the root of their number, with
+        the sensor's drift between two weighings added by the cell where it knows it.
+      samples: how many readings were averaged.
+      saturated: a reading hit the sensor's range (the mean is then not a mass).
+    """
+
+    mass_g: float
+    sem_g: float
+    samples: int
+    saturated: bool = False
+
+    @property
+    def usable(self) -> bool:
+        return bool(np.isfinite(self.mass_g) and np.isfinite(self.sem_g) and self.sem_g >= 0 and not self.saturated)
+
+
 class Cell(Protocol):
     """A dispensing cell: an arm holding a squeeze bottle with a two-finger gripper, a
     wrist torque sensor, a scale under the dispensing spot and a plate.

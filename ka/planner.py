@@ -502,7 +502,8 @@ def travel_between(a: PlannedStroke, b: PlannedStroke, after: int, cell: CellCon
     return Travel(after, x, y, z)
 
 
-def _assemble(strokes: Sequence[PlannedStroke], cell: CellConfig, sample_hz: float) -> Plan:
+def assemble_plan(strokes: Sequence[PlannedStroke], cell: CellConfig, sample_hz: float) -> Plan:
+    """The plan of ``strokes`` in order, with a travel move between each two."""
     travel = tuple(travel_between(strokes[i], strokes[i + 1], i, cell) for i in range(len(strokes) - 1))
     return Plan(float(sample_hz), tuple(strokes), travel)
 
@@ -573,7 +574,7 @@ def plan_line(
             f"(drawable half extent {hx:g} × {hy:g} mm inside the margin); shorten the line"
         )
     state = _SauceState(sauce, curves, flow_for_fill, path_mm=length_mm)
-    return _assemble(_plan_path(xy, width_mm, state, cell, 0, sample_hz), cell, sample_hz)
+    return assemble_plan(_plan_path(xy, width_mm, state, cell, 0, sample_hz), cell, sample_hz)
 
 
 def plan_drawing(
@@ -652,7 +653,7 @@ def plan_drawing(
     planned: list[PlannedStroke] = []
     for xy, sauce, width, i in jobs:
         planned.extend(_plan_path(xy, width, states[sauce], cell, i, sample_hz))
-    return _assemble(planned, cell, sample_hz)
+    return assemble_plan(planned, cell, sample_hz)
 
 
 def plan_drawing_file(

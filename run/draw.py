@@ -98,7 +98,7 @@ class DrawOptions:
       argv: the command line as given (kept in the run record).
       jax_cache: use JAX's persistent compilation cache (``ka.jax_cache``), as
         ``python -m run.draw`` does; in-process callers (the tests) leave it off.
-      yes, dry_run, calibrate, allow_unseen, allow_extrapolation, allow_mismatch, realtime:
+      yes, dry_run, calibrate, adapt, allow_unseen, allow_extrapolation, allow_mismatch, realtime:
         the flags of the same names.
     """
 
@@ -129,6 +129,7 @@ class DrawOptions:
     yes: bool = False
     dry_run: bool = False
     calibrate: bool = False
+    adapt: bool = False
     allow_unseen: bool = False
     allow_extrapolation: bool = False
     allow_mismatch: bool = False
@@ -203,6 +204,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="squeeze once over the scale after exploring and calibrate the sauce on it (a greybox model); "
         "the run record also keeps it as a complete ka.dataset/1 trial",
+    )
+    p.add_argument(
+        "--adapt",
+        action="store_true",
+        help="weigh the bottle at rest around every squeeze cycle and plan the rest of the drawing again "
+        "with the sauce's measured flow and fill (docs/running.md, 'Adapting between cycles')",
     )
     p.add_argument(
         "--allow-unseen", action="store_true", help="draw even when the sauce is far outside the training data"
@@ -296,6 +303,7 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
         yes=ns.yes,
         dry_run=ns.dry_run,
         calibrate=ns.calibrate,
+        adapt=_check_adapt(ns, mode),
         allow_unseen=ns.allow_unseen,
         allow_extrapolation=ns.allow_extrapolation,
         allow_mismatch=ns.allow_mismatch,
@@ -418,6 +426,16 @@ def trial_ref(text: str, flag: str) -> tuple[Path, str]:
     return Path(path), trial_id
 
 
+def _check_adapt(ns: argparse.Namespace, mode: str) -> bool:
+    if not ns.adapt:
+        return False
+    if mode == "plan-only":
+        raise UsageError("--adapt weighs the bottle between cycles on a cell; drop it with --plan-only")
+    if ns.resume is not None:
+        raise UsageError("--resume draws the run's last plan as it is; drop --adapt")
+    return True
+
+
 def _calibrate_from(ns: argparse.Namespace, mode: str) -> tuple[Path, str] | None:
     if ns.calibrate_from is None:
         return None
@@ -519,6 +537,7 @@ def make_request(options: DrawOptions, sauces: tuple[str, ...]) -> runner.DrawRe
         allow_unseen=options.allow_unseen,
         allow_extrapolation=options.allow_extrapolation,
         calibrate=options.calibrate,
+        adapt=options.adapt,
     )
 
 

@@ -31,7 +31,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ka.cell import CellFault, GripperFault, Motion, SensorFault
+from ka.cell import CellFault, GripperFault, Motion, SensorFault, Weighing
 from ka.cellconfig import CellConfig
 from ka.config import ConfigError
 from ka.dataset_records import Exploration, Squeeze
@@ -298,6 +298,20 @@ class RobotCell:
                 f"bottle; check the F/T tare (fingers empty at load) and GRAVITY_FORCE_SIGN"
             )
         return float(np.round(mass_g, 1))
+
+    def weigh_at_rest(self, hold_s: float = 1.0) -> Weighing:
+        """The bottle weighed at rest between squeeze cycles (issue 15 §2): still for
+        ``SETTLE_S``, then ``hold_s`` of force readings averaged. A reading that is not finite
+        gives a NaN mass (the runner then keeps its estimate); the standard error is the
+        readings' spread over the root of their number (the sensor's drift is not known
+        here: untested on hardware, docs/hardware.md)."""
+        if self._loaded is None:
+            raise RuntimeError("no bottle loaded: call load_bottle(liquid, fill_ml) first")
+        self._hold(SETTLE_S)
+        grams = np.array([self.gravity_force_n(st) for st in self._hold(hold_s)]) / G_M_S2 * 1000.0
+        if grams.size == 0 or not np.all(np.isfinite(grams)):
+            return Weighing(float("nan"), float("nan"), int(grams.size))
+        return Weighing(float(np.mean(grams)), float(np.std(grams) / np.sqrt(grams.size)), int(grams.size))
 
     def explore(self) -> Exploration:
         """Rotate the exploration joint by ``explore_angle_deg`` in ``explore_rotation_s``

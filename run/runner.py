@@ -34,6 +34,7 @@ from run.safety import Reachable, SafetyError, require_safe
 if TYPE_CHECKING:  # fit.model imports JAX: loaded with the model, not with the runner
     from fit.model import Model, Prediction, SauceCalibration
     from ka.drawing import Drawing
+    from run.adaptation import Adapter
 
 # Feature distance (RMS z-score of the 33-D feature under the model's normaliser) above which
 # a sauce counts as far outside the training data: above what the benchmark's own train and
@@ -74,6 +75,8 @@ class DrawRequest:
       allow_unseen, allow_extrapolation: accept a sauce far from the training data, a width
         outside the stacking curve.
       calibrate: squeeze once over the scale after exploring (a full ka.dataset/1 trial).
+      adapt: weigh the bottle at rest around every cycle and plan the rest of the drawing
+        again with the sauce's updated flow and fill (``run.adaptation``).
     """
 
     sauces: tuple[str, ...]
@@ -85,6 +88,7 @@ class DrawRequest:
     allow_unseen: bool = False
     allow_extrapolation: bool = False
     calibrate: bool = False
+    adapt: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -256,6 +260,27 @@ def predicted_sauce(model: Model, sauce: str, explore: Exploration, total_mass_g
     return ExploredSauce(sauce, explore, total_mass_g, feature, feature_distance(model, feature), prediction, curves)
 
 
+def flow_table(
+    model: Model,
+    feature: np.ndarray,
+    density_g_ml: float,
+    fills_ml: np.ndarray,
+    calibration: SauceCalibration | None = None,
+) -> np.ndarray:
+    """The flow on :data:`fit.model.PLAN_FLOW_T_S` at each of ``fills_ml`` (ml), in one
+    batched prediction (the same exploration, the total mass of each fill): [K, T] ml/s.
+    Between cycles the re-planner reads it instead of calling the model again."""
+    from fit.model import PLAN_FLOW_T_S
+
+    x = np.repeat(np.asarray(feature, float)[None], len(fills_ml), axis=0)
+    x[:, -1] = model.bottle.mass_empty_g + np.maximum(np.asarray(fills_ml, float), 0.0) * density_g_ml
+    if calibration is None:
+        preds = model.predict_features(x, flow_t_s=PLAN_FLOW_T_S)
+    else:
+        preds = model.predict_calibrated(x, [calibration] * len(x), flow_t_s=PLAN_FLOW_T_S)  # type: ignore[attr-defined]
+    return np.array([p.flow_ml_s for p in preds], float)
+
+
 def predict_for_planning(
     model: Model, feature: np.ndarray, calibration: SauceCalibration | None = None
 ) -> tuple[Prediction, SauceCurves]:
@@ -418,19 +443,31 @@ def draw_cycles(
     dry_run: bool,
     done: Sequence[int] = (),
     current_sauce: str | None = None,
-) -> None:
+    adapter: Adapter | None = None,
+) -> Plan:
     """Draw every cycle not in ``done``, in order: travel to the start, squeeze while moving,
-    mark the cycle done. Swaps the bottle (an operator step) when the sauce changes."""
-    travel_after = {tr.after_stroke: tr for tr in plan.travel}
-    todo = [i for i in range(len(plan.strokes)) if i not in set(done)]
-    for i in tqdm(todo, desc="drawing", unit="cycle"):
+    mark the cycle done. Swaps the bottle (an operator step) when the sauce changes. With an
+    ``adapter`` the bottle is weighed around each cycle and the cycles after it are planned
+    again (``run.adaptation``). Returns the plan drawn (the last re-planned one)."""
+    skip = set(done)
+    bar = tqdm(total=len(plan.strokes) - len(skip), desc="drawing", unit="cycle")
+    i = 0
+    while i < len(plan.strokes):
+        if i in skip:
+            i += 1
+            continue
         stroke = plan.strokes[i]
         if stroke.sauce != current_sauce:
             record.log(f"cycle {i}: load the bottle of {stroke.sauce}")
             cell.load_bottle(stroke.sauce, None)
             current_sauce = stroke.sauce
-        if (i - 1) in travel_after:
-            tr = travel_after[i - 1]
+            if adapter is not None:
+                adapter.start(stroke.sauce)
+        elif adapter is not None and stroke.sauce not in adapter.last:
+            adapter.start(stroke.sauce)
+        travel = {tr.after_stroke: tr for tr in plan.travel}
+        if (i - 1) in travel:
+            tr = travel[i - 1]
             cell.travel(np.asarray(tr.x_mm), np.asarray(tr.y_mm), np.asarray(tr.z_mm))
         motion = stroke.motion()
         record.log(
@@ -441,6 +478,13 @@ def draw_cycles(
         record.write_cycle(i, motion, squeeze)
         check_squeeze(i, squeeze)  # a cycle whose bottle slipped is kept but not done: --resume redraws it
         record.mark_cycle_done(i)
+        if adapter is not None:
+            plan = adapter.after_cycle(i, plan)
+            bar.total = len(plan.strokes) - len(skip)
+        bar.update(1)
+        i += 1
+    bar.close()
+    return plan
 
 
 def safe_stop(cell: Cell, record: RunRecord, reason: str) -> None:
@@ -542,6 +586,40 @@ def prepare(
     return explored, plan
 
 
+def make_adapter(
+    cell: Cell,
+    cfg: CellConfig,
+    model: Model,
+    request: DrawRequest,
+    record: RunRecord,
+    hooks: Hooks,
+    explored: Mapping[str, ExploredSauce],
+) -> Adapter:
+    """The run's :class:`run.adaptation.Adapter`: each sauce's fill tracking and the density
+    its weighings are turned into volumes with (the known one where the cell has it, else the
+    model's estimate). Raises RunRefused when a sauce has neither."""
+    from run.adaptation import AdaptationError, Adapter, table_flow
+
+    rho = {
+        name: hooks.true_density_g_ml(name) if hooks.true_density_g_ml else s.prediction.properties.get("density_g_ml")
+        for name, s in explored.items()
+    }
+    refill: dict[str, Callable[[float], np.ndarray] | None] = {}
+    for name, s in explored.items():
+        est = s.prediction.properties.get("density_g_ml")
+        fill = s.curves.fill_ml
+        if est is None or not np.isfinite(est) or fill is None:
+            refill[name] = None
+            continue
+        # The weighed fill may lie above the model's estimate: the table reaches past it.
+        fills = np.linspace(0.0, min(1.25 * fill, model.bottle.capacity_ml), 41)
+        refill[name] = table_flow(fills, flow_table(model, s.feature, est, fills, s.calibration))
+    try:
+        return Adapter.for_run(cell, cfg, request, record, explored, refill, rho, hooks.reachable)
+    except AdaptationError as exc:
+        raise RunRefused(str(exc)) from None
+
+
 def execute(
     cell: Cell,
     cfg: CellConfig,
@@ -557,9 +635,21 @@ def execute(
     fault, a refusal or Ctrl-C: each ends with the cell stopped and ``outcome.json``."""
     status, reason, code = "completed", "drawing finished", EXIT_OK
     try:
+        adapter = None
         if resume_plan is None:
+            if request.adapt:
+                from run.adaptation import can_weigh
+
+                if not can_weigh(cell):
+                    raise BadRequest(
+                        f"--adapt needs a cell that weighs the bottle at rest (weigh_at_rest, docs/cell.md); "
+                        f"{type(cell).__name__} does not: draw without --adapt"
+                    )
             explored, plan = prepare(cell, cfg, model, request, record, hooks)
             lines = summary_lines(explored, plan)
+            if request.adapt:
+                adapter = make_adapter(cell, cfg, model, request, record, hooks, explored)
+                lines.append("adapting: the bottle is weighed at rest around every cycle and the rest re-planned")
             done: list[int] = []
             current = request.sauces[-1]
         else:
@@ -573,7 +663,7 @@ def execute(
         if not hooks.confirm(lines):
             raise RunRefused("not confirmed; nothing was drawn (pass --yes to skip the question)")
         record.log("confirmed")
-        draw_cycles(cell, plan, record, dry_run=request.dry_run, done=done, current_sauce=current)
+        draw_cycles(cell, plan, record, dry_run=request.dry_run, done=done, current_sauce=current, adapter=adapter)
         cell.home()
     except BadRequest as exc:
         status, reason, code = "refused", str(exc), EXIT_BAD_INPUT

@@ -15,7 +15,7 @@ import zlib
 
 import numpy as np
 
-from ka.cell import Motion
+from ka.cell import Motion, Weighing
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE, Bottle, SqueezeProfile
 from ka.dataset_records import Exploration, Squeeze
 from sim.deposit import BeadLiquid, Stroke
@@ -36,6 +36,16 @@ SLIP_DROP_M = 0.01
 SLIP_CATCH_S = 0.02
 # The faults that corrupt the exploration's torque record instead of being raised.
 SIGNAL_FAULTS = ("ft-nan", "ft-saturation", "slip")
+# The wrist F/T weighing a bottle at rest (weigh_at_rest): white noise of one 500 Hz force
+# reading, the arm's ringing after a motion (decaying, at its first mode) seen through a
+# settle time, and the sensor's bias drifting as a random walk between two weighings (a
+# thermal drift of ~0.005 N per squeeze cycle). Newtons; the masses follow at g = 9.81.
+FT_RATE_HZ = 500.0
+FT_FORCE_NOISE_N = 0.1
+FT_RING_N, FT_RING_HZ, FT_RING_DECAY_S = 0.3, 9.0, 0.25
+FT_SETTLE_S = 0.5
+FT_DRIFT_N_PER_WEIGHING = 0.005
+G_M_S2 = 9.81
 
 
 def slip_jolt_n(t_s: np.ndarray, at_s: float, mass_kg: float) -> np.ndarray:
@@ -97,6 +107,10 @@ class SimCell:
         self._state: BottleState | None = None
         self._rack: dict[str, BottleState] = {}  # bottles taken out of the gripper
         self._rng = np.random.default_rng(seed)
+        # The F/T weighing's own stream: weighing at rest draws nothing from the cell's stream,
+        # so every recorded trial stays as it was.
+        self._ft_rng = np.random.default_rng([seed, 0xF7])
+        self._ft_bias_n = 0.0
         self._scale_g = 0.0
         self._gripper_mm = float(squeeze_profile.gripper_mm[0])
         self._last_stroke: tuple[Stroke, float] | None = None
@@ -167,6 +181,23 @@ class SimCell:
         st = self._require_bottle()
         mass = self.bottle.mass_empty_g + st.fill_ml * self.density_g_ml(st.sauce.name)
         return float(np.round(mass + 0.05 * self._rng.standard_normal(), 1))
+
+    def weigh_at_rest(self, hold_s: float = 1.0) -> Weighing:
+        """The bottle weighed with the wrist F/T at rest: ``hold_s`` of 500 Hz force readings
+        averaged after the arm's settle time, with the noise, ringing and drift of the
+        ``FT_*`` constants; the standard error holds the samples' spread and the drift of one
+        step (the sensor's spec, which the estimator cannot see in the samples)."""
+        st = self._require_bottle()
+        n = max(int(round(hold_s * FT_RATE_HZ)), 1)
+        t = FT_SETTLE_S + np.arange(n) / FT_RATE_HZ
+        self._ft_bias_n += FT_DRIFT_N_PER_WEIGHING * float(self._ft_rng.standard_normal())
+        phase = float(self._ft_rng.uniform(0.0, 2.0 * math.pi))
+        ring = FT_RING_N * np.exp(-t / FT_RING_DECAY_S) * np.sin(2.0 * math.pi * FT_RING_HZ * t + phase)
+        mass_g = self.bottle.mass_empty_g + st.fill_ml * self.density_g_ml(st.sauce.name)
+        force = mass_g * G_M_S2 / 1000.0 + self._ft_bias_n + ring + FT_FORCE_NOISE_N * self._ft_rng.standard_normal(n)
+        grams = force / G_M_S2 * 1000.0
+        sem = math.hypot(float(np.std(grams)) / math.sqrt(n), FT_DRIFT_N_PER_WEIGHING / G_M_S2 * 1000.0)
+        return Weighing(float(np.mean(grams)), sem, n)
 
     def explore(self) -> Exploration:
         st = self._require_bottle()

@@ -521,3 +521,51 @@ def test_a_refusal_after_exploring_draws_an_empty_plate_quietly(shared_model, tm
     (run_dir,) = runs.iterdir()
     assert (run_dir / "plate.png").is_file() and (run_dir / "exploration_ketchup.npz").is_file()
     assert not [w for w in recwarn if "No artists with labels" in str(w.message)]
+
+
+# -- adapting between cycles ----------------------------------------------------------------------
+
+
+def test_adapt_weighs_every_cycle_and_draws_the_replanned_rest(model, tmp_path):
+    cell = SimCell(seed=2)
+    request = runner.DrawRequest(sauces=("horseradish_sauce",), line_mm=160.0, width_mm=18.0, adapt=True)
+    record = RunRecord.create(tmp_path / "runs")
+    hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
+    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
+    cycles = json.loads((record.path / "adaptation.json").read_text())["cycles"]
+    plan = read_plan(record.path / "plan.json")
+    assert len(cycles) == len(plan.strokes) >= 3 and [c["cycle"] for c in cycles] == list(range(len(cycles)))
+    assert all(c["used"] and c["measured_ml"] > 0.3 for c in cycles)
+    # The first plan is kept; plan.json is the one drawn (re-planned), every cycle done.
+    initial = read_plan(record.path / "plans" / "initial.json")
+    assert initial.strokes[0].t_s.size == plan.strokes[0].t_s.size  # the first cycle is the first plan's
+    assert [s.dispensed_ml for s in initial.strokes[1:]] != [s.dispensed_ml for s in plan.strokes[1:]]
+    assert json.loads((record.path / "progress.json").read_text())["cycles_done"] == list(range(len(plan.strokes)))
+    # The line is still one 160 mm line, and the weighed fill at the end is the bottle's.
+    assert sum(s.length_mm for s in plan.strokes) == pytest.approx(160.0, abs=1.0)
+    assert cycles[-1]["fill_ml"] == pytest.approx(cell._require_bottle().fill_ml, rel=0.01)
+
+
+def test_adapt_on_a_cell_that_cannot_weigh_is_refused_before_anything_moves(model, tmp_path):
+    class NoScaleCell(SimCell):
+        weigh_at_rest = None  # type: ignore[assignment]
+
+    cell = NoScaleCell(seed=2)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=10.0, adapt=True)
+    record = RunRecord.create(tmp_path / "runs")
+    hooks = runner.Hooks(confirm=lambda lines: True)
+    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == runner.EXIT_BAD_INPUT
+    outcome = json.loads((record.path / "outcome.json").read_text())
+    assert "weighs the bottle at rest" in outcome["reason"] and cell.strokes == []
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--plan-only", "--explore-from", "x.h5:t1", "--out", "p.json", "--adapt"], "drop it with --plan-only"),
+        (["--sim", "--resume", "runs/x", "--adapt"], "drop --adapt"),
+    ],
+)
+def test_adapt_usage_errors(argv, message, capsys):
+    assert _draw(argv + (["--line-mm", "60", "--width-mm", "8"] if "--plan-only" in argv else [])) == 2
+    assert message in capsys.readouterr().err

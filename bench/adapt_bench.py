@@ -1,0 +1,193 @@
+"""Adapting between squeeze cycles (issue 15 §2): a multi-cycle drawing of each test sauce
+drawn open loop and with ``--adapt``, its width per cycle scored against the simulated
+cell's noise-free widths, and the fill estimate at the end against the true fill.
+
+    python bench/adapt_bench.py [--drawing data/drawings/spiral.svg] [--width-mm 10]
+                                [--fill-ml 400] [--seed 0] [--sauces a,b] [--out PATH]
+
+Each run is the runner's (``run.runner.execute``) on a fresh ``SimCell`` of the reference
+world with the shipped model: explore, plan, draw — with ``adapt`` the bottle is weighed at
+rest around each cycle and the rest of the drawing re-planned (``run.adaptation``). Widths
+are the deposit's true widths (``World.stroke_widths_mm``, read when an operator would label
+them), one per mm, scored as the paper does (``fit.metrics.width_score``). The issue's
+targets: the width error of cycles 3 and later at most half that of cycle 1 without
+calibration; the fill estimate at the end within 3 % of the truth; the update ≤ 0.5 s.
+Writes ``bench/results/adapt_bench.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import benchmeta
+import numpy as np
+
+from fit.metrics import width_score
+from fit.model import load_model
+from ka.cellconfig import SIM_CELL
+from ka.drawing import Drawing, load_drawing, order_strokes, place_on_plate
+from run import adaptation, runner
+from run.draw import DEFAULT_MODEL
+from run.record import RunRecord
+from sim.cell import LABEL_DELAY_S, SimCell
+from sim.world import REFERENCE
+
+DRAWINGS = benchmeta.REPO / "data" / "drawings"
+
+
+def cycle_errors_pct(cell: SimCell, target_mm: float) -> list[float]:
+    """The width error of each drawn cycle against the deposit's true widths, %."""
+    out = []
+    for stroke, end_s, bead in cell.strokes:
+        true = cell.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead)
+        s = np.arange(0.0, np.floor(stroke.s_mm[-1]) + 1.0)
+        if s.size < 5:  # a stub of a cycle: no interior to score
+            out.append(float("nan"))
+            continue
+        out.append(width_score(np.interp(s, stroke.s_mm, true), target_mm).error_pct)
+    return out
+
+
+def run_one(model, sauce: str, drawing, width_mm: float, fill_ml: float, seed: int, adapt: bool, runs: Path) -> dict:
+    cell = SimCell(seed=seed)
+    drawing = Drawing(tuple(dataclasses.replace(s, sauce=sauce) for s in drawing.strokes))
+    request = runner.DrawRequest(sauces=(sauce,), drawing=drawing, width_mm=width_mm, fill_ml=fill_ml, adapt=adapt)
+    record = RunRecord.create(runs)
+    hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
+    update_s: list[float] = []
+    real = adaptation.Adapter.after_cycle
+
+    def timed(self, i, plan):
+        t0 = time.perf_counter()
+        try:
+            return real(self, i, plan)
+        finally:
+            update_s.append(time.perf_counter() - t0)
+
+    adaptation.Adapter.after_cycle = timed  # type: ignore[method-assign]
+    try:
+        rc = runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None)
+    finally:
+        adaptation.Adapter.after_cycle = real  # type: ignore[method-assign]
+    true_fill = float(cell._require_bottle().fill_ml)
+    plan = json.loads((record.path / "plan.json").read_text())
+    last = plan["strokes"][-1]
+    if adapt:
+        est_fill = json.loads((record.path / "adaptation.json").read_text())["cycles"][-1]["fill_ml"]
+    else:
+        est_fill = last["fill_before_ml"] - last["dispensed_ml"] if last.get("fill_before_ml") is not None else None
+    return {
+        "rc": rc,
+        "cycle_error_pct": cycle_errors_pct(cell, width_mm),
+        "true_fill_ml": true_fill,
+        "estimated_fill_ml": est_fill,
+        "update_s": update_s,
+    }
+
+
+def _mean(v) -> float:
+    a = np.asarray([x for x in v if x is not None and np.isfinite(x)], float)
+    return float(a.mean()) if a.size else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--drawing", type=Path, default=DRAWINGS / "spiral.svg")
+    p.add_argument("--width-mm", type=float, default=10.0)
+    p.add_argument("--fill-ml", type=float, default=400.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sauces", default=None, help="comma-separated (default: the reference world's test sauces)")
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+    header = benchmeta.start(
+        "adapt_bench",
+        "Adapting between squeeze cycles (issue 15 §2): width per cycle, open loop vs --adapt",
+        f"{args.drawing.name} at {args.width_mm:g} mm from {args.fill_ml:g} ml bottles of each test sauce of the "
+        f"reference world, drawn by the runner on the simulated cell (seed {args.seed}) with the shipped model, "
+        "open loop and with the bottle weighed at rest around each cycle (1 s of F/T) and the rest re-planned; "
+        "widths scored against the deposit's noise-free widths.",
+        argv=None if argv is None else ["bench/adapt_bench.py", *argv],
+    )
+    sauces = args.sauces.split(",") if args.sauces else [s.name for s in REFERENCE.test_sauces]
+    model = load_model(DEFAULT_MODEL)
+    drawing = order_strokes(place_on_plate(load_drawing(args.drawing), SIM_CELL.plate))
+    results: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for sauce in sauces:
+            for adapt in (False, True):
+                r = run_one(model, sauce, drawing, args.width_mm, args.fill_ml, args.seed, adapt, Path(tmp))
+                results.setdefault(sauce, {})["adapt" if adapt else "open"] = r
+                print(
+                    f"{sauce} {'adapt' if adapt else 'open '}: rc {r['rc']}, cycles "
+                    + " ".join(f"{e:.0f}" for e in r["cycle_error_pct"])
+                    + f" %; fill {r['estimated_fill_ml']} vs {r['true_fill_ml']:.1f} ml",
+                    flush=True,
+                )
+    rows, first, later_open, later_adapt, fill_err, updates = [], [], [], [], [], []
+    for sauce, r in results.items():
+        o, a = r["open"]["cycle_error_pct"], r["adapt"]["cycle_error_pct"]
+        fe = 100.0 * abs(r["adapt"]["estimated_fill_ml"] - r["adapt"]["true_fill_ml"]) / r["adapt"]["true_fill_ml"]
+        fo = r["open"]["estimated_fill_ml"]
+        fo_err = 100.0 * abs(fo - r["open"]["true_fill_ml"]) / r["open"]["true_fill_ml"] if fo is not None else None
+        first.append(o[0] if o else float("nan"))
+        later_open.append(_mean(o[2:]))
+        later_adapt.append(_mean(a[2:]))
+        fill_err.append(fe)
+        updates += r["adapt"]["update_s"]
+        rows.append(
+            [
+                sauce,
+                len(o),
+                len(a),
+                round(o[0], 1) if o else None,
+                round(_mean(o[2:]), 1),
+                round(_mean(a[2:]), 1),
+                None if fo_err is None else round(fo_err, 2),
+                round(fe, 2),
+            ]
+        )
+    rows.append(
+        [
+            "all test sauces",
+            None,
+            None,
+            round(_mean(first), 1),
+            round(_mean(later_open), 1),
+            round(_mean(later_adapt), 1),
+            None,
+            round(_mean(fill_err), 2),
+        ]
+    )
+    tables = [
+        benchmeta.table(
+            "Width error per cycle, % of the target (against the true deposit), and the fill estimate at the end",
+            [
+                "sauce",
+                "cycles, open loop",
+                "cycles, adapted",
+                "cycle 1",
+                "cycles 3+, open loop",
+                "cycles 3+, adapted",
+                "fill error at the end, open loop, %",
+                "fill error at the end, adapted, %",
+            ],
+            rows,
+        ),
+        benchmeta.table(
+            "The between-cycle update (weighing's filter update, re-planning the rest, its safety checks), s",
+            ["updates", "median", "worst"],
+            [[len(updates), round(float(np.median(updates)), 3), round(float(np.max(updates)), 3)]] if updates else [],
+        ),
+    ]
+    benchmeta.write(header, tables, {"results": results}, out=args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

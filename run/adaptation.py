@@ -1,0 +1,242 @@
+"""Adapting the plan between squeeze cycles (``run.draw --adapt``, issue 15 §2).
+
+Before a bottle's first cycle and after each of its cycles the arm holds still anyway: the
+cell weighs the bottle at rest (``weigh_at_rest``: the wrist F/T averaged over
+:data:`WEIGH_HOLD_S`), the difference is the volume that came out, and a
+:class:`ka.adapt.FlowScaleFilter` per sauce turns it into the sauce's flow scale. The fill
+is what the weighing says is left. Then the rest of the drawing is planned again with the
+scaled flow at that fill, checked by the same safety checks as the first plan, and drawn.
+
+Every cycle's predicted and weighed volumes and the update are kept in the run record
+(``adaptation.json``); ``plan.json`` is always the plan being drawn (the first one stays as
+``plans/initial.json``), so ``--resume`` draws what was planned last.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ka.adapt import CycleUpdate, FlowScaleFilter, cycle_update, remaining_drawing
+from ka.cell import Cell, Weighing
+from ka.cellconfig import CellConfig
+from ka.drawing import Drawing, DrawingStroke
+from ka.plan import Plan
+from ka.planner import SauceCurves, plan_drawing
+from run.record import RunRecord
+from run.safety import Reachable, require_safe
+
+if TYPE_CHECKING:
+    from run.runner import DrawRequest, ExploredSauce
+
+# How long the F/T is averaged for each weighing, s: with the simulated cell's sensor (0.1 N
+# noise per 500 Hz reading) a 1 s mean has a standard error of about 0.5 g, below the drift
+# between two weighings (bench/adapt_bench.py measures what the estimate then reaches).
+WEIGH_HOLD_S = 1.0
+
+
+class AdaptationError(RuntimeError):
+    """A cell that cannot weigh at rest was asked to adapt."""
+
+
+def can_weigh(cell: Cell) -> bool:
+    """Whether ``cell`` offers ``weigh_at_rest(hold_s) -> Weighing`` (docs/cell.md)."""
+    return callable(getattr(cell, "weigh_at_rest", None))
+
+
+def table_flow(fills_ml: np.ndarray, flows_ml_s: np.ndarray) -> Callable[[float], np.ndarray]:
+    """The flow at a fill read from a table of the model's flows at ``fills_ml`` [K]
+    (increasing, ml) ``flows_ml_s`` [K, T], linear between rows and held beyond them: the
+    model's flow changes smoothly with the fill, and re-planning the rest of a drawing then
+    runs without the model (``runner.flow_table`` makes the table)."""
+    fills = np.asarray(fills_ml, float)
+    flows = np.asarray(flows_ml_s, float)
+
+    def flow(fill_ml: float) -> np.ndarray:
+        j = int(np.clip(np.searchsorted(fills, fill_ml) - 1, 0, fills.size - 2))
+        w = float(np.clip((fill_ml - fills[j]) / max(fills[j + 1] - fills[j], 1e-9), 0.0, 1.0))
+        return (1.0 - w) * flows[j] + w * flows[j + 1]
+
+    return flow
+
+
+def request_drawing(request: DrawRequest, plan: Plan) -> Drawing:
+    """The request's drawing as planned: its own, or the straight line from the first
+    cycle's start to the last one's end."""
+    if request.drawing is not None:
+        return request.drawing
+    first, last = plan.strokes[0], plan.strokes[-1]
+    xy = np.array([[first.x_mm[0], first.y_mm[0]], [last.x_mm[-1], last.y_mm[-1]]])
+    return Drawing((DrawingStroke(xy, first.sauce, request.width_mm),))
+
+
+def _squeezed_ml(stroke) -> float:
+    """The volume a cycle's schedule expects out over the whole squeeze, ml (its flow
+    integrated over its clock)."""
+    if stroke.flow_ml_s is None:
+        return float("nan")
+    return float(np.trapezoid(np.asarray(stroke.flow_ml_s, float), np.asarray(stroke.t_s, float)))
+
+
+@dataclasses.dataclass
+class Adapter:
+    """One run's adaptation state: per sauce its filter, its density (the one the scale
+    turns into volume), the last weighing and how the flow is predicted at a fill.
+
+    Attributes:
+      cell, cfg, request, record: the run's.
+      flow_for_fill: per sauce, the model's flow at a fill (``runner.flow_for_fill``), ml/s
+        on the plan's flow grid.
+      curves: per sauce, the curves the first plan used (the flow is replaced).
+      density_g_ml: per sauce, g/ml.
+      reachable: the arm's reachability check for the re-planned plans.
+      say: where a line for the operator goes.
+    """
+
+    cell: Cell
+    cfg: CellConfig
+    request: DrawRequest
+    record: RunRecord
+    flow_for_fill: Mapping[str, Callable[[float], np.ndarray]]
+    curves: Mapping[str, SauceCurves]
+    density_g_ml: Mapping[str, float]
+    reachable: Reachable | None = None
+    filters: dict[str, FlowScaleFilter] = dataclasses.field(default_factory=dict)
+    last: dict[str, Weighing] = dataclasses.field(default_factory=dict)
+    fill_ml: dict[str, float] = dataclasses.field(default_factory=dict)
+    updates: list[CycleUpdate] = dataclasses.field(default_factory=list)
+
+    @classmethod
+    def for_run(
+        cls,
+        cell: Cell,
+        cfg: CellConfig,
+        request: DrawRequest,
+        record: RunRecord,
+        explored: Mapping[str, ExploredSauce],
+        flow_for_fill: Mapping[str, Callable[[float], np.ndarray] | None],
+        density_g_ml: Mapping[str, float | None],
+        reachable: Reachable | None,
+    ) -> Adapter:
+        """The adapter of a run, or AdaptationError when the cell cannot weigh at rest or a
+        sauce has no density or fill tracking (nothing to turn a weight into a volume)."""
+        if not can_weigh(cell):
+            raise AdaptationError(
+                f"--adapt needs a cell that weighs the bottle at rest (weigh_at_rest, docs/cell.md); "
+                f"{type(cell).__name__} does not: draw without --adapt"
+            )
+        flows, rho = {}, {}
+        for name in explored:
+            f, d = flow_for_fill.get(name), density_g_ml.get(name)
+            if f is None or d is None or not np.isfinite(d) or d <= 0:
+                raise AdaptationError(
+                    f"{name}: adapting needs the sauce's density and fill tracking, which this model does not "
+                    f"give; draw without --adapt or use a greybox model"
+                )
+            flows[name], rho[name] = f, float(d)
+        return cls(cell, cfg, request, record, flows, {k: s.curves for k, s in explored.items()}, rho, reachable)
+
+    def weigh(self, sauce: str) -> Weighing:
+        w = self.cell.weigh_at_rest(WEIGH_HOLD_S)  # type: ignore[attr-defined]
+        self.last[sauce] = w
+        return w
+
+    def start(self, sauce: str) -> None:
+        """Weigh a bottle before its first cycle (or after it was put back)."""
+        w = self.weigh(sauce)
+        self.filters.setdefault(sauce, FlowScaleFilter())
+        if w.usable:
+            self.fill_ml[sauce] = (w.mass_g - self.cell.bottle.mass_empty_g) / self.density_g_ml[sauce]
+        self.record.log(f"{sauce}: weighed {w.mass_g:.1f} ± {w.sem_g:.1f} g at rest before drawing")
+
+    def after_cycle(self, i: int, plan: Plan) -> Plan:
+        """Weigh after cycle ``i`` of ``plan``, update its sauce, and return the plan with the
+        cycles after ``i`` planned again (checked by the safety checks; ``plan`` itself when
+        none are left)."""
+        stroke = plan.strokes[i]
+        sauce = stroke.sauce
+        filt = self.filters.setdefault(sauce, FlowScaleFilter())
+        before = self.last.get(sauce, Weighing(float("nan"), float("nan"), 0))
+        after = self.weigh(sauce)
+        fill_before = stroke.fill_before_ml if stroke.fill_before_ml is not None else float("nan")
+        update = cycle_update(
+            filt,
+            i,
+            sauce,
+            _squeezed_ml(stroke),
+            before,
+            after,
+            self.density_g_ml[sauce],
+            self.cell.bottle.mass_empty_g,
+            self.fill_ml.get(sauce, fill_before),
+        )
+        self.updates.append(update)
+        self.fill_ml[sauce] = update.fill_ml
+        self.record.write_json("adaptation.json", {"cycles": [u.to_json() for u in self.updates]})
+        note = "" if update.used else f" (not used: {update.reason})"
+        self.record.log(
+            f"cycle {i}: weighed {update.measured_ml:.2f} ml out, {update.predicted_ml:.2f} ml predicted{note}; "
+            f"{sauce} flow scale {update.scale_before:.3f} → {update.scale_after:.3f}, fill {update.fill_ml:.0f} ml"
+        )
+        if i + 1 >= len(plan.strokes):
+            return plan
+        return self._replanned(i, plan)
+
+    def _replanned(self, i: int, plan: Plan) -> Plan:
+        """``plan``'s first ``i + 1`` cycles and the rest of the drawing planned again."""
+        from ka.planner import assemble_plan
+
+        nxt = plan.strokes[i + 1]
+        drawing = request_drawing(self.request, plan)
+        rest = remaining_drawing(drawing, nxt.source_stroke, np.array([nxt.x_mm[0], nxt.y_mm[0]]))
+        curves, flows = {}, {}
+        for name, base in self.flow_for_fill.items():
+            scale = self.filters.get(name, FlowScaleFilter()).scale
+            fill = self.fill_ml.get(name, self.curves[name].fill_ml or float("nan"))
+
+            def scaled(fill_ml: float, base=base, scale=scale) -> np.ndarray:
+                return scale * np.asarray(base(fill_ml), float)
+
+            curves[name] = self.curves[name].with_flow(scaled(fill), fill)
+            flows[name] = scaled
+        new = plan_drawing(
+            rest,
+            curves,
+            self.cfg,
+            width_mm=self.request.width_mm,
+            flow_for_fill=flows,
+            allow_extrapolation=self.request.allow_extrapolation,
+            sample_hz=plan.sample_hz,
+        )
+        offset = nxt.source_stroke
+        done = plan.strokes[: i + 1]
+        parts_done = sum(1 for s in done if s.source_stroke == offset)
+        renumbered = [
+            dataclasses.replace(
+                s,
+                source_stroke=s.source_stroke + offset,
+                part=s.part + (parts_done if s.source_stroke == 0 else 0),
+            )
+            for s in new.strokes
+        ]
+        combined = assemble_plan([*done, *renumbered], self.cfg, plan.sample_hz)
+        require_safe(combined, self.cfg, self.reachable)
+        self._keep(i, combined)
+        return combined
+
+    def _keep(self, i: int, plan: Plan) -> None:
+        """``plan.json`` becomes ``plan`` (the first plan kept once as ``plans/initial.json``;
+        what each cycle commanded is in ``cycles/`` already). Written compact: a plan of a
+        whole drawing is megabytes of JSON, and indenting it doubles the time the arm waits."""
+        from ka.files import atomic_write_json
+
+        folder = self.record.path / "plans"
+        folder.mkdir(exist_ok=True)
+        initial = folder / "initial.json"
+        if not initial.exists():
+            initial.write_bytes((self.record.path / "plan.json").read_bytes())
+        atomic_write_json(self.record.path / "plan.json", plan.to_json())
+        self.record.log(f"cycle {i}: the rest planned again: {len(plan.strokes) - i - 1} cycle(s) left")
