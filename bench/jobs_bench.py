@@ -1,7 +1,9 @@
 """Wall time of the small jobs a user runs most, each as its own process (start-up,
 imports and compilation included): planning one line from a recorded exploration
 (``run.draw --plan-only``) and the quick start's heart on the simulated cell
-(``run.draw --sim``). Issue 14's targets on a warm machine: <= 3 s and <= 10 s.
+(``run.draw --sim``), and the first calibrated on the recorded trial's own squeeze
+(``--calibrate-from``). Issue 14's targets on a warm machine: <= 3 s and <= 10 s; issue
+15's calibration <= 5 s per sauce on top of the plan.
 
     python bench/jobs_bench.py [--data data/bench.h5] [--trial t00420] [--repeat 3]
 
@@ -26,12 +28,12 @@ from pathlib import Path
 
 import benchmeta
 
-TARGET_S = {"plan-only": 3.0, "sim-heart": 10.0}
+TARGET_S = {"plan-only": 3.0, "sim-heart": 10.0, "plan-only-calibrated": 8.0}
 
 
 def job_commands(data: Path, trial: str, scratch: Path) -> dict[str, list[str]]:
-    """The two jobs' command lines (arguments after ``python``), writing under ``scratch``."""
-    return {
+    """The jobs' command lines (arguments after ``python``), writing under ``scratch``."""
+    jobs = {
         "plan-only": [
             "-m",
             "run.draw",
@@ -59,6 +61,8 @@ def job_commands(data: Path, trial: str, scratch: Path) -> dict[str, list[str]]:
             str(scratch / "runs"),
         ],
     }
+    jobs["plan-only-calibrated"] = [*jobs["plan-only"], "--calibrate-from", f"{data}:{trial}"]
+    return jobs
 
 
 def timed_run(argv: list[str], env: dict[str, str]) -> float:

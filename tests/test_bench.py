@@ -151,3 +151,22 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
     not_validation.write_text(json.dumps({**run({}, 0.1), "command": "python bench/worlds.py"}))
     assert selection.main([str(not_validation), "--out", str(out)]) == 2
     assert "not bench/worlds.py --validate results" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_adapt_bench_scores_every_cycle_open_loop_and_adapted(bench, tmp_path):
+    out = tmp_path / "adapt.json"
+    argv = ["--sauces", "honey_mustard", "--drawing", "data/drawings/heart.svg", "--width-mm", "15", "--out", str(out)]
+    assert bench("adapt_bench").main(argv) == 0
+    import json
+
+    doc = json.loads(out.read_text())
+    r = doc["details"]["results"]["honey_mustard"]
+    for mode in ("open", "adapt"):
+        assert r[mode]["rc"] == 0 and len(r[mode]["cycle_error_pct"]) >= 2
+        assert all(0 <= e < 200 for e in r[mode]["cycle_error_pct"])
+    # The weighed fill at the end is the bottle's; the update is timed once per cycle.
+    assert abs(r["adapt"]["estimated_fill_ml"] - r["adapt"]["true_fill_ml"]) < 0.03 * r["adapt"]["true_fill_ml"]
+    assert len(r["adapt"]["update_s"]) == len(r["adapt"]["cycle_error_pct"]) and r["open"]["update_s"] == []
+    rows = doc["tables"][0]["rows"]
+    assert [row[0] for row in rows] == ["honey_mustard", "all test sauces"]
