@@ -457,8 +457,9 @@ def synthetic_pairs(
     liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, mass_g, geom)
     angle = full.angle[jnp.asarray(rng.integers(0, full.size, n))]
     total_g = mass_g + geom.bottle_mass_kg * 1000.0
-    feature = jax.jit(jax.vmap(physics.feature, (None, 0, 0, 0)))(model, liquid, angle, total_g)
-    explained = jax.jit(jax.vmap(physics.feature, (None, 0, 0, 0)))(model, real, full.angle, full.feature[:, -1])
+    explore = jax.jit(jax.vmap(physics.feature, (None, 0, 0, 0)))  # one program (a shape each)
+    feature = explore(model, liquid, angle, total_g)
+    explained = explore(model, real, full.angle, full.feature[:, -1])
     spread = np.std(np.asarray(full.feature) - np.asarray(explained), axis=0)
     noisy = np.asarray(feature) + spread * rng.standard_normal(np.shape(feature))
     return jnp.asarray(physics.normaliser(noisy), jnp.float32), raw
