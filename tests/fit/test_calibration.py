@@ -38,6 +38,22 @@ def two_fills(tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="module")
+def shipped():
+    from fit.model import load_model
+
+    return load_model(DEFAULT_MODEL)
+
+
+@pytest.fixture(autouse=True)
+def shared_model(shipped, monkeypatch):
+    """fit.predict loading the module's model (its calibration compiled once) instead of a
+    fresh one per call."""
+    import fit.predict
+
+    monkeypatch.setattr(fit.predict, "load_model", lambda path, method=None: shipped)
+
+
 def _predict(argv):
     return main(parse_args(["--model", str(DEFAULT_MODEL), *argv]))
 
