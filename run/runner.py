@@ -325,12 +325,12 @@ def calibration_lines(sauce: ExploredSauce) -> list[str]:
 
     def change(key: str, unit: str) -> str:
         a, b = c.before.get(key), c.after.get(key)
-        return "?" if a is None or b is None else f"{a:.3g} → {b:.3g} {unit}"
+        return "?" if a is None or b is None else f"{a:.3g} → {b:.3g}" + (f" {unit}" if unit else "")
 
     return [
         f"{sauce.name}: calibrated on the squeeze over the scale ({c.trial_id}): viscosity "
         f"{change('viscosity_cp_at_10_per_s', 'cP')}, yield stress {change('yield_stress_pa', 'Pa')}, "
-        f"flow index {change('flow_index', '')}; its flow explained to "
+        f"flow index {change('flow_index', '')}; the model's miss of that squeeze's flow "
         f"{c.flow_error_before_ml_s:.3f} → {c.flow_error_after_ml_s:.3f} ml/s"
     ]
 
