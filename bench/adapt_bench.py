@@ -104,12 +104,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sauces", default=None, help="comma-separated (default: the reference world's test sauces)")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument(
+        "--drift-log-sd",
+        type=float,
+        default=None,
+        help="the filter's drift per cycle (default ka.adapt.DRIFT_LOG_SD_PER_CYCLE; for choosing it on train sauces)",
+    )
     args = p.parse_args(argv)
+    if args.drift_log_sd is not None:
+        import ka.adapt
+
+        ka.adapt.DRIFT_LOG_SD_PER_CYCLE = args.drift_log_sd
     header = benchmeta.start(
         "adapt_bench",
         "Adapting between squeeze cycles (issue 15 §2): width per cycle, open loop vs --adapt",
         f"{args.drawing.name} at {args.width_mm:g} mm from {args.fill_ml:g} ml bottles of each test sauce of the "
-        f"reference world, drawn by the runner on the simulated cell (seed {args.seed}) with the shipped model, "
+        f"reference world, drawn by the runner on the simulated cell (seed {args.seed} + the sauce's index) with the shipped model, "
         "open loop and with the bottle weighed at rest around each cycle (1 s of F/T) and the rest re-planned; "
         "widths scored against the deposit's noise-free widths.",
         argv=None if argv is None else ["bench/adapt_bench.py", *argv],
@@ -119,9 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     drawing = order_strokes(place_on_plate(load_drawing(args.drawing), SIM_CELL.plate))
     results: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for sauce in sauces:
+        for k, sauce in enumerate(sauces):
             for adapt in (False, True):
-                r = run_one(model, sauce, drawing, args.width_mm, args.fill_ml, args.seed, adapt, Path(tmp))
+                # A cell seed per sauce (the same for both modes): one seed for all would give every
+                # sauce the same F/T noise draws, and so the same weighing errors at the same cycles.
+                r = run_one(model, sauce, drawing, args.width_mm, args.fill_ml, args.seed + k, adapt, Path(tmp))
                 results.setdefault(sauce, {})["adapt" if adapt else "open"] = r
                 print(
                     f"{sauce} {'adapt' if adapt else 'open '}: rc {r['rc']}, cycles "

@@ -110,6 +110,12 @@ class FlowScaleFilter:
         return True, ""
 
 
+def new_filter() -> FlowScaleFilter:
+    """A sauce's filter at its prior, with the module's drift per cycle as it is now (a
+    benchmark may set :data:`DRIFT_LOG_SD_PER_CYCLE` to measure another)."""
+    return FlowScaleFilter(drift_log_sd=DRIFT_LOG_SD_PER_CYCLE)
+
+
 def dispensed_ml(before: Weighing, after: Weighing, density_g_ml: float) -> tuple[float, float]:
     """The volume that left the bottle between two weighings, and its sd, ml (NaN, NaN unless
     both are usable and the density is positive)."""

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ka.adapt import CycleUpdate, FlowScaleFilter, cycle_update, remaining_drawing
+from ka.adapt import CycleUpdate, FlowScaleFilter, cycle_update, new_filter, remaining_drawing
 from ka.cell import Cell, Weighing
 from ka.cellconfig import CellConfig
 from ka.drawing import Drawing, DrawingStroke
@@ -147,7 +147,7 @@ class Adapter:
     def start(self, sauce: str) -> None:
         """Weigh a bottle before its first cycle (or after it was put back)."""
         w = self.weigh(sauce)
-        self.filters.setdefault(sauce, FlowScaleFilter())
+        self.filters.setdefault(sauce, new_filter())
         if w.usable:
             self.fill_ml[sauce] = (w.mass_g - self.cell.bottle.mass_empty_g) / self.density_g_ml[sauce]
         self.record.log(f"{sauce}: weighed {w.mass_g:.1f} ± {w.sem_g:.1f} g at rest before drawing")
@@ -158,7 +158,7 @@ class Adapter:
         none are left)."""
         stroke = plan.strokes[i]
         sauce = stroke.sauce
-        filt = self.filters.setdefault(sauce, FlowScaleFilter())
+        filt = self.filters.setdefault(sauce, new_filter())
         before = self.last.get(sauce, Weighing(float("nan"), float("nan"), 0))
         after = self.weigh(sauce)
         fill_before = stroke.fill_before_ml if stroke.fill_before_ml is not None else float("nan")
