@@ -24,7 +24,7 @@ from ka.adapt import CycleUpdate, FlowScaleFilter, cycle_update, new_filter, rem
 from ka.cell import Cell, Weighing
 from ka.cellconfig import CellConfig
 from ka.drawing import Drawing, DrawingStroke
-from ka.plan import Plan
+from ka.plan import Plan, PlannedStroke
 from ka.planner import SauceCurves, plan_drawing
 from run.record import RunRecord
 from run.safety import Reachable, require_safe
@@ -42,9 +42,15 @@ class AdaptationError(RuntimeError):
     """A cell that cannot weigh at rest was asked to adapt."""
 
 
-def can_weigh(cell: Cell) -> bool:
-    """Whether ``cell`` offers ``weigh_at_rest(hold_s) -> Weighing`` (docs/cell.md)."""
-    return callable(getattr(cell, "weigh_at_rest", None))
+def weighing_refusal(cell: Cell) -> str | None:
+    """Why ``cell`` cannot adapt — it offers no ``weigh_at_rest(hold_s) -> Weighing``
+    (docs/cell.md) — or None when it can."""
+    if callable(getattr(cell, "weigh_at_rest", None)):
+        return None
+    return (
+        f"--adapt needs a cell that weighs the bottle at rest (weigh_at_rest, docs/cell.md); "
+        f"{type(cell).__name__} does not: draw without --adapt"
+    )
 
 
 def table_flow(fills_ml: np.ndarray, flows_ml_s: np.ndarray) -> Callable[[float], np.ndarray]:
@@ -73,7 +79,7 @@ def request_drawing(request: DrawRequest, plan: Plan) -> Drawing:
     return Drawing((DrawingStroke(xy, first.sauce, request.width_mm),))
 
 
-def _squeezed_ml(stroke) -> float:
+def _squeezed_ml(stroke: PlannedStroke) -> float:
     """The volume a cycle's schedule expects out over the whole squeeze, ml (its flow
     integrated over its clock)."""
     if stroke.flow_ml_s is None:
@@ -123,11 +129,9 @@ class Adapter:
     ) -> Adapter:
         """The adapter of a run, or AdaptationError when the cell cannot weigh at rest or a
         sauce has no density or fill tracking (nothing to turn a weight into a volume)."""
-        if not can_weigh(cell):
-            raise AdaptationError(
-                f"--adapt needs a cell that weighs the bottle at rest (weigh_at_rest, docs/cell.md); "
-                f"{type(cell).__name__} does not: draw without --adapt"
-            )
+        refusal = weighing_refusal(cell)
+        if refusal is not None:
+            raise AdaptationError(refusal)
         flows, rho = {}, {}
         for name in explored:
             f, d = flow_for_fill.get(name), density_g_ml.get(name)
@@ -194,7 +198,7 @@ class Adapter:
         rest = remaining_drawing(drawing, nxt.source_stroke, np.array([nxt.x_mm[0], nxt.y_mm[0]]))
         curves, flows = {}, {}
         for name, base in self.flow_for_fill.items():
-            scale = self.filters.get(name, FlowScaleFilter()).scale
+            scale = self.filters[name].scale if name in self.filters else 1.0  # not drawn yet: as predicted
             fill = self.fill_ml.get(name, self.curves[name].fill_ml or float("nan"))
 
             def scaled(fill_ml: float, base=base, scale=scale) -> np.ndarray:

@@ -545,11 +545,7 @@ def prepare(
         cell.load_bottle(sauce, request.fill_ml)
         explored[sauce] = s = explore_sauce(cell, model, cfg, sauce, record, allow_unseen=request.allow_unseen)
         if request.calibrate:
-            rho = (
-                hooks.true_density_g_ml(sauce)
-                if hooks.true_density_g_ml
-                else s.prediction.properties.get("density_g_ml")
-            )
+            rho = sauce_density_g_ml(hooks, s)
             if rho is None:
                 raise RunRefused(
                     f"{sauce}: the model estimates no density, which a calibration trial needs; "
@@ -586,6 +582,15 @@ def prepare(
     return explored, plan
 
 
+def sauce_density_g_ml(hooks: Hooks, sauce: ExploredSauce) -> float | None:
+    """The density a scale or F/T mass of ``sauce`` is turned into volume with, g/ml: the
+    known one where the cell gives it (the simulated cell), else the model's estimate (None
+    when the model has none)."""
+    if hooks.true_density_g_ml is not None:
+        return hooks.true_density_g_ml(sauce.name)
+    return sauce.prediction.properties.get("density_g_ml")
+
+
 def make_adapter(
     cell: Cell,
     cfg: CellConfig,
@@ -600,10 +605,7 @@ def make_adapter(
     model's estimate). Raises RunRefused when a sauce has neither."""
     from run.adaptation import AdaptationError, Adapter, table_flow
 
-    rho = {
-        name: hooks.true_density_g_ml(name) if hooks.true_density_g_ml else s.prediction.properties.get("density_g_ml")
-        for name, s in explored.items()
-    }
+    rho = {name: sauce_density_g_ml(hooks, s) for name, s in explored.items()}
     refill: dict[str, Callable[[float], np.ndarray] | None] = {}
     for name, s in explored.items():
         est = s.prediction.properties.get("density_g_ml")
@@ -638,13 +640,11 @@ def execute(
         adapter = None
         if resume_plan is None:
             if request.adapt:
-                from run.adaptation import can_weigh
+                from run.adaptation import weighing_refusal
 
-                if not can_weigh(cell):
-                    raise BadRequest(
-                        f"--adapt needs a cell that weighs the bottle at rest (weigh_at_rest, docs/cell.md); "
-                        f"{type(cell).__name__} does not: draw without --adapt"
-                    )
+                refusal = weighing_refusal(cell)
+                if refusal is not None:
+                    raise BadRequest(refusal)
             explored, plan = prepare(cell, cfg, model, request, record, hooks)
             lines = summary_lines(explored, plan)
             if request.adapt:
