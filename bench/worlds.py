@@ -197,6 +197,18 @@ def validation_split(ds: Dataset, train_shelf: list[str]) -> Dataset:
     return dataclasses.replace(ds, liquids=liquids, trials=trials)
 
 
+def validation_line_trials(ds: Dataset, fills_ml: list[float]) -> tuple[str, ...]:
+    """The held-out trials of the validation split ``ds`` whose lines are drawn: per held-out
+    liquid, the trial nearest each of ``fills_ml`` (the test sauces' fills), so validation
+    draws as many lines per liquid as the test does."""
+    by_liquid: dict[str, list] = {}
+    for t in ds.trials.values():
+        if ds.liquids[t.liquid].split == "test":
+            by_liquid.setdefault(t.liquid, []).append(t)
+    picked = {min(ts, key=lambda t: abs(t.fill_ml - f)).id for ts in by_liquid.values() for f in fills_ml}
+    return tuple(sorted(picked))
+
+
 def _override(text: str) -> tuple[str, object]:
     from fit.greybox_fit import FitConfig
 
@@ -221,7 +233,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--validate",
         action="store_true",
-        help="score held-out train liquids instead of the test sauces (choosing settings); no lines drawn",
+        help="score held-out train liquids instead of the test sauces (choosing settings); lines are drawn "
+        "at the held-out trials nearest the test sauces' fills",
     )
     p.add_argument("--refine", action="store_true", help="also score the grey-box after test-time refinement")
     p.add_argument(
@@ -310,7 +323,6 @@ def main(argv: list[str] | None = None) -> int:
         fractions=(1.0,),
         quick=args.quick,
         greybox_overrides=tuple(args.greybox),
-        widths_mm=() if args.validate else EvalConfig.widths_mm,
         calibrate=args.calibrate,
     )
     per_world: dict[str, dict] = {}
@@ -321,10 +333,13 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         collect(world, path, args.seed, args.quick, args.liquids)
         ds = load_dataset(path)
+        world_cfg = cfg
         if args.validate:
+            test_fills = sorted({t.fill_ml for t in ds.trials.values() if ds.liquids[t.liquid].split == "test"})
             ds = validation_split(ds, [s.name for s in world_by_name(world).train_sauces])
+            world_cfg = dataclasses.replace(cfg, line_trials=validation_line_trials(ds, test_fills))
         print(f"[{world}] {len(ds.trials)} trials from {path} ({time.perf_counter() - t0:.0f} s)")
-        result = evaluate(ds, cfg, progress=lambda msg, w=world: print(f"[{w}] {msg}", flush=True))
+        result = evaluate(ds, world_cfg, progress=lambda msg, w=world: print(f"[{w}] {msg}", flush=True))
         viscometer = {name: liq.viscosity_cp for name, liq in ds.liquids.items()}
         scores = score_world(result, viscometer)
         if args.refine and "greybox" in result["runs"]:

@@ -88,6 +88,9 @@ class EvalConfig:
     greybox_overrides: tuple[tuple[str, object], ...] = ()
     # Also score the grey-box calibrated on a squeeze (CALIBRATED, CALIBRATED_OTHER_FILL).
     calibrate: bool = False
+    # Draw lines for these test trials only (None: every test trial); the curves are still
+    # scored on all of them. Validation draws on a few fills per held-out liquid.
+    line_trials: tuple[str, ...] | None = None
 
 
 def cell_seed(ds: Dataset) -> int:
@@ -372,11 +375,13 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         t_s, q = runs[method]["plan_flows"][i]
         return SauceCurves(t_s, q, STACKING_WIDTHS_MM, lam), cell_cfg, fixed
 
+    drawn = [i for i, tid in enumerate(test.ids) if cfg.line_trials is None or tid in cfg.line_trials]
     strokes = {}
     for method in (*runs, ORACLE):
-        progress(f"drawing {len(test.ids) * len(cfg.widths_mm)} lines with {method}")
+        progress(f"drawing {len(drawn) * len(cfg.widths_mm)} lines with {method}")
         rows: list[dict] = []
-        for i, tid in enumerate(test.ids):
+        for i in drawn:
+            tid = test.ids[i]
             try:
                 sc, cell_cfg, fixed = line_curves(method, i)
             except ValueError as exc:  # PlanError from SauceCurves: NaN or unusable curves
@@ -414,7 +419,8 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
                 progress(f"data efficiency: {method} on {frac:.0%} of the train trials")
                 run = fit_and_predict(method, ds, subsample(train, frac, cfg.seed), test.ids, cfg)
                 rows = []
-                for i, tid in enumerate(test.ids):
+                for i in drawn:
+                    tid = test.ids[i]
                     lam, _ = monotone_stacking(run["predictions"][i].stacking_ml_cm)
                     t_s, q = run["plan_flows"][i]
                     sc = SauceCurves(t_s, q, STACKING_WIDTHS_MM, lam)

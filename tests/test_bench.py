@@ -92,6 +92,24 @@ def test_worlds_validation_split_hides_the_test_sauces(bench):
     assert "maple_syrup" not in val.liquids
 
 
+def test_worlds_validation_draws_lines_at_the_test_fills_only(bench):
+    """Validation draws lines on each held-out liquid's trials nearest the test sauces' fills
+    (as many per liquid as the test draws), never on a train liquid's."""
+    from ka.dataset_records import Dataset, Liquid, Trial
+
+    worlds = bench("worlds")
+    liquids = {"held": Liquid("held", "test", 1.0, 10.0), "kept": Liquid("kept", "train", 1.0, 10.0)}
+    fills = {"held": [130.0, 204.0, 296.5, 407.5, 500.0], "kept": [204.0, 296.5]}
+    trials = {
+        f"t{liquid}{f:.0f}": Trial(f"t{liquid}{f:.0f}", liquid, f, 0.0, None, None)  # type: ignore[arg-type]
+        for liquid, fs in fills.items()
+        for f in fs
+    }
+    ds = Dataset(None, None, "simulated cell seed 0", liquids, trials)  # type: ignore[arg-type]
+    picked = worlds.validation_line_trials(ds, [200.0, 300.0, 400.0, 500.0])
+    assert picked == ("theld204", "theld296", "theld408", "theld500")
+
+
 @pytest.mark.slow
 def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     """The cross-world benchmark on a few liquids of a quick world: it collects, fits both
