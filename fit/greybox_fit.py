@@ -42,6 +42,9 @@ from physics.params import Geometry, Liquid, LiquidRaw, raw_values
 # when a curve is off by a typical error.
 FLOW_SCALE_ML_S = 0.1
 STACKING_SCALE_ML_CM = 0.02
+# The flow knots of the squeeze's first seconds, s (inclusive): the rapid close, when the flow
+# rises fastest and a short line is laid.
+EARLY_FLOW_T_S = (1.0, 3.0)
 VISCOMETER_SCALE_LOG10 = 0.1  # a viscosity off by 10^0.1 (26 %) costs as much as a typical curve error
 
 
@@ -67,6 +70,10 @@ class FitConfig:
     # Weight of stacking-curve points outside the labelled streams' thickness range (there
     # the measured curve is a straight-line extension, not a measurement).
     stacking_extrapolated_weight: float = 0.0
+    # Weight of the flow knots of EARLY_FLOW_T_S (the rapid close, where a 10 cm line is
+    # drawn) relative to the others' in the flow loss; 3 was worse on every world's held-out
+    # liquids (flow, stacking and width: bench/results/worlds_selection.json).
+    early_flow_weight: float = 1.0
     # Weight of the train liquids' viscometer readings (DATA_FORMAT.md §1: a training label)
     # on the identified and encoded viscosity at 10 1/s, per VISCOMETER_SCALE_LOG10 of error.
     # The defaults below were chosen on held-out train liquids of every world
@@ -98,6 +105,7 @@ class Batch:
     x: jax.Array
     mass_g: jax.Array
     flow: jax.Array
+    flow_weight: jax.Array  # [n, 18] weight of each flow knot in the trial's flow loss
     stack: jax.Array
     stack_mask: jax.Array
     stack_weight: jax.Array
@@ -116,7 +124,9 @@ class Batch:
         return jax.tree_util.tree_map(lambda a: a[idx], self)
 
     @classmethod
-    def of(cls, arrays: TrialArrays, norm: Normaliser, extrapolated_weight: float = 1.0) -> Batch:
+    def of(
+        cls, arrays: TrialArrays, norm: Normaliser, extrapolated_weight: float = 1.0, early_flow_weight: float = 1.0
+    ) -> Batch:
         labelled = (
             np.ones(arrays.stacking_ml_cm.shape, bool) if arrays.stacking_labelled is None else arrays.stacking_labelled
         )
@@ -127,6 +137,7 @@ class Batch:
             x=jnp.asarray(model_inputs(arrays, norm)),
             mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
             flow=jnp.asarray(arrays.flow_ml_s, jnp.float32),
+            flow_weight=jnp.asarray(np.broadcast_to(flow_knot_weights(early_flow_weight), arrays.flow_ml_s.shape)),
             stack=jnp.asarray(np.nan_to_num(arrays.stacking_ml_cm), jnp.float32),
             stack_mask=jnp.asarray(arrays.has_stacking, jnp.float32),
             stack_weight=jnp.asarray(weight, jnp.float32),
@@ -156,11 +167,25 @@ class Physics:
         return slosh.torque_feature(params.slosh, liquid, self.geom, angle, EXPLORE_DT_S, self.ops, total_mass_g)
 
 
+def flow_knot_weights(early_weight: float) -> np.ndarray:
+    """Weights [18] of the flow knots in the flow loss, mean 1: ``early_weight`` times the
+    others' for the knots of :data:`EARLY_FLOW_T_S` (where short lines are drawn)."""
+    w = np.where((FLOW_T_S >= EARLY_FLOW_T_S[0]) & (FLOW_T_S <= EARLY_FLOW_T_S[1]), early_weight, 1.0)
+    return (w / w.mean()).astype(np.float32)
+
+
 def _curve_losses(
-    q: jax.Array, lam: jax.Array, b_flow: jax.Array, b_stack: jax.Array, mask: jax.Array, weight: jax.Array
+    q: jax.Array,
+    lam: jax.Array,
+    b_flow: jax.Array,
+    flow_weight: jax.Array,
+    b_stack: jax.Array,
+    mask: jax.Array,
+    weight: jax.Array,
 ) -> tuple[jax.Array, jax.Array]:
-    """Scaled L1 of one trial's curves; the stacking points weighted by ``weight``."""
-    flow = jnp.mean(jnp.abs(q - b_flow)) / FLOW_SCALE_ML_S
+    """Scaled L1 of one trial's curves; the flow knots weighted by ``flow_weight`` (mean 1),
+    the stacking points by ``weight``."""
+    flow = jnp.mean(flow_weight * jnp.abs(q - b_flow)) / FLOW_SCALE_ML_S
     stack = mask * jnp.sum(weight * jnp.abs(lam - b_stack)) / jnp.maximum(jnp.sum(weight), 1e-6) / STACKING_SCALE_ML_CM
     return flow, stack
 
@@ -352,7 +377,7 @@ def _trial_losses(
     q_phys, lam_phys = jax.vmap(physics.curves, (None, 0))(model, liquid)
     q_res, lam_res = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(model, b.x, q_phys, lam_phys)
     q, lam = jnp.where(use_residuals, q_res, q_phys), jnp.where(use_residuals, lam_res, lam_phys)
-    flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.stack, b.stack_mask, b.stack_weight)
+    flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.flow_weight, b.stack, b.stack_mask, b.stack_weight)
     feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
     recon = jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std, axis=-1)
     residual = jnp.mean((q - q_phys) ** 2, axis=-1) / FLOW_SCALE_ML_S**2 + jnp.mean(
@@ -580,7 +605,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
 
-    full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight)
+    full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
     trainer = train_step(stage_loss(physics, cfg.feature_weight, viscometer_weight=cfg.viscometer_weight))
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
@@ -588,7 +613,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
     train = arrays.subset(~is_held)
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
-    batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight)
+    batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
     synthetic = None
     if cfg.synthetic_liquids > 0:
         synthetic = synthetic_pairs(physics, params, batch, train_raw, cfg.synthetic_liquids, cfg.seed)
@@ -598,7 +623,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
     predict_held: Callable[[greybox.GreyBoxParams], tuple[jax.Array, jax.Array]] | None = None
     if held:
         held_arrays = arrays.subset(is_held)
-        held_batch = Batch.of(held_arrays, norm, cfg.stacking_extrapolated_weight)
+        held_batch = Batch.of(held_arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
 
         @jax.jit
         def held_curves(p):

@@ -386,9 +386,24 @@ def test_stacking_loss_ignores_extrapolated_widths():
     lam = jnp.zeros(10)
     target = jnp.where(jnp.asarray(inside), 0.02, 5.0)  # wildly off outside the labels
     _, stack = gf._curve_losses(
-        jnp.zeros(18), lam, jnp.zeros(18), target, jnp.asarray(1.0), jnp.asarray(inside, jnp.float32)
+        jnp.zeros(18), lam, jnp.zeros(18), jnp.ones(18), target, jnp.asarray(1.0), jnp.asarray(inside, jnp.float32)
     )
     assert float(stack) == pytest.approx(0.02 / gf.STACKING_SCALE_ML_CM)
+
+
+def test_early_flow_knots_weigh_more_in_the_flow_loss():
+    """The knot weights keep a mean of 1 (the loss scale is unchanged) and give the rapid
+    close's knots ``early_flow_weight`` times the others' weight."""
+    w = gf.flow_knot_weights(3.0)
+    early = (FLOW_T_S >= 1.0) & (FLOW_T_S <= 3.0)
+    assert w.mean() == pytest.approx(1.0)
+    assert np.allclose(w[early] / w[~early][0], 3.0) and np.allclose(w[~early], w[~early][0])
+    np.testing.assert_array_equal(gf.flow_knot_weights(1.0), np.ones(18, np.float32))
+    miss_early = jnp.where(jnp.asarray(early), 0.1, 0.0)  # off by 0.1 ml/s on the early knots only
+    flow, _ = gf._curve_losses(
+        miss_early, jnp.ones(10), jnp.zeros(18), jnp.asarray(w), jnp.ones(10), jnp.asarray(0.0), jnp.ones(10)
+    )
+    assert float(flow) == pytest.approx(float(np.mean(w * np.where(early, 0.1, 0.0))) / gf.FLOW_SCALE_ML_S, rel=1e-6)
 
 
 def test_each_liquid_starts_from_the_candidate_that_explains_it():
