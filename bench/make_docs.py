@@ -26,6 +26,7 @@ ORDER = (
     "worlds-calibrated",
     "adapt_bench",
     "worlds_selection",
+    "calibration_selection",
     "jobs_bench",
     "quickstart_install",
     "plan_bench",

@@ -712,7 +712,12 @@ def refine_liquids(
 # Calibration on one squeeze over the scale (issue 15 §1): the measured flow curve weighs
 # as much as the exploration (each term is ~1 at a typical error), and the prior is the
 # refinement's. Of priors 0.003/0.03/0.3, flow weights 1/3, 300/600 steps and lr 0.05/0.1,
-# all within 0.003 ml/s of each other on the shipped model's held-out train liquids.
+# all within 0.003 ml/s of each other on the shipped model's held-out train liquids. 75 steps
+# calibrate the flow as well as 300 on held-out train liquids of every world (at another
+# fill 0.034 / 0.053 / 0.055 against 0.034 / 0.052 / 0.055 ml/s; python
+# bench/calibration_selection.py) in a quarter of the time (one trial, compiled: 0.47 s
+# against 2.0 s), but their stroke width on held-out liquids is not measured yet
+# (bench/worlds.py --validate --calibrate), so 300 stays.
 CALIBRATE_STEPS = 300
 CALIBRATE_FLOW_WEIGHT = 1.0
 CALIBRATE_PRIOR_WEIGHT = REFINE_PRIOR_WEIGHT
@@ -720,8 +725,8 @@ CALIBRATE_PRIOR_WEIGHT = REFINE_PRIOR_WEIGHT
 # model flow, per knot) that is carried into its predictions: the model's shape error
 # carries over to another fill, the scale's noise does not. On held-out train liquids of
 # the three worlds, calibrated at another fill (flow vs truth, ml/s), carrying 0 / 0.5 / 1:
-# reference 0.042 / 0.037 / 0.046, springback 0.059 / 0.053 / 0.062, meniscus 0.067 /
-# 0.054 / 0.067 (the encoder alone 0.104 / 0.118 / 0.103).
+# reference 0.040 / 0.034 / 0.045, springback 0.051 / 0.052 / 0.066, meniscus 0.058 / 0.055 /
+# 0.068 (the encoder alone 0.113 / 0.109 / 0.107; bench/results/calibration_selection.json).
 CALIBRATE_FLOW_CARRY = 0.5
 
 
