@@ -242,6 +242,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="also score the grey-box calibrated on a squeeze: each trial's own, and another fill's",
     )
+    p.add_argument(
+        "--calibrate-steps", type=int, default=None, help="with --calibrate: Adam steps (default: the shipped setting)"
+    )
     p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
     p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
     args = p.parse_args(argv)
@@ -252,6 +255,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     if not args.methods or any(m not in METHODS for m in args.methods):
         p.error(f"--methods: choose from {', '.join(METHODS)}")
+    if args.calibrate_steps is not None and (not args.calibrate or args.calibrate_steps < 1):
+        p.error("--calibrate-steps: a positive number, with --calibrate")
     if args.validate and args.out is None:
         p.error("--validate writes no committed result: give --out PATH")
     return args
@@ -324,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         quick=args.quick,
         greybox_overrides=tuple(args.greybox),
         calibrate=args.calibrate,
+        calibrate_steps=args.calibrate_steps,
     )
     per_world: dict[str, dict] = {}
     for world in args.worlds:
@@ -421,7 +427,13 @@ def main(argv: list[str] | None = None) -> int:
         ),
     ]
     details = {
-        "config": {"seed": args.seed, "quick": args.quick, "greybox": dict(args.greybox), "calibrate": args.calibrate},
+        "config": {
+            "seed": args.seed,
+            "quick": args.quick,
+            "greybox": dict(args.greybox),
+            "calibrate": args.calibrate,
+            "calibrate_steps": args.calibrate_steps,
+        },
         "worlds": per_world,
     }
     benchmeta.write(header, tables, details, out=args.out)

@@ -86,8 +86,10 @@ class EvalConfig:
     # FitConfig fields to change for the grey-box fit, as (name, value) pairs (benchmarks of
     # candidate settings; empty: the shipped configuration).
     greybox_overrides: tuple[tuple[str, object], ...] = ()
-    # Also score the grey-box calibrated on a squeeze (CALIBRATED, CALIBRATED_OTHER_FILL).
+    # Also score the grey-box calibrated on a squeeze (CALIBRATED, CALIBRATED_OTHER_FILL),
+    # with this many steps (None: fit.greybox_fit.CALIBRATE_STEPS).
     calibrate: bool = False
+    calibrate_steps: int | None = None
     # Draw lines for these test trials only (None: every test trial); the curves are still
     # scored on all of them. Validation draws on a few fills per held-out liquid.
     line_trials: tuple[str, ...] | None = None
@@ -247,7 +249,7 @@ def planning_flows(model, preds: list[Prediction], trials: list) -> list[tuple[n
     return [(p.flow_t_s, p.flow_ml_s) for p in fine]
 
 
-def calibrated_runs(run: dict, ds: Dataset, test: TrialArrays) -> dict[str, dict]:
+def calibrated_runs(run: dict, ds: Dataset, test: TrialArrays, steps: int | None = None) -> dict[str, dict]:
     """The grey-box ``run`` calibrated on squeezes: :data:`CALIBRATED` (each test trial on
     its own squeeze record) and :data:`CALIBRATED_OTHER_FILL` (each on the squeeze of the
     trial of its sauce that ``fit.predict.calibration_partners`` picks, at another fill;
@@ -257,7 +259,7 @@ def calibrated_runs(run: dict, ds: Dataset, test: TrialArrays) -> dict[str, dict
     model = run["model"]
     trials = [ds.trials[i] for i in test.ids]
     t0 = time.perf_counter()
-    cals = model.calibrate(trials, [ds.liquids[t.liquid].density_g_ml for t in trials])
+    cals = model.calibrate(trials, [ds.liquids[t.liquid].density_g_ml for t in trials], steps=steps)
     cal_ms = (time.perf_counter() - t0) / len(trials) * 1000.0
     feats = features_of(trials)
     partners = calibration_partners(trials)
@@ -333,7 +335,7 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         runs[method] = fit_and_predict(method, ds, train, test.ids, cfg)
     if cfg.calibrate and "greybox" in runs:
         progress(f"calibrating the {len(test.ids)} test bottles on squeezes")
-        runs.update(calibrated_runs(runs["greybox"], ds, test))
+        runs.update(calibrated_runs(runs["greybox"], ds, test, cfg.calibrate_steps))
 
     # Ground truth for the curve errors: the measured curves; for Simple, measured under its profile.
     flow_truth = {m: test.flow_ml_s for m in cfg.methods}
