@@ -169,36 +169,34 @@ def check_squeeze(cycle: int, squeeze: Squeeze) -> None:
         )
 
 
+def predict_features_with(
+    model: Model, features: np.ndarray, flow_t_s: np.ndarray, calibration: SauceCalibration | None = None
+) -> list[Prediction]:
+    """The predictions for features [n, 33] of one sauce with the flow at ``flow_t_s`` (s):
+    from the exploration alone, or with the sauce's ``calibration``
+    (``fit.model.SauceCalibration``; a grey-box model's ``predict_calibrated``)."""
+    if calibration is None:
+        return model.predict_features(features, flow_t_s=flow_t_s)
+    return model.predict_calibrated(features, [calibration] * len(features), flow_t_s=flow_t_s)  # type: ignore[attr-defined]
+
+
 def predict_sauce(
     model: Model, feature: np.ndarray, flow_t_s: np.ndarray, calibration: SauceCalibration | None = None
 ) -> Prediction:
-    """The prediction for one feature [33] with the flow at ``flow_t_s`` (s): from the
-    exploration alone, or with the sauce's ``calibration`` (``fit.model.SauceCalibration``;
-    a grey-box model's ``predict_calibrated``)."""
-    if calibration is None:
-        return model.predict_features(feature[None], flow_t_s=flow_t_s)[0]
-    return model.predict_calibrated(feature[None], [calibration], flow_t_s=flow_t_s)[0]  # type: ignore[attr-defined]
+    """:func:`predict_features_with` for one feature [33]."""
+    return predict_features_with(model, feature[None], flow_t_s, calibration)[0]
 
 
 def flow_for_fill(
     model: Model, feature: np.ndarray, density_g_ml: float | None, calibration: SauceCalibration | None = None
 ) -> Callable[[float], np.ndarray] | None:
-    """Re-predict the flow curve at another fill: the same exploration feature with the
-    total mass of that fill (the model reads the fill from the mass), with the sauce's
-    ``calibration`` where it has one. None when the model gives no density to convert
-    volume to mass."""
-    from fit.model import PLAN_FLOW_T_S
-
+    """Re-predict the flow curve at another fill (:func:`flow_table` at that one fill), with
+    the sauce's ``calibration`` where it has one. None when the model gives no density to
+    convert volume to mass."""
     if density_g_ml is None or not np.isfinite(density_g_ml):
         return None
-    empty_g = model.bottle.mass_empty_g
-
-    def flow(fill_ml: float) -> np.ndarray:
-        x = np.array(feature, float)
-        x[-1] = empty_g + max(fill_ml, 0.0) * density_g_ml
-        return np.asarray(predict_sauce(model, x, PLAN_FLOW_T_S, calibration).flow_ml_s, float)
-
-    return flow
+    rho = float(density_g_ml)
+    return lambda fill_ml: flow_table(model, feature, rho, np.array([fill_ml], float), calibration)[0]
 
 
 def explore_sauce(
@@ -268,17 +266,14 @@ def flow_table(
     calibration: SauceCalibration | None = None,
 ) -> np.ndarray:
     """The flow on :data:`fit.model.PLAN_FLOW_T_S` at each of ``fills_ml`` (ml), in one
-    batched prediction (the same exploration, the total mass of each fill): [K, T] ml/s.
-    Between cycles the re-planner reads it instead of calling the model again."""
+    batched prediction: the same exploration feature with the total mass of each fill (the
+    model reads the fill from the mass): [K, T] ml/s. Between cycles the re-planner reads it
+    instead of calling the model again."""
     from fit.model import PLAN_FLOW_T_S
 
     x = np.repeat(np.asarray(feature, float)[None], len(fills_ml), axis=0)
     x[:, -1] = model.bottle.mass_empty_g + np.maximum(np.asarray(fills_ml, float), 0.0) * density_g_ml
-    if calibration is None:
-        preds = model.predict_features(x, flow_t_s=PLAN_FLOW_T_S)
-    else:
-        preds = model.predict_calibrated(x, [calibration] * len(x), flow_t_s=PLAN_FLOW_T_S)  # type: ignore[attr-defined]
-    return np.array([p.flow_ml_s for p in preds], float)
+    return np.array([p.flow_ml_s for p in predict_features_with(model, x, PLAN_FLOW_T_S, calibration)], float)
 
 
 def predict_for_planning(
