@@ -26,12 +26,18 @@ def _fmt(x: object, digits: int = 3) -> float | None:
     return None if not isinstance(x, (int, float)) or not np.isfinite(x) else round(float(x), digits)
 
 
-def setting_label(doc: dict) -> str:
+def setting_label(doc: dict, method: str = "greybox") -> str:
     """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs, or the defaults of
-    the commit it ran at (defaults change: the label must say which)."""
-    overrides = doc.get("details", {}).get("config", {}).get("greybox") or {}
+    the commit it ran at (defaults change: the label must say which); a calibrated method's
+    label names it and the calibration's steps where the run set them."""
+    config = doc.get("details", {}).get("config", {})
+    overrides = config.get("greybox") or {}
     commit = (doc.get("run") or {}).get("commit")
-    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or f"defaults of commit {commit}"
+    label = ", ".join(f"{k}={v}" for k, v in overrides.items()) or f"defaults of commit {commit}"
+    if method == "greybox":
+        return label
+    steps = config.get("calibrate_steps")
+    return f"{label}; {method}" + ("" if steps is None else f", {steps} steps")
 
 
 def rows_of(doc: dict) -> list[list]:
@@ -41,7 +47,7 @@ def rows_of(doc: dict) -> list[list]:
         for method, s in w["scores"].items():
             if method == "oracle":
                 continue
-            label = setting_label(doc) if method == "greybox" else "(paper MLP)"
+            label = "(paper MLP)" if method == "paper-mlp" else setting_label(doc, method)
             rows.append(
                 [
                     label,

@@ -713,12 +713,12 @@ def refine_liquids(
 # as much as the exploration (each term is ~1 at a typical error), and the prior is the
 # refinement's. Of priors 0.003/0.03/0.3, flow weights 1/3, 300/600 steps and lr 0.05/0.1,
 # all within 0.003 ml/s of each other on the shipped model's held-out train liquids. 75 steps
-# calibrate the flow as well as 300 on held-out train liquids of every world (at another
-# fill 0.034 / 0.053 / 0.055 against 0.034 / 0.052 / 0.055 ml/s; python
-# bench/calibration_selection.py) in a quarter of the time (one trial, compiled: 0.47 s
-# against 2.0 s), but their stroke width on held-out liquids is not measured yet
-# (bench/worlds.py --validate --calibrate), so 300 stays.
-CALIBRATE_STEPS = 300
+# calibrate as well as 300 on held-out train liquids of every world, in a quarter of the time
+# (one trial, compiled: 0.47 s against 2.0 s): flow at another fill 0.034 / 0.053 / 0.055
+# against 0.034 / 0.052 / 0.055 ml/s (python bench/calibration_selection.py), width at another
+# fill 45.7 / 39.2 / 53.1 against 45.8 / 38.6 / 53.4 % (bench/worlds.py --validate --calibrate
+# [--calibrate-steps 75]; bench/results/worlds_selection.json).
+CALIBRATE_STEPS = 75
 CALIBRATE_FLOW_WEIGHT = 1.0
 CALIBRATE_PRIOR_WEIGHT = REFINE_PRIOR_WEIGHT
 # Share of what the calibrated model still misses of the calibration squeeze (measured −

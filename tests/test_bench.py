@@ -165,6 +165,13 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
         ("(paper MLP)", "meniscus", 0.2),  # once, whichever run had it first
         ("viscometer_weight=1.0", "meniscus", 0.09),
     ]
+    # A calibrated method is labelled as such (with its steps where the run set them).
+    doc = run({}, 0.1)
+    doc["details"]["config"]["calibrate_steps"] = 75
+    doc["details"]["worlds"]["meniscus"]["scores"]["greybox-calibrated"] = {"flow_truth_ml_s": 0.03}
+    assert ["defaults of commit None; greybox-calibrated, 75 steps", "meniscus", 0.03] in [
+        r[:3] for r in selection.rows_of(doc)
+    ]
     not_validation = tmp_path / "test.json"
     not_validation.write_text(json.dumps({**run({}, 0.1), "command": "python bench/worlds.py"}))
     assert selection.main([str(not_validation), "--out", str(out)]) == 2
