@@ -43,9 +43,12 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> 
 def atomic_write_json(path: str | os.PathLike[str], doc: object, *, indent: int | None = None) -> None:
     """Write ``doc`` as JSON to ``path`` atomically (see :func:`atomic_write`)."""
 
+    # json.dumps, not json.dump: dump streams through the pure-Python encoder (chunk by
+    # chunk), dumps runs the C one, ~10x faster on a multi-megabyte plan the arm waits for.
+    text = json.dumps(doc, indent=indent) + "\n"
+
     def write(tmp: str) -> None:
         with open(tmp, "w") as fh:
-            json.dump(doc, fh, indent=indent)
-            fh.write("\n")
+            fh.write(text)
 
     atomic_write(path, write)
