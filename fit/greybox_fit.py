@@ -71,8 +71,9 @@ class FitConfig:
     # the measured curve is a straight-line extension, not a measurement).
     stacking_extrapolated_weight: float = 0.0
     # Weight of the flow knots of EARLY_FLOW_T_S (the rapid close, where a 10 cm line is
-    # drawn) relative to the others' in the flow loss; 3 was worse on every world's held-out
-    # liquids (flow, stacking and width: bench/results/worlds_selection.json).
+    # drawn) relative to the others' in the flow loss; 3 scored worse on every world's held-out
+    # liquids with one fit seed, beyond the spread of fit seeds 0-2 on the reference world only
+    # (bench/results/worlds_selection.json).
     early_flow_weight: float = 1.0
     # Weight of the train liquids' viscometer readings (DATA_FORMAT.md §1: a training label)
     # on the identified and encoded viscosity at 10 1/s, per VISCOMETER_SCALE_LOG10 of error.
