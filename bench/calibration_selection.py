@@ -28,7 +28,7 @@ from pathlib import Path
 
 import benchmeta
 import numpy as np
-from worlds import collect, validation_split
+from worlds import collect, validation_split, world_names
 
 from fit.data import trial_arrays
 from fit.evaluate import cell_seed, explored_cell
@@ -55,10 +55,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--data-dir", type=Path, default=Path("data/worlds"))
     p.add_argument("--out", type=Path, default=None, help="default bench/results/calibration_selection.json")
     args = p.parse_args(argv)
-    args.worlds = [w.strip() for w in args.worlds.split(",") if w.strip()]
-    unknown = [w for w in args.worlds if w not in WORLD_NAMES]
-    if unknown:
-        p.error(f"unknown world(s) {', '.join(unknown)}; known: {', '.join(WORLD_NAMES)}")
+    args.worlds = world_names(p, args.worlds)
     args.steps = [int(s) for s in _floats(args.steps)]
     args.carry = _floats(args.carry)
     if not args.steps or min(args.steps) < 1 or not args.carry:

@@ -209,6 +209,15 @@ def validation_line_trials(ds: Dataset, fills_ml: list[float]) -> tuple[str, ...
     return tuple(sorted(picked))
 
 
+def world_names(p: argparse.ArgumentParser, text: str) -> list[str]:
+    """The worlds of a comma-separated ``--worlds`` value; an unknown one is ``p``'s error."""
+    names = [w.strip() for w in text.split(",") if w.strip()]
+    unknown = [w for w in names if w not in WORLD_NAMES]
+    if unknown:
+        p.error(f"unknown world(s) {', '.join(unknown)}; known: {', '.join(WORLD_NAMES)}")
+    return names
+
+
 def _override(text: str) -> tuple[str, object]:
     from fit.greybox_fit import FitConfig
 
@@ -248,10 +257,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
     p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
     args = p.parse_args(argv)
-    args.worlds = [w.strip() for w in args.worlds.split(",") if w.strip()]
-    unknown = [w for w in args.worlds if w not in WORLD_NAMES]
-    if unknown:
-        p.error(f"unknown world(s) {', '.join(unknown)}; known: {', '.join(WORLD_NAMES)}")
+    args.worlds = world_names(p, args.worlds)
     args.methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     if not args.methods or any(m not in METHODS for m in args.methods):
         p.error(f"--methods: choose from {', '.join(METHODS)}")

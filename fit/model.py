@@ -643,8 +643,9 @@ class GreyBoxModel:
         The stacking curve stays the encoder's: a squeeze measures the flow, not the beads,
         and on held-out train liquids the calibrated parameters' stacking was worse on two
         worlds of three (springback 0.102 → 0.124, meniscus 0.101 → 0.117 ml/cm; reference
-        0.076 → 0.073; ``python bench/calibration_selection.py``). They carry their calibration and no uncertainty band: the bands are
-        calibrated for the encoder's errors, which a calibrated sauce no longer has."""
+        0.076 → 0.073; ``python bench/calibration_selection.py``). They carry their
+        calibration and no uncertainty band: the bands are calibrated for the encoder's
+        errors, which a calibrated sauce no longer has."""
         if len(calibrations) != np.atleast_2d(features).shape[0]:
             raise ModelError(f"{len(calibrations)} calibrations for {np.atleast_2d(features).shape[0]} features")
         raw = np.stack([c.raw for c in calibrations])

@@ -99,7 +99,6 @@ class Adapter:
       curves: per sauce, the curves the first plan used (the flow is replaced).
       density_g_ml: per sauce, g/ml.
       reachable: the arm's reachability check for the re-planned plans.
-      say: where a line for the operator goes.
     """
 
     cell: Cell
