@@ -16,6 +16,7 @@ metric (mean |pred − true| at five evenly spaced points of the x-axis).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -147,13 +148,29 @@ def _end_slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.polyfit(x, y, 1)[0]) if x.size > 2 else float((y[-1] - y[0]) / (x[-1] - x[0]))
 
 
+@functools.lru_cache(maxsize=256)
+def _pchip_of_bytes(x: bytes, y: bytes, y_shape: tuple[int, ...]) -> PchipInterpolator:
+    return PchipInterpolator(
+        np.frombuffer(x, np.float64).copy(), np.frombuffer(y, np.float64).reshape(y_shape).copy(), axis=-1
+    )
+
+
+def _pchip(x: np.ndarray, y: np.ndarray) -> PchipInterpolator:
+    """PCHIP through knots ``x`` [K] and values ``y`` [..., K] (along the last axis),
+    remembered by value: planning a drawing reads the same few curves thousands of times,
+    and building the spline was most of that time (``bench/adapt_bench.py``'s update)."""
+    xa = np.ascontiguousarray(x, np.float64)
+    ya = np.ascontiguousarray(y, np.float64)
+    return _pchip_of_bytes(xa.tobytes(), ya.tobytes(), ya.shape)
+
+
 def _pchip_linear_ends(x: np.ndarray, y: np.ndarray, end_points: int = 2) -> Callable[[np.ndarray], np.ndarray]:
     """PCHIP through (x, y) inside [x0, x_end], straight lines outside from the end knots
     with the least-squares slope of the ``end_points`` knots at that end (2: the secant of
     the end segment). Strictly increasing knots give positive slopes, so the curve stays
     increasing and invertible.
     """
-    pchip = PchipInterpolator(x, y, extrapolate=False)
+    pchip = _pchip(x, y)
     k = max(2, min(end_points, x.size))
     slope_lo = _end_slope(x[:k], y[:k])
     slope_hi = _end_slope(x[-k:], y[-k:])
@@ -294,13 +311,15 @@ def width_at(
     v = np.asarray(vpl_ml_cm, dtype=np.float64)
     if not extrapolate:
         _range_check("volume per length", "ml/cm", v, y[0], y[-1])
-    curve = _pchip_linear_ends(x, y)
-
     seg = np.clip(np.searchsorted(y, v, side="right") - 1, 0, x.size - 2)
+    # The bracketing segment's cubic, c0 t³ + c1 t² + c2 t + c3 in t = w − x[seg], evaluated
+    # directly: the spline's own call costs ~50 µs each, 60 times per query.
+    c = _pchip(x, y).c[:, seg]
     lo, hi = x[seg], x[seg + 1]
     for _ in range(_BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
-        below = curve(mid) < v
+        t = mid - x[seg]
+        below = ((c[0] * t + c[1]) * t + c[2]) * t + c[3] < v
         lo = np.where(below, mid, lo)
         hi = np.where(below, hi, mid)
     inside = 0.5 * (lo + hi)
@@ -338,7 +357,7 @@ def flow_at(
     t = np.asarray(t_s_query, dtype=np.float64)
     if not extrapolate:
         _range_check("time", "s", t, x[0], x[-1])
-    return PchipInterpolator(x, y, axis=-1)(np.clip(t, x[0], x[-1]))
+    return _pchip(x, y)(np.clip(t, x[0], x[-1]))
 
 
 def curve_error(pred_y: np.ndarray, true_y: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:

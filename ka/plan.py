@@ -292,13 +292,35 @@ def write_plan(plan: Plan, path: str | os.PathLike[str], *, overwrite: bool = Fa
         raise PlanError(f"{path} is a directory; give --out the name of a plan file, e.g. {path / 'plan.json'}")
     if path.exists() and not overwrite:
         raise PlanError(f"{path} exists; pass --overwrite to replace it or choose another --out")
-    text = json.dumps(plan.to_json(), allow_nan=False)
+    text = plan_json_bytes(plan)
 
     def write(tmp: str) -> None:
-        with open(tmp, "w", encoding="utf-8") as f:
+        with open(tmp, "wb") as f:
             f.write(text)
 
     atomic_write(path, write)
+
+
+def plan_json_bytes(plan: Plan) -> bytes:
+    """``plan`` as ``ka.plan/1`` JSON (UTF-8, compact). orjson writes a non-finite number as
+    null, which no reader takes for a number: such a plan is refused here instead."""
+    import orjson
+
+    if not math.isfinite(plan.sample_hz):
+        raise PlanError("plan: 'sample_hz' is not finite; the plan cannot be written")
+    items: list[tuple[str, int, PlannedStroke | Travel]] = [
+        *(("stroke", i, s) for i, s in enumerate(plan.strokes)),
+        *(("travel", i, m) for i, m in enumerate(plan.travel)),
+    ]
+    for what, i, item in items:
+        for field in dataclasses.fields(item):
+            value = getattr(item, field.name)
+            if field.name == "predicted_width_mm" or isinstance(value, str) or value is None:
+                continue  # predicted_width_mm: NaN means unknown, and is left out
+            arr = np.asarray(value)
+            if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
+                raise PlanError(f"plan {what} {i}: '{field.name}' is not finite; the plan cannot be written")
+    return orjson.dumps(plan.to_json())
 
 
 def read_plan(path: str | os.PathLike[str]) -> Plan:

@@ -234,12 +234,12 @@ class Adapter:
         """``plan.json`` becomes ``plan`` (the first plan kept once as ``plans/initial.json``;
         what each cycle commanded is in ``cycles/`` already). Written compact: a plan of a
         whole drawing is megabytes of JSON, and indenting it doubles the time the arm waits."""
-        from ka.files import atomic_write_json
+        from ka.plan import write_plan
 
         folder = self.record.path / "plans"
         folder.mkdir(exist_ok=True)
         initial = folder / "initial.json"
         if not initial.exists():
             initial.write_bytes((self.record.path / "plan.json").read_bytes())
-        atomic_write_json(self.record.path / "plan.json", plan.to_json())
+        write_plan(plan, self.record.path / "plan.json", overwrite=True)
         self.record.log(f"cycle {i}: the rest planned again: {len(plan.strokes) - i - 1} cycle(s) left")

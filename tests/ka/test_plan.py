@@ -45,6 +45,27 @@ def test_write_plan_refuses_to_overwrite(tmp_path):
     assert json.loads(path.read_text())["format"] == "ka.plan/1"
 
 
+def test_write_plan_refuses_a_non_finite_plan_and_keeps_the_old_file(tmp_path):
+    import dataclasses
+
+    path = tmp_path / "plan.json"
+    good = plan_line(curves(), CELL, length_mm=50.0, width_mm=10.0, sauce="s")
+    write_plan(good, path)
+    before = path.read_bytes()
+    x = good.strokes[0].x_mm.copy()
+    x[3] = np.nan
+    bad = dataclasses.replace(good, strokes=(dataclasses.replace(good.strokes[0], x_mm=x), *good.strokes[1:]))
+    with pytest.raises(PlanError, match="plan stroke 0: 'x_mm' is not finite"):
+        write_plan(bad, path, overwrite=True)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"]
+    # Unknown predicted widths (NaN) are a plan's normal state: left out, not refused.
+    unknown = dataclasses.replace(
+        good.strokes[0], predicted_width_mm=np.full_like(good.strokes[0].predicted_width_mm, np.nan)
+    )
+    write_plan(dataclasses.replace(good, strokes=(unknown, *good.strokes[1:])), path, overwrite=True)
+    assert "predicted_width_mm" not in json.loads(path.read_text())["strokes"][0]
+
+
 @pytest.mark.parametrize(
     "mutate, message",
     [
