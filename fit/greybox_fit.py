@@ -92,6 +92,11 @@ class FitConfig:
     # that do not describe a world's physics.
     flow_residual_ml_s: float = 1.0
     stacking_residual_log: float = 1.0
+    # Fits with seeds seed, seed + 1, ... averaged (fit.model.EnsembleModel; ``fit.train
+    # --ensemble K``). 3 scored better than its members' mean on every world's held-out
+    # liquids (flow, stacking and width; docs/model.md) but takes three fits' time, beyond
+    # the 60 s a fit is meant to take on a 2-core CPU: 1 stays the default.
+    ensemble_members: int = 1
 
     @property
     def bounds(self) -> greybox.ResidualBounds:

@@ -25,7 +25,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -489,6 +489,13 @@ class GreyBoxModel:
         self._batch: Callable[..., tuple] = jax.jit(jax.vmap(one, (None, 0, 0, None, 0)))
         self.bands = _band_calibration(config)
 
+    def share_compiled(self, other: GreyBoxModel) -> None:
+        """Use ``other``'s compiled programs (a model of the same cell: its parameters are
+        their argument), so an ensemble's members trace and compile the physics once."""
+        check_cell_matches(other.bottle, other.squeeze_profile, self.bottle, self.squeeze_profile)
+        self._one, self._batch = other._one, other._batch
+        self.__dict__["_physics"] = other._physics
+
     def feature_distance(self, features: np.ndarray) -> np.ndarray:
         return rms_z_score(self.normaliser, features)
 
@@ -589,17 +596,7 @@ class GreyBoxModel:
 
         from fit.greybox_fit import CALIBRATE_FLOW_CARRY, CALIBRATE_STEPS, calibrate_liquids
 
-        if len(density_g_ml) != len(trials):
-            raise ModelError(f"calibration: {len(trials)} trials but {len(density_g_ml)} densities")
-        measured = []
-        for t, rho in zip(trials, density_g_ml):
-            if not (np.isfinite(rho) and rho > 0):
-                raise ModelError(f"trial {t.id}: density {rho} g/ml cannot turn its scale record into a flow curve")
-            try:
-                measured.append(measured_flow_curve(t.squeeze.scale_t_s, t.squeeze.scale_mass_g, float(rho)))
-            except ValueError as exc:
-                raise ModelError(f"trial {t.id}: its squeeze gives no flow curve to calibrate on ({exc})") from None
-        flow = np.array(measured, float)
+        flow = squeeze_flows(trials, density_g_ml)
         features, x, mass, angle = self._exploration_inputs(trials)
         steps = CALIBRATE_STEPS if steps is None else steps
         raw = np.asarray(
@@ -668,16 +665,185 @@ class GreyBoxModel:
     def predict(self, trial: Trial, liquid: DatasetLiquid | None = None) -> Prediction:
         """Prediction for one recorded trial (its exploration and total mass; ``liquid``
         is not used)."""
-        try:
-            x = liquid_feature(trial.explore.t_s, trial.explore.torque_nm, trial.total_mass_g)
-        except ValueError as exc:
-            raise ModelError(f"trial {trial.id}: {exc}") from None
-        return self.predict_features(x[None])[0]
+        return self.predict_features(trial_feature(trial)[None])[0]
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
         """Refuse a dataset or cell whose bottle or squeeze profile differs from the
         model's (DESIGN.md: a model is tied to both)."""
         check_cell_matches(self.bottle, self.squeeze_profile, bottle, profile, allow_mismatch)
+
+
+def squeeze_flows(trials: list[Trial], density_g_ml: list[float]) -> np.ndarray:
+    """The measured flow curves of ``trials``' squeezes over the scale, d(scale mass)/dt over
+    ``density_g_ml`` (g/ml, one per trial), ml/s [n, 18]; ModelError naming a trial whose
+    record gives none."""
+    if len(density_g_ml) != len(trials):
+        raise ModelError(f"calibration: {len(trials)} trials but {len(density_g_ml)} densities")
+    measured = []
+    for t, rho in zip(trials, density_g_ml):
+        if not (np.isfinite(rho) and rho > 0):
+            raise ModelError(f"trial {t.id}: density {rho} g/ml cannot turn its scale record into a flow curve")
+        try:
+            measured.append(measured_flow_curve(t.squeeze.scale_t_s, t.squeeze.scale_mass_g, float(rho)))
+        except ValueError as exc:
+            raise ModelError(f"trial {t.id}: its squeeze gives no flow curve to calibrate on ({exc})") from None
+    return np.array(measured, float)
+
+
+# Properties averaged in log space across an ensemble's members: positive, and spread over
+# decades between sauces (the others, yield stress included, which may be 0, are averaged).
+_LOG_MEAN_PROPERTIES = ("viscosity_cp_at_10_per_s", "consistency_pa_sn")
+
+
+def mean_predictions(per_member: Sequence[list[Prediction]]) -> list[Prediction]:
+    """The ensemble's predictions from its members' [k][n]: the mean flow and stacking curves
+    (a mean of increasing stacking curves still increases, so the planner can invert it),
+    the members' properties averaged (:data:`_LOG_MEAN_PROPERTIES` geometrically; None when
+    a member has none), and their bands' rows averaged when every member has one."""
+    out = []
+    for preds in zip(*per_member, strict=True):
+        props: dict[str, float | None] = {}
+        for key in preds[0].properties:
+            values = [p.properties.get(key) for p in preds]
+            if any(v is None for v in values):
+                props[key] = None
+            elif key in _LOG_MEAN_PROPERTIES:
+                props[key] = float(np.exp(np.mean(np.log(np.maximum(np.array(values, float), 1e-30)))))
+            else:
+                props[key] = float(np.mean(np.array(values, float)))
+
+        out.append(
+            dataclasses.replace(
+                preds[0],
+                flow_ml_s=np.mean([p.flow_ml_s for p in preds], axis=0),
+                stacking_ml_cm=np.mean([p.stacking_ml_cm for p in preds], axis=0),
+                properties=props,
+                flow_band_ml_s=_mean_band([p.flow_band_ml_s for p in preds]),
+                stacking_band_ml_cm=_mean_band([p.stacking_band_ml_cm for p in preds]),
+            )
+        )
+    return out
+
+
+def _mean_band(bands: list[np.ndarray | None]) -> np.ndarray | None:
+    """The rows' mean of the members' bands [2, T]; None unless every member has one."""
+    if any(b is None for b in bands):
+        return None
+    return np.mean(np.array(bands, float), axis=0)
+
+
+class EnsembleModel:
+    """Grey-box fits of one dataset with different seeds, averaged (``FitConfig.ensemble_members``).
+
+    Each member is a whole :class:`GreyBoxModel` fitted with its own seed, and so with its
+    own held-out liquids (which judge its early stopping and calibrate its bands), starting
+    points and minibatches; the ensemble predicts the mean of their curves
+    (:func:`mean_predictions`). Averaging removes the part of the error that is the fit
+    seed's, not the model's: on held-out train liquids of every world three members beat the
+    members' mean on flow, stacking and width (docs/model.md). Refinement and calibration run
+    on every member (each its own sauce parameters) and average the results.
+
+    MODEL_DIR: the first member is the directory itself (an older reader loads it alone); the
+    others are ``members/<m>/`` inside it, named by its config.json's ``ensemble_members``.
+    """
+
+    method = "greybox"
+    from_exploration = True
+
+    def __init__(self, members: Sequence[GreyBoxModel]) -> None:
+        if len(members) < 2:
+            raise ModelError(f"an ensemble needs 2 or more members, got {len(members)}")
+        first = members[0]
+        for m in members[1:]:
+            m.share_compiled(first)  # ModelError for a member of another cell
+        self.members = tuple(members)
+        self.config = first.config
+        self.bottle = first.bottle
+        self.squeeze_profile = first.squeeze_profile
+        self.normaliser: Normaliser = first.normaliser
+
+    @property
+    def description(self) -> str:
+        return f"greybox ensemble of {len(self.members)} (kitchen-artist {self.config.version}, encoder only)"
+
+    def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
+        self.members[0].check_cell(bottle, profile, allow_mismatch)
+
+    def feature_distance(self, features: np.ndarray) -> np.ndarray:
+        return np.mean([m.feature_distance(features) for m in self.members], axis=0)
+
+    def predict_features(self, features: np.ndarray, flow_t_s: np.ndarray = FLOW_T_S) -> list[Prediction]:
+        """The members' mean predictions for features [n, 33] (flow at ``flow_t_s``, s)."""
+        return mean_predictions([m.predict_features(features, flow_t_s) for m in self.members])
+
+    def predict(self, trial: Trial, liquid: DatasetLiquid | None = None) -> Prediction:
+        return self.predict_features(trial_feature(trial)[None])[0]
+
+    def predict_refined(self, trials: list[Trial], steps: int | None = None) -> list[Prediction]:
+        """Every member refined on each trial's exploration (:meth:`GreyBoxModel.predict_refined`), averaged."""
+        return mean_predictions([m.predict_refined(trials, steps) for m in self.members])
+
+    def calibrate(
+        self, trials: list[Trial], density_g_ml: list[float], steps: int | None = None
+    ) -> list[SauceCalibration]:
+        """Every member calibrated on each trial (:meth:`GreyBoxModel.calibrate`): one
+        :class:`SauceCalibration` per trial whose ``raw`` [k, 5] and ``flow_offset_ml_s``
+        [k, 18] hold the members' own, with the ensemble's properties and flow errors."""
+        per_member = [m.calibrate(trials, density_g_ml, steps) for m in self.members]
+        flow = squeeze_flows(trials, density_g_ml)
+        features = np.array([trial_feature(t) for t in trials])
+        before = self.predict_features(features)
+        stacked = [
+            dataclasses.replace(
+                cals[0],
+                raw=np.stack([c.raw for c in cals]),
+                flow_offset_ml_s=np.stack([c.flow_offset_ml_s for c in cals]),
+            )
+            for cals in zip(*per_member)
+        ]
+        after = self.predict_calibrated(features, stacked)
+
+        def miss(p: Prediction, q: np.ndarray) -> float:
+            return float(np.nanmean(np.abs(p.flow_ml_s - q)))
+
+        return [
+            dataclasses.replace(
+                c,
+                before=dict(b.properties),
+                after=dict(a.properties),
+                flow_error_before_ml_s=miss(b, flow[i]),
+                flow_error_after_ml_s=miss(a, flow[i]),
+            )
+            for i, (c, b, a) in enumerate(zip(stacked, before, after))
+        ]
+
+    def predict_calibrated(
+        self, features: np.ndarray, calibrations: list[SauceCalibration], flow_t_s: np.ndarray = FLOW_T_S
+    ) -> list[Prediction]:
+        """Each member's :meth:`GreyBoxModel.predict_calibrated` with its own row of the
+        calibrations' ``raw`` and ``flow_offset_ml_s``, averaged; each prediction carries the
+        ensemble's calibration."""
+        k = len(self.members)
+        for c in calibrations:
+            if np.shape(c.raw)[0] != k or np.ndim(c.raw) != 2:
+                raise ModelError(f"calibration of {c.trial_id} is not one of this {k}-member ensemble's")
+        per_member = [
+            m.predict_calibrated(
+                features,
+                [dataclasses.replace(c, raw=c.raw[j], flow_offset_ml_s=c.flow_offset_ml_s[j]) for c in calibrations],
+                flow_t_s,
+            )
+            for j, m in enumerate(self.members)
+        ]
+        return [dataclasses.replace(p, calibration=c) for p, c in zip(mean_predictions(per_member), calibrations)]
+
+
+def trial_feature(trial: Trial) -> np.ndarray:
+    """The 33-D feature of a recorded trial (its exploration and total mass), or ModelError."""
+    try:
+        return liquid_feature(trial.explore.t_s, trial.explore.torque_nm, trial.total_mass_g)
+    except ValueError as exc:
+        raise ModelError(f"trial {trial.id}: {exc}") from None
 
 
 def write_model_dir(out_dir: Path, files: dict[str, bytes | str], *, overwrite: bool = False) -> None:
@@ -692,6 +858,7 @@ def write_model_dir(out_dir: Path, files: dict[str, bytes | str], *, overwrite: 
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         for name, content in files.items():
+            (tmp / name).parent.mkdir(parents=True, exist_ok=True)  # an ensemble's members/<m>/
             if isinstance(content, bytes):
                 (tmp / name).write_bytes(content)
             else:
@@ -787,7 +954,30 @@ def _band_calibration(config: ModelConfig) -> BandCalibration | None:
         raise ModelError(f"{exc}; train the model again") from None
 
 
-def _load_greybox(path: Path, config: ModelConfig) -> GreyBoxModel:
+def _load_greybox(path: Path, config: ModelConfig) -> GreyBoxModel | EnsembleModel:
+    """The grey-box model of MODEL_DIR ``path``: an :class:`EnsembleModel` when its config
+    lists members (``ensemble_members``: folders inside it, which list none themselves)."""
+    model = _load_greybox_member(path, config)
+    members = config.document.get("ensemble_members")
+    if members is None:
+        return model
+    if not isinstance(members, list) or not members or not all(_is_member_dir(m) for m in members):
+        raise ModelError(f"{path}/config.json: 'ensemble_members' must list members/<m> folders; train the model again")
+    loaded = [model]
+    for name in members:
+        member_config = read_config(path / name)
+        if member_config.document.get("ensemble_members") is not None:
+            raise ModelError(f"{path / name}: an ensemble member lists members of its own; train the model again")
+        loaded.append(_load_greybox_member(path / name, member_config))
+    return EnsembleModel(loaded)
+
+
+def _is_member_dir(name: object) -> bool:
+    return isinstance(name, str) and name.startswith("members/") and name[len("members/") :].isdigit()
+
+
+def _load_greybox_member(path: Path, config: ModelConfig) -> GreyBoxModel:
+    """The one grey-box model whose parameters are ``path``/params.msgpack."""
     from flax import serialization
 
     from physics import greybox

@@ -36,8 +36,18 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="use this fraction of the training trials, spread evenly over the liquids (data-efficiency studies)",
     )
     p.add_argument("--fast", action="store_true", help="fewer optimisation steps (tests, demos)")
+    p.add_argument(
+        "--ensemble",
+        type=int,
+        default=None,
+        metavar="K",
+        help="greybox: average K fits with seeds SEED … SEED+K-1 (K times the fit's time; default 1)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.ensemble is not None and (args.ensemble < 1 or args.method != "greybox"):
+        p.error("--ensemble K: a whole number 1 or more, with --method greybox")
+    return args
 
 
 def subsample(arrays, fraction: float, seed: int):
@@ -95,24 +105,38 @@ def fit_model(
     bottle, profile = ds.bottle, ds.squeeze_profile
     if method == "greybox":
         from fit.greybox_fit import fit_greybox
-        from fit.model import GreyBoxModel
+        from fit.model import EnsembleModel, GreyBoxModel
         from physics.params import geometry_of
 
         cfg = greybox_cfg or greybox_config(fast, seed)
+        k = cfg.ensemble_members
+        if not (isinstance(k, int) and k >= 1):
+            raise ModelError(f"ensemble_members {k!r}: give a whole number of fits, 1 or more")
         t0 = time.perf_counter()
-        result = fit_greybox(arrays, geometry_of(bottle, profile), cfg)
-        config = base_config(
-            bottle,
-            profile,
-            result.normaliser,
-            seed,
-            fit=dataclasses.asdict(cfg),
-            holdout_liquids=result.holdout,
-            fit_seconds=round(time.perf_counter() - t0, 2),
-            **({"uncertainty": result.bands.to_json()} if result.bands is not None else {}),
-            **extra,
-        )
-        return GreyBoxModel(result.params, config), greybox_files(result.params, config, result.log, result.sysid)
+        members: list[GreyBoxModel] = []
+        files: dict[str, bytes | str] = {}
+        for m in range(k):
+            # Member m is the fit with seed + m: its own held-out liquids, start and minibatches.
+            member_cfg = dataclasses.replace(cfg, seed=cfg.seed + m)
+            result = fit_greybox(arrays, geometry_of(bottle, profile), member_cfg)
+            config = base_config(
+                bottle,
+                profile,
+                result.normaliser,
+                seed + m,
+                fit=dataclasses.asdict(member_cfg),
+                holdout_liquids=result.holdout,
+                fit_seconds=round(time.perf_counter() - t0, 2),
+                **({"uncertainty": result.bands.to_json()} if result.bands is not None else {}),
+                **({"ensemble_members": [f"members/{j}" for j in range(1, k)]} if m == 0 and k > 1 else {}),
+                **extra,
+            )
+            members.append(GreyBoxModel(result.params, config))
+            prefix = "" if m == 0 else f"members/{m}/"
+            files.update(
+                {prefix + n: c for n, c in greybox_files(result.params, config, result.log, result.sysid).items()}
+            )
+        return (members[0] if k == 1 else EnsembleModel(members)), files
     if method in ("paper-mlp", "pp"):
         from fit.baselines.paper_mlp import EPOCHS, fit_mlp_method
 
@@ -135,12 +159,16 @@ def main(args: argparse.Namespace) -> int:
         ds = load_dataset(args.data)
         arrays = subsample(trial_arrays(ds, "train"), args.fraction, args.seed)
         t0 = time.perf_counter()
+        greybox_cfg = None
+        if args.ensemble is not None:
+            greybox_cfg = dataclasses.replace(greybox_config(args.fast, args.seed), ensemble_members=args.ensemble)
         model, files = fit_model(
             args.method,
             ds,
             arrays,
             seed=args.seed,
             fast=args.fast,
+            greybox_cfg=greybox_cfg,
             train_data={
                 "path": str(args.data),
                 "source": ds.source,
@@ -155,8 +183,11 @@ def main(args: argparse.Namespace) -> int:
         return 2
     extra = ""
     if args.method == "greybox":
-        holdout = model.config.document.get("holdout_liquids") or []
-        extra = f" (hold-out for early stopping: {', '.join(holdout) or 'none'})"
+        members = getattr(model, "members", (model,))
+        holdouts = ["/".join(m.config.document.get("holdout_liquids") or []) or "none" for m in members]
+        extra = f" (hold-out for early stopping: {'; '.join(holdouts)})"
+        if len(members) > 1:
+            extra = f", an ensemble of {len(members)} fits{extra}"
     print(
         f"wrote {args.out}: {args.method} model fitted on {len(arrays.ids)} trials of "
         f"{len(arrays.liquids)} liquids in {seconds:.1f} s{extra}"

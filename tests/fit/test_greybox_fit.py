@@ -476,3 +476,71 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
     raw_gaps = gf.calibrate_liquids(params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, gaps, steps=400)
     assert np.all(np.isfinite(np.asarray(raw_gaps)))
     assert flow_error_at(raw_gaps[0], 0) < 0.05
+
+
+def test_an_ensemble_predicts_its_members_mean_and_round_trips(mini_dataset, tmp_path):
+    """``fit.train --ensemble 2``: two fits with seeds 0 and 1 in one MODEL_DIR (the second
+    under members/1/, itself a loadable model); the ensemble's curves and calibrated curves
+    are its members' means; a damaged member is refused by name; bad K is refused."""
+    from fit.model import EnsembleModel, GreyBoxModel
+    from fit.train import main, parse_args
+
+    out = tmp_path / "ens"
+    assert main(parse_args(["--data", str(mini_dataset), "--out", str(out), "--fast", "--ensemble", "2"])) == 0
+    model = load_model(out)
+    assert isinstance(model, EnsembleModel) and len(model.members) == 2
+    assert "ensemble of 2" in model.description
+    alone = load_model(out / "members" / "1")
+    assert isinstance(alone, GreyBoxModel) and alone.config.seed == 1 and model.members[0].config.seed == 0
+    ds = load_dataset(mini_dataset)
+    trials = list(ds.trials.values())
+    ens = model.predict(trials[0])
+    first, second = (m.predict(trials[0]) for m in model.members)
+    assert not np.allclose(first.flow_ml_s, second.flow_ml_s)  # two different fits
+    np.testing.assert_allclose(second.flow_ml_s, alone.predict(trials[0]).flow_ml_s, rtol=1e-6)
+    np.testing.assert_allclose(ens.flow_ml_s, (first.flow_ml_s + second.flow_ml_s) / 2, rtol=1e-6)
+    np.testing.assert_allclose(ens.stacking_ml_cm, (first.stacking_ml_cm + second.stacking_ml_cm) / 2, rtol=1e-6)
+    visc = [p.properties["viscosity_cp_at_10_per_s"] for p in (first, second)]
+    assert ens.properties["viscosity_cp_at_10_per_s"] == pytest.approx(np.sqrt(visc[0] * visc[1]), rel=1e-6)
+
+    # Calibration: each member its own sauce parameters; the prediction is their mean.
+    density = [ds.liquids[t.liquid].density_g_ml for t in trials[:2]]
+    cals = model.calibrate(trials[:2], density, steps=5)
+    assert cals[0].raw.shape == (2, 5) and cals[0].flow_offset_ml_s.shape == (2, 18)
+    feats = np.array([gf_feature(t) for t in trials[:2]])
+    got = model.predict_calibrated(feats, cals)
+    own = [
+        m.predict_calibrated(
+            feats, [dataclasses.replace(c, raw=c.raw[j], flow_offset_ml_s=c.flow_offset_ml_s[j]) for c in cals]
+        )
+        for j, m in enumerate(model.members)
+    ]
+    np.testing.assert_allclose(got[1].flow_ml_s, (own[0][1].flow_ml_s + own[1][1].flow_ml_s) / 2, rtol=1e-6)
+    assert got[1].calibration is cals[1]
+    assert cals[1].flow_error_after_ml_s == pytest.approx(
+        float(np.nanmean(np.abs(got[1].flow_ml_s - _measured(trials[1], density[1])))), rel=1e-5
+    )
+    single = own[0][0].calibration  # a member's: one row of parameters
+    assert single is not None
+    with pytest.raises(ModelError, match="not one of this 2-member ensemble's"):
+        model.predict_calibrated(feats, [single, single])
+
+    (out / "members" / "1" / "params.msgpack").unlink()
+    with pytest.raises(ModelError, match=r"members/1: missing params\.msgpack"):
+        load_model(out)
+    with pytest.raises(SystemExit):
+        parse_args(["--data", str(mini_dataset), "--out", str(tmp_path / "x"), "--ensemble", "0"])
+    with pytest.raises(SystemExit):
+        parse_args(["--data", str(mini_dataset), "--out", str(tmp_path / "x"), "--ensemble", "2", "--method", "wf"])
+
+
+def gf_feature(trial) -> np.ndarray:
+    from fit.model import trial_feature
+
+    return trial_feature(trial)
+
+
+def _measured(trial, density_g_ml: float) -> np.ndarray:
+    from ka.curves import measured_flow_curve
+
+    return measured_flow_curve(trial.squeeze.scale_t_s, trial.squeeze.scale_mass_g, density_g_ml)
