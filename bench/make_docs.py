@@ -24,6 +24,7 @@ ORDER = (
     "report",
     "worlds",
     "worlds-calibrated",
+    "worlds-ensemble",
     "adapt_bench",
     "worlds_selection",
     "calibration_selection",

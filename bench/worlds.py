@@ -319,10 +319,14 @@ def _fmt(x: float, digits: int = 3) -> float | None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    settings = ", ".join(f"{k}={v}" for k, v in args.greybox)
     header = benchmeta.start(
-        "worlds-calibrated" if args.calibrate else "worlds",
+        # The result's name is its file's stem: a run with other settings written elsewhere
+        # is another result, not a second "worlds" (docs/benchmarks.md renders each).
+        args.out.stem if args.out is not None else "worlds-calibrated" if args.calibrate else "worlds",
         "Cross-world benchmark (issue 13): grey-box vs paper MLP on every world variant"
-        + (", and the grey-box calibrated on one squeeze (issue 15)" if args.calibrate else ""),
+        + (", and the grey-box calibrated on one squeeze (issue 15)" if args.calibrate else "")
+        + (f"; grey-box fitted with {settings}" if settings else ""),
         "Each world's benchmark collected on that world's simulated cell, every method fitted on its "
         "train liquids, its test sauces (never used in training) scored against the noise-free truth "
         "and the measured curves; 10 cm lines at 5, 10, 15, 20 mm drawn on that world's cell.",
