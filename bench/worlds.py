@@ -103,6 +103,7 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
             per_sauce[name] = {"width_error_pct": mean_scores(sel)["error_pct"]}
         entry = {"width_error_pct": width["error_pct"], "width_std_pct": width["std_pct"]}
         entry["lines"], entry["drawn"] = len(rows), len(scores)
+        entry.update(width_band_scores(rows))
         if method != ORACLE:
             c = result["curves"][method]
             q, lam = c["flow_ml_s"], c["stacking_ml_cm"]
@@ -142,6 +143,23 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
             )
         entry["per_sauce"] = per_sauce
         out[method] = entry
+    return out
+
+
+def width_band_scores(rows: list[dict]) -> dict[str, float]:
+    """How often each width-band rule's band (``StrokeResult.width_bands_mm``) holds a drawn
+    line's mean width, and its median half-width as % of the target, over the lines drawn
+    with bands: ``width_band_coverage_<rule>``, ``width_band_half_pct_<rule>``."""
+    out: dict[str, float] = {}
+    drawn = [r["result"] for r in rows if r["result"].score is not None and r["result"].width_bands_mm]
+    for rule in sorted({k for r in drawn for k in r.width_bands_mm}):
+        held, half = [], []
+        for r in drawn:
+            low, high = r.width_bands_mm[rule]
+            held.append(low <= r.score.mean_mm <= high)
+            half.append(100.0 * (high - low) / 2.0 / r.score.target_mm)
+        out[f"width_band_coverage_{rule}"] = float(np.mean(held))
+        out[f"width_band_half_pct_{rule}"] = float(np.median(half))
     return out
 
 
@@ -369,7 +387,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"ml/cm, width {s['width_error_pct']:.1f} %, viscosity {s['viscosity_log10_median']:.2f}, "
                 f"sysid {s['sysid_viscosity_log10_median']:.2f}, fill {s['fill_error_pct']:.1f} %, "
                 f"80 % band holds {s.get('band_coverage_flow', np.nan):.2f} (flow) "
-                f"{s.get('band_coverage_stacking', np.nan):.2f} (stacking)",
+                f"{s.get('band_coverage_stacking', np.nan):.2f} (stacking); width band holds "
+                + ", ".join(
+                    f"{s[k]:.2f} ({k.removeprefix('width_band_coverage_')}, ±"
+                    f"{s[k.replace('coverage', 'half_pct')]:.0f} %)"
+                    for k in s
+                    if k.startswith("width_band_coverage_")
+                ),
                 flush=True,
             )
             if "refined" in s:

@@ -168,12 +168,16 @@ class StrokeResult:
     warnings: list[str]
     error: str | None
     deposit: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # per cycle: x_mm, y_mm, true width_mm
+    # The width band of the line's first cycle under each ka.uncertainty.WIDTH_BAND_RULES,
+    # (low, high) mm; empty for curves without bands.
+    width_bands_mm: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
 
 
 def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> StrokeResult:
     """Plan a 10 cm line with ``curves`` and draw it on a copy of ``cell``."""
     from ka.plan import PlanError
     from ka.planner import plan_line
+    from ka.uncertainty import WIDTH_BAND_RULES, width_band_mm
     from sim.cell import LABEL_DELAY_S
 
     try:
@@ -193,7 +197,17 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
         st, end_s, bead = c.strokes[-1]
         deposit.append((st.x_mm, st.y_mm, c.world.stroke_widths_mm(st, end_s + LABEL_DELAY_S, bead)))
         c.travel(np.array([stroke.x_mm[-1]]), np.array([stroke.y_mm[-1]]), np.array([40.0]))
-    return StrokeResult(width_score(np.concatenate(widths), width_mm), len(plan.strokes), warnings, None, deposit)
+    first = plan.strokes[0]
+    window = None if first.t_start_s is None or first.t_stop_s is None else (first.t_start_s, first.t_stop_s)
+    bands = {rule: width_band_mm(curves, width_mm, during_s=window, rule=rule) for rule in WIDTH_BAND_RULES}
+    return StrokeResult(
+        width_score(np.concatenate(widths), width_mm),
+        len(plan.strokes),
+        warnings,
+        None,
+        deposit,
+        {rule: band for rule, band in bands.items() if band is not None},
+    )
 
 
 # -- fitting and predicting ------------------------------------------------------------

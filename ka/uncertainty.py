@@ -114,8 +114,20 @@ def _increasing_edge(edge: np.ndarray, curve: np.ndarray, *, low: bool) -> np.nd
 WIDTH_BAND_CEILING = 2.0
 
 
+# How the flow's and the stacking curve's bands combine into the width's (width_band_mm).
+WIDTH_BAND_RULES = ("extremes", "quadrature")
+WIDTH_BAND_RULE = "extremes"
+# Widths below this are read as this in the quadrature rule's logarithms, mm (a linear
+# reading far below the curve can reach 0).
+_WIDTH_FLOOR_MM = 0.1
+
+
 def width_band_mm(
-    curves: SauceCurves, target_width_mm: float, *, during_s: tuple[float, float] | None = None
+    curves: SauceCurves,
+    target_width_mm: float,
+    *,
+    during_s: tuple[float, float] | None = None,
+    rule: str = WIDTH_BAND_RULE,
 ) -> tuple[float, float] | None:
     """The :data:`BAND_LEVEL` band of the width drawn at ``target_width_mm``, mm, as (low,
     high) mm; None when the curves have no band.
@@ -132,7 +144,15 @@ def width_band_mm(
     at :data:`WIDTH_BAND_CEILING` times the curve's widest width: a nearly flat band edge read
     linearly gives widths no bead reaches). A curve without one of the two bands takes that
     one as exact.
+
+    ``rule`` "extremes" is the above: both curves at their band's edge at once, a band that
+    holds more than :data:`BAND_LEVEL` when the two errors are independent. "quadrature"
+    takes each band alone (the flow's on the predicted stacking curve, the stacking curve's
+    at the predicted flow) and adds their log-width deviations in quadrature, the band of a
+    sum of two independent errors: w·exp(±√(d_q² + d_λ²)).
     """
+    if rule not in WIDTH_BAND_RULES:
+        raise ValueError(f"width band rule {rule!r}: choose one of {', '.join(WIDTH_BAND_RULES)}")
     if curves.flow_band_ml_s is None and curves.stacking_band_ml_cm is None:
         return None
     ratio_low, ratio_high = flow_ratio_band(curves, during_s)
@@ -143,8 +163,22 @@ def width_band_mm(
         lam_low = _increasing_edge(curves.stacking_band_ml_cm[0], lam, low=True)
         lam_high = _increasing_edge(curves.stacking_band_ml_cm[1], lam, low=False)
     laid_ml_cm = curves.vpl_for_width(target_width_mm)
-    widest = float(width_at(laid_ml_cm * ratio_high, curves.widths_mm, lam_low, extrapolate=True))
-    narrowest = float(width_at(laid_ml_cm * ratio_low, curves.widths_mm, lam_high, extrapolate=True))
+    if rule == "extremes":
+        widest = float(width_at(laid_ml_cm * ratio_high, curves.widths_mm, lam_low, extrapolate=True))
+        narrowest = float(width_at(laid_ml_cm * ratio_low, curves.widths_mm, lam_high, extrapolate=True))
+    else:
+
+        def log_width(vpl_ml_cm: float, curve: np.ndarray) -> float:
+            w = float(width_at(vpl_ml_cm, curves.widths_mm, curve, extrapolate=True))
+            return float(np.log(max(w, _WIDTH_FLOOR_MM)))
+
+        nominal = log_width(laid_ml_cm, lam)
+        flow_up = log_width(laid_ml_cm * ratio_high, lam) - nominal
+        flow_down = nominal - log_width(laid_ml_cm * ratio_low, lam)
+        stacking_up = log_width(laid_ml_cm, lam_low) - nominal
+        stacking_down = nominal - log_width(laid_ml_cm, lam_high)
+        widest = float(np.exp(nominal + np.hypot(flow_up, stacking_up)))
+        narrowest = float(np.exp(nominal - np.hypot(flow_down, stacking_down)))
     ceiling_mm = WIDTH_BAND_CEILING * float(curves.widths_mm[-1])
     return min(max(narrowest, 0.0), ceiling_mm), min(max(widest, 0.0), ceiling_mm)
 

@@ -7,6 +7,7 @@ import importlib
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parent.parent / "bench"
@@ -108,6 +109,28 @@ def test_worlds_validation_draws_lines_at_the_test_fills_only(bench):
     ds = Dataset(None, None, "simulated cell seed 0", liquids, trials)  # type: ignore[arg-type]
     picked = worlds.validation_line_trials(ds, [200.0, 300.0, 400.0, 500.0])
     assert picked == ("theld204", "theld296", "theld408", "theld500")
+
+
+def test_worlds_scores_how_often_each_width_band_rule_holds_the_drawn_width(bench):
+    from fit.evaluate import StrokeResult
+    from fit.metrics import width_score
+
+    def line(mean_mm: float, bands: dict) -> dict:
+        return {"result": StrokeResult(width_score(np.full(100, mean_mm), 10.0), 1, [], None, [], bands)}
+
+    rows = [
+        line(11.0, {"extremes": (5.0, 20.0), "quadrature": (8.0, 12.0)}),
+        line(14.0, {"extremes": (5.0, 20.0), "quadrature": (8.0, 12.0)}),
+        line(9.0, {}),  # curves without bands: not counted
+        {"result": StrokeResult(None, 0, [], "refused", [], {"extremes": (1.0, 2.0)})},  # not drawn
+    ]
+    got = bench("worlds").width_band_scores(rows)
+    assert got == {
+        "width_band_coverage_extremes": 1.0,
+        "width_band_half_pct_extremes": 75.0,
+        "width_band_coverage_quadrature": 0.5,
+        "width_band_half_pct_quadrature": 20.0,
+    }
 
 
 @pytest.mark.slow

@@ -76,6 +76,24 @@ def test_both_bands_together_are_wider_than_either():
     assert both[0] < min(flow[0], stack[0]) and both[1] > max(flow[1], stack[1])
 
 
+def test_the_quadrature_rule_adds_the_two_bands_log_deviations_in_quadrature():
+    flow = width_band_mm(banded(0.2, 0.0), 10.0)
+    stack = width_band_mm(banded(0.0, 0.1), 10.0)
+    both = width_band_mm(banded(0.2, 0.1), 10.0, rule="quadrature")
+    extremes = width_band_mm(banded(0.2, 0.1), 10.0)
+    up = np.hypot(np.log(flow[1] / 10.0), np.log(stack[1] / 10.0))
+    down = np.hypot(np.log(10.0 / flow[0]), np.log(10.0 / stack[0]))
+    assert both[1] == pytest.approx(10.0 * np.exp(up), rel=1e-4)
+    assert both[0] == pytest.approx(10.0 * np.exp(-down), rel=1e-4)
+    # Narrower than both edges at once, wider than either band alone.
+    assert extremes[0] < both[0] < min(flow[0], stack[0]) and max(flow[1], stack[1]) < both[1] < extremes[1]
+    # With one band the rules agree.
+    one = width_band_mm(banded(0.2, 0.0), 10.0, rule="quadrature")
+    assert one == pytest.approx(flow, rel=1e-4)
+    with pytest.raises(ValueError, match="width band rule 'sum'"):
+        width_band_mm(banded(0.2, 0.1), 10.0, rule="sum")
+
+
 def test_a_band_open_only_at_the_flow_onset_barely_moves_the_width():
     # Low edge 0 during the first 0.5 s, where q is near 0: the pointwise ratio is 0 there,
     # but the line laid then is a few mm; the flow-weighted ratio stays near 1.
