@@ -246,21 +246,22 @@ def fit_and_predict(method: str, ds: Dataset, train: TrialArrays, test_ids: list
         "predictions": preds,
         "fit_s": fit_s,
         "predict_ms": predict_ms,
-        "plan_flows": planning_flows(model, preds, trials),
+        **planning_flows(model, preds, trials),
         # The identified parameters of the train liquids (grey-box), by name.
         "sysid": json.loads(files["sysid.json"]) if "sysid.json" in files else None,
     }
 
 
-def planning_flows(model, preds: list[Prediction], trials: list) -> list[tuple[np.ndarray, np.ndarray]]:
+def planning_flows(model, preds: list[Prediction], trials: list) -> dict[str, list]:
     """The flow curve each line is planned with, as ``run.draw`` plans: on the fine
     :data:`fit.model.PLAN_FLOW_T_S` where the model computes it (grey-box: its physics), else
-    its 1 s knots (the planner joins them with PCHIP). [(t_s, ml/s)] per trial."""
-    if model.method != "greybox":
-        return [(p.flow_t_s, p.flow_ml_s) for p in preds]
-    feats = features_of(trials)
-    fine = model.predict_features(feats, flow_t_s=PLAN_FLOW_T_S)
-    return [(p.flow_t_s, p.flow_ml_s) for p in fine]
+    its 1 s knots (the planner joins them with PCHIP). ``plan_flows``: [(t_s, ml/s)] per
+    trial; ``plan_flow_bands``: the flow's band on the same times [2, T] ml/s, or None."""
+    fine = preds if model.method != "greybox" else model.predict_features(features_of(trials), flow_t_s=PLAN_FLOW_T_S)
+    return {
+        "plan_flows": [(p.flow_t_s, p.flow_ml_s) for p in fine],
+        "plan_flow_bands": [p.flow_band_ml_s for p in fine],
+    }
 
 
 def calibrated_runs(run: dict, ds: Dataset, test: TrialArrays, steps: int | None = None) -> dict[str, dict]:
@@ -389,7 +390,13 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         if method == "simple":
             cell_cfg = dataclasses.replace(planner_cell, squeeze_profile=runs[method]["model"].squeeze_profile)
         t_s, q = runs[method]["plan_flows"][i]
-        return SauceCurves(t_s, q, STACKING_WIDTHS_MM, lam), cell_cfg, fixed
+        # The bands as run.draw plans with them (the planner's width band; the motion is the same).
+        flow_band = runs[method].get("plan_flow_bands", [None] * len(test.ids))[i]
+        stacking_band = p.stacking_band_ml_cm if flow_band is not None else None
+        curves = SauceCurves(
+            t_s, q, STACKING_WIDTHS_MM, lam, flow_band_ml_s=flow_band, stacking_band_ml_cm=stacking_band
+        )
+        return curves, cell_cfg, fixed
 
     drawn = [i for i, tid in enumerate(test.ids) if cfg.line_trials is None or tid in cfg.line_trials]
     strokes = {}
