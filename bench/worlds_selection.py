@@ -61,6 +61,8 @@ def rows_of(doc: dict) -> list[list]:
                     _fmt(s.get("band_coverage_stacking"), 2),
                     _fmt(s.get("band_scale_for_level_flow"), 2),
                     _fmt(s.get("band_scale_for_level_stacking"), 2),
+                    _fmt(s.get("width_band_coverage_extremes"), 2),
+                    _fmt(s.get("width_band_coverage_quadrature"), 2),
                 ]
             )
     return rows
@@ -106,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         "band coverage, stacking",
         "band widening needed, flow",
         "band widening needed, stacking",
+        "width band holds the drawn width (extremes rule; empty: not scored)",
+        "width band holds the drawn width (quadrature rule)",
     ]
     details = {"runs": [{k: d[k] for k in ("command", "machine", "run") if k in d} for d in docs]}
     table = benchmeta.table("Validation (held-out train liquids) per setting and world", columns, rows)

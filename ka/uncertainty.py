@@ -115,6 +115,9 @@ WIDTH_BAND_CEILING = 2.0
 
 
 # How the flow's and the stacking curve's bands combine into the width's (width_band_mm).
+# On held-out train liquids of the three worlds the extremes' band held 0.77 / 1.00 / 0.86 of
+# the drawn lines' mean widths, quadrature's 0.67 / 0.94 / 0.83 (bench/worlds.py --validate;
+# worlds_selection.json): neither nearer 80 % on every world, so the planner keeps extremes.
 WIDTH_BAND_RULES = ("extremes", "quadrature")
 WIDTH_BAND_RULE = "extremes"
 # Widths below this are read as this in the quadrature rule's logarithms, mm (a linear
