@@ -41,6 +41,7 @@ from fit.evaluate import CALIBRATED, CALIBRATED_OTHER_FILL, ORACLE, EvalConfig, 
 from fit.metrics import flow_curve_errors, log10_errors, mean_scores, stacking_curve_errors
 from ka.dataset import load_dataset
 from ka.dataset_records import Dataset
+from ka.uncertainty import WIDTH_BAND_RULE
 from sim.world import WORLD_NAMES, world_by_name
 
 METHODS = ("greybox", "paper-mlp")
@@ -423,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
                     _fmt(s.get("fill_error_pct", np.nan), 1),
                     _fmt(s.get("band_coverage_flow", np.nan), 2),
                     _fmt(s.get("band_coverage_stacking", np.nan), 2),
+                    _fmt(s.get(f"width_band_coverage_{WIDTH_BAND_RULE}", np.nan), 2),
                     _fmt(s.get("fit_s", np.nan), 1),
                 ]
             )
@@ -440,6 +442,7 @@ def main(argv: list[str] | None = None) -> int:
         "fill error, %",
         "80 % band coverage, flow (truth)",
         "80 % band coverage, stacking (truth)",
+        "80 % width band holds the drawn width",
         "fit, s",
     ]
     ratio_rows = [
