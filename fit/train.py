@@ -112,7 +112,6 @@ def fit_model(
         k = cfg.ensemble_members
         if not (isinstance(k, int) and k >= 1):
             raise ModelError(f"ensemble_members {k!r}: give a whole number of fits, 1 or more")
-        t0 = time.perf_counter()
         members: list[GreyBoxModel] = []
         files: dict[str, bytes | str] = {}
         for m in range(k):
@@ -126,7 +125,7 @@ def fit_model(
                 seed + m,
                 fit=dataclasses.asdict(member_cfg),
                 holdout_liquids=result.holdout,
-                fit_seconds=round(time.perf_counter() - t0, 2),
+                fit_seconds=round(result.fit_seconds, 2),  # this member's own fit
                 **({"uncertainty": result.bands.to_json()} if result.bands is not None else {}),
                 **({"ensemble_members": [f"members/{j}" for j in range(1, k)]} if m == 0 and k > 1 else {}),
                 **extra,
