@@ -193,10 +193,13 @@ def test_system_identification_recovers_a_known_liquid():
 
 @pytest.mark.slow
 def test_reduced_fit_learns_and_round_trips(mini_dataset, tmp_path):
+    """A reduced fit of two members (``--ensemble 2``: the first is the plain ``--fast`` fit,
+    MODEL_DIR itself): it learns, round-trips, predicts through fit.predict, and the ensemble
+    is its members' mean (:func:`_check_ensemble`)."""
     from fit.train import main, parse_args
 
     out = tmp_path / "model"
-    assert main(parse_args(["--data", str(mini_dataset), "--out", str(out), "--fast"])) == 0
+    assert main(parse_args(["--data", str(mini_dataset), "--out", str(out), "--fast", "--ensemble", "2"])) == 0
     log = json.loads((out / "training_log.json").read_text())
     sysid = log["system_identification"]
     # System identification starts from the best candidate of the start grid, so it
@@ -249,6 +252,7 @@ def test_reduced_fit_learns_and_round_trips(mini_dataset, tmp_path):
     refined = json.loads(refined_path.read_text())
     assert "test-time refinement" in refined["model"]
     assert all(np.isfinite(v) for t in refined["trials"].values() for v in t["properties"].values())
+    _check_ensemble(out, model, ds)
 
 
 def test_missing_or_corrupt_model_dir(tmp_path):
@@ -478,21 +482,17 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
     assert flow_error_at(raw_gaps[0], 0) < 0.05
 
 
-def test_an_ensemble_predicts_its_members_mean_and_round_trips(mini_dataset, tmp_path):
-    """``fit.train --ensemble 2``: two fits with seeds 0 and 1 in one MODEL_DIR (the second
+def _check_ensemble(out, model, ds) -> None:
+    """``fit.train --ensemble 2``'s MODEL_DIR ``out``: two fits with seeds 0 and 1 (the second
     under members/1/, itself a loadable model); the ensemble's curves and calibrated curves
     are its members' means; a damaged member is refused by name; bad K is refused."""
     from fit.model import EnsembleModel, GreyBoxModel
-    from fit.train import main, parse_args
+    from fit.train import parse_args
 
-    out = tmp_path / "ens"
-    assert main(parse_args(["--data", str(mini_dataset), "--out", str(out), "--fast", "--ensemble", "2"])) == 0
-    model = load_model(out)
     assert isinstance(model, EnsembleModel) and len(model.members) == 2
     assert "ensemble of 2" in model.description
     alone = load_model(out / "members" / "1")
     assert isinstance(alone, GreyBoxModel) and alone.config.seed == 1 and model.members[0].config.seed == 0
-    ds = load_dataset(mini_dataset)
     trials = list(ds.trials.values())
     ens = model.predict(trials[0])
     first, second = (m.predict(trials[0]) for m in model.members)
@@ -507,7 +507,7 @@ def test_an_ensemble_predicts_its_members_mean_and_round_trips(mini_dataset, tmp
     density = [ds.liquids[t.liquid].density_g_ml for t in trials[:2]]
     cals = model.calibrate(trials[:2], density, steps=5)
     assert cals[0].raw.shape == (2, 5) and cals[0].flow_offset_ml_s.shape == (2, 18)
-    feats = np.array([gf_feature(t) for t in trials[:2]])
+    feats = np.array([_feature(t) for t in trials[:2]])
     got = model.predict_calibrated(feats, cals)
     own = [
         m.predict_calibrated(
@@ -529,12 +529,12 @@ def test_an_ensemble_predicts_its_members_mean_and_round_trips(mini_dataset, tmp
     with pytest.raises(ModelError, match=r"members/1: missing params\.msgpack"):
         load_model(out)
     with pytest.raises(SystemExit):
-        parse_args(["--data", str(mini_dataset), "--out", str(tmp_path / "x"), "--ensemble", "0"])
+        parse_args(["--data", "d.h5", "--out", str(out / "x"), "--ensemble", "0"])
     with pytest.raises(SystemExit):
-        parse_args(["--data", str(mini_dataset), "--out", str(tmp_path / "x"), "--ensemble", "2", "--method", "wf"])
+        parse_args(["--data", "d.h5", "--out", str(out / "x"), "--ensemble", "2", "--method", "wf"])
 
 
-def gf_feature(trial) -> np.ndarray:
+def _feature(trial) -> np.ndarray:
     from fit.model import trial_feature
 
     return trial_feature(trial)
