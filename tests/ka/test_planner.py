@@ -338,8 +338,27 @@ def test_every_drawing_sample_is_inside_and_every_cycle_within_its_squeeze(d, pe
         assert np.max(_distance_to_polyline(pts, stroke.xy_mm)) < 1e-6
         np.testing.assert_allclose(pts[0], stroke.xy_mm[0], atol=1e-9)
         np.testing.assert_allclose(pts[-1], stroke.xy_mm[-1], atol=1e-6)
-        for a, b in zip(parts, parts[1:]):
-            np.testing.assert_allclose([a.x_mm[-1], a.y_mm[-1]], [b.x_mm[0], b.y_mm[0]], atol=1e-9)
+        _assert_cycles_join(parts)
+
+
+def _assert_cycles_join(parts) -> None:
+    """Each cycle starts where the last stopped, within a nanometre: the same tolerance as the
+    samples' distance to the polyline (a cut on a cusp of a nanometre-long segment is read
+    from the two cycles' sides in floating point, e.g. 2.7e-8 mm apart below)."""
+    for a, b in zip(parts, parts[1:]):
+        np.testing.assert_allclose([a.x_mm[-1], a.y_mm[-1]], [b.x_mm[0], b.y_mm[0]], atol=1e-6)
+
+
+def test_cycles_join_at_a_cusp_of_a_nanometre_long_segment():
+    # Found by the property test above: 14 mm out, back to 6e-8 mm from the start, then 63 mm.
+    from ka.drawing import Drawing, DrawingStroke
+
+    xy = np.array([[0, 0]] * 5 + [[14, 0], [3.22045270e-08, 5.01555791e-08], [0, 0], [63, 0]], float)
+    plan = plan_drawing(Drawing((DrawingStroke(xy, width_mm=18.0),)), {"s": curves(0.5, fill_ml=None)}, CELL)
+    assert len(plan.strokes) == 2
+    _assert_cycles_join(plan.strokes)
+    pts = np.concatenate([np.stack([s.x_mm, s.y_mm], -1) for s in plan.strokes])
+    assert np.max(_distance_to_polyline(pts, xy)) < 1e-6
 
 
 def _distance_to_polyline(pts: np.ndarray, xy: np.ndarray) -> np.ndarray:
