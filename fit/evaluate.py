@@ -177,7 +177,7 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
     """Plan a 10 cm line with ``curves`` and draw it on a copy of ``cell``."""
     from ka.plan import PlanError
     from ka.planner import plan_line
-    from ka.uncertainty import WIDTH_BAND_RULES, width_band_mm
+    from ka.uncertainty import WIDTH_BAND_RULE, WIDTH_BAND_RULES, width_band_mm
     from sim.cell import LABEL_DELAY_S
 
     try:
@@ -199,7 +199,13 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
         c.travel(np.array([stroke.x_mm[-1]]), np.array([stroke.y_mm[-1]]), np.array([40.0]))
     first = plan.strokes[0]
     window = None if first.t_start_s is None or first.t_stop_s is None else (first.t_start_s, first.t_stop_s)
-    bands = {rule: width_band_mm(curves, width_mm, during_s=window, rule=rule) for rule in WIDTH_BAND_RULES}
+    # The planner's own rule is the band it wrote into the plan; the others are computed alike.
+    bands = {
+        rule: width_band_mm(curves, width_mm, during_s=window, rule=rule)
+        for rule in WIDTH_BAND_RULES
+        if rule != WIDTH_BAND_RULE
+    }
+    bands[WIDTH_BAND_RULE] = first.predicted_width_band_mm
     return StrokeResult(
         width_score(np.concatenate(widths), width_mm),
         len(plan.strokes),
