@@ -44,9 +44,8 @@ def atomic_write_json(path: str | os.PathLike[str], doc: object, *, indent: int 
     """Write ``doc`` as JSON to ``path`` atomically (see :func:`atomic_write`)."""
 
     # json.dumps, not json.dump: dump streams through the pure-Python encoder (chunk by
-    # chunk), dumps runs the C one; on an adapted spiral's plan, rewritten while the arm
-    # waits between cycles, the update went from 0.24 to 0.15 s median (bench/adapt_bench.py,
-    # sriracha).
+    # chunk), dumps runs the C one. (Plans, the largest documents, are written by
+    # ka.plan.write_plan with orjson.)
     text = json.dumps(doc, indent=indent) + "\n"
 
     def write(tmp: str) -> None:

@@ -361,7 +361,7 @@ def parse_sauces(text: str | None) -> tuple[tuple[str, ...], dict[str, str] | No
 
 def _check_world(name: str, mode: str) -> None:
     """``--world``: a known world, and only for the simulated cell."""
-    if name == "reference":  # the default, valid with any cell: no need to import the worlds (0.6 s)
+    if name == "reference":  # the default, valid with any cell: no need to import the worlds (~0.1 s)
         return
     from sim.world import WORLD_NAMES
 
