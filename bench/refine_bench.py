@@ -47,6 +47,7 @@ def scores(model, physics: Physics, arrays, steps: int, prior_weight: float) -> 
             mass,
             jnp.asarray(arrays.angle_rad, jnp.float32),
             jnp.asarray(arrays.feature, jnp.float32),
+            jnp.asarray(model.normaliser.std, jnp.float32),
             steps=steps,
             prior_weight=prior_weight,
         )

@@ -94,8 +94,9 @@ class FitConfig:
     stacking_residual_log: float = 1.0
     # Fits with seeds seed, seed + 1, ... averaged (fit.model.EnsembleModel; ``fit.train
     # --ensemble K``). 3 scored better than its members' mean on every world's held-out
-    # liquids (flow, stacking and width; docs/model.md) but takes three fits' time, beyond
-    # the 60 s a fit is meant to take on a 2-core CPU: 1 stays the default.
+    # liquids (flow, stacking and width; docs/model.md) but takes three fits' time (65 s
+    # warm, 77 s cold: bench/fit_bench.py), beyond the 60 s a fit is meant to take on a
+    # 2-core CPU, and every committed result is of one fit: 1 stays the default.
     ensemble_members: int = 1
 
     @property
@@ -117,6 +118,10 @@ class Batch:
     stack_weight: jax.Array
     angle: jax.Array
     feature: jax.Array
+    # [n, F] the feature normaliser's std, the same row for every trial: data, not a
+    # constant of the compiled loss, so fits with other normalisers (an ensemble's members,
+    # another dataset of the same cell) run one compilation, from JAX's cache.
+    feature_std: jax.Array
     liquid_index: jax.Array
     viscosity_log10: jax.Array  # log10 of the liquid's viscometer reading, cP (0 where none)
     viscosity_mask: jax.Array  # 1 where the liquid has a reading
@@ -149,6 +154,7 @@ class Batch:
             stack_weight=jnp.asarray(weight, jnp.float32),
             angle=jnp.asarray(arrays.angle_rad, jnp.float32),
             feature=jnp.asarray(arrays.feature, jnp.float32),
+            feature_std=jnp.asarray(np.broadcast_to(norm.std, arrays.feature.shape), jnp.float32),
             liquid_index=jnp.asarray(arrays.liquid_index),
             viscosity_log10=jnp.asarray(np.log10(np.where(has_reading, reading, 1.0)), jnp.float32),
             viscosity_mask=jnp.asarray(has_reading, jnp.float32),
@@ -163,7 +169,8 @@ class Physics:
         self.command = jnp.asarray(nozzle.command_on_grid(geom), jnp.float32)
         # Converted to JAX arrays once, not at every trace.
         self.ops = slosh.feature_ops_jax(feature_matrices(explore_grid_s()))
-        self.feature_std = jnp.asarray(norm.std, jnp.float32)
+        # For numpy work only: the compiled losses take the std as data (Batch.feature_std,
+        # the refiner's argument), never from here.
         self.normaliser = norm
 
     def curves(self, params: greybox.GreyBoxParams, liquid) -> tuple[jax.Array, jax.Array]:
@@ -385,7 +392,7 @@ def _trial_losses(
     q, lam = jnp.where(use_residuals, q_res, q_phys), jnp.where(use_residuals, lam_res, lam_phys)
     flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.flow_weight, b.stack, b.stack_mask, b.stack_weight)
     feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
-    recon = jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std, axis=-1)
+    recon = jnp.mean(jnp.abs(feat - b.feature) / b.feature_std, axis=-1)
     residual = jnp.mean((q - q_phys) ** 2, axis=-1) / FLOW_SCALE_ML_S**2 + jnp.mean(
         jnp.log(lam / lam_phys) ** 2, axis=-1
     )
@@ -442,12 +449,14 @@ def initial_raw_per_liquid(
     b = full.take(jnp.asarray(picked))
     candidates = jnp.asarray(start_candidates(), jnp.float32)
 
+    # The trials and parameters are arguments, not constants, so that another fit of the
+    # same cell runs the same compiled program.
     @jax.jit
-    def per_candidate(c):
+    def per_candidate(c, params, b):
         flow, stack, recon, _ = _trial_losses(physics, params, jnp.broadcast_to(c, (b.size, c.shape[0])), b)
         return flow + stack + feature_weight * recon
 
-    losses = np.stack([np.asarray(per_candidate(c)) for c in candidates])  # [C, n]
+    losses = np.stack([np.asarray(per_candidate(c, params, b)) for c in candidates])  # [C, n]
     by_liquid = np.stack([losses[:, index[picked] == i].mean(axis=1) for i in range(n_liquids)])  # [L, C]
     return candidates[jnp.asarray(np.argmin(by_liquid, axis=1))]
 
@@ -631,22 +640,28 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
         held_arrays = arrays.subset(is_held)
         held_batch = Batch.of(held_arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
 
+        # The held-out trials are arguments of the compiled programs (not constants of
+        # them), so that the fits of an ensemble's members share one compilation.
         @jax.jit
-        def held_curves(p):
+        def held_curves(p, hb: Batch):
             q, lam, _ = jax.vmap(
                 lambda x, m: greybox.predict_one(p, x, m, geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM)
-            )(held_batch.x, held_batch.mass_g)
+            )(hb.x, hb.mass_g)
             return q, lam
 
         @jax.jit
-        def evaluate(p):
-            q, lam = held_curves(p)
-            flow_err = jnp.mean(jnp.abs(q - held_batch.flow))
-            w = held_batch.stack_mask[:, None] * held_batch.stack_weight
-            stack_err = jnp.sum(w * jnp.abs(lam - held_batch.stack)) / jnp.maximum(jnp.sum(w), 1.0)
+        def held_score(p, hb: Batch):
+            q, lam = held_curves(p, hb)
+            flow_err = jnp.mean(jnp.abs(q - hb.flow))
+            w = hb.stack_mask[:, None] * hb.stack_weight
+            stack_err = jnp.sum(w * jnp.abs(lam - hb.stack)) / jnp.maximum(jnp.sum(w), 1.0)
             return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
 
-        predict_held = held_curves
+        def evaluate(p):
+            return held_score(p, held_batch)
+
+        def predict_held(p):
+            return held_curves(p, held_batch)
 
     params, log_e2e = end_to_end(trainer, full, raw, params, np.flatnonzero(~is_held), cfg, evaluate)
     liquids_phys = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(
@@ -702,6 +717,7 @@ def refine_liquids(
     mass_g: jax.Array,
     angle: jax.Array,
     feature: jax.Array,
+    feature_std: jax.Array,
     steps: int = REFINE_STEPS,
     lr: float = 0.05,
     prior_weight: float = REFINE_PRIOR_WEIGHT,
@@ -710,9 +726,10 @@ def refine_liquids(
     the torque model to its own exploration (feature reconstruction, scaled L1), with a
     quadratic prior on the raw parameters (weight ``prior_weight``) that keeps them near
     the encoder's estimate; ``steps`` of Adam at ``lr``. Inputs as :class:`Batch`'s
-    ``x``, ``mass_g``, ``angle``, ``feature`` [n, ...]. Returns refined raw [n, 5]."""
+    ``x``, ``mass_g``, ``angle``, ``feature`` [n, ...]; ``feature_std`` [F] the model's
+    feature normaliser's std (the reconstruction's scale). Returns refined raw [n, 5]."""
     flow = jnp.zeros((x.shape[0], FLOW_T_S.size), jnp.float32)
-    return _refiner(physics, steps, lr, prior_weight, 0.0)(params, x, mass_g, angle, feature, flow)
+    return _refiner(physics, steps, lr, prior_weight, 0.0)(params, x, mass_g, angle, feature, flow, feature_std)
 
 
 # Calibration on one squeeze over the scale (issue 15 §1): the measured flow curve weighs
@@ -744,6 +761,7 @@ def calibrate_liquids(
     angle: jax.Array,
     feature: jax.Array,
     flow_ml_s: jax.Array,
+    feature_std: jax.Array,
     steps: int = CALIBRATE_STEPS,
     lr: float = 0.05,
     prior_weight: float = CALIBRATE_PRIOR_WEIGHT,
@@ -754,7 +772,9 @@ def calibrate_liquids(
     second term — the model's flow (physics and residuals) against it, scaled L1, weight
     ``flow_weight`` — so the sauce's parameters explain both its exploration and what came
     out of the bottle. Returns calibrated raw [n, 5] (the fill follows each trial's mass)."""
-    return _refiner(physics, steps, lr, prior_weight, flow_weight)(params, x, mass_g, angle, feature, flow_ml_s)
+    return _refiner(physics, steps, lr, prior_weight, flow_weight)(
+        params, x, mass_g, angle, feature, flow_ml_s, feature_std
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -763,10 +783,10 @@ def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float, flow_
     built once: every later call with the same shapes runs without compiling again."""
     opt = optax.adam(lr)
 
-    def loss(raw, raw_enc, params, x, m, a, f, q_meas):
+    def loss(raw, raw_enc, params, x, m, a, f, q_meas, std):
         liquid = greybox.raw_to_liquid(raw, m, physics.geom)
         feat = physics.feature(params, liquid, a, f[-1])
-        value = jnp.mean(jnp.abs(feat - f) / physics.feature_std) + prior_weight * jnp.mean((raw - raw_enc) ** 2)
+        value = jnp.mean(jnp.abs(feat - f) / std) + prior_weight * jnp.mean((raw - raw_enc) ** 2)
         if flow_weight:
             q_phys, lam_phys = physics.curves(params, liquid)
             q, _ = greybox.with_residuals(params, x, q_phys, lam_phys)
@@ -775,16 +795,18 @@ def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float, flow_
             value = value + flow_weight * jnp.sum(miss) / jnp.maximum(jnp.sum(seen), 1) / FLOW_SCALE_ML_S
         return value
 
-    def one(params, x, m, a, f, q_meas):
+    def one(params, x, m, a, f, q_meas, std):
         raw_enc = greybox.encode(params, x)
 
         def step(carry, _):
             raw, s = carry
-            g = jax.grad(loss)(raw, raw_enc, params, x, m, a, f, q_meas)
+            g = jax.grad(loss)(raw, raw_enc, params, x, m, a, f, q_meas, std)
             u, s = opt.update(g, s, raw)
             return (optax.apply_updates(raw, u), s), None
 
         (raw, _), _ = jax.lax.scan(step, (raw_enc, opt.init(raw_enc)), None, length=steps)
         return raw
 
-    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0, 0)))
+    # The feature std is an argument, so models of one cell with other normalisers (an
+    # ensemble's members, sharing this program) each refine with their own.
+    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0, 0, None)))

@@ -546,7 +546,9 @@ class GreyBoxModel:
 
     @functools.cached_property
     def _physics(self) -> Physics:
-        """The refinement's cell physics, one per model, so its jitted refinement is reused."""
+        """The refinement's cell physics, one per model (shared by an ensemble's members:
+        the normaliser's std is the refinement's argument), so its jitted refinement is
+        reused."""
         from fit.greybox_fit import Physics
 
         return Physics(self.geom, self.normaliser)
@@ -580,7 +582,14 @@ class GreyBoxModel:
         features, x, mass, angle = self._exploration_inputs(trials)
         steps = REFINE_STEPS if steps is None else steps
         raw = refine_liquids(
-            self.params, self._physics, x, mass, angle, jnp.asarray(features, jnp.float32), steps=steps
+            self.params,
+            self._physics,
+            x,
+            mass,
+            angle,
+            jnp.asarray(features, jnp.float32),
+            jnp.asarray(self.normaliser.std, jnp.float32),
+            steps=steps,
         )
         return self._with_bands(self._predict(features, np.asarray(raw)), features)
 
@@ -608,6 +617,7 @@ class GreyBoxModel:
                 angle,
                 jnp.asarray(features, jnp.float32),
                 jnp.asarray(flow, jnp.float32),
+                jnp.asarray(self.normaliser.std, jnp.float32),
                 steps=steps,
             )
         )

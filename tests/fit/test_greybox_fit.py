@@ -97,6 +97,25 @@ def test_stages_share_one_loss_and_train_what_they_say():
         assert all(norms[k] == 0.0 for k in still), (stage, norms)
 
 
+def test_the_compiled_loss_does_not_depend_on_the_normaliser():
+    """Fits with other feature normalisers (an ensemble's members, another dataset of the
+    same cell) lower the loss to the same program, so JAX compiles it once: the std is data
+    of the batch, not a constant folded into the program."""
+    arrays = _synthetic_arrays([Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))])
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    table = jnp.asarray(gf._initial_raw()[None], jnp.float32)
+    texts = []
+    for norm in (Normaliser.fit(arrays.feature), Normaliser.fit(arrays.feature[:2])):
+        physics = gf.Physics(GEOM, norm)
+        batch = gf.Batch.of(arrays, norm)
+        assert np.allclose(batch.feature_std, norm.std[None], rtol=1e-6)
+        lowered = jax.jit(gf.stage_loss(physics, 0.3)).lower(
+            (table, params), batch, jnp.arange(batch.size), gf.Stage.for_system_identification()
+        )
+        texts.append(lowered.as_text())
+    assert texts[0] == texts[1]
+
+
 @pytest.mark.slow
 def test_a_fit_traces_the_shared_step_once(monkeypatch):
     """Stages 1 and 3 of a whole fit run one compiled step, also when the end-to-end
@@ -308,21 +327,24 @@ def test_refinement_fits_the_exploration_better_than_the_encoder():
     params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM, jnp.asarray(gf._initial_raw(), jnp.float32))
     params = params.replace(encoder=jax.tree_util.tree_map(jnp.zeros_like, params.encoder))
     b = gf.Batch.of(arrays, norm)
+    std = b.feature_std[0]
 
     def recon(raw):
         liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, GEOM)
         feat = jax.vmap(physics.feature, (None, 0, 0, 0))(params, liquid, b.angle, b.feature[:, -1])
-        return float(jnp.mean(jnp.abs(feat - b.feature) / physics.feature_std))
+        return float(jnp.mean(jnp.abs(feat - b.feature) / b.feature_std))
 
     before = recon(jax.vmap(lambda x: greybox.encode(params, x))(b.x))
-    after = recon(gf.refine_liquids(params, physics, b.x, b.mass_g, b.angle, b.feature, steps=150, prior_weight=0.01))
+    after = recon(
+        gf.refine_liquids(params, physics, b.x, b.mass_g, b.angle, b.feature, std, steps=150, prior_weight=0.01)
+    )
     assert after < 0.5 * before
     # A second call with the same cell, setting and shapes (new parameter values) reuses
     # the compiled refinement instead of tracing it again.
     refiner = gf._refiner(physics, 150, 0.05, 0.01, 0.0)
     compiled = refiner._cache_size()
     moved = params.replace(encoder_bias=params.encoder_bias + 0.1)
-    gf.refine_liquids(moved, physics, b.x, b.mass_g, b.angle, b.feature, steps=150, prior_weight=0.01)
+    gf.refine_liquids(moved, physics, b.x, b.mass_g, b.angle, b.feature, std, steps=150, prior_weight=0.01)
     assert refiner._cache_size() == compiled == 1
 
 
@@ -458,8 +480,12 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
     b = gf.Batch.of(arrays, norm)
     one = jnp.asarray([1])  # calibrate on the 320 ml trial only
     cal = b.take(one)
-    raw = gf.calibrate_liquids(params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, cal.flow, steps=400)
-    refined = gf.refine_liquids(params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, steps=400)
+    raw = gf.calibrate_liquids(
+        params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, cal.flow, cal.feature_std[0], steps=400
+    )
+    refined = gf.refine_liquids(
+        params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, cal.feature_std[0], steps=400
+    )
     found = greybox.raw_to_liquid(raw[0], cal.mass_g[0], GEOM)
     # One squeeze fixes the apparent viscosity in the middle of the nozzle's shear rates
     # (5 % seen at 100 1/s); the flow index trades against the consistency along the
@@ -477,7 +503,9 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
         assert flow_error_at(raw[0], other) < 0.4 * flow_error_at(refined[0], other)
     # A measured curve with unmeasured (NaN) knots calibrates on the others.
     gaps = cal.flow.at[:, ::3].set(jnp.nan)
-    raw_gaps = gf.calibrate_liquids(params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, gaps, steps=400)
+    raw_gaps = gf.calibrate_liquids(
+        params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, gaps, cal.feature_std[0], steps=400
+    )
     assert np.all(np.isfinite(np.asarray(raw_gaps)))
     assert flow_error_at(raw_gaps[0], 0) < 0.05
 
