@@ -98,6 +98,15 @@ class FitConfig:
     # warm, 77 s cold: bench/fit_bench.py), beyond the 60 s a fit is meant to take on a
     # 2-core CPU, and every committed result is of one fit: 1 stays the default.
     ensemble_members: int = 1
+    # Members after the first start from the first's system identification (stage 1 uses
+    # every train liquid whatever the held-out split, so it differs between members only by
+    # its seed), and run their own encoder and end-to-end stages: about a third of a fit
+    # each instead of a whole one. Off: on the held-out train liquids of every world it
+    # drew wider of the target than the ensemble of whole fits (65.8 / 56.3 / 72.7 against
+    # 62.3 / 53.6 / 67.7 %; flow 0.109 / 0.097 / 0.103 against 0.110 / 0.100 / 0.104 ml/s;
+    # bench/results/worlds_selection.json): the members' own identifications are part of
+    # what the averaging removes.
+    ensemble_shared_sysid: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -605,10 +614,26 @@ class FitResult:
     log: dict[str, list[dict[str, float]]]
     fit_seconds: float
     bands: BandCalibration | None = None
+    identified: Identified | None = None
 
 
-def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResult:
-    """Run the three stages on the train trials ``arrays`` of the cell ``geom``."""
+@dataclasses.dataclass(frozen=True)
+class Identified:
+    """What system identification (stage 1) found, for another fit of the same train
+    trials to start from (:attr:`FitConfig.ensemble_shared_sysid`): the per-liquid raw
+    parameters [L, 5] and the fitted cells; its loss log."""
+
+    raw: jax.Array
+    nozzle: Any
+    slosh: Any
+    bead: Any
+    log: list
+
+
+def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified: Identified | None = None) -> FitResult:
+    """Run the three stages on the train trials ``arrays`` of the cell ``geom``; with
+    ``identified`` (another fit's :attr:`FitResult.identified` on the same trials), start
+    from its system identification instead of running stage 1 again."""
     t0 = time.perf_counter()
     stacking_liquids = sorted({n for n, has in zip(arrays.liquid_names, arrays.has_stacking) if has})
     held = holdout_split(arrays.liquids, cfg.holdout_fraction, cfg.seed, stacking_liquids)
@@ -624,7 +649,12 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
     trainer = train_step(stage_loss(physics, cfg.feature_weight, viscometer_weight=cfg.viscometer_weight))
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
-    raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg, trainer=trainer)
+    if identified is None:
+        raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg, trainer=trainer)
+    else:  # this fit's own networks (its seed's), the identified liquids and cells
+        raw, log_sysid = identified.raw, identified.log
+        params = dataclasses.replace(params, nozzle=identified.nozzle, slosh=identified.slosh, bead=identified.bead)
+    found = Identified(raw, params.nozzle, params.slosh, params.bead, log_sysid)
     train = arrays.subset(~is_held)
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
@@ -699,6 +729,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig) -> FitResul
         log={"system_identification": log_sysid, "encoder": log_enc, "end_to_end": log_e2e},
         fit_seconds=time.perf_counter() - t0,
         bands=cal,
+        identified=found,
     )
 
 

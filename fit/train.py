@@ -114,10 +114,13 @@ def fit_model(
             raise ModelError(f"ensemble_members {k!r}: give a whole number of fits, 1 or more")
         members: list[GreyBoxModel] = []
         files: dict[str, bytes | str] = {}
+        first = None
         for m in range(k):
             # Member m is the fit with seed + m: its own held-out liquids, start and minibatches.
             member_cfg = dataclasses.replace(cfg, seed=cfg.seed + m)
-            result = fit_greybox(arrays, geometry_of(bottle, profile), member_cfg)
+            shared = first.identified if first is not None and cfg.ensemble_shared_sysid else None
+            result = fit_greybox(arrays, geometry_of(bottle, profile), member_cfg, shared)
+            first = first or result
             config = base_config(
                 bottle,
                 profile,

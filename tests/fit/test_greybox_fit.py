@@ -146,6 +146,15 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch):
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.holdout = []  # type: ignore[misc]
     assert traces["n"] == 1
+    # An ensemble member that shares the first fit's system identification: no stage 1 of
+    # its own (it starts from the same liquids and cells), its own networks.
+    assert result.identified is not None
+    again = gf.fit_greybox(arrays, GEOM, dataclasses.replace(cfg, seed=1), result.identified)
+    assert again.log["system_identification"] is result.log["system_identification"]
+    assert again.identified is not None
+    np.testing.assert_array_equal(np.asarray(again.identified.raw), np.asarray(result.identified.raw))
+    enc = [jax.tree_util.tree_leaves(r.params.encoder) for r in (result, again)]
+    assert any(not np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(*enc))
 
 
 def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
