@@ -107,6 +107,19 @@ class FitConfig:
     # bench/results/worlds_selection.json): the members' own identifications are part of
     # what the averaging removes.
     ensemble_shared_sysid: bool = False
+    # Predictions averaged over this many raw parameter vectors around the encoder's
+    # estimate, spread as the encoder's error on the held-out liquids (the second moment of
+    # encoder − identified raw parameters; fit.model.GreyBoxModel): the exploration tells
+    # the flow index and the yield stress poorly, and a curve at the point estimate can be
+    # far from the curves of the sauces that explore alike. 0: the point estimate alone.
+    # Off: on the held-out train liquids of every world, 16 samples (flow only) cut the
+    # flow-curve error (0.090 / 0.098 / 0.105 against 0.113 / 0.109 / 0.107 ml/s) but drew
+    # wider of the target (68.8 / 64.7 / 63.8 against 64.2 / 64.6 / 60.9 %): the mean of
+    # peaked curves is flatter in the first seconds, where short lines are drawn; with the
+    # stacking curve averaged too, stacking is worse as well (worlds_selection.json).
+    predictive_samples: int = 0
+    # ... the stacking curve averaged too (else the point estimate's).
+    predictive_stacking: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -615,6 +628,7 @@ class FitResult:
     fit_seconds: float
     bands: BandCalibration | None = None
     identified: Identified | None = None
+    encoder_error: np.ndarray | None = None  # [5, 5] E[(enc − identified)(…)ᵀ] on held-out liquids
 
 
 @dataclasses.dataclass(frozen=True)
@@ -704,9 +718,17 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         for i, name in enumerate(arrays.liquids)
     }
     cal = None
+    encoder_error = None
     if predict_held is not None:
-        q_held, lam_held = (np.asarray(a, float) for a in predict_held(params))
         held_arrays = arrays.subset(is_held)
+        # The encoder's error on liquids it never saw, against their identified parameters.
+        enc_raw = np.asarray(
+            jax.vmap(lambda x: greybox.encode(params, x))(jnp.asarray(model_inputs(held_arrays, norm)))
+        )
+        table_rows = np.array([arrays.liquids.index(n) for n in held_arrays.liquid_names])
+        miss = np.asarray(enc_raw, float) - np.asarray(raw, float)[table_rows]  # float64: a sound moment
+        encoder_error = miss.T @ miss / miss.shape[0]
+        q_held, lam_held = (np.asarray(a, float) for a in predict_held(params))
         labelled = held_arrays.has_stacking[:, None] & np.isfinite(held_arrays.stacking_ml_cm)
         if held_arrays.stacking_labelled is not None:
             labelled &= held_arrays.stacking_labelled
@@ -730,6 +752,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         fit_seconds=time.perf_counter() - t0,
         bands=cal,
         identified=found,
+        encoder_error=encoder_error,
     )
 
 

@@ -474,11 +474,28 @@ class GreyBoxModel:
         self._command = jnp.asarray(nozzle.command_on_grid(self.geom), jnp.float32)
         geom = self.geom
 
+        spread = _predictive_spread(config)
+        average_stacking = bool((config.document.get("fit") or {}).get("predictive_stacking", False))
+
         def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array, raw=None) -> tuple:
             raw5 = greybox.encode(p, x) if raw is None else raw
             q, q_grid, lam, liquid = greybox.predict_with_flow_grid(
                 p, x, raw5, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
             )
+            if raw is None and spread is not None:
+                # The curves averaged over the encoder's error (its properties stay the
+                # point estimate's; the stacking curve too unless predictive_stacking): see
+                # FitConfig.predictive_samples.
+                lam_point = lam
+                q, q_grid, lam, _ = jax.tree.map(
+                    lambda a: jnp.mean(a, axis=0),
+                    jax.vmap(
+                        lambda r: greybox.predict_with_flow_grid(
+                            p, x, r, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
+                        )
+                    )(raw5 + spread),
+                )
+                lam = lam if average_stacking else lam_point
             return q, q_grid, lam, greybox.properties(liquid)
 
         # The parameters are an argument, not a closure: XLA does not fold them as constants.
@@ -948,6 +965,29 @@ def shape_mismatch(template: Any, params: Any) -> str | None:
         if tuple(want.shape) != tuple(np.shape(have)):
             return f"{jax.tree_util.keystr(path)} has shape {tuple(np.shape(have))}, expected {tuple(want.shape)}"
     return None
+
+
+def _predictive_spread(config: ModelConfig):
+    """Raw parameter offsets [S, 5] that the model's predictions average its curves over
+    (``FitConfig.predictive_samples`` S, spread as config.json's ``encoder_error_raw``, the
+    encoder's error second moment [5, 5] on held-out liquids), or None: fixed standard
+    normal draws (seed 0, in antithetic pairs) through its Cholesky factor, so a prediction
+    is deterministic."""
+    import jax.numpy as jnp
+
+    samples = int((config.document.get("fit") or {}).get("predictive_samples", 0))
+    moment = config.document.get("encoder_error_raw")
+    if samples <= 0 or moment is None:
+        return None
+    try:
+        m = np.asarray(moment, float)
+        chol = np.linalg.cholesky(m + 1e-6 * np.eye(m.shape[0]))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise ModelError(f"config.json: corrupt encoder_error_raw ({exc}); train the model again") from None
+    # Antithetic pairs: the offsets average to exactly 0.
+    half = np.random.default_rng(0).standard_normal(((samples + 1) // 2, m.shape[0]))
+    z = np.concatenate([half, -half])[:samples]
+    return jnp.asarray(z @ chol.T, jnp.float32)
 
 
 def _band_calibration(config: ModelConfig) -> BandCalibration | None:

@@ -130,6 +130,11 @@ def fit_model(
                 holdout_liquids=result.holdout,
                 fit_seconds=round(result.fit_seconds, 2),  # this member's own fit
                 **({"uncertainty": result.bands.to_json()} if result.bands is not None else {}),
+                **(
+                    {"encoder_error_raw": [[round(float(v), 8) for v in row] for row in result.encoder_error]}
+                    if result.encoder_error is not None
+                    else {}
+                ),
                 **({"ensemble_members": [f"members/{j}" for j in range(1, k)]} if m == 0 and k > 1 else {}),
                 **extra,
             )

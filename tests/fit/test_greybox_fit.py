@@ -146,6 +146,12 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch):
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.holdout = []  # type: ignore[misc]
     assert traces["n"] == 1
+    # The encoder's error on the held-out liquid (FitConfig.predictive_samples' spread): a
+    # second moment, symmetric and positive semi-definite, of a miss that is not zero.
+    err = result.encoder_error
+    assert err is not None and err.shape == (5, 5)
+    np.testing.assert_allclose(err, err.T, atol=1e-9)
+    assert np.trace(err) > 0 and np.all(np.linalg.eigvalsh(err) > -1e-9 * np.trace(err))
     # An ensemble member that shares the first fit's system identification: no stage 1 of
     # its own (it starts from the same liquids and cells), its own networks.
     assert result.identified is not None

@@ -183,3 +183,39 @@ def test_a_config_of_another_method_cannot_make_a_greybox_model(shipped):
         GreyBoxModel(shipped.params, other)
     with pytest.raises(ModelError, match=r"corrupt model \(seed 'x' is not an integer\)"):
         ModelConfig.from_document({**shipped.config.document, "seed": "x"}, "m")
+
+
+def test_predictions_average_the_curves_over_the_encoders_error(shipped):
+    """With ``predictive_samples`` and the fit's ``encoder_error_raw``, a prediction's curves
+    are the mean of the curves at the encoder's estimate plus each fixed offset (antithetic,
+    spread as the recorded error), and its properties stay the estimate's."""
+    from fit.model import GreyBoxModel, _predictive_spread
+
+    moment = np.diag([0.3, 0.2, 0.05, 0.01, 0.1]) ** 2
+    doc = dict(shipped.config.document)
+    doc["fit"] = {**doc["fit"], "predictive_samples": 6, "predictive_stacking": True}
+    doc["encoder_error_raw"] = moment.tolist()
+    config = ModelConfig.from_document(doc, "test")
+    spread = np.asarray(_predictive_spread(config))
+    assert spread.shape == (6, 5)
+    np.testing.assert_allclose(spread.mean(axis=0), 0.0, atol=1e-7)  # antithetic pairs
+    assert np.all(np.abs(spread[:, 2]) < 4 * 0.05 + 1e-6)  # each axis as its own spread
+    averaged = GreyBoxModel(shipped.params, config)
+    x = shipped.normaliser.mean[None]
+    p = averaged.predict_features(x)[0]
+    point = shipped.predict_features(x)[0]
+    enc = np.asarray(greybox.encode(shipped.params, shipped.normaliser(x)[0].astype(np.float32)))
+    each = shipped._predict(np.repeat(x, 6, axis=0), enc[None] + spread)
+    np.testing.assert_allclose(p.flow_ml_s, np.mean([e.flow_ml_s for e in each], axis=0), atol=1e-5)
+    np.testing.assert_allclose(p.stacking_ml_cm, np.mean([e.stacking_ml_cm for e in each], axis=0), rtol=1e-5)
+    assert not np.allclose(p.flow_ml_s, point.flow_ml_s, atol=1e-3)
+    assert p.properties == pytest.approx(point.properties, rel=1e-6)
+    # Without predictive_stacking only the flow is averaged.
+    doc["fit"] = {**doc["fit"], "predictive_stacking": False}
+    flow_only = GreyBoxModel(shipped.params, ModelConfig.from_document(doc, "test")).predict_features(x)[0]
+    np.testing.assert_array_equal(flow_only.flow_ml_s, p.flow_ml_s)
+    np.testing.assert_allclose(flow_only.stacking_ml_cm, point.stacking_ml_cm, rtol=1e-6)
+    # Off without the setting or without the recorded error.
+    assert _predictive_spread(shipped.config) is None
+    doc["fit"] = {**doc["fit"], "predictive_samples": 0}
+    assert _predictive_spread(ModelConfig.from_document(doc, "test")) is None
