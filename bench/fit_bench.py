@@ -6,16 +6,16 @@ a fit <= 60 s on this 2-core CPU.
 
     python bench/fit_bench.py [--data data/bench.h5] [--other data/worlds/meniscus-seed0.h5]
 
-The fit's own time is the one the command reports (``fit_seconds`` of each member's
-config.json, summed over an ensemble's members); the command's time adds start-up, the
-dataset's loading and writing MODEL_DIR. Writes ``bench/results/fit_train_cache.json``.
+The fit's own time is the one the command reports (the members of an ensemble run side
+by side after the first); the command's time adds start-up, the dataset's loading and
+writing MODEL_DIR. Writes ``bench/results/fit_train_cache.json``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -28,13 +28,13 @@ import benchmeta
 TARGET_FIT_S = 60.0
 
 
-def fit_seconds(model_dir: Path) -> float:
-    """The fit time MODEL_DIR records: its own, plus each ensemble member's, s."""
-    config = json.loads((model_dir / "config.json").read_text())
-    members = [model_dir / m for m in config.get("ensemble_members", [])]
-    return float(config["fit_seconds"]) + sum(
-        float(json.loads((m / "config.json").read_text())["fit_seconds"]) for m in members
-    )
+def fit_seconds(stdout: str) -> float:
+    """The fit's own time that ``fit.train`` reports ("... fitted on N trials of L liquids
+    in X s"), s: an ensemble's members run side by side, so theirs do not add up."""
+    found = re.search(r"fitted on \d+ trials of \d+ liquids in ([0-9.]+) s", stdout)
+    if found is None:
+        sys.exit(f"error: fit.train did not report its fit time:\n{stdout.strip()[-2000:]}")
+    return float(found.group(1))
 
 
 def timed_fit(data: Path, out: Path, ensemble: int, env: dict[str, str]) -> tuple[float, float]:
@@ -47,7 +47,7 @@ def timed_fit(data: Path, out: Path, ensemble: int, env: dict[str, str]) -> tupl
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         sys.exit(f"error: `python {shlex.join(argv)}` exited {done.returncode}:\n{done.stderr.strip()[-2000:]}")
-    return fit_seconds(out), wall
+    return fit_seconds(done.stdout), wall
 
 
 def main() -> None:
