@@ -46,6 +46,7 @@ STACKING_SCALE_ML_CM = 0.02
 # rises fastest and a short line is laid.
 EARLY_FLOW_T_S = (1.0, 3.0)
 VISCOMETER_SCALE_LOG10 = 0.1  # a viscosity off by 10^0.1 (26 %) costs as much as a typical curve error
+DENSITY_SCALE = 0.03  # a density off by 3 % costs as much as a typical curve error
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +81,14 @@ class FitConfig:
     # The defaults below were chosen on held-out train liquids of every world
     # (bench/results/worlds_selection.json, docs/benchmarks.md), never on test sauces.
     viscometer_weight: float = 1.0
+    # Weight of the train liquids' known densities (DATA_FORMAT §1: the density the flow
+    # labels are divided by) on the identified and encoded density, per DENSITY_SCALE of
+    # relative error; the fill of a train trial follows from it and the weighed mass.
+    # Off: at 1 the held-out liquids' fill error fell from 12.1 / 11.6 / 13.5 to 7.2 / 9.2 /
+    # 4.2 %, but their lines drew 63.0 / 76.4 / 70.8 % off against 64.2 / 64.6 / 60.9 %
+    # (worlds_selection.json, one fit each): the flow physics had been making up for the
+    # fill, and with the fill right its own shape errors show.
+    density_weight: float = 0.0
     # Amortised inversion: synthetic liquids drawn over the identified parameters' range,
     # run through the fitted exploration physics, that the encoder also learns from (0: none),
     # and the weight of their loss beside the real trials'.
@@ -148,6 +157,8 @@ class Batch:
     liquid_index: jax.Array
     viscosity_log10: jax.Array  # log10 of the liquid's viscometer reading, cP (0 where none)
     viscosity_mask: jax.Array  # 1 where the liquid has a reading
+    density_log: jax.Array  # log of the liquid's known density, g/ml (0 where none)
+    density_mask: jax.Array  # 1 where the liquid has one
 
     @property
     def size(self) -> int:
@@ -167,6 +178,8 @@ class Batch:
         weight = np.where(labelled, 1.0, extrapolated_weight)
         reading = np.asarray(arrays.viscosity_cp, float)
         has_reading = np.isfinite(reading) & (reading > 0)
+        density = np.asarray(arrays.density_g_ml, float)
+        has_density = np.isfinite(density) & (density > 0)
         return cls(
             x=jnp.asarray(model_inputs(arrays, norm)),
             mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
@@ -181,6 +194,8 @@ class Batch:
             liquid_index=jnp.asarray(arrays.liquid_index),
             viscosity_log10=jnp.asarray(np.log10(np.where(has_reading, reading, 1.0)), jnp.float32),
             viscosity_mask=jnp.asarray(has_reading, jnp.float32),
+            density_log=jnp.asarray(np.log(np.where(has_density, density, 1.0)), jnp.float32),
+            density_mask=jnp.asarray(has_density, jnp.float32),
         )
 
 
@@ -347,8 +362,21 @@ def viscometer_loss(physics: Physics, raw: jax.Array, b: Batch) -> jax.Array:
     return b.viscosity_mask * jnp.sqrt(err**2 + 1e-4)
 
 
+def density_loss(physics: Physics, raw: jax.Array, b: Batch) -> jax.Array:
+    """Per-trial relative error of the density of raw liquid parameters [n, 5] against the
+    liquid's known density (the dataset's, which its flow labels are divided by), in units
+    of ``DENSITY_SCALE`` (0 where none; smoothed at 0). [n]"""
+    liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, physics.geom)
+    err = (jnp.log(liquid.density_g_ml) - b.density_log) / DENSITY_SCALE
+    return b.density_mask * jnp.sqrt(err**2 + 1e-4)
+
+
 def stage_loss(
-    physics: Physics, feature_weight: float, fit_cells: bool = True, viscometer_weight: float = 0.0
+    physics: Physics,
+    feature_weight: float,
+    fit_cells: bool = True,
+    viscometer_weight: float = 0.0,
+    density_weight: float = 0.0,
 ) -> Callable:
     """``loss_fn((table, model), data, idx, stage)`` of stages 1 and 3 on the trials ``idx``
     of the :class:`Batch` ``data``: scaled flow and stacking losses, the feature
@@ -367,16 +395,20 @@ def stage_loss(
         anchored = jnp.mean((raw - jax.lax.stop_gradient(table_raw)) ** 2)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
         visc = viscometer_loss(physics, raw, b).sum() / jnp.maximum(b.viscosity_mask.sum(), 1.0)
+        dens = density_loss(physics, raw, b).sum() / jnp.maximum(b.density_mask.sum(), 1.0)
         total = (
             flow.mean()
             + stack_mean
             + feature_weight * recon.mean()
             + viscometer_weight * visc
+            + density_weight * dens
             + stage.anchor_weight * anchored
             + stage.residual_weight * residual.mean()
         )
         parts = {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean(), "anchor": anchored}
-        return total, parts | ({"visc": visc} if viscometer_weight else {})
+        return total, parts | ({"visc": visc} if viscometer_weight else {}) | (
+            {"density": dens} if density_weight else {}
+        )
 
     return loss_fn
 
@@ -394,7 +426,9 @@ def system_identification(
     cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
     ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
     raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
-    trainer = trainer or train_step(stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight))
+    trainer = trainer or train_step(
+        stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight)
+    )
     run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
     (raw, params), log = _optimise(
         trainer, (raw0, params), full, full.size, run, args=(Stage.for_system_identification(),)
@@ -661,7 +695,11 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
 
     full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
-    trainer = train_step(stage_loss(physics, cfg.feature_weight, viscometer_weight=cfg.viscometer_weight))
+    trainer = train_step(
+        stage_loss(
+            physics, cfg.feature_weight, viscometer_weight=cfg.viscometer_weight, density_weight=cfg.density_weight
+        )
+    )
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
     if identified is None:

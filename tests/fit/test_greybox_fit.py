@@ -97,6 +97,30 @@ def test_stages_share_one_loss_and_train_what_they_say():
         assert all(norms[k] == 0.0 for k in still), (stage, norms)
 
 
+def test_known_densities_and_viscometer_readings_pull_the_identified_liquid():
+    """The labels of a train liquid (DATA_FORMAT §1: its known density, its viscometer
+    reading) cost nothing at their values, grow with the miss, and their gradient moves the
+    raw parameters towards them."""
+    truth = Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))
+    arrays = _synthetic_arrays([truth])
+    arrays = dataclasses.replace(arrays, viscosity_cp=np.full(3, float(truth.apparent_viscosity_pa_s(10.0)) * 1e3))
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    b = gf.Batch.of(arrays, norm)
+    right = jnp.asarray(np.tile(gf.sauce_raw(5.0, 3.0, 0.5, 1.1), (3, 1)), jnp.float32)
+    heavy = jnp.asarray(np.tile(gf.sauce_raw(5.0, 3.0, 0.5, 1.1 * 1.06), (3, 1)), jnp.float32)
+    assert np.all(np.asarray(gf.density_loss(physics, right, b)) < 0.02)
+    np.testing.assert_allclose(
+        np.asarray(gf.density_loss(physics, heavy, b)), np.log(1.06) / gf.DENSITY_SCALE, rtol=0.01
+    )
+    assert np.all(np.asarray(gf.viscometer_loss(physics, right, b)) < 0.02)
+    grad = jax.grad(lambda r: gf.density_loss(physics, r, b).sum())(heavy)
+    density_column = [f.name for f in dataclasses.fields(gf.LiquidRaw)].index("density")
+    assert np.all(np.asarray(grad)[:, density_column] > 0)  # descent lowers the density
+    without = gf.Batch.of(dataclasses.replace(arrays, density_g_ml=np.full(3, np.nan)), norm)
+    assert np.all(np.asarray(gf.density_loss(physics, heavy, without)) == 0.0)
+
+
 def test_the_compiled_loss_does_not_depend_on_the_normaliser():
     """Fits with other feature normalisers (an ensemble's members, another dataset of the
     same cell) lower the loss to the same program, so JAX compiles it once: the std is data
