@@ -86,8 +86,9 @@ class FitConfig:
     # relative error; the fill of a train trial follows from it and the weighed mass.
     # Off: at 1 the held-out liquids' fill error fell from 12.1 / 11.6 / 13.5 to 7.2 / 9.2 /
     # 4.2 %, but their lines drew 63.0 / 76.4 / 70.8 % off against 64.2 / 64.6 / 60.9 %
-    # (worlds_selection.json, one fit each): the flow physics had been making up for the
-    # fill, and with the fill right its own shape errors show.
+    # (worlds_selection.json, one fit each; three members: 69.3 / 62.2 / 58.4 against
+    # 62.3 / 53.6 / 67.7 %): the flow physics had been making up for the fill, and with the
+    # fill right its own shape errors show.
     density_weight: float = 0.0
     # Amortised inversion: synthetic liquids drawn over the identified parameters' range,
     # run through the fitted exploration physics, that the encoder also learns from (0: none),
