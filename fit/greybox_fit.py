@@ -759,12 +759,9 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     }
     cal = None
     encoder_error = None
-    if predict_held is not None:
-        held_arrays = arrays.subset(is_held)
+    if predict_held is not None:  # held_arrays and held_batch are the held-out trials' (above)
         # The encoder's error on liquids it never saw, against their identified parameters.
-        enc_raw = np.asarray(
-            jax.vmap(lambda x: greybox.encode(params, x))(jnp.asarray(model_inputs(held_arrays, norm)))
-        )
+        enc_raw = jax.vmap(lambda x: greybox.encode(params, x))(held_batch.x)
         table_rows = np.array([arrays.liquids.index(n) for n in held_arrays.liquid_names])
         miss = np.asarray(enc_raw, float) - np.asarray(raw, float)[table_rows]  # float64: a sound moment
         encoder_error = miss.T @ miss / miss.shape[0]

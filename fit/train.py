@@ -115,10 +115,11 @@ def fit_model(
         if not (isinstance(k, int) and k >= 1):
             raise ModelError(f"ensemble_members {k!r}: give a whole number of fits, 1 or more")
         geom = geometry_of(bottle, profile)
+        # Member m is the fit with seed + m: its own held-out liquids, start and minibatches.
+        member_cfgs = [dataclasses.replace(cfg, seed=cfg.seed + m) for m in range(k)]
 
         def fit_member(m: int, shared=None):
-            # Member m is the fit with seed + m: its own held-out liquids, start and minibatches.
-            return fit_greybox(arrays, geom, dataclasses.replace(cfg, seed=cfg.seed + m), shared)
+            return fit_greybox(arrays, geom, member_cfgs[m], shared)
 
         results = [fit_member(0)]
         if k > 1:
@@ -130,8 +131,7 @@ def fit_model(
                 results += list(pool.map(lambda m: fit_member(m, shared), range(1, k)))
         members: list[GreyBoxModel] = []
         files: dict[str, bytes | str] = {}
-        for m, result in enumerate(results):
-            member_cfg = dataclasses.replace(cfg, seed=cfg.seed + m)
+        for m, (result, member_cfg) in enumerate(zip(results, member_cfgs)):
             config = base_config(
                 bottle,
                 profile,
