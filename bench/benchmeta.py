@@ -31,6 +31,7 @@ import platform
 import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from ka.files import atomic_write, atomic_write_json
@@ -100,6 +101,18 @@ def command_line(argv: list[str] | None = None) -> str:
     except ValueError:
         shown = argv[0]
     return shlex.join(["python", shown, *argv[1:]])
+
+
+def timed_python(argv: list[str], env: dict[str, str] | None = None) -> tuple[str, float]:
+    """Run ``python argv`` from the repository root (``env``: its environment, default this
+    one's): (its standard output, its wall time, s). Exits with the command's error output
+    when it fails: a failed run has no time."""
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, *argv], cwd=REPO, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        sys.exit(f"error: `python {shlex.join(argv)}` exited {done.returncode}:\n{done.stderr.strip()[-2000:]}")
+    return done.stdout, wall
 
 
 def start(name: str, title: str, summary: str, argv: list[str] | None = None) -> dict:

@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 import benchmeta
@@ -40,11 +37,7 @@ def main() -> None:
         argv = ["-m", "run.collect", "--sim", "--out", str(out), "--seed", str(args.seed)]
         if args.jobs is not None:
             argv += ["--jobs", str(args.jobs)]
-        t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, *argv], cwd=benchmeta.REPO, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if done.returncode != 0:
-            sys.exit(f"error: `python {shlex.join(argv)}` exited {done.returncode}:\n{done.stderr.strip()[-2000:]}")
+        _, wall = benchmeta.timed_python(argv)
         ds = load_dataset(out)
         size_mb = out.stat().st_size / 1e6
         n_stacking = sum(1 for liquid in ds.liquids.values() if liquid.stacking is not None)

@@ -16,11 +16,8 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import shlex
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import benchmeta
@@ -42,12 +39,8 @@ def timed_fit(data: Path, out: Path, ensemble: int, env: dict[str, str]) -> tupl
     exits with its output when it fails."""
     argv = ["-m", "fit.train", "--data", str(data), "--out", str(out), "--overwrite"]
     argv += ["--ensemble", str(ensemble)] if ensemble > 1 else []
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, *argv], cwd=benchmeta.REPO, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if done.returncode != 0:
-        sys.exit(f"error: `python {shlex.join(argv)}` exited {done.returncode}:\n{done.stderr.strip()[-2000:]}")
-    return fit_seconds(done.stdout), wall
+    stdout, wall = benchmeta.timed_python(argv, env)
+    return fit_seconds(stdout), wall
 
 
 def main() -> None:

@@ -20,10 +20,8 @@ import argparse
 import os
 import shlex
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import benchmeta
@@ -65,17 +63,6 @@ def job_commands(data: Path, trial: str, scratch: Path) -> dict[str, list[str]]:
     return jobs
 
 
-def timed_run(argv: list[str], env: dict[str, str]) -> float:
-    """Wall time of ``python argv`` from the repository root, s; exits with the job's
-    output when it fails (a failed job has no time)."""
-    t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, *argv], cwd=benchmeta.REPO, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if done.returncode != 0:
-        sys.exit(f"error: `python {shlex.join(argv)}` exited {done.returncode}:\n{done.stderr.strip()[-2000:]}")
-    return wall
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=Path("data/bench.h5"))
@@ -97,8 +84,8 @@ def main() -> None:
         scratch = Path(tmp)
         env = {**os.environ, "KA_JAX_CACHE_DIR": str(scratch / "jax-cache")}
         for name, argv in job_commands(args.data, args.trial, scratch).items():
-            cold = timed_run(argv, env)
-            warm = [timed_run(argv, env) for _ in range(args.repeat)]
+            cold = benchmeta.timed_python(argv, env)[1]
+            warm = [benchmeta.timed_python(argv, env)[1] for _ in range(args.repeat)]
             print(f"{name}: cold {cold:.1f} s, warm median {statistics.median(warm):.1f} s, best {min(warm):.1f} s")
             shown = shlex.join(a.replace(str(scratch), "TMP") for a in argv)
             rows.append(
