@@ -104,11 +104,11 @@ class FitConfig:
     stacking_residual_log: float = 1.0
     # Fits with seeds seed, seed + 1, ... averaged (fit.model.EnsembleModel; ``fit.train
     # --ensemble K``). 3 scored better than its members' mean on every world's held-out
-    # liquids (flow, stacking and width; docs/model.md), in 43 s warm, 64 s cold
-    # (bench/fit_bench.py; a fit is meant to take 60 s on a 2-core CPU); every committed
-    # result is of one fit, and on the test sauces it gains on one world of three: 1 stays
-    # the default until they are regenerated with it.
-    ensemble_members: int = 1
+    # liquids (flow, stacking and width; docs/model.md): the fit seed alone moves one fit's
+    # held-out width error by up to 19 points, and averaging removes that part. 43 s warm,
+    # 64 s cold (bench/fit_bench.py; a fit is meant to take 60 s on a 2-core CPU). The
+    # reduced fit (``--fast``, fit.train.greybox_config) stays one member.
+    ensemble_members: int = 3
     # Members after the first start from the first's system identification (stage 1 uses
     # every train liquid whatever the held-out split, so it differs between members only by
     # its seed), and run their own encoder and end-to-end stages: about a third of a fit

@@ -720,13 +720,17 @@ def squeeze_flows(trials: list[Trial], density_g_ml: list[float]) -> np.ndarray:
 # Properties averaged in log space across an ensemble's members: positive, and spread over
 # decades between sauces (the others, yield stress included, which may be 0, are averaged).
 _LOG_MEAN_PROPERTIES = ("viscosity_cp_at_10_per_s", "consistency_pa_sn")
+# The members share the bottle's measured liquid mass m and each has fill m / rho_j: the mean
+# fill goes with the harmonic mean density, so the ensemble's fill x density is m, as a
+# single fit's is.
+_HARMONIC_MEAN_PROPERTIES = ("density_g_ml",)
 
 
 def mean_predictions(per_member: Sequence[list[Prediction]]) -> list[Prediction]:
     """The ensemble's predictions from its members' [k][n]: the mean flow and stacking curves
     (a mean of increasing stacking curves still increases, so the planner can invert it),
-    the members' properties averaged (:data:`_LOG_MEAN_PROPERTIES` geometrically; None when
-    a member has none), and their bands' rows averaged when every member has one."""
+    the members' properties averaged (:data:`_LOG_MEAN_PROPERTIES` geometrically,
+    :data:`_HARMONIC_MEAN_PROPERTIES` harmonically; None when a member has none), and their bands' rows averaged when every member has one."""
     out = []
     for preds in zip(*per_member, strict=True):
         props: dict[str, float | None] = {}
@@ -736,6 +740,8 @@ def mean_predictions(per_member: Sequence[list[Prediction]]) -> list[Prediction]
                 props[key] = None
             elif key in _LOG_MEAN_PROPERTIES:
                 props[key] = float(np.exp(np.mean(np.log(np.maximum(np.array(values, float), 1e-30)))))
+            elif key in _HARMONIC_MEAN_PROPERTIES:
+                props[key] = float(1.0 / np.mean(1.0 / np.maximum(np.array(values, float), 1e-30)))
             else:
                 props[key] = float(np.mean(np.array(values, float)))
 
@@ -794,7 +800,7 @@ class EnsembleModel:
         return f"greybox ensemble of {len(self.members)} (kitchen-artist {self.config.version}, encoder only)"
 
     def check_cell(self, bottle: Bottle, profile: SqueezeProfile, allow_mismatch: bool = False) -> None:
-        self.members[0].check_cell(bottle, profile, allow_mismatch)
+        check_cell_matches(self.bottle, self.squeeze_profile, bottle, profile, allow_mismatch)
 
     def feature_distance(self, features: np.ndarray) -> np.ndarray:
         return np.mean([m.feature_distance(features) for m in self.members], axis=0)

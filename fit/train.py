@@ -43,7 +43,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         type=int,
         default=None,
         metavar="K",
-        help="greybox: average K fits with seeds SEED … SEED+K-1 (the first alone, then the others side by side; default 1)",
+        help="greybox: average K fits with seeds SEED … SEED+K-1 (the first alone, then the others side by side; default 3, 1 with --fast)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = p.parse_args(argv)
@@ -80,12 +80,15 @@ def subsample(arrays, fraction: float, seed: int):
 
 
 def greybox_config(fast: bool, seed: int):
-    """The grey-box fit configuration (``--fast``: the reduced one of the tests)."""
+    """The grey-box fit configuration (``--fast``: the reduced one of the tests and demos, a
+    single fit instead of the default ensemble)."""
     from fit.greybox_fit import FitConfig
 
     cfg = FitConfig(seed=seed)
     if fast:
-        cfg = dataclasses.replace(cfg, sysid_steps=80, encoder_steps=300, finetune_steps=60, eval_every=10)
+        cfg = dataclasses.replace(
+            cfg, sysid_steps=80, encoder_steps=300, finetune_steps=60, eval_every=10, ensemble_members=1
+        )
     return cfg
 
 

@@ -28,9 +28,11 @@ from ka.features import FEATURE_DIM
 from physics import greybox
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
-# The shipped model's predictions for the feature at its normaliser's mean, printed by the
-# code before config.json, the parameter mapping and the prediction path were reworked
-# (float32 programs: what another compilation of the same maths may move is ~1e-6).
+# The shipped model's first member's predictions (the directory itself, loadable alone: the
+# single fit the model was before it became an ensemble, bit for bit) for the feature at its
+# normaliser's mean, printed by the code before config.json, the parameter mapping and the
+# prediction path were reworked (float32 programs: what another compilation of the same
+# maths may move is ~1e-6).
 SHIPPED_FLOW_ML_S = np.array(
     [0.00000000e00, 7.76047707e-01, 5.56538916e00, 1.83630610e00, 6.06142461e-01, 3.69112521e-01]
     + [3.29976857e-01, 3.28605145e-01, 3.34332556e-01, 3.41404259e-01, 3.48783880e-01, 3.56275409e-01]
@@ -50,8 +52,14 @@ FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1
 
 
 @pytest.fixture(scope="module")
-def shipped():
+def shipped_ensemble():
     return load_model(SHIPPED)
+
+
+@pytest.fixture(scope="module")
+def shipped(shipped_ensemble):
+    """The shipped model's first member, a :class:`fit.model.GreyBoxModel`."""
+    return shipped_ensemble.members[0]
 
 
 @pytest.fixture
@@ -102,6 +110,28 @@ def test_the_shipped_model_predicts_as_before(shipped):
     # A batch gives what one trial at a time gives.
     batch = shipped.predict_features(np.repeat(x, 3, axis=0) * np.array([[1.0], [1.01], [0.99]]))
     np.testing.assert_allclose(batch[0].flow_ml_s, p.flow_ml_s, rtol=0, atol=FLOAT32_ML_S)
+
+
+def test_the_shipped_model_is_the_mean_of_its_three_members(shipped_ensemble):
+    """The shipped model is the default fit, an ensemble of three (seeds 0, 1, 2): its
+    curves are the members' mean, its viscosity their geometric mean, and its first member
+    is what loading the directory alone as a single fit gives."""
+    from fit.model import EnsembleModel, GreyBoxModel
+
+    assert isinstance(shipped_ensemble, EnsembleModel) and len(shipped_ensemble.members) == 3
+    assert [m.config.seed for m in shipped_ensemble.members] == [0, 1, 2]
+    x = shipped_ensemble.normaliser.mean[None] * np.array([[1.0], [0.97]])
+    each = [m.predict_features(x) for m in shipped_ensemble.members]
+    got = shipped_ensemble.predict_features(x)
+    for i, p in enumerate(got):
+        np.testing.assert_allclose(p.flow_ml_s, np.mean([e[i].flow_ml_s for e in each], axis=0), atol=1e-9)
+        np.testing.assert_allclose(p.stacking_ml_cm, np.mean([e[i].stacking_ml_cm for e in each], axis=0), rtol=1e-9)
+        visc = [e[i].properties["viscosity_cp_at_10_per_s"] for e in each]
+        assert p.properties["viscosity_cp_at_10_per_s"] == pytest.approx(np.exp(np.mean(np.log(visc))), rel=1e-9)
+    # The members are different fits, so the mean is not any one of them.
+    assert not np.allclose(each[0][0].flow_ml_s, each[1][0].flow_ml_s, atol=1e-2)
+    alone = GreyBoxModel(shipped_ensemble.members[0].params, shipped_ensemble.config)
+    np.testing.assert_array_equal(alone.predict_features(x)[0].flow_ml_s, each[0][0].flow_ml_s)
 
 
 def test_one_compiled_program_serves_every_flow_grid(shipped):
