@@ -1,5 +1,5 @@
 """Wall time of ``python -m fit.train`` (the grey-box fit), each run its own process: one
-fit and an ensemble of three (``--ensemble 3``), cold (an empty JAX compilation cache)
+fit (``--ensemble 1``) and an ensemble of three (the default, ``--ensemble 3``), cold (an empty JAX compilation cache)
 and warm (the cache the earlier runs filled), and a fit on another dataset of the same
 cell once the cache is warm (``--other``: another world's benchmark). Issue 13's target:
 a fit <= 60 s on this 2-core CPU.
@@ -37,8 +37,7 @@ def fit_seconds(stdout: str) -> float:
 def timed_fit(data: Path, out: Path, ensemble: int, env: dict[str, str]) -> tuple[float, float]:
     """(the fit's own time, the command's wall time), s, of one ``fit.train`` process;
     exits with its output when it fails."""
-    argv = ["-m", "fit.train", "--data", str(data), "--out", str(out), "--overwrite"]
-    argv += ["--ensemble", str(ensemble)] if ensemble > 1 else []
+    argv = ["-m", "fit.train", "--data", str(data), "--out", str(out), "--overwrite", "--ensemble", str(ensemble)]
     stdout, wall = benchmeta.timed_python(argv, env)
     return fit_seconds(stdout), wall
 
@@ -89,7 +88,7 @@ def main() -> None:
         header,
         [
             benchmeta.table(
-                "fit.train per process (`python -m fit.train --data DATA --out M [--ensemble 3]`)",
+                "fit.train per process (`python -m fit.train --data DATA --out M --ensemble K`)",
                 ["run", "data", "fit, s", "whole command, s", "target (fit), s"],
                 rows,
             )
