@@ -26,9 +26,10 @@ import re
 import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -765,6 +766,27 @@ def _mean_band(bands: list[np.ndarray | None]) -> np.ndarray | None:
     return np.mean(np.array(bands, float), axis=0)
 
 
+_T = TypeVar("_T")
+_R = TypeVar("_R")
+
+
+def side_by_side(fn: Callable[[_T], _R], items: Sequence[_T]) -> list[_R]:
+    """``[fn(item) for item in items]`` in threads, one per CPU core at most. JAX releases
+    the GIL while a compiled program runs, so an ensemble's members fit, refine or
+    calibrate at once on a multi-core CPU, each bit for bit what it gives alone; call the
+    first member alone before (:func:`first_then_side_by_side`), so that it compiles the
+    programs the others then reuse instead of each compiling them at once."""
+    if len(items) <= 1:
+        return [fn(item) for item in items]
+    with ThreadPoolExecutor(max_workers=min(len(items), os.cpu_count() or 1)) as pool:
+        return list(pool.map(fn, items))
+
+
+def first_then_side_by_side(fn: Callable[[_T], _R], items: Sequence[_T]) -> list[_R]:
+    """``[fn(item) for item in items]``: the first alone, then the others :func:`side_by_side`."""
+    return [fn(items[0]), *side_by_side(fn, items[1:])] if items else []
+
+
 class EnsembleModel:
     """Grey-box fits of one dataset with different seeds, averaged (``FitConfig.ensemble_members``).
 
@@ -814,7 +836,7 @@ class EnsembleModel:
 
     def predict_refined(self, trials: list[Trial], steps: int | None = None) -> list[Prediction]:
         """Every member refined on each trial's exploration (:meth:`GreyBoxModel.predict_refined`), averaged."""
-        return mean_predictions([m.predict_refined(trials, steps) for m in self.members])
+        return mean_predictions(first_then_side_by_side(lambda m: m.predict_refined(trials, steps), self.members))
 
     def calibrate(
         self, trials: list[Trial], density_g_ml: list[float], steps: int | None = None
@@ -822,7 +844,7 @@ class EnsembleModel:
         """Every member calibrated on each trial (:meth:`GreyBoxModel.calibrate`): one
         :class:`SauceCalibration` per trial whose ``raw`` [k, 5] and ``flow_offset_ml_s``
         [k, 18] hold the members' own, with the ensemble's properties and flow errors."""
-        per_member = [m.calibrate(trials, density_g_ml, steps) for m in self.members]
+        per_member = first_then_side_by_side(lambda m: m.calibrate(trials, density_g_ml, steps), self.members)
         flow = squeeze_flows(trials, density_g_ml)
         features = np.array([trial_feature(t) for t in trials])
         before = self.predict_features(features)

@@ -7,11 +7,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -110,7 +108,7 @@ def fit_model(
     bottle, profile = ds.bottle, ds.squeeze_profile
     if method == "greybox":
         from fit.greybox_fit import fit_greybox
-        from fit.model import EnsembleModel, GreyBoxModel
+        from fit.model import EnsembleModel, GreyBoxModel, side_by_side
         from physics.params import geometry_of
 
         cfg = greybox_cfg or greybox_config(fast, seed)
@@ -124,14 +122,12 @@ def fit_model(
         def fit_member(m: int, shared=None):
             return fit_greybox(arrays, geom, member_cfgs[m], shared)
 
-        results = [fit_member(0)]
-        if k > 1:
-            # The first fit compiles the programs every member runs; the others then run side
-            # by side (JAX releases the GIL while a compiled step runs): each is the same
-            # computation as alone, bit for bit, and two on a 2-core CPU take 21 s, not 33.
-            shared = results[0].identified if cfg.ensemble_shared_sysid else None
-            with ThreadPoolExecutor(max_workers=max(1, min(k - 1, os.cpu_count() or 1))) as pool:
-                results += list(pool.map(lambda m: fit_member(m, shared), range(1, k)))
+        # The first fit compiles the programs every member runs; the others then run side by
+        # side: each is the same computation as alone, bit for bit, and two on a 2-core CPU
+        # take 21 s, not 33.
+        first = fit_member(0)
+        shared = first.identified if cfg.ensemble_shared_sysid else None
+        results = [first, *side_by_side(lambda m: fit_member(m, shared), list(range(1, k)))]
         members: list[GreyBoxModel] = []
         files: dict[str, bytes | str] = {}
         for m, (result, member_cfg) in enumerate(zip(results, member_cfgs)):

@@ -574,6 +574,9 @@ def _check_ensemble(out, model, ds) -> None:
     density = [ds.liquids[t.liquid].density_g_ml for t in trials[:2]]
     cals = model.calibrate(trials[:2], density, steps=5)
     assert cals[0].raw.shape == (2, 5) and cals[0].flow_offset_ml_s.shape == (2, 18)
+    # The members calibrate side by side (threads), each exactly as it does alone.
+    for j, m in enumerate(model.members):
+        np.testing.assert_array_equal(cals[1].raw[j], m.calibrate(trials[:2], density, steps=5)[1].raw)
     feats = np.array([_feature(t) for t in trials[:2]])
     got = model.predict_calibrated(feats, cals)
     own = [
