@@ -71,6 +71,10 @@ def machine() -> dict:
     }
 
 
+# What the benchmarks write (results, the report, the generated docs): not code.
+OUTPUT_PATHS = ("bench/results", "report", "docs/benchmarks.md")
+
+
 def _git(*args: str) -> str | None:
     try:
         out = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10, check=True)
@@ -81,8 +85,10 @@ def _git(*args: str) -> str | None:
 
 def run_context() -> dict:
     """When and on what code a run starts: UTC date, git commit (short), whether the
-    working tree had uncommitted changes, and the 1-minute load average now."""
-    status = _git("status", "--porcelain", "--untracked-files=no")
+    working tree had uncommitted changes, and the 1-minute load average now. The
+    benchmarks' own outputs (:data:`OUTPUT_PATHS`) do not count as changes: a run
+    regenerating results after another is still a run of the committed code."""
+    status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", *(f":!{p}" for p in OUTPUT_PATHS))
     return {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "commit": _git("rev-parse", "--short", "HEAD"),

@@ -218,3 +218,29 @@ def test_adapt_bench_scores_every_cycle_open_loop_and_adapted(bench, tmp_path):
     assert len(r["adapt"]["update_s"]) == len(r["adapt"]["cycle_error_pct"]) and r["open"]["update_s"] == []
     rows = doc["tables"][0]["rows"]
     assert [row[0] for row in rows] == ["honey_mustard", "all test sauces"]
+
+
+def test_a_run_is_dirty_for_changed_code_not_for_regenerated_results(bench, tmp_path, monkeypatch):
+    """``benchmeta.run_context``'s ``dirty``: a changed source file makes a run dirty; the
+    benchmarks' own outputs (results, the report, the generated docs) do not."""
+    import subprocess
+
+    meta = bench("benchmeta")
+    repo = tmp_path / "repo"
+    for rel in ("ka/a.py", "bench/results/r.json", "report/report.md", "docs/benchmarks.md"):
+        (repo / rel).parent.mkdir(parents=True, exist_ok=True)
+        (repo / rel).write_text("0\n")
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", *args], cwd=repo, check=True, capture_output=True)
+
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init")
+    monkeypatch.setattr(meta, "REPO", repo)
+    assert meta.run_context()["dirty"] is False
+    for rel in ("bench/results/r.json", "report/report.md", "docs/benchmarks.md"):
+        (repo / rel).write_text("1\n")
+    assert meta.run_context()["dirty"] is False
+    (repo / "ka/a.py").write_text("1\n")
+    assert meta.run_context()["dirty"] is True
