@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -118,6 +118,12 @@ class FitConfig:
     # bench/results/worlds_selection.json): the members' own identifications are part of
     # what the averaging removes.
     ensemble_shared_sysid: bool = False
+    # The flow indices n that system identification's start grid tries for every liquid
+    # (with each START_YIELD_STRESS_PA x START_CONSISTENCY_PA_SN). From the one start 0.6
+    # the reference world's train liquids are identified at n 0.4-0.8 whatever their true
+    # n (0.25-1.0), and a strongly shear-thinning sauce (ketchup, n 0.25, read 0.53) then
+    # misses its spike at the end of the rapid close.
+    start_flow_indices: tuple[float, ...] = (0.6,)
     # Predictions averaged over this many raw parameter vectors around the encoder's
     # estimate, spread as the encoder's error on the held-out liquids (the second moment of
     # encoder − identified raw parameters; fit.model.GreyBoxModel): the exploration tells
@@ -426,7 +432,7 @@ def system_identification(
     """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
     cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
     ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
-    raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight)
+    raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight, cfg.start_flow_indices)
     trainer = trainer or train_step(
         stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight)
     )
@@ -463,7 +469,7 @@ def _trial_losses(
 # liquid starts from the candidate that explains its trials best.
 START_YIELD_STRESS_PA = (0.01, 1.0, 30.0)
 START_CONSISTENCY_PA_SN = (0.002, 0.05, 1.0, 10.0)
-START_FLOW_INDEX = (0.6,)
+START_FLOW_INDEX = (0.6,)  # the default of FitConfig.start_flow_indices
 START_TRIALS_PER_LIQUID = 3
 
 
@@ -489,23 +495,29 @@ def sauce_raw(
     return np.array([raw[f.name] for f in dataclasses.fields(LiquidRaw)], dtype=float)
 
 
-def start_candidates() -> np.ndarray:
-    """Raw parameters [C, 5] of the start grid (density 1.1 g/ml, puddle 2 mm)."""
+def start_candidates(flow_indices: Sequence[float] = START_FLOW_INDEX) -> np.ndarray:
+    """Raw parameters [C, 5] of the start grid (density 1.1 g/ml, puddle 2 mm), with each
+    of ``flow_indices`` (-)."""
     return np.array(
-        [sauce_raw(ty, k, n) for ty in START_YIELD_STRESS_PA for k in START_CONSISTENCY_PA_SN for n in START_FLOW_INDEX]
+        [sauce_raw(ty, k, n) for ty in START_YIELD_STRESS_PA for k in START_CONSISTENCY_PA_SN for n in flow_indices]
     )
 
 
 def initial_raw_per_liquid(
-    physics: Physics, full: Batch, n_liquids: int, params: greybox.GreyBoxParams, feature_weight: float
+    physics: Physics,
+    full: Batch,
+    n_liquids: int,
+    params: greybox.GreyBoxParams,
+    feature_weight: float,
+    flow_indices: Sequence[float] = START_FLOW_INDEX,
 ) -> jax.Array:
-    """Raw start [L, 5] of each liquid: the candidate of :func:`start_candidates` with the
-    lowest physics loss over (up to) its first ``START_TRIALS_PER_LIQUID`` trials, with the
-    cells as they are."""
+    """Raw start [L, 5] of each liquid: the candidate of :func:`start_candidates` (with
+    ``flow_indices``) with the lowest physics loss over (up to) its first
+    ``START_TRIALS_PER_LIQUID`` trials, with the cells as they are."""
     index = np.asarray(full.liquid_index)
     picked = np.concatenate([np.flatnonzero(index == i)[:START_TRIALS_PER_LIQUID] for i in range(n_liquids)])
     b = full.take(jnp.asarray(picked))
-    candidates = jnp.asarray(start_candidates(), jnp.float32)
+    candidates = jnp.asarray(start_candidates(flow_indices), jnp.float32)
 
     # The trials and parameters are arguments, not constants, so that another fit of the
     # same cell runs the same compiled program.

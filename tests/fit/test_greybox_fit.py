@@ -492,6 +492,25 @@ def test_each_liquid_starts_from_the_candidate_that_explains_it():
     assert float(start.yield_stress_pa[1]) == pytest.approx(30.0, rel=1e-3)
 
 
+def test_the_start_grid_can_try_several_flow_indices():
+    """``FitConfig.start_flow_indices``: with 0.3, 0.6 and 1.0 in the start grid, a strongly
+    shear-thinning liquid and a Newtonian one of the same consistency each start at their
+    own flow index; with the default grid both start at 0.6."""
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    truth = [Liquid(f(1.0), f(1.0), f(n), f(1.1), f(0.0), f(2.0)) for n in (0.3, 1.0)]
+    arrays = _synthetic_arrays(truth)
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    assert gf.start_candidates((0.3, 0.6, 1.0)).shape == (3 * len(gf.start_candidates()), 5)
+    batch = gf.Batch.of(arrays, norm)
+    for indices, expected in (((0.3, 0.6, 1.0), [0.3, 1.0]), (gf.START_FLOW_INDEX, [0.6, 0.6])):
+        raw = gf.initial_raw_per_liquid(physics, batch, 2, params, 0.3, indices)
+        start = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, jnp.asarray([300.0, 300.0]), GEOM)
+        np.testing.assert_allclose(np.asarray(start.flow_index), expected, rtol=1e-4)
+    assert gf.FitConfig().start_flow_indices == gf.START_FLOW_INDEX
+
+
 def test_holdout_keeps_a_liquid_with_stacking_data_out_when_there_are_two():
     liquids = [f"l{i:02d}" for i in range(20)]
     for seed in range(10):
