@@ -24,7 +24,6 @@ ORDER = (
     "report",
     "worlds",
     "worlds-calibrated",
-    "worlds-ensemble",
     "adapt_bench",
     "worlds_selection",
     "calibration_selection",
