@@ -36,7 +36,7 @@ from fit.data import EXPLORE_DT_S, Normaliser, TrialArrays, explore_grid_s, mode
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.features import feature_matrices
 from physics import greybox, nozzle, slosh
-from physics.params import Geometry, Liquid, LiquidRaw, raw_values
+from physics.params import Geometry, Liquid, LiquidRaw, bounds_of, raw_values
 
 # Loss scales: the paper's metric magnitudes (0.1 ml/s, 0.04 ml/cm), so each term is ~1
 # when a curve is off by a typical error.
@@ -124,6 +124,11 @@ class FitConfig:
     # n (0.25-1.0), and a strongly shear-thinning sauce (ketchup, n 0.25, read 0.53) then
     # misses its spike at the end of the rapid close.
     start_flow_indices: tuple[float, ...] = (0.6,)
+    # Each start candidate of a liquid with a viscometer reading moved to the reading (its
+    # consistency set so that its viscosity at 10 1/s is the reading; fit.greybox_fit.
+    # at_viscosity): the start grid then tries yield stresses and flow indices at the
+    # liquid's own viscosity.
+    start_at_viscometer: bool = False
     # Predictions averaged over this many raw parameter vectors around the encoder's
     # estimate, spread as the encoder's error on the held-out liquids (the second moment of
     # encoder − identified raw parameters; fit.model.GreyBoxModel): the exploration tells
@@ -432,7 +437,9 @@ def system_identification(
     """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
     cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
     ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
-    raw0 = initial_raw_per_liquid(physics, full, n_liquids, params, cfg.feature_weight, cfg.start_flow_indices)
+    raw0 = initial_raw_per_liquid(
+        physics, full, n_liquids, params, cfg.feature_weight, cfg.start_flow_indices, cfg.start_at_viscometer
+    )
     trainer = trainer or train_step(
         stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight)
     )
@@ -503,6 +510,24 @@ def start_candidates(flow_indices: Sequence[float] = START_FLOW_INDEX) -> np.nda
     )
 
 
+def at_viscosity(candidates_raw: np.ndarray, viscosity_cp: float) -> np.ndarray:
+    """The start candidates [C, 5] (raw) moved to a liquid's viscometer reading, cP at
+    10 1/s: each keeps its flow index and takes the consistency K that gives the reading
+    with its yield stress, tau_y / 10 + K 10^(n - 1); a yield stress that alone would give
+    more than 90 % of it is lowered to half of it. Raw [C, 5]."""
+    bounds = bounds_of(Liquid)
+    eta_pa_s = viscosity_cp / 1000.0
+    out = np.array(candidates_raw, dtype=float)
+    for row in out:
+        tau_y = float(bounds["yield_stress_pa"].to_physical(row[0]))
+        n = float(bounds["flow_index"].to_physical(row[2]))
+        if tau_y / 10.0 > 0.9 * eta_pa_s:
+            tau_y = 5.0 * eta_pa_s
+            row[0] = bounds["yield_stress_pa"].to_raw(tau_y)
+        row[1] = bounds["consistency_pa_sn"].to_raw((eta_pa_s - tau_y / 10.0) / 10.0 ** (n - 1.0))
+    return out
+
+
 def initial_raw_per_liquid(
     physics: Physics,
     full: Batch,
@@ -510,25 +535,38 @@ def initial_raw_per_liquid(
     params: greybox.GreyBoxParams,
     feature_weight: float,
     flow_indices: Sequence[float] = START_FLOW_INDEX,
+    at_reading: bool = False,
 ) -> jax.Array:
     """Raw start [L, 5] of each liquid: the candidate of :func:`start_candidates` (with
     ``flow_indices``) with the lowest physics loss over (up to) its first
-    ``START_TRIALS_PER_LIQUID`` trials, with the cells as they are."""
+    ``START_TRIALS_PER_LIQUID`` trials, with the cells as they are. With ``at_reading``, a
+    liquid with a viscometer reading tries the candidates moved to it (:func:`at_viscosity`)."""
     index = np.asarray(full.liquid_index)
     picked = np.concatenate([np.flatnonzero(index == i)[:START_TRIALS_PER_LIQUID] for i in range(n_liquids)])
     b = full.take(jnp.asarray(picked))
-    candidates = jnp.asarray(start_candidates(flow_indices), jnp.float32)
+    grid = start_candidates(flow_indices)
+    per_liquid = np.repeat(grid[None], n_liquids, axis=0)  # [L, C, 5]
+    if at_reading:
+        mask, log_cp = np.asarray(full.viscosity_mask), np.asarray(full.viscosity_log10)
+        for i in range(n_liquids):
+            rows = np.flatnonzero(index == i)
+            if rows.size and mask[rows[0]] > 0:
+                per_liquid[i] = at_viscosity(grid, float(10.0 ** log_cp[rows[0]]))
+    candidates = jnp.asarray(per_liquid, jnp.float32)
+    trial_liquid = index[picked]
 
     # The trials and parameters are arguments, not constants, so that another fit of the
     # same cell runs the same compiled program.
     @jax.jit
-    def per_candidate(c, params, b):
-        flow, stack, recon, _ = _trial_losses(physics, params, jnp.broadcast_to(c, (b.size, c.shape[0])), b)
+    def per_candidate(raw, params, b):
+        flow, stack, recon, _ = _trial_losses(physics, params, raw, b)
         return flow + stack + feature_weight * recon
 
-    losses = np.stack([np.asarray(per_candidate(c, params, b)) for c in candidates])  # [C, n]
-    by_liquid = np.stack([losses[:, index[picked] == i].mean(axis=1) for i in range(n_liquids)])  # [L, C]
-    return candidates[jnp.asarray(np.argmin(by_liquid, axis=1))]
+    losses = np.stack(
+        [np.asarray(per_candidate(candidates[trial_liquid, j], params, b)) for j in range(grid.shape[0])]
+    )  # [C, n]
+    by_liquid = np.stack([losses[:, trial_liquid == i].mean(axis=1) for i in range(n_liquids)])  # [L, C]
+    return candidates[jnp.arange(n_liquids), jnp.asarray(np.argmin(by_liquid, axis=1))]
 
 
 def _initial_raw() -> np.ndarray:

@@ -511,6 +511,23 @@ def test_the_start_grid_can_try_several_flow_indices():
     assert gf.FitConfig().start_flow_indices == gf.START_FLOW_INDEX
 
 
+def test_start_candidates_moved_to_a_viscometer_reading_have_its_viscosity():
+    """``at_viscosity``: every candidate keeps its flow index and has the reading's viscosity
+    at 10 1/s; a yield stress that alone would exceed it is lowered."""
+    from physics.params import bounds_of
+
+    grid = gf.start_candidates((0.3, 0.6, 1.0))
+    b = bounds_of(Liquid)
+    for reading_cp in (1.0, 450.0, 20_000.0):
+        moved = gf.at_viscosity(grid, reading_cp)
+        tau_y = np.asarray(b["yield_stress_pa"].to_physical(moved[:, 0]))
+        k = np.asarray(b["consistency_pa_sn"].to_physical(moved[:, 1]))
+        n = np.asarray(b["flow_index"].to_physical(moved[:, 2]))
+        np.testing.assert_allclose(n, np.asarray(b["flow_index"].to_physical(grid[:, 2])), rtol=1e-9)
+        np.testing.assert_allclose((tau_y / 10.0 + k * 10.0 ** (n - 1.0)) * 1000.0, reading_cp, rtol=1e-3)
+        assert np.all(tau_y / 10.0 <= 0.9 * reading_cp / 1000.0 + 1e-12)
+
+
 def test_holdout_keeps_a_liquid_with_stacking_data_out_when_there_are_two():
     liquids = [f"l{i:02d}" for i in range(20)]
     for seed in range(10):
