@@ -122,12 +122,19 @@ class FitConfig:
     # (with each START_YIELD_STRESS_PA x START_CONSISTENCY_PA_SN). From the one start 0.6
     # the reference world's train liquids are identified at n 0.4-0.8 whatever their true
     # n (0.25-1.0), and a strongly shear-thinning sauce (ketchup, n 0.25, read 0.53) then
-    # misses its spike at the end of the rapid close.
+    # misses its spike at the end of the rapid close. With (0.3, 0.6, 1.0) ketchup is read
+    # 0.24, but pastes that barely flow jump to ~1; on the held-out train liquids (three
+    # members) the widths were 50.7 / 61.4 / 113.3 % against 62.3 / 53.6 / 67.7 % (reference /
+    # springback / meniscus; meniscus's identified viscosities fell to 0.21 |log10| off its
+    # readings): off (worlds_selection.json).
     start_flow_indices: tuple[float, ...] = (0.6,)
     # Each start candidate of a liquid with a viscometer reading moved to the reading (its
     # consistency set so that its viscosity at 10 1/s is the reading; fit.greybox_fit.
     # at_viscosity): the start grid then tries yield stresses and flow indices at the
-    # liquid's own viscosity.
+    # liquid's own viscosity. Off: on the held-out train liquids (three members) the widths
+    # were 76.6 / 63.2 / 70.3 % against 62.3 / 53.6 / 67.7 % (reference / springback /
+    # meniscus), and 76.1 / 55.2 / 64.9 % with start_flow_indices (0.3, 0.6, 1.0) as well
+    # (worlds_selection.json): a start at the right viscosity is not a better start.
     start_at_viscometer: bool = False
     # Predictions averaged over this many raw parameter vectors around the encoder's
     # estimate, spread as the encoder's error on the held-out liquids (the second moment of
