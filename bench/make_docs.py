@@ -24,6 +24,8 @@ ORDER = (
     "report",
     "worlds",
     "worlds-calibrated",
+    "draw_window",
+    "draw_window-meniscus",
     "adapt_bench",
     "worlds_selection",
     "calibration_selection",

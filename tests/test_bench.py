@@ -244,3 +244,13 @@ def test_a_run_is_dirty_for_changed_code_not_for_regenerated_results(bench, tmp_
     assert meta.run_context()["dirty"] is False
     (repo / "ka/a.py").write_text("1\n")
     assert meta.run_context()["dirty"] is True
+
+
+def test_draw_window_integrates_the_flow_over_the_lines_window(bench):
+    """``draw_window.window_volume_ml``: the volume between two times off the grid, ml."""
+    window_volume_ml = bench("draw_window").window_volume_ml
+    t = np.arange(0.0, 5.01, 0.05)
+    assert window_volume_ml(t, np.full_like(t, 2.0), 1.02, 3.02) == pytest.approx(4.0, rel=1e-12)
+    ramp = 3.0 * t  # ml/s: the volume from a to b is 1.5 (b² - a²)
+    assert window_volume_ml(t, ramp, 0.33, 2.71) == pytest.approx(1.5 * (2.71**2 - 0.33**2), rel=1e-12)
+    assert window_volume_ml(t, ramp, 2.0, 2.0) == 0.0
