@@ -11,7 +11,9 @@ planner's fine flow grid), and compares the volume the model expects to dispense
 line's window with the volume the cell's noise-free flow (``sim.oracle``) dispenses in the
 same window, and the model's stacking curve with the true one: a ratio below 1 is a line
 drawn wider than planned. Writes ``bench/results/draw_window.json`` (``--out`` for
-another dataset or model).
+another dataset or model; ``draw_window-meniscus.json`` is the meniscus world's benchmark
+with the model ``python -m fit.train --data data/worlds/meniscus-seed0.h5 --out
+models/meniscus`` fits).
 """
 
 from __future__ import annotations
