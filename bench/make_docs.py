@@ -26,6 +26,7 @@ ORDER = (
     "worlds-calibrated",
     "draw_window",
     "draw_window-meniscus",
+    "sysid_flow_index",
     "adapt_bench",
     "worlds_selection",
     "calibration_selection",

@@ -254,3 +254,22 @@ def test_draw_window_integrates_the_flow_over_the_lines_window(bench):
     ramp = 3.0 * t  # ml/s: the volume from a to b is 1.5 (b² - a²)
     assert window_volume_ml(t, ramp, 0.33, 2.71) == pytest.approx(1.5 * (2.71**2 - 0.33**2), rel=1e-12)
     assert window_volume_ml(t, ramp, 2.0, 2.0) == 0.0
+
+
+def test_sysid_flow_index_rows_compare_each_liquid_with_its_truth(bench):
+    """``sysid_flow_index``: a row per liquid with the identified and the true parameters;
+    the mean flow-index error skips liquids without a true row."""
+    from sim.liquids import SAUCES
+
+    mod = bench("sysid_flow_index")
+    truth = {s.name: s for s in SAUCES}
+    identified = {
+        "yield_stress_pa": np.array([20.0, 1.0]),
+        "consistency_pa_sn": np.array([10.0, 0.5]),
+        "flow_index": np.array([0.45, 0.7]),
+    }
+    rows = mod.identified_rows(["ketchup", "not_a_sauce"], identified, truth)
+    assert rows[0][:3] == ["ketchup", 20.0, truth["ketchup"].yield_stress_pa]
+    assert rows[0][5:] == [0.45, truth["ketchup"].flow_index]
+    assert rows[1][2] is None and rows[1][6] is None
+    assert mod.mean_flow_index_error(rows) == pytest.approx(abs(0.45 - truth["ketchup"].flow_index))
