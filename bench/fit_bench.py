@@ -1,8 +1,8 @@
 """Wall time of ``python -m fit.train`` (the grey-box fit), each run its own process: one
-fit (``--ensemble 1``) and an ensemble of three (the default, ``--ensemble 3``), cold (an empty JAX compilation cache)
-and warm (the cache the earlier runs filled), and a fit on another dataset of the same
-cell once the cache is warm (``--other``: another world's benchmark). Issue 13's target:
-a fit <= 60 s on this 2-core CPU.
+fit (``--ensemble 1``) and an ensemble of three (the default, ``--ensemble 3``), cold (an
+empty JAX compilation cache) and warm (the cache the earlier runs filled), and a fit on
+another dataset of the same cell once the cache is warm (``--other``: another world's
+benchmark). Issue 13's target: a fit <= 60 s on this 2-core CPU.
 
     python bench/fit_bench.py [--data data/bench.h5] [--other data/worlds/meniscus-seed0.h5]
 

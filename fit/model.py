@@ -731,7 +731,8 @@ def mean_predictions(per_member: Sequence[list[Prediction]]) -> list[Prediction]
     """The ensemble's predictions from its members' [k][n]: the mean flow and stacking curves
     (a mean of increasing stacking curves still increases, so the planner can invert it),
     the members' properties averaged (:data:`_LOG_MEAN_PROPERTIES` geometrically,
-    :data:`_HARMONIC_MEAN_PROPERTIES` harmonically; None when a member has none), and their bands' rows averaged when every member has one."""
+    :data:`_HARMONIC_MEAN_PROPERTIES` harmonically; None when a member has none), and their
+    bands' rows averaged when every member has one."""
     out = []
     for preds in zip(*per_member, strict=True):
         props: dict[str, float | None] = {}

@@ -41,7 +41,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         type=int,
         default=None,
         metavar="K",
-        help="greybox: average K fits with seeds SEED … SEED+K-1 (the first alone, then the others side by side; default 3, 1 with --fast)",
+        help=(
+            "greybox: average K fits with seeds SEED … SEED+K-1 (the first alone, then the others side by side; "
+            "default 3, 1 with --fast)"
+        ),
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = p.parse_args(argv)
