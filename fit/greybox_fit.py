@@ -149,6 +149,12 @@ class FitConfig:
     predictive_samples: int = 0
     # ... the stacking curve averaged too (else the point estimate's).
     predictive_stacking: bool = False
+    # The planner's flow (the fine grid, fit.model.physics_flow_at) is the physics' outflow
+    # plus the residual correction, not the scale's reading of it: the cell's scale (its
+    # lag, the stream's fall, the smoothed derivative) reads the rapid close late, and
+    # the learned scale lag (0.55-0.6 s on the reference world) is that delay. The
+    # contract's 1 s knots stay the measured flow.
+    plan_outflow: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:

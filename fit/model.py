@@ -427,21 +427,28 @@ def on_flow_grid(prediction: Prediction, flow_t_s: np.ndarray) -> Prediction:
 
 
 def physics_flow_at(
-    flow_t_s: np.ndarray, knots_ml_s: np.ndarray, physics_grid_ml_s: np.ndarray, dt_s: float
+    flow_t_s: np.ndarray,
+    knots_ml_s: np.ndarray,
+    physics_grid_ml_s: np.ndarray,
+    dt_s: float,
+    outflow_grid_ml_s: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The grey-box flow at times ``flow_t_s`` (s) [T]: the physics' flow on its
+    """The grey-box flow at times ``flow_t_s`` (s) [T]: the physics' measured flow on its
     integration grid (step ``dt_s``) [n, G] plus the residual correction, learned at the
     contract's knots :data:`ka.curves.FLOW_T_S` (``knots_ml_s`` [n, 18], the corrected
     flow there), interpolated linearly between them (it is smooth and bounded; the physics
-    carries the fast onset of the flow that 1 s knots cannot show). ml/s, [n, T]."""
+    carries the fast onset of the flow that 1 s knots cannot show). With
+    ``outflow_grid_ml_s`` [n, G] the correction is added to the physics' outflow instead
+    (the flow that leaves the nozzle, not the scale's lagged reading of it). ml/s, [n, T]."""
     from physics.nozzle import grid_index
 
     grid = np.asarray(physics_grid_ml_s, dtype=float)
     residual = np.asarray(knots_ml_s, dtype=float) - grid[:, grid_index(FLOW_T_S, grid.shape[1], dt_s)]
+    base = grid if outflow_grid_ml_s is None else np.asarray(outflow_grid_ml_s, dtype=float)
     # The nearest grid point of each time taken in float32, as the compiled fine grid always
     # was: a time half-way between two points (0.05 s on the 0.02 s grid) rounds as it did,
     # so plans stay as they were.
-    at = grid[:, grid_index(np.asarray(flow_t_s, np.float32), grid.shape[1], dt_s)]
+    at = base[:, grid_index(np.asarray(flow_t_s, np.float32), grid.shape[1], dt_s)]
     return at + np.stack([np.interp(flow_t_s, FLOW_T_S, r) for r in residual])
 
 
@@ -476,11 +483,14 @@ class GreyBoxModel:
         geom = self.geom
 
         spread = _predictive_spread(config)
-        average_stacking = bool((config.document.get("fit") or {}).get("predictive_stacking", False))
+        fit_doc = config.document.get("fit") or {}
+        average_stacking = bool(fit_doc.get("predictive_stacking", False))
+        # FitConfig.plan_outflow; a model fitted before the option plans as it did.
+        self.plans_outflow = bool(fit_doc.get("plan_outflow", False))
 
         def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array, raw=None) -> tuple:
             raw5 = greybox.encode(p, x) if raw is None else raw
-            q, q_grid, lam, liquid = greybox.predict_with_flow_grid(
+            q, q_grid, lam, liquid, outflow = greybox.predict_with_flow_grid(
                 p, x, raw5, mass_g, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
             )
             if raw is None and spread is not None:
@@ -488,7 +498,7 @@ class GreyBoxModel:
                 # point estimate's; the stacking curve too unless predictive_stacking): see
                 # FitConfig.predictive_samples.
                 lam_point = lam
-                q, q_grid, lam, _ = jax.tree.map(
+                q, q_grid, lam, _, outflow = jax.tree.map(
                     lambda a: jnp.mean(a, axis=0),
                     jax.vmap(
                         lambda r: greybox.predict_with_flow_grid(
@@ -497,7 +507,7 @@ class GreyBoxModel:
                     )(raw5 + spread),
                 )
                 lam = lam if average_stacking else lam_point
-            return q, q_grid, lam, greybox.properties(liquid)
+            return q, q_grid, lam, greybox.properties(liquid), outflow
 
         # The parameters are an argument, not a closure: XLA does not fold them as constants.
         # One trial (a plan, a refill) runs unbatched: vmap's batching makes tracing the
@@ -535,13 +545,16 @@ class GreyBoxModel:
         r = None if raw is None else np.asarray(raw, np.float32).reshape(x.shape[0], -1)
         if x.shape[0] == 1:  # unbatched, then a batch of one
             one = self._one(self.params, z[0], mass[0], self._command, None if r is None else r[0])
-            q, q_grid, lam, props = jax.tree.map(lambda a: np.asarray(a)[None], one)
+            q, q_grid, lam, props, outflow = jax.tree.map(lambda a: np.asarray(a)[None], one)
         else:
-            q, q_grid, lam, props = self._batch(self.params, z, mass, self._command, r)
+            q, q_grid, lam, props, outflow = self._batch(self.params, z, mass, self._command, r)
         grid = np.asarray(flow_t_s, dtype=float)
         if np.array_equal(grid, FLOW_T_S):
             return _predictions(q, lam, props)
-        return _predictions(physics_flow_at(grid, np.asarray(q), np.asarray(q_grid), DT_S), lam, props, flow_t_s=grid)
+        fine = physics_flow_at(
+            grid, np.asarray(q), np.asarray(q_grid), DT_S, np.asarray(outflow) if self.plans_outflow else None
+        )
+        return _predictions(fine, lam, props, flow_t_s=grid)
 
     def _with_bands(self, preds: list[Prediction], features: np.ndarray) -> list[Prediction]:
         """``preds`` with their calibrated uncertainty bands (``fit.bands``; unchanged for a

@@ -195,19 +195,21 @@ def predict_with_flow_grid(
     command_mm: Array,
     flow_t_s: np.ndarray,
     widths_mm: np.ndarray,
-) -> tuple[Array, Array, Array, Liquid]:
-    """:func:`predict_from_raw` (with the residuals) that also returns the physics' measured
-    flow on the whole integration grid (``nozzle.time_grid``), from the same one squeeze, so
-    a caller can read the flow at other times without another rollout: (flow at
-    ``flow_t_s`` [18] ml/s, physics flow on the grid [T] ml/s, stacking curve
-    [len(widths_mm)] ml/cm, liquid). ``raw5`` [5]: the encoder's (:func:`encode`), refined
-    or calibrated raw liquid parameters."""
+) -> tuple[Array, Array, Array, Liquid, Array]:
+    """:func:`predict_from_raw` (with the residuals) that also returns the physics' flow on
+    the whole integration grid (``nozzle.time_grid``), from the same one squeeze, so a
+    caller can read the flow at other times without another rollout: (flow at ``flow_t_s``
+    [18] ml/s, the physics' measured flow on the grid [T] ml/s, stacking curve
+    [len(widths_mm)] ml/cm, liquid, the physics' outflow on the grid [T] ml/s: what leaves
+    the nozzle, ahead of the measured flow by the learned scale lag). ``raw5`` [5]: the
+    encoder's (:func:`encode`), refined or calibrated raw liquid parameters."""
     liquid = raw_to_liquid(raw5, liquid_mass_g, geom)
-    q_grid = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)["measured_flow_ml_s"]
+    rollout = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)
+    q_grid = rollout["measured_flow_ml_s"]
     q_phys = q_grid[nozzle.grid_index(flow_t_s, command_mm.shape[0])]
     lam_phys = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))
     q, lam = with_residuals(params, feature_norm, q_phys, lam_phys)
-    return q, q_grid, lam, liquid
+    return q, q_grid, lam, liquid, rollout["flow_ml_s"]
 
 
 @functools.partial(jax.jit, static_argnums=1)

@@ -51,7 +51,7 @@ def test_the_load_template_has_the_structure_and_shapes_of_a_fresh_init():
 
 def test_the_flow_grid_prediction_is_the_one_trial_prediction():
     """``predict_with_flow_grid`` gives ``predict_one``'s curves and liquid from the same one
-    squeeze, plus that squeeze's flow on the whole integration grid."""
+    squeeze, plus that squeeze's measured flow and outflow on the whole integration grid."""
     from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
     from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
     from physics import nozzle
@@ -62,7 +62,7 @@ def test_the_flow_grid_prediction_is_the_one_trial_prediction():
     params = _randomised(greybox.init_params(jax.random.PRNGKey(0), 33), jax.random.PRNGKey(1), 0.3)
     x = jnp.asarray(np.random.default_rng(1).normal(size=33), jnp.float32)
     mass = jnp.asarray(350.0)
-    q, q_grid, lam, liquid = greybox.predict_with_flow_grid(
+    q, q_grid, lam, liquid, outflow_grid = greybox.predict_with_flow_grid(
         params, x, greybox.encode(params, x), mass, geom, command, FLOW_T_S, STACKING_WIDTHS_MM
     )
     q1, lam1, liquid1 = greybox.predict_one(params, x, mass, geom, command, FLOW_T_S, STACKING_WIDTHS_MM)
@@ -72,3 +72,7 @@ def test_the_flow_grid_prediction_is_the_one_trial_prediction():
     assert q_grid.shape == (nozzle.time_grid(geom).size,)
     phys = nozzle.flow_curve_ml_s(params.nozzle, liquid, geom, command, FLOW_T_S)
     np.testing.assert_allclose(q_grid[nozzle.grid_index(FLOW_T_S, q_grid.shape[0])], phys, rtol=1e-6, atol=1e-7)
+    outflow = nozzle.simulate_flow(params.nozzle, liquid, geom, command)["flow_ml_s"]
+    np.testing.assert_allclose(outflow_grid, outflow, rtol=1e-6, atol=1e-7)
+    # The scale lags the outflow: less has been measured than has left the nozzle.
+    assert float(jnp.sum(q_grid[:100])) < float(jnp.sum(outflow_grid[:100]))
