@@ -18,6 +18,10 @@ from ka.features import liquid_feature
 
 EXPLORE_DT_S = 0.02  # torque-model grid: 50 Hz resolves the 0.1–2.5 Hz band and the 1 s turn
 EXPLORE_DURATION_S = 11.0
+# Times of the scale-volume labels, s: the rapid close and the first gradual seconds, where
+# a 10 cm line is drawn and the 1 s flow knots have three points (a training label that
+# the scale record holds at 5 Hz; fit.greybox_fit.FitConfig.volume_weight). Shape [20].
+VOLUME_T_S = np.round(np.arange(0.2, 4.0 + 1e-9, 0.2), 6)
 
 
 class FitDataError(ValueError):
@@ -42,6 +46,8 @@ class TrialArrays:
       stacking_labelled: whether each width of ``STACKING_WIDTHS_MM`` lies within the
         thickness range of the liquid's labelled streams (outside it the measured curve is
         a straight-line guess, ``ka.curves.measured_stacking_curve``); None: all widths. [n, 10]
+      volume_ml: the volume on the scale at ``VOLUME_T_S`` (:func:`measured_volume_ml`);
+        None: not read. [n, 20]
     """
 
     ids: list[str]
@@ -59,6 +65,7 @@ class TrialArrays:
     density_g_ml: np.ndarray
     viscosity_cp: np.ndarray
     stacking_labelled: np.ndarray | None = None
+    volume_ml: np.ndarray | None = None
 
     def subset(self, mask: np.ndarray) -> TrialArrays:
         """The trials where ``mask`` is true (liquids re-indexed)."""
@@ -86,6 +93,17 @@ def explore_grid(
 ) -> np.ndarray:
     """Resample an exploration signal to :func:`explore_grid_s` (held at the record's ends)."""
     return np.interp(explore_grid_s(dt_s, duration_s), t_s, values)
+
+
+def measured_volume_ml(
+    scale_t_s: np.ndarray, scale_mass_g: np.ndarray, density_g_ml: float, t_s: np.ndarray = VOLUME_T_S
+) -> np.ndarray:
+    """Volume on the scale since the squeeze started, ml, at ``t_s`` (s): the scale mass
+    interpolated linearly between its samples (held at the record's ends), less its value
+    at 0 s, over the density. No derivative, so no smoothing: the scale's own lag stays in
+    it, as the model's measured flow keeps its learned lag. Shape of ``t_s``."""
+    t, m = np.asarray(scale_t_s, float), np.asarray(scale_mass_g, float)
+    return (np.interp(t_s, t, m) - np.interp(0.0, t, m)) / density_g_ml
 
 
 def stacking_curve_of(liquid: Liquid) -> np.ndarray | None:
@@ -118,7 +136,7 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
         )
     liquids = sorted({t.liquid for t in trials})
     stacking = {name: stacking_curve_of(ds.liquids[name]) if need_targets else None for name in liquids}
-    rows: dict[str, list[Any]] = {k: [] for k in ("feature", "mass", "flow", "stack", "angle", "torque")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("feature", "mass", "flow", "volume", "stack", "angle", "torque")}
     for t in trials:
         liquid = ds.liquids[t.liquid]
         try:
@@ -130,6 +148,11 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
             )
         except ValueError as exc:
             raise FitDataError(f"trial {t.id}: {exc}") from None
+        rows["volume"].append(
+            measured_volume_ml(t.squeeze.scale_t_s, t.squeeze.scale_mass_g, liquid.density_g_ml)
+            if need_targets
+            else np.full(VOLUME_T_S.size, np.nan)
+        )
         rows["mass"].append(t.total_mass_g - ds.bottle.mass_empty_g)
         curve = stacking[t.liquid]
         rows["stack"].append(curve if curve is not None else np.full(STACKING_WIDTHS_MM.size, np.nan))
@@ -152,6 +175,7 @@ def trial_arrays(ds: Dataset, split: str | None, *, need_targets: bool = True) -
         density_g_ml=np.array([ds.liquids[n].density_g_ml for n in names]),
         viscosity_cp=np.array([ds.liquids[n].viscosity_cp for n in names]),
         stacking_labelled=np.array([labelled_widths(ds.liquids[n]) for n in names]).reshape(len(names), -1),
+        volume_ml=np.array(rows["volume"]),
     )
 
 

@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from fit.bands import BandCalibration
 from fit.bands import calibrate as calibrate_bands
-from fit.data import EXPLORE_DT_S, Normaliser, TrialArrays, explore_grid_s, model_inputs
+from fit.data import EXPLORE_DT_S, VOLUME_T_S, Normaliser, TrialArrays, explore_grid_s, model_inputs
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.features import feature_matrices
 from physics import greybox, nozzle, slosh
@@ -47,6 +47,7 @@ STACKING_SCALE_ML_CM = 0.02
 EARLY_FLOW_T_S = (1.0, 3.0)
 VISCOMETER_SCALE_LOG10 = 0.1  # a viscosity off by 10^0.1 (26 %) costs as much as a typical curve error
 DENSITY_SCALE = 0.03  # a density off by 3 % costs as much as a typical curve error
+VOLUME_SCALE_ML = 0.2  # a scale volume off by 0.2 ml (0.1 ml/s for 2 s) costs as much as a typical curve error
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +77,11 @@ class FitConfig:
     # liquids with one fit seed, beyond the spread of fit seeds 0-2 on the reference world only
     # (bench/results/worlds_selection.json).
     early_flow_weight: float = 1.0
+    # Weight of the volume on the scale at fit.data.VOLUME_T_S (0.2 .. 4 s, the raw scale
+    # record, no derivative) against the model's measured volume, per VOLUME_SCALE_ML of
+    # error: the rapid close, where a 10 cm line is drawn, seen at 5 Hz instead of at the
+    # three 1 s flow knots 0, 1, 2 s. 0: not used.
+    volume_weight: float = 0.0
     # Weight of the train liquids' viscometer readings (DATA_FORMAT.md §1: a training label)
     # on the identified and encoded viscosity at 10 1/s, per VISCOMETER_SCALE_LOG10 of error.
     # The defaults below were chosen on held-out train liquids of every world
@@ -184,6 +190,8 @@ class Batch:
     viscosity_mask: jax.Array  # 1 where the liquid has a reading
     density_log: jax.Array  # log of the liquid's known density, g/ml (0 where none)
     density_mask: jax.Array  # 1 where the liquid has one
+    volume: jax.Array  # [n, K] volume on the scale at VOLUME_T_S, ml (0 where not read)
+    volume_mask: jax.Array  # 1 where the trial's volume was read
 
     @property
     def size(self) -> int:
@@ -205,6 +213,10 @@ class Batch:
         has_reading = np.isfinite(reading) & (reading > 0)
         density = np.asarray(arrays.density_g_ml, float)
         has_density = np.isfinite(density) & (density > 0)
+        volume = np.full((arrays.feature.shape[0], VOLUME_T_S.size), np.nan)
+        if arrays.volume_ml is not None:
+            volume = np.asarray(arrays.volume_ml, float)
+        has_volume = np.all(np.isfinite(volume), axis=1)
         return cls(
             x=jnp.asarray(model_inputs(arrays, norm)),
             mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
@@ -221,6 +233,8 @@ class Batch:
             viscosity_mask=jnp.asarray(has_reading, jnp.float32),
             density_log=jnp.asarray(np.log(np.where(has_density, density, 1.0)), jnp.float32),
             density_mask=jnp.asarray(has_density, jnp.float32),
+            volume=jnp.asarray(np.where(has_volume[:, None], volume, 0.0), jnp.float32),
+            volume_mask=jnp.asarray(has_volume, jnp.float32),
         )
 
 
@@ -239,8 +253,23 @@ class Physics:
     def curves(self, params: greybox.GreyBoxParams, liquid) -> tuple[jax.Array, jax.Array]:
         return greybox.physics_curves(params, liquid, self.geom, self.command, FLOW_T_S, STACKING_WIDTHS_MM)
 
+    def curves_and_volume(self, params: greybox.GreyBoxParams, liquid) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """:meth:`curves` and the measured volume at fit.data.VOLUME_T_S, ml, from one squeeze."""
+        return greybox.physics_curves_and_volume(
+            params, liquid, self.geom, self.command, FLOW_T_S, STACKING_WIDTHS_MM, VOLUME_T_S
+        )
+
     def feature(self, params: greybox.GreyBoxParams, liquid, angle: jax.Array, total_mass_g: jax.Array) -> jax.Array:
         return slosh.torque_feature(params.slosh, liquid, self.geom, angle, EXPLORE_DT_S, self.ops, total_mass_g)
+
+
+def knot_volume_matrix(volume_t_s: np.ndarray = VOLUME_T_S, dt_s: float = nozzle.DT_S) -> np.ndarray:
+    """[K, 18]: the volume by each of ``volume_t_s`` (s) that a flow correction at the knots
+    ``FLOW_T_S`` adds when it is interpolated linearly between them and summed on the
+    physics' grid as its volume is (``physics.nozzle.measured_volume_ml``), ml per ml/s."""
+    t = np.arange(int(round(float(np.max(volume_t_s)) / dt_s)) + 1) * dt_s
+    basis = np.stack([np.interp(t, FLOW_T_S, e) for e in np.eye(FLOW_T_S.size)])  # [18, G]
+    return (np.cumsum(basis, axis=1) * dt_s)[:, nozzle.grid_index(volume_t_s, t.size, dt_s)].T
 
 
 def flow_knot_weights(early_weight: float) -> np.ndarray:
@@ -402,13 +431,15 @@ def stage_loss(
     fit_cells: bool = True,
     viscometer_weight: float = 0.0,
     density_weight: float = 0.0,
+    volume_weight: float = 0.0,
 ) -> Callable:
     """``loss_fn((table, model), data, idx, stage)`` of stages 1 and 3 on the trials ``idx``
     of the :class:`Batch` ``data``: scaled flow and stacking losses, the feature
     reconstruction (weight ``feature_weight``), the viscometer readings (weight
-    ``viscometer_weight``) and, as ``stage`` says, the anchor of the encoder to the
-    per-liquid raw parameters ``table`` [L, 5] and the residuals' size. With ``fit_cells``
-    False the cells get no gradient."""
+    ``viscometer_weight``), the scale volumes (weight ``volume_weight``; not computed at 0)
+    and, as ``stage`` says, the anchor of the encoder to the per-liquid raw parameters
+    ``table`` [L, 5] and the residuals' size. With ``fit_cells`` False the cells get no
+    gradient."""
 
     def loss_fn(p, data, idx, stage: Stage):
         table, model = p
@@ -416,7 +447,9 @@ def stage_loss(
         b = data.take(idx)
         table_raw = table[b.liquid_index]
         raw = jnp.where(stage.use_encoder, jax.vmap(lambda x: greybox.encode(model, x))(b.x), table_raw)
-        flow, stack, recon, residual = _trial_losses(physics, model, raw, b, stage.use_residuals)
+        flow, stack, recon, residual, volume = _trial_losses(
+            physics, model, raw, b, stage.use_residuals, with_volume=volume_weight > 0
+        )
         anchored = jnp.mean((raw - jax.lax.stop_gradient(table_raw)) ** 2)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
         visc = viscometer_loss(physics, raw, b).sum() / jnp.maximum(b.viscosity_mask.sum(), 1.0)
@@ -431,6 +464,10 @@ def stage_loss(
             + stage.residual_weight * residual.mean()
         )
         parts = {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean(), "anchor": anchored}
+        if volume_weight > 0:
+            volume_mean = volume.sum() / jnp.maximum(b.volume_mask.sum(), 1.0)
+            total = total + volume_weight * volume_mean
+            parts["volume"] = volume_mean
         return total, parts | ({"visc": visc} if viscometer_weight else {}) | (
             {"density": dens} if density_weight else {}
         )
@@ -451,10 +488,17 @@ def system_identification(
     cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
     ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
     raw0 = initial_raw_per_liquid(
-        physics, full, n_liquids, params, cfg.feature_weight, cfg.start_flow_indices, cfg.start_at_viscometer
+        physics,
+        full,
+        n_liquids,
+        params,
+        cfg.feature_weight,
+        cfg.start_flow_indices,
+        cfg.start_at_viscometer,
+        cfg.volume_weight,
     )
     trainer = trainer or train_step(
-        stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight)
+        stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight, cfg.volume_weight)
     )
     run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
     (raw, params), log = _optimise(
@@ -464,23 +508,36 @@ def system_identification(
 
 
 def _trial_losses(
-    physics: Physics, model: greybox.GreyBoxParams, raw: jax.Array, b: Batch, use_residuals: bool | jax.Array = False
-) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Per-trial scaled losses [n] (flow, stacking, feature reconstruction) and the size of
-    the residual corrections [n] for raw liquid parameters [n, 5], one row per trial of
-    ``b``; the curves with the residual MLPs where ``use_residuals``, else the physics
-    alone."""
+    physics: Physics,
+    model: greybox.GreyBoxParams,
+    raw: jax.Array,
+    b: Batch,
+    use_residuals: bool | jax.Array = False,
+    with_volume: bool = False,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Per-trial scaled losses [n] (flow, stacking, feature reconstruction), the size of
+    the residual corrections [n] and (``with_volume``, else zeros) the scaled L1 of the
+    scale volumes [n] for raw liquid parameters [n, 5], one row per trial of ``b``; the
+    curves with the residual MLPs where ``use_residuals``, else the physics alone."""
     liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, physics.geom)
-    q_phys, lam_phys = jax.vmap(physics.curves, (None, 0))(model, liquid)
+    if with_volume:
+        q_phys, lam_phys, v_phys = jax.vmap(physics.curves_and_volume, (None, 0))(model, liquid)
+    else:
+        q_phys, lam_phys = jax.vmap(physics.curves, (None, 0))(model, liquid)
     q_res, lam_res = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(model, b.x, q_phys, lam_phys)
     q, lam = jnp.where(use_residuals, q_res, q_phys), jnp.where(use_residuals, lam_res, lam_phys)
     flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.flow_weight, b.stack, b.stack_mask, b.stack_weight)
+    volume = jnp.zeros_like(flow)
+    if with_volume:
+        # The residual's correction of the flow, interpolated between the knots, adds its volume.
+        v = v_phys + (q - q_phys) @ jnp.asarray(knot_volume_matrix(), jnp.float32).T
+        volume = b.volume_mask * jnp.mean(jnp.abs(v - b.volume), axis=-1) / VOLUME_SCALE_ML
     feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
     recon = jnp.mean(jnp.abs(feat - b.feature) / b.feature_std, axis=-1)
     residual = jnp.mean((q - q_phys) ** 2, axis=-1) / FLOW_SCALE_ML_S**2 + jnp.mean(
         jnp.log(lam / lam_phys) ** 2, axis=-1
     )
-    return flow, stack, recon, residual
+    return flow, stack, recon, residual, volume
 
 
 # Starts of system identification: every combination of these (physical units). Water
@@ -549,6 +606,7 @@ def initial_raw_per_liquid(
     feature_weight: float,
     flow_indices: Sequence[float] = START_FLOW_INDEX,
     at_reading: bool = False,
+    volume_weight: float = 0.0,
 ) -> jax.Array:
     """Raw start [L, 5] of each liquid: the candidate of :func:`start_candidates` (with
     ``flow_indices``) with the lowest physics loss over (up to) its first
@@ -572,8 +630,8 @@ def initial_raw_per_liquid(
     # same cell runs the same compiled program.
     @jax.jit
     def per_candidate(raw, params, b):
-        flow, stack, recon, _ = _trial_losses(physics, params, raw, b)
-        return flow + stack + feature_weight * recon
+        flow, stack, recon, _, volume = _trial_losses(physics, params, raw, b, with_volume=volume_weight > 0)
+        return flow + stack + feature_weight * recon + volume_weight * volume
 
     losses = np.stack(
         [np.asarray(per_candidate(candidates[trial_liquid, j], params, b)) for j in range(grid.shape[0])]
@@ -761,7 +819,11 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
     trainer = train_step(
         stage_loss(
-            physics, cfg.feature_weight, viscometer_weight=cfg.viscometer_weight, density_weight=cfg.density_weight
+            physics,
+            cfg.feature_weight,
+            viscometer_weight=cfg.viscometer_weight,
+            density_weight=cfg.density_weight,
+            volume_weight=cfg.volume_weight,
         )
     )
     # System identification uses every train liquid (it is also the per-liquid report);

@@ -127,6 +127,24 @@ def physics_curves(
     return q, lam
 
 
+def physics_curves_and_volume(
+    params: GreyBoxParams,
+    liquid: Liquid,
+    geom: Geometry,
+    command_mm: Array,
+    flow_t_s: np.ndarray,
+    widths_mm: np.ndarray,
+    volume_t_s: np.ndarray,
+) -> tuple[Array, Array, Array]:
+    """:func:`physics_curves` and, from the same squeeze, the volume the scale has read by
+    each of ``volume_t_s`` (s): flow [len(flow_t_s)] ml/s, stacking [len(widths_mm)] ml/cm,
+    volume [len(volume_t_s)] ml."""
+    measured = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)["measured_flow_ml_s"]
+    q = measured[nozzle.grid_index(flow_t_s, command_mm.shape[0])]
+    lam = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))
+    return q, lam, nozzle.measured_volume_ml(measured, volume_t_s)
+
+
 def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, lam_phys: Array) -> tuple[Array, Array]:
     """Apply the bounded residual corrections to one trial's physics curves."""
     q_in = jnp.concatenate([feature_norm, q_phys])

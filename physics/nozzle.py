@@ -252,6 +252,13 @@ def flow_curve_ml_s(
     return out["measured_flow_ml_s"][grid_index(flow_t_s, command_mm.shape[0], dt_s)]
 
 
+def measured_volume_ml(measured_flow_ml_s: Array, t_s: np.ndarray, dt_s: float = DT_S) -> Array:
+    """Volume the scale has read by each time ``t_s`` (s) [K], ml: the measured flow on the
+    :func:`time_grid` [T] (``simulate_flow``'s ``measured_flow_ml_s``) summed as the
+    dispensed volume is (one step's flow times the step)."""
+    return (jnp.cumsum(measured_flow_ml_s) * dt_s)[grid_index(t_s, measured_flow_ml_s.shape[0], dt_s)]
+
+
 def grid_index(t_s: np.ndarray, n_steps: int, dt_s: float = DT_S) -> np.ndarray:
     """Index of the :func:`time_grid` point nearest each time ``t_s`` (s), clipped to the
     grid of ``n_steps`` points. Shape of ``t_s``."""
@@ -275,6 +282,7 @@ __all__ = [
     "simulate_flow",
     "flow_curve_ml_s",
     "grid_index",
+    "measured_volume_ml",
     "pipe_yield_pressure_pa",
     "DT_S",
 ]

@@ -198,10 +198,10 @@ def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
     for li, liq in enumerate(truth):
         for fill in (180.0, 320.0, 460.0):
             l_fill = dataclasses.replace(liq, fill_ml=jnp.asarray(fill))
-            q, lam = physics.curves(params, l_fill)
+            q, lam, volume = physics.curves_and_volume(params, l_fill)
             mass = float(liq.density_g_ml) * fill
             feat = physics.feature(params, l_fill, jnp.asarray(angle), jnp.asarray(DEFAULT_BOTTLE.mass_empty_g + mass))
-            rows.append((li, np.asarray(q), np.asarray(lam), np.asarray(feat), mass, fill))
+            rows.append((li, np.asarray(q), np.asarray(lam), np.asarray(feat), mass, fill, np.asarray(volume)))
     n = len(rows)
     return TrialArrays(
         ids=[f"s{i}" for i in range(n)],
@@ -218,7 +218,34 @@ def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
         fill_ml=np.array([r[5] for r in rows]),
         density_g_ml=np.array([float(truth[r[0]].density_g_ml) for r in rows]),
         viscosity_cp=np.full(n, np.nan),
+        volume_ml=np.array([r[6] for r in rows]),
     )
+
+
+def test_scale_volumes_cost_nothing_at_the_liquid_and_see_the_residuals_correction():
+    """The scale-volume loss (FitConfig.volume_weight) is ~0 at the liquid whose squeezes
+    made the volumes, grows for a thicker one, is not computed unless asked, and counts the
+    volume a residual flow correction adds: the knot matrix is the volume of the correction
+    interpolated between the knots and summed as the physics sums its flow."""
+    from fit.data import VOLUME_T_S
+    from physics import nozzle
+
+    truth = Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))
+    arrays = _synthetic_arrays([truth])
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    b = gf.Batch.of(arrays, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    right = jnp.asarray(np.tile(gf.sauce_raw(5.0, 3.0, 0.5, 1.1), (3, 1)), jnp.float32)
+    thick = jnp.asarray(np.tile(gf.sauce_raw(5.0, 9.0, 0.5, 1.1), (3, 1)), jnp.float32)
+    assert np.all(np.asarray(gf._trial_losses(physics, params, right, b, with_volume=True)[4]) < 0.01)
+    assert np.all(np.asarray(gf._trial_losses(physics, params, thick, b, with_volume=True)[4]) > 1.0)
+    assert np.all(np.asarray(gf._trial_losses(physics, params, thick, b)[4]) == 0.0)
+
+    correction = np.random.default_rng(0).normal(size=FLOW_T_S.size)
+    grid = nozzle.time_grid(GEOM)
+    summed = nozzle.measured_volume_ml(jnp.asarray(np.interp(grid, FLOW_T_S, correction)), VOLUME_T_S)
+    np.testing.assert_allclose(gf.knot_volume_matrix() @ correction, np.asarray(summed), rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.slow
