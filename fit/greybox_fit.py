@@ -161,6 +161,9 @@ class FitConfig:
     # the learned scale lag (0.55-0.6 s on the reference world) is that delay. The
     # contract's 1 s knots stay the measured flow.
     plan_outflow: bool = False
+    # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
+    # residual correction there.
+    predict_outflow: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:

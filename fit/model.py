@@ -487,6 +487,7 @@ class GreyBoxModel:
         average_stacking = bool(fit_doc.get("predictive_stacking", False))
         # FitConfig.plan_outflow; a model fitted before the option plans as it did.
         self.plans_outflow = bool(fit_doc.get("plan_outflow", False))
+        self.predicts_outflow = bool(fit_doc.get("predict_outflow", False))
 
         def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array, raw=None) -> tuple:
             raw5 = greybox.encode(p, x) if raw is None else raw
@@ -550,6 +551,11 @@ class GreyBoxModel:
             q, q_grid, lam, props, outflow = self._batch(self.params, z, mass, self._command, r)
         grid = np.asarray(flow_t_s, dtype=float)
         if np.array_equal(grid, FLOW_T_S):
+            if self.predicts_outflow:  # the residual-corrected outflow at the knots
+                from physics.nozzle import grid_index
+
+                at = grid_index(FLOW_T_S, np.shape(q_grid)[1], DT_S)
+                q = np.asarray(q) + np.asarray(outflow)[:, at] - np.asarray(q_grid)[:, at]
             return _predictions(q, lam, props)
         fine = physics_flow_at(
             grid, np.asarray(q), np.asarray(q_grid), DT_S, np.asarray(outflow) if self.plans_outflow else None

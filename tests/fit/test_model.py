@@ -249,3 +249,36 @@ def test_predictions_average_the_curves_over_the_encoders_error(shipped):
     assert _predictive_spread(shipped.config) is None
     doc["fit"] = {**doc["fit"], "predictive_samples": 0}
     assert _predictive_spread(ModelConfig.from_document(doc, "test")) is None
+
+
+def test_the_planner_can_read_the_outflow_instead_of_the_scale(shipped):
+    """``plan_outflow``: the fine flow the planner reads is the physics' outflow plus the same
+    residual correction as the measured flow (their difference is outflow − measured flow),
+    it has more out early (the scale lags), and the contract's knots stay the measured flow;
+    ``predict_outflow`` moves the knots by the same difference."""
+    from fit.model import PLAN_FLOW_T_S, GreyBoxModel
+    from physics import nozzle
+
+    doc = dict(shipped.config.document)
+    doc["fit"] = {**doc["fit"], "plan_outflow": True}
+    planned = GreyBoxModel(shipped.params, ModelConfig.from_document(doc, "test"))
+    doc["fit"] = {**doc["fit"], "predict_outflow": True}
+    predicted = GreyBoxModel(shipped.params, ModelConfig.from_document(doc, "test"))
+    x = shipped.normaliser.mean[None]
+    z = shipped.normaliser(x)[0].astype(np.float32)
+    liquid = greybox.raw_to_liquid(
+        greybox.encode(shipped.params, z), np.float32(x[0, -1] - shipped.bottle.mass_empty_g), shipped.geom
+    )
+    rollout = nozzle.simulate_flow(shipped.params.nozzle, liquid, shipped.geom, shipped._command)
+    lead = np.asarray(rollout["flow_ml_s"]) - np.asarray(rollout["measured_flow_ml_s"])
+
+    fine = planned.predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s
+    base = shipped.predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s
+    at = nozzle.grid_index(PLAN_FLOW_T_S.astype(np.float32), lead.size)
+    np.testing.assert_allclose(fine - base, lead[at], atol=1e-4)
+    early = PLAN_FLOW_T_S <= 2.0
+    assert fine[early].sum() > 1.2 * base[early].sum()
+    knots = shipped.predict_features(x)[0].flow_ml_s
+    np.testing.assert_array_equal(planned.predict_features(x)[0].flow_ml_s, knots)
+    knot_at = nozzle.grid_index(FLOW_T_S, lead.size)
+    np.testing.assert_allclose(predicted.predict_features(x)[0].flow_ml_s, knots + lead[knot_at], atol=1e-4)
