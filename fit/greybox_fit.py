@@ -80,7 +80,9 @@ class FitConfig:
     # Weight of the volume on the scale at fit.data.VOLUME_T_S (0.2 .. 4 s, the raw scale
     # record, no derivative) against the model's measured volume, per VOLUME_SCALE_ML of
     # error: the rapid close, where a 10 cm line is drawn, seen at 5 Hz instead of at the
-    # three 1 s flow knots 0, 1, 2 s. 0: not used.
+    # three 1 s flow knots 0, 1, 2 s. 0: not used. Off: at 1 (with plan_outflow) the
+    # held-out train liquids' lines drew 52.8 / 67.9 / 59.0 % off against 43.4 / 61.2 /
+    # 52.9 % without it (worlds_selection.json).
     volume_weight: float = 0.0
     # Weight of the train liquids' viscometer readings (DATA_FORMAT.md §1: a training label)
     # on the identified and encoded viscosity at 10 1/s, per VISCOMETER_SCALE_LOG10 of error.
@@ -156,13 +158,21 @@ class FitConfig:
     # ... the stacking curve averaged too (else the point estimate's).
     predictive_stacking: bool = False
     # The planner's flow (the fine grid, fit.model.physics_flow_at) is the physics' outflow
-    # plus the residual correction, not the scale's reading of it: the cell's scale (its
-    # lag, the stream's fall, the smoothed derivative) reads the rapid close late, and
-    # the learned scale lag (0.55-0.6 s on the reference world) is that delay. The
-    # contract's 1 s knots stay the measured flow.
-    plan_outflow: bool = False
+    # plus the residual correction, not the scale's reading of it: the lines are drawn with
+    # what leaves the nozzle, and the scale (its lag, the stream's fall, the smoothed
+    # derivative of the 1 s knots) reads the rapid close late. On the reference world's
+    # train liquids the measured flow had delivered 0.36 of the true volume by 1 s and 0.46
+    # by 2 s (median), the outflow 1.28 and 1.07 (the learned scale lag is 0.55-0.6 s). On
+    # the held-out train liquids (three members) the lines drew 43.4 / 61.2 / 52.9 % off
+    # against 62.3 / 53.6 / 67.7 % (reference / springback / meniscus; worlds_selection.json):
+    # on springback the model's outflow starts too early (its bottle's pad play, quadratic
+    # wall and forming slip layer delay the onset, which the model's lag stands in for).
+    # The contract's 1 s knots stay the measured flow (predict_outflow).
+    plan_outflow: bool = True
     # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
-    # residual correction there.
+    # residual correction there. Off: on the held-out train liquids the flow curves were
+    # 0.098 / 0.108 / 0.102 against 0.110 / 0.100 / 0.104 ml/s off the truth, worse on
+    # springback for the same reason (worlds_selection.json).
     predict_outflow: bool = False
 
     @property

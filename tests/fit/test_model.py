@@ -42,11 +42,9 @@ SHIPPED_STACKING_ML_CM = np.array(
     [0.03603842, 0.06357602, 0.09736472, 0.13461933, 0.17193510, 0.20718455, 0.24005814, 0.27111945, 0.30100331]
     + [0.33017001]
 )
-# The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s.
+# The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s: the outflow (FitConfig.plan_outflow).
 SHIPPED_FINE_IDX = [0, 10, 20, 30, 40, 100, 340]
-SHIPPED_FINE_ML_S = np.array(
-    [0.00000000e00, 1.92129631e-02, 7.76047707e-01, 2.83187652e00, 5.56538916e00, 3.69112521e-01, 4.02745962e-01]
-)
+SHIPPED_FINE_ML_S = np.array([0.0, 0.14278737, 2.46982074, 5.55474424, 8.94039249, 0.31873959, 0.40720484])
 SHIPPED_FILL_ML = 330.7771301269531
 FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1 ml/s error
 
@@ -260,6 +258,8 @@ def test_the_planner_can_read_the_outflow_instead_of_the_scale(shipped):
     from physics import nozzle
 
     doc = dict(shipped.config.document)
+    doc["fit"] = {**doc["fit"], "plan_outflow": False}
+    measured = GreyBoxModel(shipped.params, ModelConfig.from_document(doc, "test"))
     doc["fit"] = {**doc["fit"], "plan_outflow": True}
     planned = GreyBoxModel(shipped.params, ModelConfig.from_document(doc, "test"))
     doc["fit"] = {**doc["fit"], "predict_outflow": True}
@@ -273,12 +273,12 @@ def test_the_planner_can_read_the_outflow_instead_of_the_scale(shipped):
     lead = np.asarray(rollout["flow_ml_s"]) - np.asarray(rollout["measured_flow_ml_s"])
 
     fine = planned.predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s
-    base = shipped.predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s
+    base = measured.predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s
     at = nozzle.grid_index(PLAN_FLOW_T_S.astype(np.float32), lead.size)
     np.testing.assert_allclose(fine - base, lead[at], atol=1e-4)
     early = PLAN_FLOW_T_S <= 2.0
     assert fine[early].sum() > 1.2 * base[early].sum()
-    knots = shipped.predict_features(x)[0].flow_ml_s
+    knots = measured.predict_features(x)[0].flow_ml_s
     np.testing.assert_array_equal(planned.predict_features(x)[0].flow_ml_s, knots)
     knot_at = nozzle.grid_index(FLOW_T_S, lead.size)
     np.testing.assert_allclose(predicted.predict_features(x)[0].flow_ml_s, knots + lead[knot_at], atol=1e-4)
