@@ -273,3 +273,16 @@ def test_sysid_flow_index_rows_compare_each_liquid_with_its_truth(bench):
     assert rows[0][5:] == [0.45, truth["ketchup"].flow_index]
     assert rows[1][2] is None and rows[1][6] is None
     assert mod.mean_flow_index_error(rows) == pytest.approx(abs(0.45 - truth["ketchup"].flow_index))
+
+
+def test_scale_lag_volumes_and_medians(bench):
+    """``scale_lag``: the volume by each time of a flow (trapezoids from 0 s), and the medians
+    of each reading's ratio skip the rows without one."""
+    mod = bench("scale_lag")
+    t = np.arange(0.0, 4.001, 0.02)
+    np.testing.assert_allclose(mod.volume_by_ml(t, 2.0 * t), [1.0, 4.0, 9.0, 16.0], rtol=1e-9)
+    row = ["water", 200.0]
+    rows = [row + [1.0, 0.5, 1.2, 0.9] * 4, row + [0.01, None, None, None] + [2.0, 0.7, 1.0, 1.1] * 3]
+    medians = mod.median_ratios(rows)
+    assert medians[0] == [1.0, 0.5, 1.2, 0.9, 1]
+    assert medians[1] == [2.0, 0.6, 1.1, 1.0, 2]
