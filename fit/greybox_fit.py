@@ -161,8 +161,9 @@ class FitConfig:
     # plus the residual correction, not the scale's reading of it: the lines are drawn with
     # what leaves the nozzle, and the scale (its lag, the stream's fall, the smoothed
     # derivative of the 1 s knots) reads the rapid close late. On the reference world's
-    # train liquids the measured flow had delivered 0.36 of the true volume by 1 s and 0.46
-    # by 2 s (median), the outflow 1.28 and 1.07 (the learned scale lag is 0.55-0.6 s). On
+    # train liquids the measured flow had delivered 0.44 of the true volume by 1 s and 0.46
+    # by 2 s (median), the outflow 1.30 and 1.03 (bench/scale_lag.py; the learned scale lag
+    # is 0.55-0.6 s). On
     # the held-out train liquids (three members) the lines drew 43.4 / 61.2 / 52.9 % off
     # against 62.3 / 53.6 / 67.7 % (reference / springback / meniscus; worlds_selection.json):
     # on springback the model's outflow starts too early (its bottle's pad play, quadratic
