@@ -50,7 +50,8 @@ def model_flows(model, trial) -> tuple[np.ndarray, np.ndarray]:
         z = member.normaliser(x).astype(np.float32)[0]
         mass = np.float32(x[0, -1] - member.bottle.mass_empty_g)
         liquid = greybox.raw_to_liquid(greybox.encode(member.params, z), mass, member.geom)
-        rollout = nozzle.simulate_flow(member.params.nozzle, liquid, member.geom, member._command)
+        command = np.asarray(nozzle.command_on_grid(member.geom), np.float32)
+        rollout = nozzle.simulate_flow(member.params.nozzle, liquid, member.geom, command)
         at = nozzle.grid_index(GRID_S, np.shape(rollout["flow_ml_s"])[0])
         measured.append(np.asarray(rollout["measured_flow_ml_s"])[at])
         outflow.append(np.asarray(rollout["flow_ml_s"])[at])
