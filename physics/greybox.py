@@ -112,6 +112,23 @@ def encode(params: GreyBoxParams, feature_norm: Array) -> Array:
     return _apply(ENCODER, params.encoder, feature_norm) + params.encoder_bias
 
 
+def _squeeze_and_bead(
+    params: GreyBoxParams,
+    liquid: Liquid,
+    geom: Geometry,
+    command_mm: Array,
+    flow_t_s: np.ndarray,
+    widths_mm: np.ndarray,
+) -> tuple[dict[str, Array], Array, Array]:
+    """One squeeze and the bead law of one liquid: the rollout (``nozzle.simulate_flow``'s
+    arrays on its grid), its measured flow at ``flow_t_s`` [len(flow_t_s)] ml/s and the
+    stacking curve [len(widths_mm)] ml/cm."""
+    rollout = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)
+    q = rollout["measured_flow_ml_s"][nozzle.grid_index(flow_t_s, command_mm.shape[0])]
+    lam = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))
+    return rollout, q, lam
+
+
 def physics_curves(
     params: GreyBoxParams,
     liquid: Liquid,
@@ -122,8 +139,7 @@ def physics_curves(
 ) -> tuple[Array, Array]:
     """The physics blocks alone: flow curve [len(flow_t_s)] ml/s and stacking curve
     [len(widths_mm)] ml/cm of one liquid."""
-    q = nozzle.flow_curve_ml_s(params.nozzle, liquid, geom, command_mm, flow_t_s)
-    lam = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))
+    _, q, lam = _squeeze_and_bead(params, liquid, geom, command_mm, flow_t_s, widths_mm)
     return q, lam
 
 
@@ -139,10 +155,8 @@ def physics_curves_and_volume(
     """:func:`physics_curves` and, from the same squeeze, the volume the scale has read by
     each of ``volume_t_s`` (s): flow [len(flow_t_s)] ml/s, stacking [len(widths_mm)] ml/cm,
     volume [len(volume_t_s)] ml."""
-    measured = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)["measured_flow_ml_s"]
-    q = measured[nozzle.grid_index(flow_t_s, command_mm.shape[0])]
-    lam = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))
-    return q, lam, nozzle.measured_volume_ml(measured, volume_t_s)
+    rollout, q, lam = _squeeze_and_bead(params, liquid, geom, command_mm, flow_t_s, widths_mm)
+    return q, lam, nozzle.measured_volume_ml(rollout["measured_flow_ml_s"], volume_t_s)
 
 
 def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, lam_phys: Array) -> tuple[Array, Array]:
@@ -222,12 +236,9 @@ def predict_with_flow_grid(
     the nozzle, ahead of the measured flow by the learned scale lag). ``raw5`` [5]: the
     encoder's (:func:`encode`), refined or calibrated raw liquid parameters."""
     liquid = raw_to_liquid(raw5, liquid_mass_g, geom)
-    rollout = nozzle.simulate_flow(params.nozzle, liquid, geom, command_mm)
-    q_grid = rollout["measured_flow_ml_s"]
-    q_phys = q_grid[nozzle.grid_index(flow_t_s, command_mm.shape[0])]
-    lam_phys = bead.volume_per_length_ml_cm(params.bead, liquid, jnp.asarray(widths_mm))
+    rollout, q_phys, lam_phys = _squeeze_and_bead(params, liquid, geom, command_mm, flow_t_s, widths_mm)
     q, lam = with_residuals(params, feature_norm, q_phys, lam_phys)
-    return q, q_grid, lam, liquid, rollout["flow_ml_s"]
+    return q, rollout["measured_flow_ml_s"], lam, liquid, rollout["flow_ml_s"]
 
 
 @functools.partial(jax.jit, static_argnums=1)
