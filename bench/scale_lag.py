@@ -26,6 +26,7 @@ from fit.data import measured_volume_ml
 from fit.evaluate import cell_seed, explored_cell
 from fit.model import feature_rows, load_model, trial_feature
 from ka.dataset import load_dataset
+from ka.timing import trapezoid_cumulative
 from physics import greybox, nozzle
 from sim.oracle import true_flow_ml_s
 
@@ -34,10 +35,10 @@ GRID_S = np.round(np.arange(0.0, 4.0 + 1e-9, nozzle.DT_S), 6)
 
 
 def volume_by_ml(t_s: np.ndarray, q_ml_s: np.ndarray, by_s: tuple[float, ...] = BY_S) -> np.ndarray:
-    """Volume of the flow ``q_ml_s`` [T] on the times ``t_s`` [T] (s, from 0) dispensed by
-    each of ``by_s`` (s), ml (trapezoids). Shape [len(by_s)]."""
-    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (q_ml_s[1:] + q_ml_s[:-1]) * np.diff(t_s))])
-    return np.interp(by_s, t_s, cumulative)
+    """Volume of the flow ``q_ml_s`` [T] on the evenly spaced times ``t_s`` [T] (s, from 0)
+    dispensed by each of ``by_s`` (s), ml (trapezoids, as the planner sums its flow).
+    Shape [len(by_s)]."""
+    return np.interp(by_s, t_s, trapezoid_cumulative(q_ml_s, float(t_s[1] - t_s[0])))
 
 
 def model_flows(model, trial) -> tuple[np.ndarray, np.ndarray]:
