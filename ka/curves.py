@@ -20,7 +20,7 @@ import functools
 from collections.abc import Callable
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator, make_smoothing_spline
+from scipy.interpolate import BSpline, PchipInterpolator, make_smoothing_spline
 from scipy.optimize import isotonic_regression
 
 # Flow-curve knot times, s: every second of the 17 s squeeze (DATA_FORMAT.md §2). Shape [18].
@@ -66,18 +66,65 @@ def _increasing(name: str, values: np.ndarray, min_size: int = 2) -> np.ndarray:
 # Flow-rate curve
 
 
-def _smoothed_mass(t: np.ndarray, m: np.ndarray):
-    """Cubic smoothing spline of scale mass, g, against time, s (a scipy BSpline).
+def _floor_lam(t: np.ndarray) -> float:
+    """The smoothing spline's λ at the bandwidth floor :data:`FLOW_MIN_BANDWIDTH_S`."""
+    return FLOW_MIN_BANDWIDTH_S**4 / float(np.median(np.diff(t)))
+
+
+def _rss(spline, t: np.ndarray, m: np.ndarray) -> float:
+    return float(np.sum((spline(t) - m) ** 2))
+
+
+@functools.lru_cache(maxsize=1024)
+def _smoothing_of_bytes(t: bytes, m: bytes) -> tuple[BSpline, float]:
+    tt, mm = np.frombuffer(t, np.float64).copy(), np.frombuffer(m, np.float64).copy()
+    gcv = make_smoothing_spline(tt, mm)
+    floor_lam = _floor_lam(tt)
+    floor = make_smoothing_spline(tt, mm, lam=floor_lam)
+    if _rss(gcv, tt, mm) < _rss(floor, tt, mm):
+        return floor, floor_lam
+    # scipy does not return the λ that GCV picked. The minimiser of Σ(y - f)² + λ∫(f'')²
+    # has a third derivative that jumps by (y_i - f(x_i))/λ at each sample x_i, so
+    # λ = Σ r² / Σ r·jump (exact to rounding; tests/ka/test_curves.py).
+    residual = mm - gcv(tt)
+    third = gcv.derivative(3)(0.5 * (tt[1:] + tt[:-1]))
+    jump = np.concatenate([third[:1], np.diff(third), -third[-1:]])
+    return gcv, float(np.sum(residual**2) / np.sum(residual * jump))
+
+
+def _smoothed_mass(t: np.ndarray, m: np.ndarray) -> tuple[BSpline, float]:
+    """Cubic smoothing spline of scale mass, g, against time, s (a scipy BSpline), and its λ.
 
     λ by generalised cross-validation (``make_smoothing_spline(lam=None)``), floored at
     the λ of :data:`FLOW_MIN_BANDWIDTH_S`. The residual sum of squares grows with λ, so
     a GCV fit with a smaller residual than the floor fit has a λ below the floor.
+    Remembered by value: a fit reads each record's curve and then its operator
+    (:func:`measured_flow_operator`), and GCV is most of the time of both.
     """
-    gcv = make_smoothing_spline(t, m)
-    floor = make_smoothing_spline(t, m, lam=FLOW_MIN_BANDWIDTH_S**4 / np.median(np.diff(t)))
-    rss_gcv = np.sum((gcv(t) - m) ** 2)
-    rss_floor = np.sum((floor(t) - m) ** 2)
-    return floor if rss_gcv < rss_floor else gcv
+    t64, m64 = np.ascontiguousarray(t, np.float64), np.ascontiguousarray(m, np.float64)
+    return _smoothing_of_bytes(t64.tobytes(), m64.tobytes())
+
+
+def _flow_query(
+    scale_t_s: np.ndarray, scale_mass_g: np.ndarray, t_s: np.ndarray, max_hold_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The checked record (times [S], masses [S]) and the query times clipped into it [Q]
+    (:func:`measured_flow_curve`'s rules; ValueError otherwise)."""
+    t = _increasing("scale_t_s", scale_t_s, _MIN_SCALE_SAMPLES)
+    m = _as_1d("scale_mass_g", scale_mass_g)
+    if m.shape != t.shape:
+        raise ValueError(f"scale_mass_g has {m.size} samples but scale_t_s has {t.size}; they must be the same length")
+    tq = _as_1d("t_s", t_s)
+    outside = (tq < t[0] - max_hold_s) | (tq > t[-1] + max_hold_s)
+    if np.any(outside):
+        bad = tq[outside]
+        raise ValueError(
+            f"flow wanted at {bad.min():.3g}…{bad.max():.3g} s but the scale record "
+            f"covers {t[0]:.3g}…{t[-1]:.3g} s (values are held at most "
+            f"{max_hold_s} s past its ends); record the whole squeeze or pass a "
+            f"larger max_hold_s"
+        )
+    return t, m, np.clip(tq, t[0], t[-1])
 
 
 def measured_flow_curve(
@@ -118,25 +165,37 @@ def measured_flow_curve(
     Raises:
       ValueError: bad shapes or values, or a query more than ``max_hold_s`` outside the record.
     """
-    t = _increasing("scale_t_s", scale_t_s, _MIN_SCALE_SAMPLES)
-    m = _as_1d("scale_mass_g", scale_mass_g)
-    if m.shape != t.shape:
-        raise ValueError(f"scale_mass_g has {m.size} samples but scale_t_s has {t.size}; they must be the same length")
+    t, m, tq = _flow_query(scale_t_s, scale_mass_g, t_s, max_hold_s)
     rho = float(density_g_ml)
     if not np.isfinite(rho) or rho <= 0.0:
         raise ValueError(f"density_g_ml must be a finite positive number, got {density_g_ml!r}")
-    tq = _as_1d("t_s", t_s)
-    outside = (tq < t[0] - max_hold_s) | (tq > t[-1] + max_hold_s)
-    if np.any(outside):
-        bad = tq[outside]
-        raise ValueError(
-            f"flow wanted at {bad.min():.3g}…{bad.max():.3g} s but the scale record "
-            f"covers {t[0]:.3g}…{t[-1]:.3g} s (values are held at most "
-            f"{max_hold_s} s past its ends); record the whole squeeze or pass a "
-            f"larger max_hold_s"
-        )
-    slope_g_s = _smoothed_mass(t, m).derivative()(np.clip(tq, t[0], t[-1]))
+    slope_g_s = _smoothed_mass(t, m)[0].derivative()(tq)
     return np.asarray(slope_g_s / rho, dtype=np.float64)
+
+
+def measured_flow_operator(
+    scale_t_s: np.ndarray,
+    scale_mass_g: np.ndarray,
+    t_s: np.ndarray = FLOW_T_S,
+    *,
+    max_hold_s: float = FLOW_MAX_HOLD_S,
+) -> np.ndarray:
+    """The linear map that :func:`measured_flow_curve` applies to this record, ml/s per ml.
+
+    GCV picks the smoothing from the record; with that smoothing fixed, the spline's slope
+    is linear in the masses, so ``operator @ (scale_mass_g / density)`` equals
+    ``measured_flow_curve(scale_t_s, scale_mass_g, density, t_s)`` (to ~1e-9 ml/s), and
+    ``operator @ v`` is what the same reading makes of any other volume record ``v`` (ml)
+    at the same sample times — a model's, so that it is compared with the label through
+    the smoothing that made the label (``fit.data.flow_grid_operator``).
+
+    Args: as :func:`measured_flow_curve` (the masses set the smoothing only).
+    Returns:
+      float64 [Q, S].
+    """
+    t, m, tq = _flow_query(scale_t_s, scale_mass_g, t_s, max_hold_s)
+    basis = make_smoothing_spline(t, np.eye(t.size), lam=_smoothed_mass(t, m)[1])
+    return np.asarray(basis.derivative()(tq), dtype=np.float64)
 
 
 # ---------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from ka.curves import (
     curve_error,
     flow_at,
     measured_flow_curve,
+    measured_flow_operator,
     measured_stacking_curve,
     volume_per_length_at,
     width_at,
@@ -38,6 +39,31 @@ def _scale(mass_g, t, seed=0):
     rng = np.random.default_rng(seed)
     noisy = mass_g + rng.normal(0.0, SCALE_NOISE_G, t.size)
     return np.round(noisy / SCALE_STEP_G) * SCALE_STEP_G
+
+
+def _quiet_slow_record(rate_hz: float = 50.0) -> tuple[np.ndarray, np.ndarray]:
+    """0.02 g/s read at 50 Hz by a noiseless 0.1 g scale: GCV would interpolate the
+    staircase, so the smoothing sits at the bandwidth floor."""
+    t = np.arange(0.1, 17.3, 1.0 / rate_hz)
+    return t, np.round(0.02 * t / SCALE_STEP_G) * SCALE_STEP_G
+
+
+@pytest.mark.parametrize("record", ["gcv", "floor"])
+def test_flow_operator_is_the_curve_as_a_linear_map(record):
+    """measured_flow_curve is linear in the masses once the record's own smoothing is set
+    (GCV's on a noisy 5 Hz record, the bandwidth floor on a quiet slow one): the operator
+    gives the same curve from the mass over the density, twice the record reads twice the
+    flow, and a tare reads none."""
+    if record == "gcv":
+        t = np.arange(0.1, 17.3, 0.2)
+        mass = _scale(_mass(t), t)
+    else:
+        t, mass = _quiet_slow_record()
+    op = measured_flow_operator(t, mass)
+    assert op.shape == (18, t.size)
+    np.testing.assert_allclose(op @ (mass / DENSITY_G_ML), measured_flow_curve(t, mass, DENSITY_G_ML), atol=1e-9)
+    np.testing.assert_allclose(op @ (2.0 * mass), 2.0 * (op @ mass), atol=1e-9)
+    assert np.all(np.abs(op @ np.ones(t.size)) < 1e-9)
 
 
 def test_constants():
