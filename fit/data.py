@@ -12,7 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve, measured_stacking_curve
+from ka.curves import (
+    FLOW_T_S,
+    STACKING_WIDTHS_MM,
+    measured_flow_curve,
+    measured_flow_operator,
+    measured_stacking_curve,
+)
 from ka.dataset_records import Dataset, Liquid, Trial
 from ka.features import liquid_feature
 
@@ -48,6 +54,9 @@ class TrialArrays:
         a straight-line guess, ``ka.curves.measured_stacking_curve``); None: all widths. [n, 10]
       volume_ml: the volume on the scale at ``VOLUME_T_S`` (:func:`measured_volume_ml`);
         None: not read. [n, 20]
+      flow_operator: what each trial's flow label makes of a measured flow on the model's
+        time grid G (:func:`flow_grid_operator`, :func:`with_flow_operators`); None: not
+        built. float32 [n, 18, G]
     """
 
     ids: list[str]
@@ -66,6 +75,7 @@ class TrialArrays:
     viscosity_cp: np.ndarray
     stacking_labelled: np.ndarray | None = None
     volume_ml: np.ndarray | None = None
+    flow_operator: np.ndarray | None = None
 
     def subset(self, mask: np.ndarray) -> TrialArrays:
         """The trials where ``mask`` is true (liquids re-indexed)."""
@@ -104,6 +114,45 @@ def measured_volume_ml(
     it, as the model's measured flow keeps its learned lag. Shape of ``t_s``."""
     t, m = np.asarray(scale_t_s, float), np.asarray(scale_mass_g, float)
     return (np.interp(t_s, t, m) - np.interp(0.0, t, m)) / density_g_ml
+
+
+def flow_grid_operator(scale_t_s: np.ndarray, scale_mass_g: np.ndarray, grid_t_s: np.ndarray) -> np.ndarray:
+    """The flow label of this scale record as a linear map of a model's measured flow on
+    the uniform grid ``grid_t_s`` (s, from 0; the physics' ``nozzle.time_grid``), ml/s per
+    ml/s: the flow summed into a volume as ``physics.nozzle.measured_volume_ml`` sums it,
+    read at the record's sample times (linear between grid points, held past the grid's
+    end), and differentiated by the record's own smoothing spline
+    (``ka.curves.measured_flow_operator``). A model's flow is then compared with the label
+    through the smoothing that made the label, not read at the knots: the spline blurs
+    the rapid close over its bandwidth, and a model read pointwise must fake that blur
+    with its scale lag. Shape [18, G]."""
+    grid = np.asarray(grid_t_s, float)
+    dt = float(grid[1] - grid[0])
+    t = np.asarray(scale_t_s, float)
+    spline = measured_flow_operator(t, scale_mass_g)  # [18, S] ml/s per ml
+    # Interpolation weights of the grid volume at each sample time [S, G].
+    pos = np.clip((t - grid[0]) / dt, 0.0, grid.size - 1.0)
+    lo = np.minimum(np.floor(pos).astype(int), grid.size - 2)
+    frac = pos - lo
+    interp = np.zeros((t.size, grid.size))
+    interp[np.arange(t.size), lo] = 1.0 - frac
+    interp[np.arange(t.size), lo + 1] = frac
+    per_volume = spline @ interp  # [18, G] ml/s per ml of the grid's volume
+    # The volume at grid point i is dt * sum_{j <= i} q_j: a flow at j counts at every i >= j.
+    return np.cumsum(per_volume[:, ::-1], axis=1)[:, ::-1] * dt
+
+
+def with_flow_operators(arrays: TrialArrays, ds: Dataset, grid_t_s: np.ndarray) -> TrialArrays:
+    """``arrays`` with :attr:`TrialArrays.flow_operator` on ``grid_t_s`` from the scale
+    records of its trials in ``ds``; FitDataError for a record that has none."""
+    ops = []
+    for tid in arrays.ids:
+        sq = ds.trials[tid].squeeze
+        try:
+            ops.append(flow_grid_operator(sq.scale_t_s, sq.scale_mass_g, grid_t_s))
+        except ValueError as exc:
+            raise FitDataError(f"trial {tid}: {exc}") from None
+    return dataclasses.replace(arrays, flow_operator=np.asarray(ops, np.float32))
 
 
 def stacking_curve_of(liquid: Liquid) -> np.ndarray | None:

@@ -176,6 +176,19 @@ class FitConfig:
     # 0.098 / 0.108 / 0.102 against 0.110 / 0.100 / 0.104 ml/s off the truth, worse on
     # springback for the same reason (worlds_selection.json).
     predict_outflow: bool = False
+    # Compare the model's flow with each train trial's label through that trial's own
+    # smoothing spline (fit.data.flow_grid_operator: the measured flow summed into the
+    # scale's volume, read at the record's sample times and differentiated as the label
+    # was) instead of reading the measured flow at the knots: the spline blurs the rapid
+    # close and the release over its bandwidth, and a model read pointwise must fake that
+    # blur. Needs the arrays' flow_operator (fit.train builds it). Off: on the held-out train
+    # liquids (three members) the lines drew 45.9 / 52.4 / 52.3 % off against 43.4 / 61.2 /
+    # 52.9 % (fit seed 1: 45.3 / 62.1 / 53.2), but the flow curves were 0.096 / 0.114 / 0.146
+    # ml/s off the truth against 0.110 / 0.100 / 0.104 and the stacking curves 0.116 / 0.101
+    # / 0.131 ml/cm against 0.091 / 0.114 / 0.119 (reference / springback / meniscus;
+    # worlds_selection.json). The learned scale lag barely moved (reference 0.52 against
+    # 0.57 s, one fit): it stands in for the bottle's own slowness, not for the spline.
+    spline_observation: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -207,6 +220,9 @@ class Batch:
     density_mask: jax.Array  # 1 where the liquid has one
     volume: jax.Array  # [n, K] volume on the scale at VOLUME_T_S, ml (0 where not read)
     volume_mask: jax.Array  # 1 where the trial's volume was read
+    # [n, 18, G] each trial's flow label as a map of the model's measured flow on its grid
+    # (fit.data.flow_grid_operator); [n, 18, 0] where not built (FitConfig.spline_observation).
+    flow_operator: jax.Array
 
     @property
     def size(self) -> int:
@@ -218,8 +234,20 @@ class Batch:
 
     @classmethod
     def of(
-        cls, arrays: TrialArrays, norm: Normaliser, extrapolated_weight: float = 1.0, early_flow_weight: float = 1.0
+        cls,
+        arrays: TrialArrays,
+        norm: Normaliser,
+        extrapolated_weight: float = 1.0,
+        early_flow_weight: float = 1.0,
+        through_spline: bool = False,
     ) -> Batch:
+        """The device arrays of ``arrays``; ``through_spline``: with its flow operators
+        (FitConfig.spline_observation; ValueError when the arrays have none)."""
+        if through_spline and arrays.flow_operator is None:
+            raise ValueError(
+                "FitConfig.spline_observation needs the trials' flow operators: build them with "
+                "fit.data.with_flow_operators (fit.train.fit_model does)"
+            )
         labelled = (
             np.ones(arrays.stacking_ml_cm.shape, bool) if arrays.stacking_labelled is None else arrays.stacking_labelled
         )
@@ -250,6 +278,10 @@ class Batch:
             density_mask=jnp.asarray(has_density, jnp.float32),
             volume=jnp.asarray(np.where(has_volume[:, None], volume, 0.0), jnp.float32),
             volume_mask=jnp.asarray(has_volume, jnp.float32),
+            flow_operator=jnp.asarray(
+                arrays.flow_operator if through_spline else np.zeros((arrays.feature.shape[0], FLOW_T_S.size, 0)),
+                jnp.float32,
+            ),
         )
 
 
@@ -268,10 +300,10 @@ class Physics:
     def curves(self, params: greybox.GreyBoxParams, liquid) -> tuple[jax.Array, jax.Array]:
         return greybox.physics_curves(params, liquid, self.geom, self.command, FLOW_T_S, STACKING_WIDTHS_MM)
 
-    def curves_and_volume(self, params: greybox.GreyBoxParams, liquid) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """:meth:`curves` and the measured volume at fit.data.VOLUME_T_S, ml, from one squeeze."""
-        return greybox.physics_curves_and_volume(
-            params, liquid, self.geom, self.command, FLOW_T_S, STACKING_WIDTHS_MM, VOLUME_T_S
+    def curves_and_scale_flow(self, params: greybox.GreyBoxParams, liquid) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """:meth:`curves` and the measured flow on the rollout's grid [T], ml/s, from one squeeze."""
+        return greybox.physics_curves_and_scale_flow(
+            params, liquid, self.geom, self.command, FLOW_T_S, STACKING_WIDTHS_MM
         )
 
     def feature(self, params: greybox.GreyBoxParams, liquid, angle: jax.Array, total_mass_g: jax.Array) -> jax.Array:
@@ -533,18 +565,24 @@ def _trial_losses(
     """Per-trial scaled losses [n] (flow, stacking, feature reconstruction), the size of
     the residual corrections [n] and (``with_volume``, else zeros) the scaled L1 of the
     scale volumes [n] for raw liquid parameters [n, 5], one row per trial of ``b``; the
-    curves with the residual MLPs where ``use_residuals``, else the physics alone."""
+    curves with the residual MLPs where ``use_residuals``, else the physics alone; the flow
+    read through each trial's smoothing spline where ``b`` carries its operators
+    (``Batch.of(through_spline=True)``), else at the knots."""
     liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, physics.geom)
-    if with_volume:
-        q_phys, lam_phys, v_phys = jax.vmap(physics.curves_and_volume, (None, 0))(model, liquid)
+    through_spline = b.flow_operator.shape[-1] > 0  # static: the batch's shape says
+    if with_volume or through_spline:
+        q_phys, lam_phys, scale_flow = jax.vmap(physics.curves_and_scale_flow, (None, 0))(model, liquid)
     else:
         q_phys, lam_phys = jax.vmap(physics.curves, (None, 0))(model, liquid)
     q_res, lam_res = jax.vmap(greybox.with_residuals, (None, 0, 0, 0))(model, b.x, q_phys, lam_phys)
     q, lam = jnp.where(use_residuals, q_res, q_phys), jnp.where(use_residuals, lam_res, lam_phys)
-    flow, stack = jax.vmap(_curve_losses)(q, lam, b.flow, b.flow_weight, b.stack, b.stack_mask, b.stack_weight)
+    # The label's reading of the model's flow; the residual's correction is added at the knots.
+    q_read = jnp.einsum("nkg,ng->nk", b.flow_operator, scale_flow) + (q - q_phys) if through_spline else q
+    flow, stack = jax.vmap(_curve_losses)(q_read, lam, b.flow, b.flow_weight, b.stack, b.stack_mask, b.stack_weight)
     volume = jnp.zeros_like(flow)
     if with_volume:
         # The residual's correction of the flow, interpolated between the knots, adds its volume.
+        v_phys = jax.vmap(nozzle.measured_volume_ml, (0, None))(scale_flow, VOLUME_T_S)
         v = v_phys + (q - q_phys) @ jnp.asarray(knot_volume_matrix(), jnp.float32).T
         volume = b.volume_mask * jnp.mean(jnp.abs(v - b.volume), axis=-1) / VOLUME_SCALE_ML
     feat = jax.vmap(physics.feature, (None, 0, 0, 0))(model, liquid, b.angle, b.feature[:, -1])
@@ -831,7 +869,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
 
-    full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
+    full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
     trainer = train_step(
         stage_loss(
             physics,
@@ -852,7 +890,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     train = arrays.subset(~is_held)
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
-    batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
+    batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
     synthetic = None
     if cfg.synthetic_liquids > 0:
         synthetic = synthetic_pairs(physics, params, batch, train_raw, cfg.synthetic_liquids, cfg.seed)
@@ -862,7 +900,9 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     predict_held: Callable[[greybox.GreyBoxParams], tuple[jax.Array, jax.Array]] | None = None
     if held:
         held_arrays = arrays.subset(is_held)
-        held_batch = Batch.of(held_arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
+        held_batch = Batch.of(
+            held_arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation
+        )
 
         # The held-out trials are arguments of the compiled programs (not constants of
         # them), so that the fits of an ensemble's members share one compilation.

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fit.data import FitDataError, TrialArrays, trial_arrays
+from fit.data import FitDataError, TrialArrays, trial_arrays, with_flow_operators
 from fit.model import METHODS, Model, ModelError, base_config, greybox_files, write_model_dir
 from ka.dataset import load_dataset
 from ka.dataset_records import Dataset, DatasetError
@@ -119,6 +119,10 @@ def fit_model(
         if not (isinstance(k, int) and k >= 1):
             raise ModelError(f"ensemble_members {k!r}: give a whole number of fits, 1 or more")
         geom = geometry_of(bottle, profile)
+        if cfg.spline_observation and arrays.flow_operator is None:
+            from physics.nozzle import time_grid
+
+            arrays = with_flow_operators(arrays, ds, time_grid(geom))
         # Member m is the fit with seed + m: its own held-out liquids, start and minibatches.
         member_cfgs = [dataclasses.replace(cfg, seed=cfg.seed + m) for m in range(k)]
 

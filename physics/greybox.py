@@ -143,20 +143,21 @@ def physics_curves(
     return q, lam
 
 
-def physics_curves_and_volume(
+def physics_curves_and_scale_flow(
     params: GreyBoxParams,
     liquid: Liquid,
     geom: Geometry,
     command_mm: Array,
     flow_t_s: np.ndarray,
     widths_mm: np.ndarray,
-    volume_t_s: np.ndarray,
 ) -> tuple[Array, Array, Array]:
-    """:func:`physics_curves` and, from the same squeeze, the volume the scale has read by
-    each of ``volume_t_s`` (s): flow [len(flow_t_s)] ml/s, stacking [len(widths_mm)] ml/cm,
-    volume [len(volume_t_s)] ml."""
+    """:func:`physics_curves` and, from the same squeeze, the measured flow on the
+    rollout's whole grid (``nozzle.time_grid``): flow [len(flow_t_s)] ml/s, stacking
+    [len(widths_mm)] ml/cm, measured flow [T] ml/s (for the scale's volume,
+    ``nozzle.measured_volume_ml``, or the label's own smoothing,
+    ``fit.data.flow_grid_operator``)."""
     rollout, q, lam = _squeeze_and_bead(params, liquid, geom, command_mm, flow_t_s, widths_mm)
-    return q, lam, nozzle.measured_volume_ml(rollout["measured_flow_ml_s"], volume_t_s)
+    return q, lam, rollout["measured_flow_ml_s"]
 
 
 def with_residuals(params: GreyBoxParams, feature_norm: Array, q_phys: Array, lam_phys: Array) -> tuple[Array, Array]:

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from fit import greybox_fit as gf
-from fit.data import Normaliser, TrialArrays, explore_grid_s
+from fit.data import VOLUME_T_S, Normaliser, TrialArrays, explore_grid_s, flow_grid_operator
 from fit.model import ModelError, load_model, package_version
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
-from ka.curves import FLOW_T_S
+from ka.curves import FLOW_T_S, measured_flow_curve
 from ka.dataset import load_dataset
 from ka.features import FEATURE_DIM
-from physics import greybox
+from physics import greybox, nozzle
 from physics.params import Liquid, geometry_of
 
 GEOM = geometry_of(DEFAULT_BOTTLE, DEFAULT_SQUEEZE)
@@ -198,7 +198,8 @@ def _synthetic_arrays(truth: list[Liquid]) -> TrialArrays:
     for li, liq in enumerate(truth):
         for fill in (180.0, 320.0, 460.0):
             l_fill = dataclasses.replace(liq, fill_ml=jnp.asarray(fill))
-            q, lam, volume = physics.curves_and_volume(params, l_fill)
+            q, lam, scale_flow = physics.curves_and_scale_flow(params, l_fill)
+            volume = nozzle.measured_volume_ml(scale_flow, VOLUME_T_S)
             mass = float(liq.density_g_ml) * fill
             feat = physics.feature(params, l_fill, jnp.asarray(angle), jnp.asarray(DEFAULT_BOTTLE.mass_empty_g + mass))
             rows.append((li, np.asarray(q), np.asarray(lam), np.asarray(feat), mass, fill, np.asarray(volume)))
@@ -227,9 +228,6 @@ def test_scale_volumes_cost_nothing_at_the_liquid_and_see_the_residuals_correcti
     made the volumes, grows for a thicker one, is not computed unless asked, and counts the
     volume a residual flow correction adds: the knot matrix is the volume of the correction
     interpolated between the knots and summed as the physics sums its flow."""
-    from fit.data import VOLUME_T_S
-    from physics import nozzle
-
     truth = Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))
     arrays = _synthetic_arrays([truth])
     norm = Normaliser.fit(arrays.feature)
@@ -246,6 +244,34 @@ def test_scale_volumes_cost_nothing_at_the_liquid_and_see_the_residuals_correcti
     grid = nozzle.time_grid(GEOM)
     summed = nozzle.measured_volume_ml(jnp.asarray(np.interp(grid, FLOW_T_S, correction)), VOLUME_T_S)
     np.testing.assert_allclose(gf.knot_volume_matrix() @ correction, np.asarray(summed), rtol=1e-5, atol=1e-6)
+
+
+def test_spline_observation_reads_the_models_flow_as_the_labels_were_read():
+    """Labels made as the cell's are (the model's own scale flow summed into a 5 Hz mass
+    record, 2 s past the squeeze, and differentiated by ka.curves' smoothing spline): read
+    through each trial's operator (FitConfig.spline_observation) the model at its own
+    liquid costs nothing, read at the knots it pays for the spline's blur."""
+    truth = Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))
+    arrays = _synthetic_arrays([truth])
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    grid = nozzle.time_grid(GEOM)
+    t = np.arange(0.07, GEOM.duration_s + 2.0, 0.2)
+    labels, ops = [], []
+    for fill in (180.0, 320.0, 460.0):  # _synthetic_arrays' fills
+        _, _, scale_flow = physics.curves_and_scale_flow(params, dataclasses.replace(truth, fill_ml=jnp.asarray(fill)))
+        mass = 1.1 * np.interp(t, grid, np.cumsum(np.asarray(scale_flow, float)) * nozzle.DT_S)
+        labels.append(measured_flow_curve(t, mass, 1.1))
+        ops.append(flow_grid_operator(t, mass, grid))
+    spline = dataclasses.replace(arrays, flow_ml_s=np.array(labels), flow_operator=np.array(ops, np.float32))
+    right = jnp.asarray(np.tile(gf.sauce_raw(5.0, 3.0, 0.5, 1.1), (3, 1)), jnp.float32)
+    through = np.asarray(gf._trial_losses(physics, params, right, gf.Batch.of(spline, norm, through_spline=True))[0])
+    point = np.asarray(gf._trial_losses(physics, params, right, gf.Batch.of(spline, norm))[0])
+    assert np.all(through < 1e-3), through
+    assert np.all(point > 20.0 * through), (point, through)
+    with pytest.raises(ValueError, match="with_flow_operators"):
+        gf.Batch.of(arrays, norm, through_spline=True)
 
 
 @pytest.mark.slow
