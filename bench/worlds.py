@@ -3,7 +3,7 @@ written for? (issue 13)
 
     python bench/worlds.py [--worlds reference,springback,meniscus] [--quick] [--seed 0]
                            [--data-dir data/worlds] [--greybox KEY=VALUE ...] [--calibrate]
-                           [--out PATH]
+                           [--validate [--fold K]] [--out PATH]
 
 For each world variant of the simulated cell (``sim/world.py``): collect its benchmark
 (``python -m run.collect --sim --world W``; reused when the file is there and was collected
@@ -47,8 +47,12 @@ from sim.world import WORLD_NAMES, world_by_name
 METHODS = ("greybox", "paper-mlp")
 # --validate: these train liquids (positions in the world's train shelf, least to most
 # viscous) play the test sauces, and the test sauces are dropped, so settings can be chosen
-# without looking at the test sauces (issue 13's rule).
-VALIDATION_POSITIONS = (2, 7, 12, 17)
+# without looking at the test sauces (issue 13's rule). ``--fold K`` holds out the K-th set:
+# each spans the shelf's viscosities, and no liquid is in two, so a setting can be judged on
+# more liquids than four (the fit's seed moves a three-member validation by ~2 width points,
+# the choice of held-out liquids by far more).
+VALIDATION_FOLDS = ((2, 7, 12, 17), (4, 9, 14, 19), (0, 5, 10, 15))
+VALIDATION_POSITIONS = VALIDATION_FOLDS[0]
 TARGET_RATIO = 0.8  # the grey-box's errors at most this share of the paper MLP's (issue 13)
 # Issue 15's targets: the width error calibrated on the trial's own squeeze within this many
 # percentage points of the oracle's, and calibrated at another fill within the second.
@@ -203,10 +207,10 @@ def ratios(scores: dict) -> dict[str, float]:
     }
 
 
-def validation_split(ds: Dataset, train_shelf: list[str]) -> Dataset:
-    """``ds`` with the train liquids at :data:`VALIDATION_POSITIONS` of ``train_shelf`` as the
-    test split and its test sauces (and their trials) removed."""
-    held = {train_shelf[i] for i in VALIDATION_POSITIONS if i < len(train_shelf)}
+def validation_split(ds: Dataset, train_shelf: list[str], fold: int = 0) -> Dataset:
+    """``ds`` with the train liquids at the positions of :data:`VALIDATION_FOLDS` ``[fold]`` of
+    ``train_shelf`` as the test split and its test sauces (and their trials) removed."""
+    held = {train_shelf[i] for i in VALIDATION_FOLDS[fold] if i < len(train_shelf)}
     liquids = {
         n: dataclasses.replace(liq, split="test" if n in held else "train")
         for n, liq in ds.liquids.items()
@@ -264,6 +268,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="score held-out train liquids instead of the test sauces (choosing settings); lines are drawn "
         "at the held-out trials nearest the test sauces' fills",
     )
+    p.add_argument(
+        "--fold",
+        type=int,
+        default=0,
+        choices=range(len(VALIDATION_FOLDS)),
+        help="with --validate: which set of train liquids is held out (bench/worlds.py VALIDATION_FOLDS)",
+    )
     p.add_argument("--refine", action="store_true", help="also score the grey-box after test-time refinement")
     p.add_argument(
         "--calibrate",
@@ -282,6 +293,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--methods: choose from {', '.join(METHODS)}")
     if args.calibrate_steps is not None and (not args.calibrate or args.calibrate_steps < 1):
         p.error("--calibrate-steps: a positive number, with --calibrate")
+    if args.fold and not args.validate:
+        p.error("--fold: with --validate")
     if args.validate and args.out is None:
         p.error("--validate writes no committed result: give --out PATH")
     return args
@@ -371,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
         world_cfg = cfg
         if args.validate:
             test_fills = sorted({t.fill_ml for t in ds.trials.values() if ds.liquids[t.liquid].split == "test"})
-            ds = validation_split(ds, [s.name for s in world_by_name(world).train_sauces])
+            ds = validation_split(ds, [s.name for s in world_by_name(world).train_sauces], args.fold)
             world_cfg = dataclasses.replace(cfg, line_trials=validation_line_trials(ds, test_fills))
         print(f"[{world}] {len(ds.trials)} trials from {path} ({time.perf_counter() - t0:.0f} s)")
         result = evaluate(ds, world_cfg, progress=lambda msg, w=world: print(f"[{w}] {msg}", flush=True))
@@ -470,6 +483,7 @@ def main(argv: list[str] | None = None) -> int:
             "greybox": dict(args.greybox),
             "calibrate": args.calibrate,
             "calibrate_steps": args.calibrate_steps,
+            **({"fold": args.fold} if args.validate else {}),
         },
         "worlds": per_world,
     }

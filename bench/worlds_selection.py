@@ -1,7 +1,7 @@
 """The record of how the grey-box's fit settings were chosen: on held-out *train* liquids of
 every world, never on the test sauces (issue 13's rule).
 
-    python bench/worlds_selection.py VALIDATION.json [VALIDATION.json ...] [--out PATH]
+    python bench/worlds_selection.py VALIDATION.json [VALIDATION.json ...] [--out PATH] [--append]
 
 Each input is a ``python bench/worlds.py --validate --greybox KEY=VALUE ... --out FILE`` result
 (the train liquids at ``bench/worlds.py``'s ``VALIDATION_POSITIONS`` play the test sauces, the
@@ -9,6 +9,8 @@ test sauces are dropped). This merges them into one table — setting, world, th
 against the noise-free truth, viscosity, band coverage and the band widening each world would
 need — and writes ``bench/results/worlds_selection.json`` (rendered by
 ``python bench/make_docs.py``), keeping each run's command, machine and commit in its details.
+``--append`` adds the runs' rows to the table already written, whose inputs (scratch files of
+earlier sessions) need not be here any more; its command then lists every input.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ def setting_label(doc: dict, method: str = "greybox") -> str:
     overrides = config.get("greybox") or {}
     commit = (doc.get("run") or {}).get("commit")
     label = ", ".join(f"{k}={v}" for k, v in overrides.items()) or f"defaults of commit {commit}"
+    if config.get("fold"):  # another set of held-out liquids (bench/worlds.py --fold)
+        label = f"{label} [fold {config['fold']}]"
     if method == "greybox":
         return label
     steps = config.get("calibrate_steps")
@@ -72,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", type=Path, nargs="+", help="bench/worlds.py --validate result files")
     p.add_argument("--out", type=Path, default=None, help="default bench/results/worlds_selection.json")
+    p.add_argument("--append", action="store_true", help="add the runs' rows to the table already in --out")
     args = p.parse_args(argv)
     docs = [json.loads(path.read_text()) for path in args.runs]
     not_validation = [str(path) for path, d in zip(args.runs, docs) if "--validate" not in d.get("command", "")]
@@ -81,14 +86,25 @@ def main(argv: list[str] | None = None) -> int:
     header = benchmeta.start(
         "worlds_selection",
         "How the grey-box settings were chosen: held-out train liquids of every world",
-        "Each world's train liquids at positions 2, 7, 12, 17 of its shelf (least to most viscous) held out "
+        "Each world's train liquids at positions 2, 7, 12, 17 of its shelf (least to most viscous; [fold 1]: "
+        "4, 9, 14, 19; [fold 2]: 0, 5, 10, 15) held out "
         "and scored against the world's noise-free truth; the test sauces were not used. 'band widening "
         "needed': by how much the 80 % bands' half-widths would have to grow to hold 80 % of the held-out "
         "truth (> 1: too narrow).",
         argv=None if argv is None else ["bench/worlds_selection.py", *argv],
     )
-    seen_mlp: set[str] = set()
+    out = args.out or benchmeta.RESULTS_DIR / "worlds_selection.json"
     rows: list[list] = []
+    earlier_runs: list[dict] = []
+    if args.append:
+        if not out.exists():
+            print(f"error: --append: {out} does not exist; run without --append to write it", file=sys.stderr)
+            return 2
+        earlier = json.loads(out.read_text())
+        rows = [list(r) for r in earlier["tables"][0]["rows"]]
+        earlier_runs = earlier["details"]["runs"]
+        header["command"] = " ".join([earlier["command"], *(str(path) for path in args.runs)])
+    seen_mlp = {row[1] for row in rows if row[0] == "(paper MLP)"}
     for doc in docs:
         for row in rows_of(doc):
             if row[0] == "(paper MLP)":
@@ -111,9 +127,9 @@ def main(argv: list[str] | None = None) -> int:
         "width band holds the drawn width (extremes rule; empty: not scored)",
         "width band holds the drawn width (quadrature rule)",
     ]
-    details = {"runs": [{k: d[k] for k in ("command", "machine", "run") if k in d} for d in docs]}
+    details = {"runs": earlier_runs + [{k: d[k] for k in ("command", "machine", "run") if k in d} for d in docs]}
     table = benchmeta.table("Validation (held-out train liquids) per setting and world", columns, rows)
-    benchmeta.write(header, [table], details, out=args.out)
+    benchmeta.write(header, [table], details, out=out)
     return 0
 
 

@@ -186,8 +186,11 @@ class FitConfig:
     # 52.9 % (fit seed 1: 45.3 / 62.1 / 53.2), but the flow curves were 0.096 / 0.114 / 0.146
     # ml/s off the truth against 0.110 / 0.100 / 0.104 and the stacking curves 0.116 / 0.101
     # / 0.131 ml/cm against 0.091 / 0.114 / 0.119 (reference / springback / meniscus;
-    # worlds_selection.json). The learned scale lag barely moved (reference 0.52 against
-    # 0.57 s, one fit): it stands in for the bottle's own slowness, not for the spline.
+    # worlds_selection.json). Held-out liquids of fold 1 (bench/worlds.py --fold 1): 52.6 /
+    # 37.2 / 62.9 % against 51.2 / 45.5 / 40.3 %, flow 0.072 / 0.112 / 0.149 against 0.082 /
+    # 0.081 / 0.065 ml/s: better lines on springback, flow on meniscus twice as far off, on
+    # both folds. The learned scale lag barely moved (reference 0.52 against 0.57 s, one fit):
+    # it stands in for the bottle's own slowness, not for the spline.
     spline_observation: bool = False
 
     @property
@@ -663,8 +666,10 @@ def initial_raw_per_liquid(
 ) -> jax.Array:
     """Raw start [L, 5] of each liquid: the candidate of :func:`start_candidates` (with
     ``flow_indices``) with the lowest physics loss over (up to) its first
-    ``START_TRIALS_PER_LIQUID`` trials, with the cells as they are. With ``at_reading``, a
-    liquid with a viscometer reading tries the candidates moved to it (:func:`at_viscosity`)."""
+    ``START_TRIALS_PER_LIQUID`` trials, with the cells as they are: the curve losses, the
+    feature's (weight ``feature_weight``) and the scale volumes' (weight ``volume_weight``;
+    not computed at 0), as the stage loss weighs them. With ``at_reading``, a liquid with a
+    viscometer reading tries the candidates moved to it (:func:`at_viscosity`)."""
     index = np.asarray(full.liquid_index)
     picked = np.concatenate([np.flatnonzero(index == i)[:START_TRIALS_PER_LIQUID] for i in range(n_liquids)])
     b = full.take(jnp.asarray(picked))

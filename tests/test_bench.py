@@ -91,6 +91,12 @@ def test_worlds_validation_split_hides_the_test_sauces(bench):
     held = sorted(n for n, liq in val.liquids.items() if liq.split == "test")
     assert held == sorted(shelf[i] for i in worlds.VALIDATION_POSITIONS)
     assert "maple_syrup" not in val.liquids
+    # The other folds hold out other liquids, none twice.
+    folds = [
+        {n for n, liq in worlds.validation_split(ds, shelf, k).liquids.items() if liq.split == "test"}
+        for k in range(len(worlds.VALIDATION_FOLDS))
+    ]
+    assert all(len(f) == 4 for f in folds) and len(set().union(*folds)) == 4 * len(folds)
 
 
 def test_worlds_validation_draws_lines_at_the_test_fills_only(bench):
@@ -188,6 +194,10 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
         ("(paper MLP)", "meniscus", 0.2),  # once, whichever run had it first
         ("viscometer_weight=1.0", "meniscus", 0.09),
     ]
+    # Another fold of held-out liquids is labelled with it.
+    folded = run({}, 0.1)
+    folded["details"]["config"]["fold"] = 1
+    assert selection.rows_of(folded)[0][0] == "defaults of commit None [fold 1]"
     # A calibrated method is labelled as such (with its steps where the run set them).
     doc = run({}, 0.1)
     doc["details"]["config"]["calibrate_steps"] = 75
@@ -195,6 +205,22 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
     assert ["defaults of commit None; greybox-calibrated, 75 steps", "meniscus", 0.03] in [
         r[:3] for r in selection.rows_of(doc)
     ]
+    # --append keeps the table written before (its inputs gone) and adds the new run's rows.
+    for p in paths:
+        p.unlink()
+    later = tmp_path / "v2.json"
+    later.write_text(json.dumps(run({"spline_observation": True}, 0.08)))
+    assert selection.main([str(later), "--out", str(out), "--append"]) == 0
+    doc = json.loads(out.read_text())
+    assert [r[0] for r in doc["tables"][0]["rows"]] == [
+        "defaults of commit None",
+        "(paper MLP)",
+        "viscometer_weight=1.0",
+        "spline_observation=True",  # its MLP row is already there
+    ]
+    assert len(doc["details"]["runs"]) == 3 and doc["command"].endswith(str(later))
+    assert selection.main([str(later), "--out", str(tmp_path / "none.json"), "--append"]) == 2
+    assert "does not exist" in capsys.readouterr().err
     not_validation = tmp_path / "test.json"
     not_validation.write_text(json.dumps({**run({}, 0.1), "command": "python bench/worlds.py"}))
     assert selection.main([str(not_validation), "--out", str(out)]) == 2
