@@ -169,7 +169,9 @@ class FitConfig:
     # against 62.3 / 53.6 / 67.7 % (reference / springback / meniscus; worlds_selection.json):
     # on springback the model's outflow starts too early (its bottle's pad play, quadratic
     # wall and forming slip layer delay the onset, which the model's lag stands in for).
-    # The contract's 1 s knots stay the measured flow (predict_outflow).
+    # On the other held-out liquids (bench/worlds.py --fold 1 / 2) the outflow plan is better
+    # on every world: 51.2 / 45.5 / 40.3 against 62.2 / 49.5 / 71.4 %, 65.0 / 23.5 / 67.6
+    # against 108.5 / 51.5 / 88.3 %. The contract's 1 s knots stay the measured flow (predict_outflow).
     plan_outflow: bool = True
     # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
     # residual correction there. Off: on the held-out train liquids the flow curves were
