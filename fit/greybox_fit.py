@@ -191,7 +191,8 @@ class FitConfig:
     # worlds_selection.json). Held-out liquids of fold 1 (bench/worlds.py --fold 1): 52.6 /
     # 37.2 / 62.9 % against 51.2 / 45.5 / 40.3 %, flow 0.072 / 0.112 / 0.149 against 0.082 /
     # 0.081 / 0.065 ml/s: better lines on springback, flow on meniscus twice as far off, on
-    # both folds. The learned scale lag barely moved (reference 0.52 against 0.57 s, one fit):
+    # both folds. The learned scale lag barely moved (reference 0.52 against 0.57 s: one
+    # fit_greybox run each, ensemble_members=1, seed 0; a scratch script, docs/model.md):
     # it stands in for the bottle's own slowness, not for the spline.
     spline_observation: bool = False
 
