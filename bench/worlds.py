@@ -37,7 +37,7 @@ import benchmeta
 import numpy as np
 
 from fit.bands import BAND_LEVEL, coverage
-from fit.evaluate import CALIBRATED, CALIBRATED_OTHER_FILL, ORACLE, EvalConfig, evaluate
+from fit.evaluate import CALIBRATED, CALIBRATED_OTHER_FILL, ORACLE, TRUE_FLOW, TRUE_STACKING, EvalConfig, evaluate
 from fit.metrics import flow_curve_errors, log10_errors, mean_scores, stacking_curve_errors
 from ka.dataset import load_dataset
 from ka.dataset_records import Dataset
@@ -98,7 +98,7 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
     true_lam = np.array([result["oracle"][t].stacking_ml_cm for t in test.ids])
     has = np.asarray(test.has_stacking, bool)
     out: dict[str, dict] = {}
-    for method in (*result["runs"], ORACLE):
+    for method in result["strokes"]:  # the runs, the oracle and any attribution line sets
         rows = result["strokes"][method]
         scores = [r["result"].score for r in rows if r["result"].score is not None]
         width = mean_scores(scores)
@@ -109,7 +109,7 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
         entry = {"width_error_pct": width["error_pct"], "width_std_pct": width["std_pct"]}
         entry["lines"], entry["drawn"] = len(rows), len(scores)
         entry.update(width_band_scores(rows))
-        if method != ORACLE:
+        if method in result["runs"]:
             c = result["curves"][method]
             q, lam = c["flow_ml_s"], c["stacking_ml_cm"]
             flow_truth = flow_curve_errors(q, true_q)
@@ -284,6 +284,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--calibrate-steps", type=int, default=None, help="with --calibrate: Adam steps (default: the shipped setting)"
     )
+    p.add_argument(
+        "--attribute",
+        action="store_true",
+        help="also draw each method's lines with its stacking curve, then its flow curve, replaced by the truth",
+    )
     p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
     p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
     args = p.parse_args(argv)
@@ -345,6 +350,43 @@ def calibration_tables(per_world: dict) -> list[dict]:
     ]
 
 
+def attribution_tables(per_world: dict) -> list[dict]:
+    """Each method's width error beside its lines drawn with the true stacking curve and with
+    the true flow curve (``--attribute``); empty without those line sets."""
+    rows = []
+    for world, w in per_world.items():
+        sc = w["scores"]
+        for method in sc:
+            if method + TRUE_STACKING not in sc:
+                continue
+            rows.append(
+                [
+                    world,
+                    method,
+                    _fmt(sc[method]["width_error_pct"], 1),
+                    _fmt(sc[method + TRUE_STACKING]["width_error_pct"], 1),
+                    _fmt(sc[method + TRUE_FLOW]["width_error_pct"], 1),
+                    _fmt(sc[ORACLE]["width_error_pct"], 1),
+                ]
+            )
+    if not rows:
+        return []
+    return [
+        benchmeta.table(
+            "Where the width error comes from: each method's lines with one of its curves replaced by the truth, %",
+            [
+                "world",
+                "method",
+                "width, its own curves",
+                "its flow, true stacking",
+                "true flow, its stacking",
+                "width, oracle (both true)",
+            ],
+            rows,
+        )
+    ]
+
+
 def _fmt(x: float, digits: int = 3) -> float | None:
     return None if not np.isfinite(x) else round(float(x), digits)
 
@@ -372,6 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         greybox_overrides=tuple(args.greybox),
         calibrate=args.calibrate,
         calibrate_steps=args.calibrate_steps,
+        attribute=args.attribute,
     )
     per_world: dict[str, dict] = {}
     for world in args.worlds:
@@ -393,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.refine and "greybox" in result["runs"]:
             scores["greybox"]["refined"] = score_refined(result, ds)
         per_world[world] = {"dataset": str(path), "source": ds.source, "scores": scores, "ratios": ratios(scores)}
-        for method in [m for m in scores if m != ORACLE]:
+        for method in [m for m in scores if m in result["runs"]]:
             s = scores[method]
             print(
                 f"[{world}] {method}: flow {s['flow_truth_ml_s']:.3f} (truth) {s['flow_measured_ml_s']:.3f} "
@@ -470,6 +513,7 @@ def main(argv: list[str] | None = None) -> int:
     tables = [
         benchmeta.table("Per world and method (test sauces only)", columns, rows),
         *calibration_tables(per_world),
+        *attribution_tables(per_world),
         benchmeta.table(
             f"Grey-box / paper-MLP error ratio (target ≤ {TARGET_RATIO} on every world)",
             ["world", "flow vs truth", "stacking vs truth", "width error", f"all ≤ {TARGET_RATIO}"],

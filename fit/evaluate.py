@@ -19,6 +19,9 @@ test trial (timed), and score
   (:data:`CALIBRATED`), and on another trial of the same sauce at another fill
   (:data:`CALIBRATED_OTHER_FILL`, ``fit.predict.calibration_partners``), planned and
   drawn as the others;
+- with ``EvalConfig.attribute``, each method's lines again with its stacking curve, then its
+  flow curve, replaced by the truth (:data:`TRUE_STACKING`, :data:`TRUE_FLOW`): which of
+  the two curves a method's width error comes from;
 - viscosity and fill estimates of the methods that give them;
 - data efficiency: grey-box vs paper MLP on a fraction of the train trials.
 
@@ -60,6 +63,10 @@ FRACTIONS = (0.1, 0.25, 0.5, 1.0)
 ORACLE = "oracle"
 CALIBRATED = "greybox-calibrated"
 CALIBRATED_OTHER_FILL = "greybox-calibrated-other-fill"
+# Suffixes of the attribution line sets (EvalConfig.attribute): a method's lines planned with
+# one of its two curves replaced by the cell's true one.
+TRUE_STACKING = "+true-stacking"
+TRUE_FLOW = "+true-flow"
 # Exploration of the re-created cell vs the file: the same seeded draws give the same
 # numbers up to float round-off of the HDF5 round trip.
 _EXPLORE_MATCH_NM = 1e-9
@@ -93,6 +100,10 @@ class EvalConfig:
     # Draw lines for these test trials only (None: every test trial); the curves are still
     # scored on all of them. Validation draws on a few fills per held-out liquid.
     line_trials: tuple[str, ...] | None = None
+    # Also draw every method's lines twice more, once with the true stacking curve in place
+    # of the method's (``METHOD+true-stacking``: what its flow alone costs) and once with the
+    # true flow (``METHOD+true-flow``: what its stacking alone costs). Width only; no bands.
+    attribute: bool = False
 
 
 def cell_seed(ds: Dataset) -> int:
@@ -214,6 +225,27 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
         deposit,
         {rule: band for rule, band in bands.items() if band is not None},
     )
+
+
+def split_attributed(name: str) -> tuple[str, str]:
+    """(method, suffix) of an attribution line set's name, e.g. ("greybox", TRUE_STACKING)."""
+    for suffix in (TRUE_STACKING, TRUE_FLOW):
+        if name.endswith(suffix):
+            return name.removesuffix(suffix), suffix
+    raise ValueError(f"{name!r} is not an attribution line set (METHOD{TRUE_STACKING} or METHOD{TRUE_FLOW})")
+
+
+def with_true_curve(curves, truth, suffix: str):
+    """``curves`` (``ka.planner.SauceCurves``) with its stacking curve (``suffix`` =
+    :data:`TRUE_STACKING`) or its flow curve (:data:`TRUE_FLOW`) replaced by ``truth``'s;
+    without bands (the two curves' bands no longer belong together)."""
+    from ka.planner import SauceCurves
+
+    if suffix == TRUE_STACKING:
+        return SauceCurves(curves.flow_t_s, curves.flow_ml_s, truth.widths_mm, truth.stacking_ml_cm)
+    if suffix == TRUE_FLOW:
+        return SauceCurves(truth.flow_t_s, truth.flow_ml_s, curves.widths_mm, curves.stacking_ml_cm)
+    raise ValueError(f"suffix {suffix!r}: {TRUE_STACKING!r} or {TRUE_FLOW!r}")
 
 
 # -- fitting and predicting ------------------------------------------------------------
@@ -404,15 +436,24 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         )
         return curves, cell_cfg, fixed
 
+    def attributed_curves(method: str, i: int):
+        base, suffix = split_attributed(method)
+        sc, cell_cfg, fixed = line_curves(base, i)
+        return with_true_curve(sc, oracle_plan[test.ids[i]], suffix), cell_cfg, fixed and suffix == TRUE_FLOW
+
     drawn = [i for i, tid in enumerate(test.ids) if cfg.line_trials is None or tid in cfg.line_trials]
+    # Simple commands its own squeeze: its flow and the true flow under the dataset's
+    # profile do not belong to the same motion, so it is not attributed.
+    attributed = [m + suffix for m in runs if m != "simple" for suffix in (TRUE_STACKING, TRUE_FLOW)]
     strokes = {}
-    for method in (*runs, ORACLE):
+    for method in (*runs, ORACLE, *(attributed if cfg.attribute else ())):
+        curves_for = attributed_curves if method in attributed else line_curves
         progress(f"drawing {len(drawn) * len(cfg.widths_mm)} lines with {method}")
         rows: list[dict] = []
         for i in drawn:
             tid = test.ids[i]
             try:
-                sc, cell_cfg, fixed = line_curves(method, i)
+                sc, cell_cfg, fixed = curves_for(method, i)
             except ValueError as exc:  # PlanError from SauceCurves: NaN or unusable curves
                 rows.extend(
                     {

@@ -146,6 +146,7 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     squeezes), draws the lines and writes a result that bench/make_docs.py renders."""
     out = tmp_path / "worlds.json"
     argv = ["--worlds", "meniscus", "--quick", "--data-dir", str(tmp_path), "--out", str(out), "--calibrate"]
+    argv += ["--attribute"]
     argv += ["--liquids", "ketchup,honey_bbq,ranch,sour_cream,hollandaise"]
     assert bench("worlds").main(argv) == 0
     import json
@@ -153,11 +154,15 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     doc = json.loads(out.read_text())
     scores = doc["details"]["worlds"]["meniscus"]["scores"]
     calibrated = ("greybox-calibrated", "greybox-calibrated-other-fill")
-    assert set(scores) == {"greybox", "paper-mlp", "oracle", *calibrated}
-    for method in ("greybox", "paper-mlp", *calibrated):
+    methods = ("greybox", "paper-mlp", *calibrated)
+    attributed = {m + suffix for m in methods for suffix in ("+true-stacking", "+true-flow")}
+    assert set(scores) == {*methods, "oracle", *attributed}
+    for method in methods:
         s = scores[method]
         assert 0 < s["flow_truth_ml_s"] < 5 and 0 < s["stacking_truth_ml_cm"] < 5
         assert s["drawn"] > 0 and s["lines"] == 2 * 4  # 2 test trials (quick) x 4 widths
+    for method in attributed:  # the same lines, width only
+        assert scores[method]["lines"] == 2 * 4 and "flow_truth_ml_s" not in scores[method]
     # Calibrated on its own squeeze, the flow is nearer what that squeeze measured.
     assert scores["greybox-calibrated"]["flow_measured_ml_s"] < scores["greybox"]["flow_measured_ml_s"]
     assert 0.0 <= scores["greybox"]["band_coverage_flow"] <= 1.0
@@ -169,6 +174,7 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     make_docs = bench("make_docs")
     rendered = "\n".join(make_docs.render_result(doc))
     assert "Grey-box / paper-MLP error ratio" in rendered and "Calibrated on one squeeze" in rendered
+    assert "Where the width error comes from" in rendered
 
 
 def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_path, capsys):
