@@ -24,6 +24,7 @@ ORDER = (
     "report",
     "worlds",
     "worlds-calibrated",
+    "worlds-attribution",
     "draw_window",
     "draw_window-meniscus",
     "sysid_flow_index",

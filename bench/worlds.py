@@ -400,6 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out.stem if args.out is not None else "worlds-calibrated" if args.calibrate else "worlds",
         "Cross-world benchmark (issue 13): grey-box vs paper MLP on every world variant"
         + (", and the grey-box calibrated on one squeeze (issue 15)" if args.calibrate else "")
+        + ("; each width error traced to the flow and stacking curves" if args.attribute else "")
         + (f"; grey-box fitted with {settings}" if settings else ""),
         "Each world's benchmark collected on that world's simulated cell, every method fitted on its "
         "train liquids, its test sauces (never used in training) scored against the noise-free truth "
