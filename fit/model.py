@@ -1089,7 +1089,8 @@ def _load_greybox_member(path: Path, config: ModelConfig) -> GreyBoxModel:
     )
     template = greybox.params_shapes(FEATURE_DIM, bounds)
     try:
-        params = serialization.from_bytes(template, (path / "params.msgpack").read_bytes())
+        state = serialization.msgpack_restore((path / "params.msgpack").read_bytes())
+        params = serialization.from_state_dict(template, with_default_cell_constants(state))
         problem = shape_mismatch(template, params)
     except Exception as exc:  # noqa: BLE001 — msgpack/flax raise many types on a damaged file
         problem = f"{type(exc).__name__}: {exc}"
@@ -1102,6 +1103,31 @@ def _load_greybox_member(path: Path, config: ModelConfig) -> GreyBoxModel:
         raise ModelError(f"{path}: corrupt model ({problem}); train it again")
     check_finite(path, params)
     return GreyBoxModel(params, config)
+
+
+def with_default_cell_constants(state: Any) -> Any:
+    """A params.msgpack state dict with each cell constant it lacks (nozzle, slosh, bead) at
+    its default raw value: a model saved before a constant existed loads, and predicts as it
+    did, because a constant is only ever added with the default that gives the law it
+    generalises (``physics.bead``'s yield exponent 3/2: Liu & Mei's arrest). Anything else
+    is left to the shape check."""
+    from flax import serialization
+
+    from physics import bead, nozzle, slosh
+
+    if not isinstance(state, dict):
+        return state
+    defaults = {
+        "nozzle": nozzle.init_nozzle_cell(),
+        "slosh": slosh.init_slosh_cell(),
+        "bead": bead.init_bead_cell(),
+    }
+    out = dict(state)
+    for name, cell in defaults.items():
+        if isinstance(out.get(name), dict):
+            filled = {k: np.asarray(v) for k, v in serialization.to_state_dict(cell).items()}
+            out[name] = {**filled, **out[name]}
+    return out
 
 
 def check_finite(path: Path, params: Any) -> None:

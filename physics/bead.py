@@ -6,9 +6,14 @@ alone would let it reach a width w_i(A), and the bead is as wide as the most lim
 one allows, w = min_i w_i(A). Written the other way round, the area a bead needs to
 be w wide is the largest of the areas each mechanism needs, A(w) = max_i A_i(w):
 
-- yield-stress arrest (Liu & Mei 1989, JFM 207:505; Balmforth et al. 2006, JFM 565):
-  the arrested profile h = sqrt(2 l_y (L - |x|)), l_y = tau_y / (rho g), holds
-  A = (4 sqrt(2 l_y) / 3) (w/2)^(3/2);
+- yield-stress arrest: A = C l_y^(2 - s) (w/2)^s, l_y = tau_y / (rho g). The lubrication
+  limit of a wide bead (Liu & Mei 1989, JFM 207:505; Balmforth et al. 2006, JFM 565) is the
+  arrested profile h = sqrt(2 l_y (L - |x|)): s = 3/2, C = 4 sqrt(2) / 3, the defaults.
+  A bead that stops at a flat top of height ~ l_y instead (a plug arrested over its whole
+  width, as pastes no wider than a few heights do) is s = 1. Which of the two a plate's
+  pastes follow is not known beforehand, so s (in [1, 2]) and C are learned cell
+  constants: every yield-stress sauce shares them, and a world whose beads are
+  Liu & Mei's gives its values back;
 - capillary equilibrium (de Gennes, Brochard-Wyart & Quéré, "Capillarity and Wetting
   Phenomena", §1.2; PHYSICS_NOTES §3): a partially wetting bead wider than the capillary
   length l_c = sqrt(sigma / (rho g)) stops at the puddle height h_c = 2 l_c sin(theta/2),
@@ -26,7 +31,7 @@ The max is a smooth one (a p-norm, evaluated as a logsumexp of log areas so that
 of 1e-12 m² raised to p = 8 do not underflow). A bead is never narrower than the round
 thread it was extruded as, w >= sqrt(4A/pi) (PHYSICS_NOTES §3: the arrest law holds for
 H << w only), i.e. A(w) <= pi w²/4; this cap is a smooth min with the same p. Every
-log A_i is linear in log w with a positive slope (3/2, 1, (2n+3)/(n+2), 2), and a smooth
+log A_i is linear in log w with a positive slope (s, 1, (2n+3)/(n+2), 2), and a smooth
 max or min of such terms has as log-log slope a weighted mean of theirs, so A(w) is
 strictly increasing with d log A / d log w in [1, 2]: the law is invertible, and
 :func:`width_mm_for` inverts it by bisection.
@@ -58,6 +63,9 @@ _LOG_MM2_PER_M2 = math.log(1e6)
 # Huppert (1982) planar current: x_N = 1.411 (rho g (A/2)^3 t / (3 mu))^(1/5), so
 # c = 1.411 / 3^(1/5) in the (rho g / mu)^(1/5) (A/2)^(3/5) t^(1/5) form used here.
 DEFAULT_SPREAD_PREFACTOR = 1.411 / 3.0**0.2
+# Liu & Mei's arrested profile: A = (4 sqrt(2) / 3) l_y^(1/2) (w/2)^(3/2).
+LIU_MEI_YIELD_EXPONENT = 1.5
+LIU_MEI_YIELD_PREFACTOR = 4.0 * math.sqrt(2.0) / 3.0
 # An engineering guess: an operator reads a line tens of seconds after laying it.
 DEFAULT_READ_TIME_S = 30.0
 # An engineering guess: p = 4 makes two equal regimes need 2^(1/4) = 1.19x the area of
@@ -91,6 +99,8 @@ class BeadCell:
     read_time: Array
     spread_prefactor: Array
     smoothness: Array
+    yield_exponent: Array
+    yield_prefactor: Array
 
 
 @physical_params(raw=BeadCell)
@@ -101,11 +111,15 @@ class BeadCellPhysical:
       read_time_s: time from laying a line to reading its width.
       spread_prefactor: c of the gravity-current law.
       smoothness: exponent p of the smooth max / min between regimes.
+      yield_exponent: s of the yield-stress arrest A = C l_y^(2 - s) (w/2)^s, -.
+      yield_prefactor: its C, -.
     """
 
     read_time_s: Array = learned("read_time", 1.0, 600.0, "s", log=True, default=DEFAULT_READ_TIME_S)
     spread_prefactor: Array = learned("spread_prefactor", 0.5, 2.5, "-", default=DEFAULT_SPREAD_PREFACTOR)
     smoothness: Array = learned("smoothness", 2.0, 8.0, "-", default=DEFAULT_SMOOTHNESS)
+    yield_exponent: Array = learned("yield_exponent", 1.0, 2.0, "-", default=LIU_MEI_YIELD_EXPONENT)
+    yield_prefactor: Array = learned("yield_prefactor", 0.3, 12.0, "-", log=True, default=LIU_MEI_YIELD_PREFACTOR)
 
 
 def bead_cell_physical(cell: BeadCell) -> BeadCellPhysical:
@@ -130,7 +144,7 @@ def _positive(x: Array) -> tuple[Array, Array]:
     no area; the log of its area is evaluated at a safe stand-in and then replaced by
     :data:`_LOG_NO_AREA`, so its 1/x never meets the zero cotangent of the unused branch
     (0 * inf = NaN). At exactly 0 the derivative is therefore 0 by convention (the
-    one-sided limit ~ x^(p/2 - 1) for tau_y, x^(p/(n+2) - 1) for K, is 0 for the default p
+    one-sided limit ~ x^((2 - s) p - 1) for tau_y, x^(p/(n+2) - 1) for K, is 0 for the default p
     but not for every p); the raw ranges of physics.params keep tau_y >= 1e-3 Pa and
     K >= 2e-4 Pa·s^n, where the law is smooth.
     """
@@ -146,10 +160,13 @@ def _log_area_m2(cell: BeadCell, liquid: Liquid, log_width_m: Array) -> Array:
     n = liquid.flow_index
     log_half_w = log_width_m - math.log(2.0)
 
-    # Yield-stress arrest: A_y = (4 sqrt(2 l_y) / 3) (w/2)^(3/2), l_y = tau_y / (rho g).
+    # Yield-stress arrest: A_y = C l_y^(2 - s) (w/2)^s, l_y = tau_y / (rho g).
     has_yield, tau_y = _positive(liquid.yield_stress_pa)
+    s = const.yield_exponent
     log_a_yield = jnp.where(
-        has_yield, math.log(4.0 / 3.0) + 0.5 * (jnp.log(2.0 * tau_y) - jnp.log(rho_g)) + 1.5 * log_half_w, _LOG_NO_AREA
+        has_yield,
+        jnp.log(const.yield_prefactor) + (2.0 - s) * (jnp.log(tau_y) - jnp.log(rho_g)) + s * log_half_w,
+        _LOG_NO_AREA,
     )
     # Capillary equilibrium: the smaller of the puddle, A = h_c w, and the circular cap,
     # A = k(theta) w², with sin(theta/2) = h_c / (2 l_c).

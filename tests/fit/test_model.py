@@ -15,6 +15,7 @@ from flax import serialization
 from fit.data import Normaliser
 from fit.model import (
     PLAN_FLOW_T_S,
+    GreyBoxModel,
     ModelConfig,
     ModelError,
     base_config,
@@ -25,7 +26,7 @@ from fit.model import (
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
 from ka.curves import FLOW_T_S
 from ka.features import FEATURE_DIM
-from physics import greybox
+from physics import bead, greybox
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
 # The shipped model's first member's predictions (the directory itself, loadable alone: the
@@ -171,6 +172,28 @@ def test_parameters_of_another_shape_are_refused_at_load(model_dir):
         ModelError, match=r"corrupt model \(.*encoder.*kernel.* has shape \(32, 32\), expected \(33, 32\)"
     ):
         load_model(model_dir)
+
+
+def test_a_model_saved_before_a_cell_constant_existed_loads_at_its_default(model_dir):
+    """params.msgpack without the bead's yield-shape constants (as written before they were
+    learned) loads with Liu & Mei's values, and predicts as the same parameters with those
+    values set."""
+    complete = load_model(model_dir).members[0]
+    state = serialization.msgpack_restore((model_dir / "params.msgpack").read_bytes())
+    for key in ("yield_exponent", "yield_prefactor"):
+        state["bead"].pop(key, None)
+    (model_dir / "params.msgpack").write_bytes(serialization.msgpack_serialize(state))
+    old = load_model(model_dir).members[0]
+    got = bead.bead_cell_physical(old.params.bead)
+    assert float(got.yield_exponent) == pytest.approx(1.5, rel=1e-6)
+    assert float(got.yield_prefactor) == pytest.approx(4.0 * np.sqrt(2.0) / 3.0, rel=1e-6)
+    default = bead.init_bead_cell()
+    cell = complete.params.bead.replace(yield_exponent=default.yield_exponent, yield_prefactor=default.yield_prefactor)
+    want = GreyBoxModel(complete.params.replace(bead=cell), complete.config)
+    x = old.normaliser.mean[None]
+    np.testing.assert_allclose(
+        old.predict_features(x)[0].stacking_ml_cm, want.predict_features(x)[0].stacking_ml_cm, rtol=1e-6
+    )
 
 
 @pytest.mark.parametrize("version", ["9.9.9", "0.3.0", "1.0.0"])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -17,6 +18,7 @@ from physics.bead import (
     SURFACE_TENSION_N_M,
     BeadCell,
     area_for_width_mm2,
+    bead_cell_physical,
     init_bead_cell,
     volume_per_length_ml_cm,
     width_mm_for,
@@ -116,6 +118,45 @@ def test_pure_yield_limit_is_balmforth():
     assert np.all(area < a_y)
 
 
+def test_yield_exponent_one_is_a_flat_topped_plateau():
+    # s = 1: A_y = C l_y (w/2), a bead of mean height A/w = C l_y / 2 whatever its width; the
+    # regimes as in the Balmforth limit above, widths where the round-thread cap is far
+    # (A_y / A_round = 2 C l_y / (pi w) < 0.08 from 10 mm on).
+    liquid = _liquid(yield_stress_pa=5.0, consistency_pa_sn=1e-9, flow_index=0.5, wetting_height_mm=1e-9)
+    w = jnp.asarray([10.0, 15.0, 20.0, 30.0], dtype=jnp.float64)
+    area = np.asarray(area_for_width_mm2(_cell(yield_exponent=1.0, yield_prefactor=2.0), liquid, w))
+    l_y_mm = 5.0 / (1.1 * 1000.0 * G_M_S2) * 1e3
+    np.testing.assert_allclose(area / np.asarray(w), 2.0 * l_y_mm / 2.0, rtol=1e-4)
+    # ... and the defaults are Liu & Mei's (the Balmforth limit): 3/2 and 4 sqrt(2) / 3.
+    default = bead_cell_physical(init_bead_cell())
+    assert float(default.yield_exponent) == pytest.approx(1.5, rel=1e-6)
+    assert float(default.yield_prefactor) == pytest.approx(4.0 * math.sqrt(2.0) / 3.0, rel=1e-6)
+
+
+def test_the_yield_shape_is_recovered_from_stacking_curves():
+    """Stacking curves of five yield-stress sauces made with s = 1.2, C = 3: fitting the
+    two shared constants from Liu & Mei's gives them back (the rest of the cell fixed)."""
+    sauces = [
+        _liquid(yield_stress_pa=t, consistency_pa_sn=k, flow_index=n, wetting_height_mm=1.0)
+        for t, k, n in ((5.0, 2.0, 0.5), (15.0, 5.0, 0.4), (30.0, 20.0, 0.3), (60.0, 10.0, 0.5), (120.0, 30.0, 0.35))
+    ]
+    liquids = jax.tree.map(lambda *xs: jnp.stack(xs)[:, None], *sauces)
+    truth = volume_per_length_ml_cm(_cell(yield_exponent=1.2, yield_prefactor=3.0), liquids, _widths())
+
+    def loss(shape, rest):
+        cell = rest.replace(yield_exponent=shape[0], yield_prefactor=shape[1])
+        return jnp.mean((jnp.log(volume_per_length_ml_cm(cell, liquids, _widths())) - jnp.log(truth)) ** 2)
+
+    rest = _cell()
+    shape = jnp.stack([rest.yield_exponent, rest.yield_prefactor])
+    grad = jax.jit(jax.grad(loss))
+    for _ in range(400):  # plain gradient descent on the two raw values
+        shape = shape - 2.0 * grad(shape, rest)
+    got = bead_cell_physical(rest.replace(yield_exponent=shape[0], yield_prefactor=shape[1]))
+    assert float(got.yield_exponent) == pytest.approx(1.2, abs=0.01)
+    assert float(got.yield_prefactor) == pytest.approx(3.0, rel=0.03)
+
+
 def _circular_cap_mm2(width_mm, theta_rad):
     """A circular segment standing on a chord ``width_mm`` with contact angle theta:
     radius R = w / (2 sin theta), area R² (theta - sin theta cos theta), mm²."""
@@ -186,7 +227,7 @@ def _random_liquids(rng: np.random.Generator, count: int) -> Liquid:
 
 def _random_cells(rng: np.random.Generator, count: int) -> BeadCell:
     """Raw cells over the whole range of each constant, shape [count, 1]."""
-    return BeadCell(*(jnp.asarray(rng.uniform(-6.0, 6.0, (count, 1))) for _ in range(3)))
+    return BeadCell(*(jnp.asarray(rng.uniform(-6.0, 6.0, (count, 1))) for _ in dataclasses.fields(BeadCell)))
 
 
 def _random_draw() -> tuple[BeadCell, Liquid, jax.Array]:
@@ -207,7 +248,9 @@ def test_monotone_in_width_and_yield_stress():
     lam2 = np.asarray(volume_per_length_ml_cm(cells, stiffer, w))
     assert np.all(lam2 >= lam)
     l_y_mm = np.asarray(liquids.yield_stress_pa / (liquids.density_g_ml * 1000.0 * G_M_S2)) * 1e3
-    a_y = 4.0 * np.sqrt(2.0 * l_y_mm) / 3.0 * (np.asarray(w) / 2.0) ** 1.5
+    const = bead_cell_physical(cells)
+    s, c = np.asarray(const.yield_exponent), np.asarray(const.yield_prefactor)
+    a_y = c * l_y_mm ** (2.0 - s) * (np.asarray(w) / 2.0) ** s
     area = 100.0 * lam
     matters = (a_y >= 0.1 * area) & (area <= 0.5 * math.pi * np.asarray(w) ** 2 / 4.0)
     assert matters.mean() > 0.2  # the draw does exercise the yield regime

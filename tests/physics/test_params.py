@@ -52,6 +52,8 @@ BEFORE = {
         "read_time_s": ("read_time", 1.0, 600.0, True),
         "spread_prefactor": ("spread_prefactor", 0.5, 2.5, False),
         "smoothness": ("smoothness", 2.0, 8.0, False),
+        "yield_exponent": ("yield_exponent", 1.0, 2.0, False),
+        "yield_prefactor": ("yield_prefactor", 0.3, 12.0, True),
     },
     Liquid: {
         "yield_stress_pa": ("yield_stress", 1e-3, 300.0, True),
@@ -87,7 +89,13 @@ DEFAULTS_BEFORE = {
         scale_lag_s=0.3,
         neck_m=0.025,
     ),
-    bead.BeadCellPhysical: dict(read_time_s=30.0, spread_prefactor=1.411 / 3.0**0.2, smoothness=4.0),
+    bead.BeadCellPhysical: dict(
+        read_time_s=30.0,
+        spread_prefactor=1.411 / 3.0**0.2,
+        smoothness=4.0,
+        yield_exponent=1.5,
+        yield_prefactor=4.0 * math.sqrt(2.0) / 3.0,
+    ),
 }
 RAW_OF = {
     slosh.SloshCellPhysical: slosh.SloshCell,
