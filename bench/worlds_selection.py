@@ -49,7 +49,8 @@ def rows_of(doc: dict) -> list[list]:
     rows = []
     for world, w in doc["details"]["worlds"].items():
         for method, s in w["scores"].items():
-            if method == "oracle":
+            # The oracle and the attribution line sets (bench/worlds.py --attribute) are not settings.
+            if method == "oracle" or method.endswith(("+true-stacking", "+true-flow")):
                 continue
             label = "(paper MLP)" if method == "paper-mlp" else setting_label(doc, method)
             rows.append(

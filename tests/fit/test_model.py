@@ -30,23 +30,22 @@ from physics import bead, greybox
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
 # The shipped model's first member's predictions (the directory itself, loadable alone: the
-# single fit the model was before it became an ensemble, bit for bit) for the feature at its
-# normaliser's mean, printed by the code before config.json, the parameter mapping and the
-# prediction path were reworked (float32 programs: what another compilation of the same
-# maths may move is ~1e-6).
+# single fit the model was before it became an ensemble) for the feature at its normaliser's
+# mean, printed when it was refitted with the bead's learned yield shape (float32 programs:
+# what another compilation of the same maths may move is ~1e-6).
 SHIPPED_FLOW_ML_S = np.array(
-    [0.00000000e00, 7.76047707e-01, 5.56538916e00, 1.83630610e00, 6.06142461e-01, 3.69112521e-01]
-    + [3.29976857e-01, 3.28605145e-01, 3.34332556e-01, 3.41404259e-01, 3.48783880e-01, 3.56275409e-01]
-    + [3.63842487e-01, 3.71479124e-01, 3.79190445e-01, 3.86971295e-01, 3.94825786e-01, 4.02745962e-01]
+    [-8.48987140e-03, 7.71351220e-01, 5.44810390e00, 1.83679259e00, 6.00070710e-01, 3.74590900e-01]
+    + [3.35095470e-01, 3.31481640e-01, 3.40426740e-01, 3.52929650e-01, 3.54902650e-01, 3.67967430e-01]
+    + [3.75504340e-01, 3.82801890e-01, 3.89929980e-01, 3.97886070e-01, 4.05761780e-01, 3.82916360e-01]
 )
 SHIPPED_STACKING_ML_CM = np.array(
-    [0.03603842, 0.06357602, 0.09736472, 0.13461933, 0.17193510, 0.20718455, 0.24005814, 0.27111945, 0.30100331]
-    + [0.33017001]
+    [0.03609889, 0.06381594, 0.09769589, 0.13511451, 0.17267630, 0.20829096, 0.24133608, 0.27314985, 0.30369613]
+    + [0.33363968]
 )
 # The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s: the outflow (FitConfig.plan_outflow).
 SHIPPED_FINE_IDX = [0, 10, 20, 30, 40, 100, 340]
-SHIPPED_FINE_ML_S = np.array([0.0, 0.14278737, 2.46982074, 5.55474424, 8.94039249, 0.31873959, 0.40720484])
-SHIPPED_FILL_ML = 330.7771301269531
+SHIPPED_FINE_ML_S = np.array([-0.00848987, 0.14498474, 2.46349424, 5.50539419, 8.85690641, 0.32002169, 0.38744116])
+SHIPPED_FILL_ML = 335.4098205566406
 FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1 ml/s error
 
 
