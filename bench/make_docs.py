@@ -28,6 +28,7 @@ ORDER = (
     "draw_window",
     "draw_window-meniscus",
     "sysid_flow_index",
+    "bead_capacity",
     "adapt_bench",
     "worlds_selection",
     "calibration_selection",

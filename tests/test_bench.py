@@ -318,3 +318,27 @@ def test_scale_lag_volumes_and_medians(bench):
     medians = mod.median_ratios(rows)
     assert medians[0] == [1.0, 0.5, 1.2, 0.9, 1]
     assert medians[1] == [2.0, 0.6, 1.1, 1.0, 2]
+
+
+def test_bead_capacity_holds_the_shape_only_for_liu_and_mei(bench):
+    """bench/bead_capacity.py: the fixed law keeps Liu & Mei's shape, the learned one moves
+    it and fits the meniscus world's plateau-arrested pastes better."""
+    import jax
+
+    from sim.world import world_by_name
+
+    bc = bench("bead_capacity")
+    world = world_by_name("meniscus")
+    pastes = [s for s in world.train_sauces if s.yield_stress_pa >= 10.0][:5]
+    with jax.enable_x64(True):
+        truth = np.array([bc.true_stacking_ml_cm(world, s, 40.0) for s in pastes])
+        assert np.all(np.diff(truth, axis=1) > 0)
+        errors = {}
+        for learn in (False, True):
+            fitted, const = bc.fit_law(bc.shelf_liquids(pastes), truth, learn, steps=400)
+            errors[learn] = float(np.mean(np.abs(np.log(fitted / truth))))
+            if not learn:
+                assert const["yield_exponent"] == pytest.approx(1.5, rel=1e-6)
+            else:
+                assert const["yield_exponent"] < 1.4
+    assert errors[True] < 0.7 * errors[False]
