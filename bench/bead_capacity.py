@@ -29,18 +29,17 @@ from ka.cellconfig import SIM_CELL
 from ka.curves import STACKING_WIDTHS_MM
 from physics import bead
 from physics.params import Liquid, bounds_of
-from sim.cell import LABEL_DELAY_S
-from sim.deposit import ML_CM_TO_MM2, BeadLiquid
+from sim.deposit import BeadLiquid
+from sim.oracle import age_when_read_s, stacking_ml_cm
 from sim.world import WORLD_NAMES, world_by_name
 
-# Bisection steps on log(volume per length) over 1e-4..10 ml/cm, as sim/oracle.py.
-_BISECTION_STEPS = 60
 # The shape's fields of physics.bead.BeadCell (held at the defaults for "Liu & Mei").
 _SHAPE = ("yield_exponent", "yield_prefactor")
 
 
 def true_stacking_ml_cm(world, sauce, age_s: float) -> np.ndarray:
-    """The world's stacking curve of a shelf row at the reading age, ml/cm [10]."""
+    """The world's stacking curve of a shelf row at the reading age, ml/cm [10]
+    (``sim.oracle.stacking_ml_cm`` of the row's nominal bead)."""
     liquid = BeadLiquid(
         sauce.density_g_ml,
         sauce.surface_tension_n_m,
@@ -49,13 +48,7 @@ def true_stacking_ml_cm(world, sauce, age_s: float) -> np.ndarray:
         sauce.consistency_pa_sn,
         sauce.flow_index,
     )
-    w = np.asarray(STACKING_WIDTHS_MM, float)
-    lo, hi = np.full(w.shape, np.log(1e-4)), np.full(w.shape, np.log(10.0))
-    for _ in range(_BISECTION_STEPS):
-        mid = 0.5 * (lo + hi)
-        wide = world.bead_width_mm(np.exp(mid) * ML_CM_TO_MM2, age_s, liquid) > w
-        hi, lo = np.where(wide, mid, hi), np.where(wide, lo, mid)
-    return np.exp(0.5 * (lo + hi))
+    return stacking_ml_cm(world, liquid, age_s, STACKING_WIDTHS_MM)
 
 
 def shelf_liquids(sauces) -> Liquid:
@@ -123,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     with jax.enable_x64(True):
         for name in [w.strip() for w in args.worlds.split(",") if w.strip()]:
             world = world_by_name(name)
-            age_s = 0.5 * SIM_CELL.squeeze_profile.duration_s + world.record_after_s + LABEL_DELAY_S
+            age_s = age_when_read_s(SIM_CELL.squeeze_profile, world)
             sauces = [*world.train_sauces, *world.test_sauces]
             truth = np.array([true_stacking_ml_cm(world, s, age_s) for s in sauces])
             train = np.array([s.split == "train" for s in sauces])

@@ -23,6 +23,8 @@ from pathlib import Path
 import benchmeta
 import numpy as np
 
+from fit.evaluate import ORACLE, TRUE_FLOW, TRUE_STACKING
+
 
 def _fmt(x: object, digits: int = 3) -> float | None:
     return None if not isinstance(x, (int, float)) or not np.isfinite(x) else round(float(x), digits)
@@ -50,7 +52,7 @@ def rows_of(doc: dict) -> list[list]:
     for world, w in doc["details"]["worlds"].items():
         for method, s in w["scores"].items():
             # The oracle and the attribution line sets (bench/worlds.py --attribute) are not settings.
-            if method == "oracle" or method.endswith(("+true-stacking", "+true-flow")):
+            if method == ORACLE or method.endswith((TRUE_STACKING, TRUE_FLOW)):
                 continue
             label = "(paper MLP)" if method == "paper-mlp" else setting_label(doc, method)
             rows.append(

@@ -877,7 +877,10 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
 
-    full = Batch.of(arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
+    def batch_of(some: TrialArrays) -> Batch:
+        return Batch.of(some, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
+
+    full = batch_of(arrays)
     trainer = train_step(
         stage_loss(
             physics,
@@ -898,7 +901,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     train = arrays.subset(~is_held)
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
-    batch = Batch.of(train, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
+    batch = batch_of(train)
     synthetic = None
     if cfg.synthetic_liquids > 0:
         synthetic = synthetic_pairs(physics, params, batch, train_raw, cfg.synthetic_liquids, cfg.seed)
@@ -908,9 +911,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     predict_held: Callable[[greybox.GreyBoxParams], tuple[jax.Array, jax.Array]] | None = None
     if held:
         held_arrays = arrays.subset(is_held)
-        held_batch = Batch.of(
-            held_arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation
-        )
+        held_batch = batch_of(held_arrays)
 
         # The held-out trials are arguments of the compiled programs (not constants of
         # them), so that the fits of an ensemble's members share one compilation.

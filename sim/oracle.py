@@ -22,7 +22,8 @@ import numpy as np
 from ka.config import SqueezeProfile
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from sim.cell import LABEL_DELAY_S, SimCell
-from sim.deposit import ML_CM_TO_MM2
+from sim.deposit import ML_CM_TO_MM2, BeadLiquid
+from sim.world import World
 
 # Bisection steps on log(volume per length): 1e-4..10 ml/cm to float resolution.
 _BISECTION_STEPS = 60
@@ -38,23 +39,36 @@ def true_flow_ml_s(cell: SimCell, profile: SqueezeProfile | None = None, t_s: np
 
 
 def reading_age_s(cell: SimCell) -> float:
-    """Age of the middle of a stroke when it is read, s: half a squeeze cycle plus the
-    recording tail and the operator's delay."""
-    return 0.5 * cell.squeeze_profile.duration_s + cell.world.record_after_s + LABEL_DELAY_S
+    """Age of the middle of a stroke when it is read, s (:func:`age_when_read_s` of the
+    cell's squeeze profile and world)."""
+    return age_when_read_s(cell.squeeze_profile, cell.world)
+
+
+def age_when_read_s(profile: SqueezeProfile, world: World) -> float:
+    """Age of the middle of a stroke of ``profile`` when it is read on ``world``'s plate, s:
+    half a squeeze cycle plus the recording tail and the operator's delay."""
+    return 0.5 * profile.duration_s + world.record_after_s + LABEL_DELAY_S
 
 
 def true_stacking_ml_cm(cell: SimCell, widths_mm: np.ndarray = STACKING_WIDTHS_MM) -> np.ndarray:
     """Volume per length, ml/cm, whose bead is ``widths_mm`` wide when read (deposit law of
-    the liquid in ``cell``, no ripple); bisection on log volume per length (the width grows
-    with the cross-section). Shape of ``widths_mm``."""
+    the liquid in ``cell``, no ripple). Shape of ``widths_mm``."""
     bead = cell._bead_liquid(cell._require_bottle())
-    age = reading_age_s(cell)
+    return stacking_ml_cm(cell.world, bead, reading_age_s(cell), widths_mm)
+
+
+def stacking_ml_cm(
+    world: World, bead: BeadLiquid, age_s: float, widths_mm: np.ndarray = STACKING_WIDTHS_MM
+) -> np.ndarray:
+    """Volume per length, ml/cm, that ``world``'s deposit law needs for a bead of ``bead``
+    to be ``widths_mm`` wide ``age_s`` after it landed; bisection on log volume per length
+    (the width grows with the cross-section). Shape of ``widths_mm``."""
     w = np.asarray(widths_mm, float)
     lo = np.full(w.shape, np.log(_VPL_RANGE_ML_CM[0]))
     hi = np.full(w.shape, np.log(_VPL_RANGE_ML_CM[1]))
     for _ in range(_BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
-        wide = cell.world.bead_width_mm(np.exp(mid) * ML_CM_TO_MM2, age, bead) > w
+        wide = world.bead_width_mm(np.exp(mid) * ML_CM_TO_MM2, age_s, bead) > w
         hi = np.where(wide, mid, hi)
         lo = np.where(wide, lo, mid)
     return np.exp(0.5 * (lo + hi))
