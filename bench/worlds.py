@@ -37,10 +37,20 @@ import benchmeta
 import numpy as np
 
 from fit.bands import BAND_LEVEL, coverage
-from fit.evaluate import CALIBRATED, CALIBRATED_OTHER_FILL, ORACLE, TRUE_FLOW, TRUE_STACKING, EvalConfig, evaluate
+from fit.evaluate import (
+    CALIBRATED,
+    CALIBRATED_OTHER_FILL,
+    ORACLE,
+    TRUE_FLOW,
+    TRUE_STACKING,
+    EvalConfig,
+    calibrated_line_name,
+    evaluate,
+)
 from fit.metrics import flow_curve_errors, log10_errors, mean_scores, stacking_curve_errors
 from ka.dataset import load_dataset
 from ka.dataset_records import Dataset
+from ka.testline import TEST_LINE_FORMS
 from ka.uncertainty import WIDTH_BAND_RULE
 from sim.world import WORLD_NAMES, world_by_name
 
@@ -107,6 +117,12 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
             sel = [r["result"].score for r in rows if r["liquid"] == name and r["result"].score is not None]
             per_sauce[name] = {"width_error_pct": mean_scores(sel)["error_pct"]}
         entry = {"width_error_pct": width["error_pct"], "width_std_pct": width["std_pct"]}
+        entry["per_width"] = {
+            f"{w:g}": mean_scores([r["result"].score for r in rows if r["width_mm"] == w and r["result"].score])[
+                "error_pct"
+            ]
+            for w in sorted({r["width_mm"] for r in rows})
+        }
         entry["lines"], entry["drawn"] = len(rows), len(scores)
         entry.update(width_band_scores(rows))
         if method in result["runs"]:
@@ -289,6 +305,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="also draw each method's lines with its stacking curve, then its flow curve, replaced by the truth",
     )
+    p.add_argument(
+        "--test-line",
+        default="",
+        help="with --calibrate: also put the calibrated stacking curve through one test line, its volume per "
+        f"length read as each of these comma-separated forms ({', '.join(TEST_LINE_FORMS)})",
+    )
     p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
     p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
     args = p.parse_args(argv)
@@ -298,6 +320,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--methods: choose from {', '.join(METHODS)}")
     if args.calibrate_steps is not None and (not args.calibrate or args.calibrate_steps < 1):
         p.error("--calibrate-steps: a positive number, with --calibrate")
+    args.test_line = tuple(f.strip() for f in args.test_line.split(",") if f.strip())
+    if args.test_line and (not args.calibrate or any(f not in TEST_LINE_FORMS for f in args.test_line)):
+        p.error(f"--test-line: forms of {', '.join(TEST_LINE_FORMS)}, with --calibrate")
     if args.fold and not args.validate:
         p.error("--fold: with --validate")
     if args.validate and args.out is None:
@@ -344,6 +369,59 @@ def calibration_tables(per_world: dict) -> list[dict]:
                 "flow, calibrated",
                 "flow, calibrated at another fill",
                 f"calibrated ≤ oracle + {own_pts:g} and other fill ≤ oracle + {other_pts:g} points",
+            ],
+            rows,
+        )
+    ]
+
+
+def test_line_tables(per_world: dict) -> list[dict]:
+    """The calibrated grey-box with its stacking curve put through one test line
+    (``--test-line``) beside the squeeze-only calibration and the oracle, per world and form;
+    empty without those line sets."""
+    rows = []
+    for world, w in per_world.items():
+        sc = w["scores"]
+        for form in TEST_LINE_FORMS:
+            own, other = calibrated_line_name(CALIBRATED, form), calibrated_line_name(CALIBRATED_OTHER_FILL, form)
+            if own not in sc or other not in sc:
+                continue
+            oracle = sc[ORACLE]["width_error_pct"]
+            rows.append(
+                [
+                    world,
+                    form,
+                    _fmt(sc[CALIBRATED]["width_error_pct"], 1),
+                    _fmt(sc[own]["width_error_pct"], 1),
+                    _fmt(sc[CALIBRATED_OTHER_FILL]["width_error_pct"], 1),
+                    _fmt(sc[other]["width_error_pct"], 1),
+                    _fmt(oracle, 1),
+                    _fmt(sc[CALIBRATED]["stacking_truth_ml_cm"]),
+                    _fmt(sc[own]["stacking_truth_ml_cm"]),
+                    bool(
+                        sc[own]["width_error_pct"] <= oracle + CALIBRATED_MARGIN_PTS[0]
+                        and sc[other]["width_error_pct"] <= oracle + CALIBRATED_MARGIN_PTS[1]
+                    ),
+                ]
+            )
+    if not rows:
+        return []
+    own_pts, other_pts = CALIBRATED_MARGIN_PTS
+    return [
+        benchmeta.table(
+            "Calibrated on one squeeze and one test line (issue 15): grey-box width error, %, and stacking vs "
+            "truth, ml/cm (the test line's volume per length from the scale, landed, or from its plan, planned)",
+            [
+                "world",
+                "test line read",
+                "width, calibrated",
+                "width, calibrated + test line",
+                "width, calibrated at another fill",
+                "width, another fill + test line",
+                "width, oracle",
+                "stacking, calibrated",
+                "stacking, + test line",
+                f"+ test line ≤ oracle + {own_pts:g} and other fill ≤ oracle + {other_pts:g} points",
             ],
             rows,
         )
@@ -416,6 +494,7 @@ def main(argv: list[str] | None = None) -> int:
         calibrate=args.calibrate,
         calibrate_steps=args.calibrate_steps,
         attribute=args.attribute,
+        test_line=args.test_line,
     )
     per_world: dict[str, dict] = {}
     for world in args.worlds:
@@ -514,6 +593,7 @@ def main(argv: list[str] | None = None) -> int:
     tables = [
         benchmeta.table("Per world and method (test sauces only)", columns, rows),
         *calibration_tables(per_world),
+        *test_line_tables(per_world),
         *attribution_tables(per_world),
         benchmeta.table(
             f"Grey-box / paper-MLP error ratio (target ≤ {TARGET_RATIO} on every world)",
@@ -528,6 +608,7 @@ def main(argv: list[str] | None = None) -> int:
             "greybox": dict(args.greybox),
             "calibrate": args.calibrate,
             "calibrate_steps": args.calibrate_steps,
+            "test_line": list(args.test_line),
             **({"fold": args.fold} if args.validate else {}),
         },
         "worlds": per_world,

@@ -19,6 +19,11 @@ test trial (timed), and score
   (:data:`CALIBRATED`), and on another trial of the same sauce at another fill
   (:data:`CALIBRATED_OTHER_FILL`, ``fit.predict.calibration_partners``), planned and
   drawn as the others;
+- with ``EvalConfig.test_line``, the calibrated grey-box again with its stacking curve put
+  through one test line (``ka.testline``, :func:`draw_test_line`): a 10 cm line at
+  ``TEST_LINE_WIDTH_MM`` planned with the calibrated curves and drawn on the trial's bottle,
+  its width read, and the volume per length that gave it taken from the scale (``landed``)
+  or from the plan (``planned``) (:func:`calibrated_line_name`);
 - with ``EvalConfig.attribute``, each method's lines again with its stacking curve, then its
   flow curve, replaced by the truth (:data:`TRUE_STACKING`, :data:`TRUE_FLOW`): which of
   the two curves a method's width error comes from;
@@ -56,6 +61,7 @@ from fit.train import fit_model, subsample
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve
 from ka.dataset_records import Dataset
 from ka.features import features_of
+from ka.testline import TEST_LINE_FORMS, TEST_LINE_LENGTH_MM, TEST_LINE_WIDTH_MM, CalibrationLine, lay_test_line
 
 TARGET_WIDTHS_MM = (5.0, 10.0, 15.0, 20.0)
 LINE_LENGTH_MM = 100.0
@@ -104,6 +110,19 @@ class EvalConfig:
     # of the method's (``METHOD+true-stacking``: what its flow alone costs) and once with the
     # true flow (``METHOD+true-flow``: what its stacking alone costs). Width only; no bands.
     attribute: bool = False
+    # With ``calibrate``: also score the calibrated grey-box with its stacking curve put
+    # through one test line, its volume per length read in each of these TEST_LINE_FORMS.
+    test_line: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        unknown = [f for f in self.test_line if f not in TEST_LINE_FORMS]
+        if unknown or (self.test_line and not self.calibrate):
+            raise ValueError(f"EvalConfig.test_line: forms of {TEST_LINE_FORMS}, with calibrate; got {self.test_line}")
+
+
+def calibrated_line_name(base: str, form: str) -> str:
+    """The name of ``base``'s (a calibrated run's) line set with the test line's ``form``."""
+    return f"{base}-line" + ("" if form == "landed" else f"-{form}")
 
 
 def cell_seed(ds: Dataset) -> int:
@@ -225,6 +244,41 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
         deposit,
         {rule: band for rule, band in bands.items() if band is not None},
     )
+
+
+def draw_test_line(cell, curves, planner_cell, width_mm: float, density_g_ml: float, sauce: str) -> CalibrationLine:
+    """Plan a 10 cm line at ``width_mm`` with ``curves`` and draw it on a copy of ``cell``
+    (``ka.testline.lay_test_line``). Raises ``ka.plan.PlanError`` (a ValueError) when the
+    line cannot be planned."""
+    from ka.planner import plan_line
+
+    stroke = plan_line(curves, planner_cell, length_mm=TEST_LINE_LENGTH_MM, width_mm=width_mm, sauce=sauce).strokes[0]
+    c = copy.deepcopy(cell)
+    c.clear_plate()
+    return lay_test_line(c, stroke, curves.widths_mm, curves.stacking_ml_cm, density_g_ml).label
+
+
+def through_test_line(run: dict, lines: list[CalibrationLine | None], form: str) -> dict:
+    """``run`` (a calibrated run) with each trial's stacking curve (and band) put through its
+    test line (``ka.curves.stacking_through``); a trial without a usable line keeps its curve
+    and is listed in ``no_test_line``."""
+    from ka.curves import stacking_through
+
+    preds, missing = [], []
+    for i, (p, line) in enumerate(zip(run["predictions"], lines)):
+        try:
+            if line is None:
+                raise ValueError("no test line")
+            lam, factor = stacking_through(
+                p.widths_mm, p.stacking_ml_cm, line.width_mm, line.volume_per_length_ml_cm(form)
+            )
+        except ValueError:
+            preds.append(p)
+            missing.append(i)
+            continue
+        band = None if p.stacking_band_ml_cm is None else np.asarray(p.stacking_band_ml_cm) * factor
+        preds.append(dataclasses.replace(p, stacking_ml_cm=lam, stacking_band_ml_cm=band))
+    return {**run, "predictions": preds, "no_test_line": missing}
 
 
 def split_attributed(name: str) -> tuple[str, str]:
@@ -397,8 +451,6 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         flow_truth["simple"] = np.array(
             [measured_flow_under(cells[t], prof, test.density_g_ml[i]) for i, t in enumerate(test.ids)]
         )
-    curves = {m: curve_table(m, r["predictions"], flow_truth.get(m, test.flow_ml_s), test) for m, r in runs.items()}
-
     oracle = {
         tid: SauceCurves(FLOW_T_S, true_flow_ml_s(c), STACKING_WIDTHS_MM, true_stacking_ml_cm(c))
         for tid, c in cells.items()
@@ -409,14 +461,6 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
             PLAN_FLOW_T_S, true_flow_ml_s(c, t_s=PLAN_FLOW_T_S), STACKING_WIDTHS_MM, oracle[tid].stacking_ml_cm
         )
         for tid, c in cells.items()
-    }
-    curves[ORACLE] = {
-        "flow_error_ml_s": flow_curve_errors(np.array([oracle[t].flow_ml_s for t in test.ids]), test.flow_ml_s),
-        "stacking_error_ml_cm": stacking_curve_errors(
-            np.array([oracle[t].stacking_ml_cm for t in test.ids]), test.stacking_ml_cm
-        ),
-        "flow_ml_s": np.array([oracle[t].flow_ml_s for t in test.ids]),
-        "stacking_ml_cm": np.array([oracle[t].stacking_ml_cm for t in test.ids]),
     }
 
     def line_curves(method: str, i: int):
@@ -435,6 +479,36 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
             t_s, q, STACKING_WIDTHS_MM, lam, flow_band_ml_s=flow_band, stacking_band_ml_cm=stacking_band
         )
         return curves, cell_cfg, fixed
+
+    for base in [b for b in (CALIBRATED, CALIBRATED_OTHER_FILL) if cfg.test_line and b in runs]:
+        progress(f"drawing {len(test.ids)} test lines with {base}")
+        lines: list[CalibrationLine | None] = []
+        for i, tid in enumerate(test.ids):
+            try:
+                lines.append(
+                    draw_test_line(
+                        cells[tid],
+                        line_curves(base, i)[0],
+                        planner_cell,
+                        TEST_LINE_WIDTH_MM,
+                        float(test.density_g_ml[i]),
+                        test.liquid_names[i],
+                    )
+                )
+            except ValueError:  # a line that cannot be planned: that trial keeps its curve
+                lines.append(None)
+        for form in cfg.test_line:
+            runs[calibrated_line_name(base, form)] = through_test_line(runs[base], lines, form)
+
+    curves = {m: curve_table(m, r["predictions"], flow_truth.get(m, test.flow_ml_s), test) for m, r in runs.items()}
+    curves[ORACLE] = {
+        "flow_error_ml_s": flow_curve_errors(np.array([oracle[t].flow_ml_s for t in test.ids]), test.flow_ml_s),
+        "stacking_error_ml_cm": stacking_curve_errors(
+            np.array([oracle[t].stacking_ml_cm for t in test.ids]), test.stacking_ml_cm
+        ),
+        "flow_ml_s": np.array([oracle[t].flow_ml_s for t in test.ids]),
+        "stacking_ml_cm": np.array([oracle[t].stacking_ml_cm for t in test.ids]),
+    }
 
     def attributed_curves(method: str, i: int):
         base, suffix = split_attributed(method)

@@ -1077,15 +1077,23 @@ def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float, flow_
 
     def one(params, x, m, a, f, q_meas, std):
         raw_enc = greybox.encode(params, x)
+        args = (raw_enc, params, x, m, a, f, q_meas, std)
 
+        # A step that lands where the physics gives no finite loss (a sauce pushed to an
+        # extreme, e.g. a held-out liquid's calibration) goes back to the last raw whose loss
+        # and gradient were finite, with Adam's state as it was there: the result is never
+        # NaN. Where every step stays finite this is plain Adam, bit for bit.
         def step(carry, _):
-            raw, s = carry
-            g = jax.grad(loss)(raw, raw_enc, params, x, m, a, f, q_meas, std)
-            u, s = opt.update(g, s, raw)
-            return (optax.apply_updates(raw, u), s), None
+            raw, s, good = carry
+            value, g = jax.value_and_grad(loss)(raw, *args)
+            ok = jnp.isfinite(value) & jnp.all(jnp.isfinite(g))
+            good = jnp.where(ok, raw, good)
+            u, s_next = opt.update(jnp.where(ok, g, 0.0), s, raw)
+            s = jax.tree.map(lambda new, old: jnp.where(ok, new, old), s_next, s)
+            return (jnp.where(ok, optax.apply_updates(raw, u), good), s, good), None
 
-        (raw, _), _ = jax.lax.scan(step, (raw_enc, opt.init(raw_enc)), None, length=steps)
-        return raw
+        (raw, _, good), _ = jax.lax.scan(step, (raw_enc, opt.init(raw_enc), raw_enc), None, length=steps)
+        return jnp.where(jnp.isfinite(loss(raw, *args)), raw, good)
 
     # The feature std is an argument, so models of one cell with other normalisers (an
     # ensemble's members, sharing this program) each refine with their own.

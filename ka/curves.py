@@ -387,6 +387,82 @@ def width_at(
     return np.where(v < y[0], x[0] + (v - y[0]) / slope_lo, np.where(v > y[-1], x[-1] + (v - y[-1]) / slope_hi, inside))
 
 
+# A stream's label (run.collect's stacking streams and the test line of a calibration): the
+# scale is read this long after the nozzle stops, so the stream's tail has landed and the
+# load cell has settled; its width is the mean over this middle share of the stream (the
+# ends are the start and stop blobs).
+STREAM_SETTLE_S = 0.5
+STREAM_LABEL_SPAN = (0.2, 0.8)
+# The most a test line may move a predicted stacking curve (factor, either way): beyond it
+# the line, not the prediction, is suspect (a broken stream, a misread width).
+STACKING_FACTOR_LIMIT = 4.0
+
+
+def stream_label(
+    scale_t_s: np.ndarray,
+    scale_mass_g: np.ndarray,
+    t_start_s: float,
+    t_stop_s: float,
+    length_mm: float,
+    widths_mm: np.ndarray,
+    density_g_ml: float,
+) -> tuple[float, float]:
+    """One labelled stream (paper §IV-A.3): the volume per length it laid and its width.
+
+    Args:
+      scale_t_s, scale_mass_g: the scale's record of the stream's squeeze cycle, s and g. [M].
+      t_start_s, t_stop_s: when the nozzle left the start and stopped, s (the cycle's clock).
+      length_mm: the stream's length, mm.
+      widths_mm: its width read along the path, one value per mm, mm. [L].
+      density_g_ml: the sauce's density, g/ml.
+    Returns:
+      (volume per length, ml/cm: the mass landed from ``t_start_s`` to ``STREAM_SETTLE_S``
+      after ``t_stop_s`` over density and length; width, mm: the mean over
+      ``STREAM_LABEL_SPAN`` of the path).
+    """
+    t, m = _as_1d("scale_t_s", scale_t_s, 2), _as_1d("scale_mass_g", scale_mass_g, 2)
+    landed_g = float(np.interp(t_stop_s + STREAM_SETTLE_S, t, m) - np.interp(t_start_s, t, m))
+    w = _as_1d("widths_mm", widths_mm)
+    lo, hi = STREAM_LABEL_SPAN
+    centre = w[int(lo * w.size) : int(hi * w.size) + 1]
+    return max(landed_g, 0.0) / density_g_ml / (length_mm / 10.0), float(np.mean(centre))
+
+
+def stacking_through(
+    widths_mm: np.ndarray, vpl_ml_cm: np.ndarray, width_mm: float, volume_per_length_ml_cm: float
+) -> tuple[np.ndarray, float]:
+    """A predicted stacking curve scaled to pass through one measured point (a test line).
+
+    One factor for every width: the point says how far off the sauce's curve is, not how
+    its shape is (the prediction's shape comes from the sauce's rheology; a single line
+    cannot tell a slope). The curve is read at ``width_mm`` with :func:`volume_per_length_at`
+    (extrapolated outside the knots).
+
+    Args:
+      widths_mm: knot widths, mm. Shape [W].
+      vpl_ml_cm: the predicted volume per length at the knots, ml/cm. Shape [W].
+      width_mm: the test line's measured width, mm.
+      volume_per_length_ml_cm: the volume per length that gave it, ml/cm.
+    Returns:
+      (the scaled curve, ml/cm [W]; the factor).
+    Raises:
+      ValueError: a point that is not positive and finite, or a factor beyond
+        :data:`STACKING_FACTOR_LIMIT` either way.
+    """
+    if not (np.isfinite(width_mm) and width_mm > 0 and np.isfinite(volume_per_length_ml_cm)):
+        raise ValueError(f"test line: width {width_mm} mm, {volume_per_length_ml_cm} ml/cm is not a measurement")
+    if volume_per_length_ml_cm <= 0:
+        raise ValueError("test line: it laid no sauce; check the bottle and the scale, then draw it again")
+    at = float(volume_per_length_at(width_mm, widths_mm, vpl_ml_cm, extrapolate=True))
+    factor = volume_per_length_ml_cm / at if at > 0 else float("inf")
+    if not 1.0 / STACKING_FACTOR_LIMIT <= factor <= STACKING_FACTOR_LIMIT:
+        raise ValueError(
+            f"test line: {volume_per_length_ml_cm:.3g} ml/cm at {width_mm:.1f} mm is {factor:.2g} x the predicted "
+            f"stacking curve (limit {STACKING_FACTOR_LIMIT:g} x); check the line's width and draw it again"
+        )
+    return np.asarray(vpl_ml_cm, float) * factor, factor
+
+
 # ---------------------------------------------------------------------------------------
 # Flow between knots, and the curve metric
 

@@ -32,7 +32,7 @@ from tqdm import tqdm
 from ka.cell import Cell, Motion
 from ka.cellconfig import SIM_CELL, Gripper
 from ka.config import SqueezeProfile
-from ka.curves import measured_flow_curve
+from ka.curves import measured_flow_curve, stream_label
 from ka.dataset import TrialJournal
 from ka.dataset_records import DatasetError, Liquid, Stacking, Trial
 from ka.files import atomic_write_json
@@ -178,13 +178,10 @@ def collect_stacking(cell: Cell, task: StackingTask, density_g_ml: float) -> Sta
         length_mm = float(motion.x_mm[-1])
         if length_mm < MIN_STREAM_MM:
             continue
-        landed_g = np.interp(t_stop + 0.5, record.scale_t_s, record.scale_mass_g) - np.interp(
-            t_start, record.scale_t_s, record.scale_mass_g
-        )
         widths = cell.measure_widths_mm(motion)
-        centre = widths[int(0.2 * widths.size) : int(0.8 * widths.size) + 1]
-        vpl.append(max(landed_g, 0.0) / density_g_ml / (length_mm / 10.0))
-        thickness.append(float(np.mean(centre)))
+        label = stream_label(record.scale_t_s, record.scale_mass_g, t_start, t_stop, length_mm, widths, density_g_ml)
+        vpl.append(label[0])
+        thickness.append(label[1])
     if not vpl:
         return None
     return Stacking(volume_per_length_ml_cm=np.array(vpl), thickness_mm=np.array(thickness))

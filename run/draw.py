@@ -98,7 +98,8 @@ class DrawOptions:
       argv: the command line as given (kept in the run record).
       jax_cache: use JAX's persistent compilation cache (``ka.jax_cache``), as
         ``python -m run.draw`` does; in-process callers (the tests) leave it off.
-      yes, dry_run, calibrate, adapt, allow_unseen, allow_extrapolation, allow_mismatch, realtime:
+      yes, dry_run, calibrate, test_line, adapt, allow_unseen, allow_extrapolation, allow_mismatch,
+        realtime:
         the flags of the same names.
     """
 
@@ -129,6 +130,7 @@ class DrawOptions:
     yes: bool = False
     dry_run: bool = False
     calibrate: bool = False
+    test_line: bool = False
     adapt: bool = False
     allow_unseen: bool = False
     allow_extrapolation: bool = False
@@ -204,6 +206,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="squeeze once over the scale after exploring and calibrate the sauce on it (a greybox model); "
         "the run record also keeps it as a complete ka.dataset/1 trial",
+    )
+    p.add_argument(
+        "--test-line",
+        action="store_true",
+        help="with --calibrate: then draw one 10 cm test line on the plate, read its width (camera or operator) "
+        "and put the sauce's stacking curve through it (docs/running.md, 'Calibrating a sauce')",
     )
     p.add_argument(
         "--adapt",
@@ -303,6 +311,7 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
         yes=ns.yes,
         dry_run=ns.dry_run,
         calibrate=ns.calibrate,
+        test_line=_check_test_line(ns, mode),
         adapt=_check_adapt(ns, mode),
         allow_unseen=ns.allow_unseen,
         allow_extrapolation=ns.allow_extrapolation,
@@ -438,6 +447,20 @@ def _check_adapt(ns: argparse.Namespace, mode: str) -> bool:
     return True
 
 
+def _check_test_line(ns: argparse.Namespace, mode: str) -> bool:
+    if not ns.test_line:
+        return False
+    if mode == "plan-only":
+        raise UsageError("--test-line draws a line on a cell; drop it with --plan-only")
+    if not ns.calibrate:
+        raise UsageError("--test-line follows the calibration squeeze: add --calibrate")
+    if ns.dry_run:
+        raise UsageError("--test-line is read from the sauce it lays; drop it with --dry-run")
+    if ns.resume is not None:
+        raise UsageError("--resume draws the run's last plan as it is; drop --test-line")
+    return True
+
+
 def _calibrate_from(ns: argparse.Namespace, mode: str) -> tuple[Path, str] | None:
     if ns.calibrate_from is None:
         return None
@@ -539,6 +562,7 @@ def make_request(options: DrawOptions, sauces: tuple[str, ...]) -> runner.DrawRe
         allow_unseen=options.allow_unseen,
         allow_extrapolation=options.allow_extrapolation,
         calibrate=options.calibrate,
+        test_line=options.test_line,
         adapt=options.adapt,
     )
 
@@ -712,13 +736,14 @@ def resume_check(options: DrawOptions, record: RunRecord, plan: Plan) -> list[in
 
 def fault_check(options: DrawOptions, request: runner.DrawRequest) -> Callable[[Plan], None] | None:
     """The check of a fresh run's plan against the injected fault (:func:`fault_problem`):
-    the calibration squeezes come first, then the plan's cycles."""
+    the calibration squeezes (and test lines, each at least the profile's length) come first,
+    then the plan's cycles."""
     fault = options.fault
     if fault is None:
         return None
     from run import runner
 
-    calibrations = len(request.sauces) if request.calibrate else 0
+    calibrations = len(request.sauces) * (1 + request.test_line) if request.calibrate else 0
 
     def check(plan: Plan) -> None:
         durations = [options.cell.squeeze_profile.duration_s] * calibrations

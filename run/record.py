@@ -9,6 +9,8 @@ written atomically the moment it exists, so an abort keeps everything up to the 
   with ``--calibrate`` also ``exploration_<sauce>_after_calibration.npz``);
   ``trial_<sauce>.h5`` when the run squeezed once over the scale (``--calibrate``): a
   complete ``ka.dataset/1`` trial that can be appended to a training set;
+  ``test_line_<sauce>.npz``, ``test_line_<sauce>.json`` (its label, the factor) and
+  ``test_line_<sauce>_plan.json`` with ``--test-line``;
 - ``predictions.json``: ``ka.predictions/1`` for every explored sauce;
 - ``plan.json`` (``ka.plan/1``), ``preview.png``, ``preview_speed.png``;
 - ``cycles/cycle_NNN.npz``: per squeeze cycle the commanded poses and fingers and the
@@ -132,6 +134,28 @@ class RunRecord:
         if squeeze is not None:
             arrays.update(t_s=squeeze.t_s, gripper_mm=squeeze.gripper_mm, wrist_force_n=squeeze.wrist_force_n)
         return self._write_npz(f"cycles/cycle_{index:03d}.npz", **arrays)
+
+    def write_test_line(self, sauce: str, motion: Motion, squeeze: Squeeze, widths_mm: npt.ArrayLike) -> Path:
+        """``test_line_<sauce>.npz``: a calibration's test line (``ka.testline``), its
+        commanded path and fingers, the cycle's measured fingers, wrist force and scale, and
+        the widths read along it (mm, one per mm of path); never overwritten."""
+        name = f"test_line_{sauce}.npz"
+        if (self.path / name).exists():
+            raise RecordError(f"{self.path}: {name} is already recorded; records are never overwritten")
+        return self._write_npz(
+            name,
+            command_t_s=motion.t_s,
+            command_x_mm=motion.x_mm,
+            command_y_mm=motion.y_mm,
+            command_z_mm=motion.z_mm,
+            **({} if motion.gripper_mm is None else {"command_gripper_mm": motion.gripper_mm}),
+            t_s=squeeze.t_s,
+            gripper_mm=squeeze.gripper_mm,
+            wrist_force_n=squeeze.wrist_force_n,
+            scale_t_s=squeeze.scale_t_s,
+            scale_mass_g=squeeze.scale_mass_g,
+            widths_mm=widths_mm,
+        )
 
     def mark_cycle_done(self, index: int) -> None:
         done = sorted(set(self.cycles_done()) | {index})

@@ -21,12 +21,13 @@ from tqdm import tqdm
 
 from ka.cell import Cell, CellFault, Motion, SensorFault
 from ka.cellconfig import CellConfig
-from ka.curves import FLOW_T_S
+from ka.curves import FLOW_T_S, stacking_through
 from ka.dataset import save_dataset
 from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Trial
 from ka.features import liquid_feature
 from ka.plan import Plan, PlanError
 from ka.planner import SauceCurves, plan_drawing, plan_line
+from ka.testline import TEST_LINE_FORM, TEST_LINE_LENGTH_MM, TEST_LINE_WIDTH_MM, CalibrationLine, lay_test_line
 from ka.uncertainty import plan_width_bands, width_band_text
 from run.record import EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_OK, EXIT_REFUSED, RunRecord
 from run.safety import Reachable, SafetyError, require_safe
@@ -75,6 +76,8 @@ class DrawRequest:
       allow_unseen, allow_extrapolation: accept a sauce far from the training data, a width
         outside the stacking curve.
       calibrate: squeeze once over the scale after exploring (a full ka.dataset/1 trial).
+      test_line: after that, draw one test line on the plate and put the sauce's stacking
+        curve through its width (``ka.testline``; needs ``calibrate``).
       adapt: weigh the bottle at rest around every cycle and plan the rest of the drawing
         again with the sauce's updated flow and fill (``run.adaptation``).
     """
@@ -88,6 +91,7 @@ class DrawRequest:
     allow_unseen: bool = False
     allow_extrapolation: bool = False
     calibrate: bool = False
+    test_line: bool = False
     adapt: bool = False
 
 
@@ -105,6 +109,9 @@ class ExploredSauce:
     # The sauce's calibration on a squeeze over the scale (fit.model.SauceCalibration), or
     # None: then the prediction is the exploration's alone.
     calibration: SauceCalibration | None = None
+    # The test line the stacking curve was put through (ka.testline), and by what factor.
+    test_line: CalibrationLine | None = None
+    stacking_factor: float = 1.0
 
 
 # -- exploration --------------------------------------------------------------------------
@@ -312,11 +319,79 @@ def calibrated_sauce(model: Model, sauce: ExploredSauce, trial: Trial, density_g
     return dataclasses.replace(sauce, prediction=prediction, curves=curves, calibration=calibration)
 
 
+def with_calibration(model: Model, sauce: ExploredSauce, calibrated: ExploredSauce) -> ExploredSauce:
+    """``sauce`` (explored again after the calibration) predicted with ``calibrated``'s
+    calibration and its stacking curve through ``calibrated``'s test line (each where it has one)."""
+    if calibrated.calibration is not None:
+        prediction, curves = predict_for_planning(model, sauce.feature, calibrated.calibration)
+        sauce = dataclasses.replace(sauce, prediction=prediction, curves=curves, calibration=calibrated.calibration)
+    if calibrated.test_line is None:
+        return sauce
+    return with_stacking_factor(sauce, calibrated.test_line, calibrated.stacking_factor)
+
+
+def with_stacking_factor(sauce: ExploredSauce, line: CalibrationLine, factor: float) -> ExploredSauce:
+    """``sauce`` with its stacking curves (the prediction's and the planner's, with their
+    bands) scaled by ``factor``, the test ``line``'s."""
+
+    def band(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.asarray(a, float) * factor
+
+    p, c = sauce.prediction, sauce.curves
+    prediction = dataclasses.replace(
+        p, stacking_ml_cm=np.asarray(p.stacking_ml_cm, float) * factor, stacking_band_ml_cm=band(p.stacking_band_ml_cm)
+    )
+    curves = dataclasses.replace(
+        c, stacking_ml_cm=np.asarray(c.stacking_ml_cm, float) * factor, stacking_band_ml_cm=band(c.stacking_band_ml_cm)
+    )
+    return dataclasses.replace(sauce, prediction=prediction, curves=curves, test_line=line, stacking_factor=factor)
+
+
+def sauce_through_test_line(
+    cell: Cell, cfg: CellConfig, sauce: ExploredSauce, density_g_ml: float, record: RunRecord, hooks: Hooks
+) -> ExploredSauce:
+    """Draw the test line (``ka.testline``) with ``sauce``'s curves on a clean plate, after
+    the safety checks, and return ``sauce`` with its stacking curve through the line's width
+    and volume per length (read as :data:`ka.testline.TEST_LINE_FORM`). Raises RunRefused
+    when the line cannot be planned or says something implausible, SafetyError when its plan
+    fails the checks."""
+    try:
+        plan = plan_line(
+            sauce.curves, cfg, length_mm=TEST_LINE_LENGTH_MM, width_mm=TEST_LINE_WIDTH_MM, sauce=sauce.name
+        )
+    except PlanError as exc:
+        raise RunRefused(f"{sauce.name}: the test line cannot be planned: {exc}") from None
+    require_safe(plan, cfg, hooks.reachable)
+    record.write_json(f"test_line_{sauce.name}_plan.json", plan.to_json())
+    record.log(f"{sauce.name}: test line plan passed the safety checks; drawing it")
+    cell.clear_plate()
+    laid = lay_test_line(cell, plan.strokes[0], sauce.curves.widths_mm, sauce.curves.stacking_ml_cm, density_g_ml)
+    record.write_test_line(sauce.name, plan.strokes[0].motion(), laid.squeeze, laid.widths_mm)
+    line = laid.label
+    cell.home()
+    try:
+        _, factor = stacking_through(
+            sauce.curves.widths_mm,
+            sauce.curves.stacking_ml_cm,
+            line.width_mm,
+            line.volume_per_length_ml_cm(TEST_LINE_FORM),
+        )
+    except ValueError as exc:
+        record.write_json(f"test_line_{sauce.name}.json", {**line.to_json(), "form": TEST_LINE_FORM, "used": False})
+        raise RunRefused(f"{sauce.name}: {exc}") from None
+    record.write_json(
+        f"test_line_{sauce.name}.json", {**line.to_json(), "form": TEST_LINE_FORM, "used": True, "factor": factor}
+    )
+    return with_stacking_factor(sauce, line, factor)
+
+
 def calibration_lines(sauce: ExploredSauce) -> list[str]:
-    """The summary's before → after of a calibrated sauce (nothing for an uncalibrated one)."""
+    """The summary's before → after of a calibrated sauce and its test line (nothing for an
+    uncalibrated one)."""
+    lines = [] if sauce.test_line is None else [line_summary_of(sauce)]
     c = sauce.calibration
     if c is None:
-        return []
+        return lines
 
     def change(key: str, unit: str) -> str:
         a, b = c.before.get(key), c.after.get(key)
@@ -327,7 +402,18 @@ def calibration_lines(sauce: ExploredSauce) -> list[str]:
         f"{change('viscosity_cp_at_10_per_s', 'cP')}, yield stress {change('yield_stress_pa', 'Pa')}, "
         f"flow index {change('flow_index', '')}; the model's miss of that squeeze's flow "
         f"{c.flow_error_before_ml_s:.3f} → {c.flow_error_after_ml_s:.3f} ml/s"
-    ]
+    ] + lines
+
+
+def line_summary_of(sauce: ExploredSauce) -> str:
+    """The summary's line on a sauce's test line."""
+    line = sauce.test_line
+    assert line is not None
+    return (
+        f"{sauce.name}: test line planned at {TEST_LINE_WIDTH_MM:.0f} mm came out {line.width_mm:.1f} mm with "
+        f"{line.volume_per_length_ml_cm(TEST_LINE_FORM):.3f} ml/cm ({TEST_LINE_FORM}): stacking curve "
+        f"× {sauce.stacking_factor:.2f}"
+    )
 
 
 def calibration_trial(cell: Cell, cfg: CellConfig, sauce: ExploredSauce, density_g_ml: float, fill_ml: float) -> Trial:
@@ -548,8 +634,15 @@ def prepare(
                 )
             trial = calibration_trial(cell, cfg, s, rho, request.fill_ml)
             record.log(f"{sauce}: calibration squeeze saved to {save_calibration(record, cfg, trial, rho).name}")
-            # Explored again at the fill the calibration left (kept beside the first, never over it).
-            s = explore_sauce(
+            if can_calibrate(model):
+                s = calibrated_sauce(model, s, trial, rho)
+            else:
+                record.log(f"{sauce}: a {model.method} model cannot calibrate; planning from the exploration")
+            if request.test_line:
+                s = sauce_through_test_line(cell, cfg, s, rho, record, hooks)
+            # Explored again at the fill the calibration (and the test line) left (kept beside
+            # the first, never over it), and predicted with what they found.
+            again = explore_sauce(
                 cell,
                 model,
                 cfg,
@@ -558,13 +651,9 @@ def prepare(
                 allow_unseen=request.allow_unseen,
                 record_name=f"{sauce}_after_calibration",
             )
-            if can_calibrate(model):
-                s = calibrated_sauce(model, s, trial, rho)
-                for line in calibration_lines(s):
-                    record.log(line)
-            else:
-                record.log(f"{sauce}: a {model.method} model cannot calibrate; planning from the exploration")
-            explored[sauce] = s
+            explored[sauce] = s = with_calibration(model, again, s)
+            for line in calibration_lines(s):
+                record.log(line)
         cell.clear_plate()
     record.write_json("predictions.json", _predictions_doc(model, explored))
     plan = build_plan(request, explored, cfg, model)

@@ -146,7 +146,7 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     squeezes), draws the lines and writes a result that bench/make_docs.py renders."""
     out = tmp_path / "worlds.json"
     argv = ["--worlds", "meniscus", "--quick", "--data-dir", str(tmp_path), "--out", str(out), "--calibrate"]
-    argv += ["--attribute"]
+    argv += ["--attribute", "--test-line", "landed"]
     argv += ["--liquids", "ketchup,honey_bbq,ranch,sour_cream,hollandaise"]
     assert bench("worlds").main(argv) == 0
     import json
@@ -154,7 +154,8 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     doc = json.loads(out.read_text())
     scores = doc["details"]["worlds"]["meniscus"]["scores"]
     calibrated = ("greybox-calibrated", "greybox-calibrated-other-fill")
-    methods = ("greybox", "paper-mlp", *calibrated)
+    lined = ("greybox-calibrated-line", "greybox-calibrated-other-fill-line")
+    methods = ("greybox", "paper-mlp", *calibrated, *lined)
     attributed = {m + suffix for m in methods for suffix in ("+true-stacking", "+true-flow")}
     assert set(scores) == {*methods, "oracle", *attributed}
     for method in methods:
@@ -163,6 +164,13 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
         assert s["drawn"] > 0 and s["lines"] == 2 * 4  # 2 test trials (quick) x 4 widths
     for method in attributed:  # the same lines, width only
         assert scores[method]["lines"] == 2 * 4 and "flow_truth_ml_s" not in scores[method]
+        assert set(s["per_width"]) == {"5", "10", "15", "20"}
+    # The test line moves the stacking curve, not the flow.
+    assert scores["greybox-calibrated-line"]["flow_truth_ml_s"] == scores["greybox-calibrated"]["flow_truth_ml_s"]
+    assert (
+        scores["greybox-calibrated-line"]["stacking_truth_ml_cm"]
+        != scores["greybox-calibrated"]["stacking_truth_ml_cm"]
+    )
     # Calibrated on its own squeeze, the flow is nearer what that squeeze measured.
     assert scores["greybox-calibrated"]["flow_measured_ml_s"] < scores["greybox"]["flow_measured_ml_s"]
     assert 0.0 <= scores["greybox"]["band_coverage_flow"] <= 1.0
@@ -174,7 +182,7 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     make_docs = bench("make_docs")
     rendered = "\n".join(make_docs.render_result(doc))
     assert "Grey-box / paper-MLP error ratio" in rendered and "Calibrated on one squeeze" in rendered
-    assert "Where the width error comes from" in rendered
+    assert "Where the width error comes from" in rendered and "one squeeze and one test line" in rendered
 
 
 def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_path, capsys):

@@ -1,13 +1,26 @@
-"""fit.evaluate's attribution: a method's line curves with one curve replaced by the truth."""
+"""fit.evaluate's attribution (a method's line curves with one curve replaced by the truth) and
+the test line of a calibration (a stacking curve put through one drawn line)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fit.evaluate import TRUE_FLOW, TRUE_STACKING, split_attributed, with_true_curve
-from ka.curves import STACKING_WIDTHS_MM
+from fit.evaluate import (
+    TRUE_FLOW,
+    TRUE_STACKING,
+    EvalConfig,
+    calibrated_line_name,
+    draw_test_line,
+    split_attributed,
+    through_test_line,
+    with_true_curve,
+)
+from fit.model import PLAN_FLOW_T_S, Prediction
+from ka.cellconfig import SIM_CELL
+from ka.curves import STACKING_WIDTHS_MM, volume_per_length_at
 from ka.planner import SauceCurves
+from ka.testline import CalibrationLine, drawn_length_mm
 
 T_S = np.linspace(0.0, 17.0, 18)
 
@@ -44,3 +57,73 @@ def test_attribution_names_split_into_method_and_suffix():
         split_attributed("greybox")
     with pytest.raises(ValueError, match="suffix"):
         with_true_curve(_curves(1.0, 1.0), _curves(1.0, 1.0), "+true-fill")
+
+
+def test_drawn_length_counts_only_the_path_between_start_and_stop():
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    x = np.array([0.0, 0.0, 30.0, 60.0, 60.0])  # still, 60 mm in 2 s, still
+    assert drawn_length_mm(t, x, 0 * x, 1.0, 3.0) == pytest.approx(60.0)
+    assert drawn_length_mm(t, x, 0 * x, 1.5, 2.5) == pytest.approx(30.0)
+
+
+def _prediction(scale: float) -> Prediction:
+    lam = scale * 0.01 * STACKING_WIDTHS_MM**1.5
+    return Prediction(
+        np.arange(18.0), np.ones(18), STACKING_WIDTHS_MM, lam, {}, stacking_band_ml_cm=np.stack([0.8 * lam, 1.25 * lam])
+    )
+
+
+def test_a_test_line_scales_the_curve_and_its_band_through_its_point():
+    run = {"predictions": [_prediction(1.0), _prediction(1.0), _prediction(1.0)], "fit_s": 1.0}
+    at_10 = 0.01 * 10.0**1.5
+    lines = [
+        CalibrationLine(width_mm=10.0, landed_ml_cm=2.0 * at_10, planned_ml_cm=at_10),
+        None,  # no line drawn: the curve stays
+        CalibrationLine(width_mm=10.0, landed_ml_cm=50.0 * at_10, planned_ml_cm=at_10),  # implausible: stays
+    ]
+    landed = through_test_line(run, lines, "landed")
+    np.testing.assert_allclose(landed["predictions"][0].stacking_ml_cm, 2.0 * _prediction(1.0).stacking_ml_cm)
+    np.testing.assert_allclose(landed["predictions"][0].stacking_band_ml_cm, 2.0 * _prediction(1.0).stacking_band_ml_cm)
+    for i in (1, 2):
+        np.testing.assert_array_equal(landed["predictions"][i].stacking_ml_cm, _prediction(1.0).stacking_ml_cm)
+    assert landed["no_test_line"] == [1, 2] and landed["fit_s"] == 1.0
+    # Read from the plan, the same line says the curve was right at 10 mm.
+    planned = through_test_line(run, lines, "planned")
+    np.testing.assert_allclose(planned["predictions"][0].stacking_ml_cm, _prediction(1.0).stacking_ml_cm)
+
+
+def test_test_line_names_and_config():
+    assert calibrated_line_name("greybox-calibrated", "landed") == "greybox-calibrated-line"
+    assert calibrated_line_name("greybox-calibrated", "planned") == "greybox-calibrated-line-planned"
+    with pytest.raises(ValueError, match="with calibrate"):
+        EvalConfig(test_line=("landed",))
+    with pytest.raises(ValueError, match="forms of"):
+        EvalConfig(calibrate=True, test_line=("camera",))
+
+
+def test_a_test_line_planned_with_the_true_curves_reads_the_true_stacking_curve():
+    """On the simulated cell, a line planned with the bottle's true curves comes out near its
+    target, and the scale's volume per length is the true stacking curve's at the width read."""
+    from sim.cell import SimCell
+    from sim.oracle import true_flow_ml_s, true_stacking_ml_cm
+
+    cell = SimCell(seed=3)
+    cell.home()
+    cell.clear_plate()
+    cell.load_bottle("honey_mustard", 300.0)
+    cell.weigh_bottle_g()
+    cell.explore()
+    fill = cell.fill_ml
+    truth = SauceCurves(
+        PLAN_FLOW_T_S, true_flow_ml_s(cell, t_s=PLAN_FLOW_T_S), STACKING_WIDTHS_MM, true_stacking_ml_cm(cell)
+    )
+    line = draw_test_line(cell, truth, SIM_CELL, 10.0, cell.density_g_ml("honey_mustard"), "honey_mustard")
+    assert line.width_mm == pytest.approx(10.0, rel=0.15)
+    assert line.planned_ml_cm == pytest.approx(
+        float(volume_per_length_at(10.0, STACKING_WIDTHS_MM, truth.stacking_ml_cm)), rel=0.05
+    )
+    true_at_read = float(
+        volume_per_length_at(line.width_mm, STACKING_WIDTHS_MM, truth.stacking_ml_cm, extrapolate=True)
+    )
+    assert line.landed_ml_cm == pytest.approx(true_at_read, rel=0.2)
+    assert cell.fill_ml == fill  # drawn on a copy: the trial's bottle is untouched

@@ -636,6 +636,21 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
     )
     assert np.all(np.isfinite(np.asarray(raw_gaps)))
     assert flow_error_at(raw_gaps[0], 0) < 0.05
+    # A calibration whose loss cannot be computed (an exploration feature that is NaN) keeps
+    # the last parameters it could score, the encoder's, instead of returning NaN.
+    poisoned = gf.calibrate_liquids(
+        params,
+        physics,
+        cal.x,
+        cal.mass_g,
+        cal.angle,
+        cal.feature.at[:, 0].set(jnp.nan),
+        cal.flow,
+        cal.feature_std[0],
+        steps=5,
+    )
+    encoded = jax.vmap(greybox.encode, (None, 0))(params, cal.x)
+    np.testing.assert_allclose(np.asarray(poisoned), np.asarray(encoded), rtol=1e-5, atol=1e-6)
 
 
 def _check_ensemble(out, model, ds) -> None:

@@ -282,3 +282,39 @@ def test_stacking_extrapolation_is_robust_to_one_misread_end_label():
     secant_slope = (vpl[-1] - vpl[-2]) / (misread[-1] - misread[-2])
     secant_20 = vpl[-1] + secant_slope * (20.0 - misread[-1])
     assert abs(got_20 - true_20) < 0.5 * abs(secant_20 - true_20)
+
+
+# -- a stream's label and a stacking curve through one point --------------------------------
+
+
+def test_a_stream_label_is_the_mass_landed_per_length_and_the_middle_width():
+    from ka.curves import STREAM_SETTLE_S, stream_label
+
+    t = np.linspace(0.0, 10.0, 51)
+    mass = 2.0 * np.clip(t - 1.0, 0.0, None)  # 2 g/s from 1 s on
+    widths = np.concatenate([np.full(20, 30.0), np.full(61, 8.0), np.full(20, 30.0)])  # blobs at both ends
+    vpl, width = stream_label(t, mass, 2.0, 4.0, 100.0, widths, 1.25)
+    landed_g = 2.0 * (4.0 + STREAM_SETTLE_S - 2.0)
+    assert vpl == pytest.approx(landed_g / 1.25 / 10.0)
+    assert width == pytest.approx(8.0)
+    with pytest.raises(ValueError, match="NaN"):
+        stream_label(t, mass * np.nan, 2.0, 4.0, 100.0, widths, 1.25)
+
+
+def test_a_stacking_curve_is_scaled_through_a_measured_point():
+    from ka.curves import STACKING_FACTOR_LIMIT, stacking_through
+
+    lam = 0.01 * STACKING_WIDTHS_MM**1.5
+    scaled, factor = stacking_through(STACKING_WIDTHS_MM, lam, 10.0, 2.0 * 0.01 * 10.0**1.5)
+    assert factor == pytest.approx(2.0, rel=1e-3)  # PCHIP through the knots, read between them
+    np.testing.assert_allclose(scaled, factor * lam)
+    # A line wider than the curve's last knot is read on its straight extension.
+    _, wide = stacking_through(STACKING_WIDTHS_MM, lam, 24.0, float(lam[-1]))
+    assert wide < 1.0
+    for width, vpl, match in [
+        (10.0, 0.0, "laid no sauce"),
+        (float("nan"), 0.3, "not a measurement"),
+        (10.0, 1.01 * STACKING_FACTOR_LIMIT * 0.01 * 10.0**1.5, "limit"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            stacking_through(STACKING_WIDTHS_MM, lam, width, vpl)

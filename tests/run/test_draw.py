@@ -315,12 +315,38 @@ def test_resume_finishes_an_aborted_run(model, tmp_path, capsys):
     assert (run_dir / "plate.png").is_file()
 
 
-def test_calibration_makes_a_training_trial(model, tmp_path):
+def _drawn_width_mm(cell: SimCell, record: RunRecord) -> float:
+    plan = read_plan(record.path / "plan.json")
+    widths = np.concatenate([cell.measure_widths_mm(s.motion()) for s in plan.strokes])
+    return float(np.mean(widths[int(0.2 * widths.size) : int(0.8 * widths.size)]))
+
+
+def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stacking(model, tmp_path, monkeypatch):
+    """One calibrated run (issue 15 §1) of a model whose stacking curves are twice the truth:
+    the squeeze over the scale is kept as a training trial and calibrates the flow, and the
+    test line after it sees the lines come out too wide and puts the curve through what the
+    plate shows."""
+    import dataclasses
+
+    predict = runner.predict_features_with
+
+    def doubled(*args, **kwargs):
+        return [
+            dataclasses.replace(
+                p,
+                stacking_ml_cm=2.0 * p.stacking_ml_cm,
+                stacking_band_ml_cm=None if p.stacking_band_ml_cm is None else 2.0 * p.stacking_band_ml_cm,
+            )
+            for p in predict(*args, **kwargs)
+        ]
+
+    monkeypatch.setattr(runner, "predict_features_with", doubled)
     cell = SimCell(seed=11)
-    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=10.0, calibrate=True)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=10.0, calibrate=True, test_line=True)
     record = RunRecord.create(tmp_path / "runs")
     hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
-    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
+    said: list[str] = []
+    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=said.append) == 0
     ds = load_dataset(record.path / "trial_ketchup.h5")
     (trial,) = ds.trials.values()
     assert ds.liquids["ketchup"].split == "train" and trial.squeeze.scale_mass_g[-1] > 5.0
@@ -338,6 +364,32 @@ def test_calibration_makes_a_training_trial(model, tmp_path):
     doc = json.loads((record.path / "predictions.json").read_text())["trials"]["ketchup"]["calibration"]
     assert doc["flow_error_after_ml_s"] < doc["flow_error_before_ml_s"]
     assert "ketchup: calibrated on the squeeze over the scale" in (record.path / "events.log").read_text()
+
+    # The test line, drawn with the doubled curve, came out far too wide; the drawing after it
+    # is at least twice closer to its target.
+    label = json.loads((record.path / "test_line_ketchup.json").read_text())
+    assert label["used"] and label["width_mm"] > 15.0 and 0.3 < label["factor"] < 0.7
+    width = _drawn_width_mm(cell, record)
+    assert abs(width - 10.0) < 0.5 * abs(label["width_mm"] - 10.0)
+    laid = np.load(record.path / "test_line_ketchup.npz")
+    assert laid["scale_mass_g"][-1] > 1.0 and laid["widths_mm"].size > 50
+    assert any("test line planned at 10 mm came out" in line for line in said)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--sim", "--test-line"], "add --calibrate"),
+        (["--sim", "--calibrate", "--test-line", "--dry-run"], "drop it with --dry-run"),
+        (["--plan-only", "--explore-from", "none.h5:t00001", "--out", "p.json", "--test-line"], "with --plan-only"),
+    ],
+)
+def test_bad_test_line_requests_exit_2_before_anything(capsys, tmp_path, argv, message):
+    line = ["--line-mm", "100", "--width-mm", "10", "--runs-dir", str(tmp_path)]
+    assert _draw([*argv, *line]) == runner.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_usage_errors_exit_2_before_anything(capsys, tmp_path):

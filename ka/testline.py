@@ -1,0 +1,109 @@
+"""The test line of a calibration (issue 15 §1): one line drawn and read so that the sauce's
+predicted stacking curve passes through what the plate shows.
+
+A squeeze over the scale measures the flow, never a bead; a line on the plate does. After
+the calibration squeeze, one 10 cm line at :data:`TEST_LINE_WIDTH_MM` is planned with the
+calibrated curves and drawn on the plate over the scale (as ``run.collect``'s stacking
+streams are), and its width is read along it (``Cell.measure_widths_mm``: a camera or an
+operator). Its label (:class:`CalibrationLine`) is the width read and the volume per length
+that made it, taken from the scale (``landed``) or from the plan (``planned``); the
+stacking curve is then scaled through that point (``ka.curves.stacking_through``).
+
+``run.draw --calibrate --test-line`` draws it on a cell (after the safety checks, like
+every motion); ``fit.evaluate`` draws it on a copy of a simulated bottle to score it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ka.cell import Cell
+from ka.curves import stream_label, volume_per_length_at
+from ka.dataset_records import Squeeze
+from ka.plan import PlannedStroke
+
+# Its target width, mm: the middle of the 5-20 mm a drawing uses, on a log scale.
+TEST_LINE_WIDTH_MM = 10.0
+TEST_LINE_LENGTH_MM = 100.0
+# Where its volume per length is read: the mass the scale saw land, or the plan's.
+TEST_LINE_FORMS = ("landed", "planned")
+# The form run.draw uses: chosen on held-out train liquids of every world (docs/model.md).
+TEST_LINE_FORM = "landed"
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrationLine:
+    """One test line's label.
+
+    Attributes:
+      width_mm: its width read along the line (its middle), mm.
+      landed_ml_cm: the volume per length the scale saw land, ml/cm.
+      planned_ml_cm: the volume per length the plan laid it with, ml/cm (the curves' λ at
+        the width the plan expected).
+    """
+
+    width_mm: float
+    landed_ml_cm: float
+    planned_ml_cm: float
+
+    def volume_per_length_ml_cm(self, form: str) -> float:
+        """The volume per length of ``form`` (one of :data:`TEST_LINE_FORMS`), ml/cm."""
+        if form not in TEST_LINE_FORMS:
+            raise ValueError(f"test line form {form!r}: one of {', '.join(TEST_LINE_FORMS)}")
+        return self.landed_ml_cm if form == "landed" else self.planned_ml_cm
+
+    def to_json(self) -> dict[str, float]:
+        return {k: round(float(v), 6) for k, v in dataclasses.asdict(self).items()}
+
+
+def drawn_length_mm(t_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, t_start_s: float, t_stop_s: float) -> float:
+    """Path length between ``t_start_s`` and ``t_stop_s`` of a stroke sampled at ``t_s`` [P], mm."""
+    t = np.concatenate([[t_start_s], t_s[(t_s > t_start_s) & (t_s < t_stop_s)], [t_stop_s]])
+    return float(np.sum(np.hypot(np.diff(np.interp(t, t_s, x_mm)), np.diff(np.interp(t, t_s, y_mm)))))
+
+
+@dataclasses.dataclass(frozen=True)
+class LaidLine:
+    """A test line as drawn: its label and what was measured (kept in the run record).
+
+    Attributes:
+      label: the line's :class:`CalibrationLine`.
+      squeeze: the cycle's record (fingers, wrist force, scale).
+      widths_mm: its width read along the path, one value per mm, mm. [L]
+    """
+
+    label: CalibrationLine
+    squeeze: Squeeze
+    widths_mm: np.ndarray
+
+
+def lay_test_line(
+    cell: Cell, stroke: PlannedStroke, widths_mm: np.ndarray, stacking_ml_cm: np.ndarray, density_g_ml: float
+) -> LaidLine:
+    """Draw the planned test ``stroke`` on ``cell`` (a clean plate on the scale) and label it.
+
+    Args:
+      cell: the cell, nozzle at the stroke's start height, plate clean and scale tared.
+      stroke: the test line's one squeeze cycle (``ka.planner.plan_line``), safety-checked.
+      widths_mm, stacking_ml_cm: the stacking curve it was planned with, mm and ml/cm. [W].
+      density_g_ml: the sauce's density, g/ml (the scale weighs, the curve is a volume).
+    Raises:
+      ValueError: a stroke that does not say when it draws.
+    """
+    if stroke.t_start_s is None or stroke.t_stop_s is None:
+        raise ValueError(f"{stroke.sauce}: the test line's plan does not say when it draws")
+    motion = stroke.motion()
+    record = cell.squeeze(motion)
+    read_mm = np.asarray(cell.measure_widths_mm(motion), float)
+    length = drawn_length_mm(stroke.t_s, stroke.x_mm, stroke.y_mm, stroke.t_start_s, stroke.t_stop_s)
+    landed, width = stream_label(
+        record.scale_t_s, record.scale_mass_g, stroke.t_start_s, stroke.t_stop_s, length, read_mm, density_g_ml
+    )
+    drawing = (stroke.t_s >= stroke.t_start_s) & (stroke.t_s <= stroke.t_stop_s)
+    expected = stroke.predicted_width_mm[drawing]
+    expected = expected[np.isfinite(expected)]
+    planned_w = float(np.mean(expected)) if expected.size else stroke.target_width_mm
+    planned = float(volume_per_length_at(planned_w, widths_mm, stacking_ml_cm, extrapolate=True))
+    return LaidLine(CalibrationLine(width, landed, planned), record, read_mm)
