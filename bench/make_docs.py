@@ -23,8 +23,7 @@ DOC = benchmeta.REPO / "docs" / "benchmarks.md"
 ORDER = (
     "report",
     "worlds",
-    "worlds-calibrated",
-    "worlds-attribution",
+    "worlds-test-line",
     "draw_window",
     "draw_window-meniscus",
     "sysid_flow_index",

@@ -23,7 +23,8 @@ test trial (timed), and score
   through one test line (``ka.testline``, :func:`draw_test_line`): a 10 cm line at
   ``TEST_LINE_WIDTH_MM`` planned with the calibrated curves and drawn on the trial's bottle,
   its width read, and the volume per length that gave it taken from the scale (``landed``)
-  or from the plan (``planned``) (:func:`calibrated_line_name`);
+  or from the plan (``planned``) (:func:`calibrated_line_name`); those lines are drawn from
+  the bottle as the test line left it;
 - with ``EvalConfig.attribute``, each method's lines again with its stacking curve, then its
   flow curve, replaced by the truth (:data:`TRUE_STACKING`, :data:`TRUE_FLOW`): which of
   the two curves a method's width error comes from;
@@ -246,16 +247,18 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
     )
 
 
-def draw_test_line(cell, curves, planner_cell, width_mm: float, density_g_ml: float, sauce: str) -> CalibrationLine:
+def draw_test_line(cell, curves, planner_cell, width_mm: float, density_g_ml: float, sauce: str):
     """Plan a 10 cm line at ``width_mm`` with ``curves`` and draw it on a copy of ``cell``
-    (``ka.testline.lay_test_line``). Raises ``ka.plan.PlanError`` (a ValueError) when the
-    line cannot be planned."""
+    (``ka.testline.lay_test_line``): its :class:`ka.testline.CalibrationLine` and the copy
+    after it (the bottle that much emptier, its noise drawn on), which the lines planned with
+    the line's correction are drawn from, as a run draws them after its test line. Raises
+    ``ka.plan.PlanError`` (a ValueError) when the line cannot be planned."""
     from ka.planner import plan_line
 
     stroke = plan_line(curves, planner_cell, length_mm=TEST_LINE_LENGTH_MM, width_mm=width_mm, sauce=sauce).strokes[0]
     c = copy.deepcopy(cell)
     c.clear_plate()
-    return lay_test_line(c, stroke, curves.widths_mm, curves.stacking_ml_cm, density_g_ml).label
+    return lay_test_line(c, stroke, curves.widths_mm, curves.stacking_ml_cm, density_g_ml).label, c
 
 
 def through_test_line(run: dict, lines: list[CalibrationLine | None], form: str) -> dict:
@@ -480,25 +483,28 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
         )
         return curves, cell_cfg, fixed
 
+    # The bottles the lines of a test-line set are drawn from: each after its test line.
+    line_cells: dict[str, dict] = {}
     for base in [b for b in (CALIBRATED, CALIBRATED_OTHER_FILL) if cfg.test_line and b in runs]:
         progress(f"drawing {len(test.ids)} test lines with {base}")
         lines: list[CalibrationLine | None] = []
+        after = dict(cells)
         for i, tid in enumerate(test.ids):
             try:
-                lines.append(
-                    draw_test_line(
-                        cells[tid],
-                        line_curves(base, i)[0],
-                        planner_cell,
-                        TEST_LINE_WIDTH_MM,
-                        float(test.density_g_ml[i]),
-                        test.liquid_names[i],
-                    )
+                line, after[tid] = draw_test_line(
+                    cells[tid],
+                    line_curves(base, i)[0],
+                    planner_cell,
+                    TEST_LINE_WIDTH_MM,
+                    float(test.density_g_ml[i]),
+                    test.liquid_names[i],
                 )
             except ValueError:  # a line that cannot be planned: that trial keeps its curve
-                lines.append(None)
+                line = None
+            lines.append(line)
         for form in cfg.test_line:
             runs[calibrated_line_name(base, form)] = through_test_line(runs[base], lines, form)
+            line_cells[calibrated_line_name(base, form)] = after
 
     curves = {m: curve_table(m, r["predictions"], flow_truth.get(m, test.flow_ml_s), test) for m, r in runs.items()}
     curves[ORACLE] = {
@@ -522,6 +528,7 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
     strokes = {}
     for method in (*runs, ORACLE, *(attributed if cfg.attribute else ())):
         curves_for = attributed_curves if method in attributed else line_curves
+        bottles = line_cells.get(split_attributed(method)[0] if method in attributed else method, cells)
         progress(f"drawing {len(drawn) * len(cfg.widths_mm)} lines with {method}")
         rows: list[dict] = []
         for i in drawn:
@@ -548,7 +555,7 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
                         "liquid": test.liquid_names[i],
                         "fill_ml": float(test.fill_ml[i]),
                         "width_mm": w,
-                        "result": draw_line(cells[tid], sc, cell_cfg, w, f"{test.liquid_names[i]}"),
+                        "result": draw_line(bottles[tid], sc, cell_cfg, w, f"{test.liquid_names[i]}"),
                         "monotone_fix": fixed,
                     }
                 )

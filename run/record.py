@@ -47,6 +47,16 @@ class RecordError(RuntimeError):
     """A run folder that cannot be created, read or resumed."""
 
 
+def _command_arrays(motion: Motion) -> dict[str, npt.ArrayLike]:
+    """A cycle's commanded path (and fingers, where commanded) as the record's arrays."""
+    arrays: dict[str, npt.ArrayLike] = dict(
+        command_t_s=motion.t_s, command_x_mm=motion.x_mm, command_y_mm=motion.y_mm, command_z_mm=motion.z_mm
+    )
+    if motion.gripper_mm is not None:
+        arrays["command_gripper_mm"] = motion.gripper_mm
+    return arrays
+
+
 class RunRecord:
     """One run's folder. Use :meth:`create` for a new run, :meth:`open` to resume one."""
 
@@ -126,11 +136,7 @@ class RunRecord:
     def write_cycle(self, index: int, motion: Motion, squeeze: Squeeze | None) -> Path:
         """Commanded path and fingers of cycle ``index``, and what was measured (None when
         the cycle was cut short before a record came back)."""
-        arrays = dict(
-            command_t_s=motion.t_s, command_x_mm=motion.x_mm, command_y_mm=motion.y_mm, command_z_mm=motion.z_mm
-        )
-        if motion.gripper_mm is not None:
-            arrays["command_gripper_mm"] = motion.gripper_mm
+        arrays = _command_arrays(motion)
         if squeeze is not None:
             arrays.update(t_s=squeeze.t_s, gripper_mm=squeeze.gripper_mm, wrist_force_n=squeeze.wrist_force_n)
         return self._write_npz(f"cycles/cycle_{index:03d}.npz", **arrays)
@@ -144,11 +150,7 @@ class RunRecord:
             raise RecordError(f"{self.path}: {name} is already recorded; records are never overwritten")
         return self._write_npz(
             name,
-            command_t_s=motion.t_s,
-            command_x_mm=motion.x_mm,
-            command_y_mm=motion.y_mm,
-            command_z_mm=motion.z_mm,
-            **({} if motion.gripper_mm is None else {"command_gripper_mm": motion.gripper_mm}),
+            **_command_arrays(motion),
             t_s=squeeze.t_s,
             gripper_mm=squeeze.gripper_mm,
             wrist_force_n=squeeze.wrist_force_n,

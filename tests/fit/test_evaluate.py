@@ -117,7 +117,7 @@ def test_a_test_line_planned_with_the_true_curves_reads_the_true_stacking_curve(
     truth = SauceCurves(
         PLAN_FLOW_T_S, true_flow_ml_s(cell, t_s=PLAN_FLOW_T_S), STACKING_WIDTHS_MM, true_stacking_ml_cm(cell)
     )
-    line = draw_test_line(cell, truth, SIM_CELL, 10.0, cell.density_g_ml("honey_mustard"), "honey_mustard")
+    line, after = draw_test_line(cell, truth, SIM_CELL, 10.0, cell.density_g_ml("honey_mustard"), "honey_mustard")
     assert line.width_mm == pytest.approx(10.0, rel=0.15)
     assert line.planned_ml_cm == pytest.approx(
         float(volume_per_length_at(10.0, STACKING_WIDTHS_MM, truth.stacking_ml_cm)), rel=0.05
@@ -127,3 +127,5 @@ def test_a_test_line_planned_with_the_true_curves_reads_the_true_stacking_curve(
     )
     assert line.landed_ml_cm == pytest.approx(true_at_read, rel=0.2)
     assert cell.fill_ml == fill  # drawn on a copy: the trial's bottle is untouched
+    laid_ml = line.landed_ml_cm * 10.0  # 10 cm
+    assert laid_ml < fill - after.fill_ml < 3.0 * laid_ml  # the copy gave the line (and its ends)
