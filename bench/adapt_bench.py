@@ -4,6 +4,7 @@ cell's noise-free widths, and the fill estimate at the end against the true fill
 
     python bench/adapt_bench.py [--drawing data/drawings/spiral.svg] [--width-mm 10]
                                 [--fill-ml 400] [--seed 0] [--sauces a,b] [--out PATH]
+                                [--calibrate [--test-line]]
 
 Each run is the runner's (``run.runner.execute``) on a fresh ``SimCell`` of the reference
 world with the shipped model: explore, plan, draw — with ``adapt`` the bottle is weighed at
@@ -12,6 +13,8 @@ are the deposit's true widths (``World.stroke_widths_mm``, read when an operator
 them), one per mm, scored as the paper does (``fit.metrics.width_score``). The issue's
 targets: the width error of cycles 3 and later at most half that of cycle 1 without
 calibration; the fill estimate at the end within 3 % of the truth; the update ≤ 0.5 s.
+``--calibrate`` (and ``--test-line``) runs both modes after a calibration squeeze over the scale
+(and a test line on the plate, ``ka.testline``), scoring the drawing's cycles only.
 Writes ``bench/results/adapt_bench.json``.
 """
 
@@ -54,10 +57,29 @@ def cycle_errors_pct(cell: SimCell, target_mm: float) -> list[float]:
     return out
 
 
-def run_one(model, sauce: str, drawing, width_mm: float, fill_ml: float, seed: int, adapt: bool, runs: Path) -> dict:
+def run_one(
+    model,
+    sauce: str,
+    drawing,
+    width_mm: float,
+    fill_ml: float,
+    seed: int,
+    adapt: bool,
+    runs: Path,
+    calibrate: bool = False,
+    test_line: bool = False,
+) -> dict:
     cell = SimCell(seed=seed)
     drawing = Drawing(tuple(dataclasses.replace(s, sauce=sauce) for s in drawing.strokes))
-    request = runner.DrawRequest(sauces=(sauce,), drawing=drawing, width_mm=width_mm, fill_ml=fill_ml, adapt=adapt)
+    request = runner.DrawRequest(
+        sauces=(sauce,),
+        drawing=drawing,
+        width_mm=width_mm,
+        fill_ml=fill_ml,
+        adapt=adapt,
+        calibrate=calibrate,
+        test_line=test_line,
+    )
     record = RunRecord.create(runs)
     hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
     update_s: list[float] = []
@@ -82,9 +104,11 @@ def run_one(model, sauce: str, drawing, width_mm: float, fill_ml: float, seed: i
         est_fill = json.loads((record.path / "adaptation.json").read_text())["cycles"][-1]["fill_ml"]
     else:
         est_fill = last["fill_before_ml"] - last["dispensed_ml"] if last.get("fill_before_ml") is not None else None
+    # The calibration squeeze and the test line come before the drawing's cycles.
+    before = int(calibrate) + int(test_line)
     return {
         "rc": rc,
-        "cycle_error_pct": cycle_errors_pct(cell, width_mm),
+        "cycle_error_pct": cycle_errors_pct(cell, width_mm)[before:],
         "true_fill_ml": true_fill,
         "estimated_fill_ml": est_fill,
         "update_s": update_s,
@@ -110,14 +134,23 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="the filter's drift per cycle (default ka.adapt.DRIFT_LOG_SD_PER_CYCLE; for choosing it on train sauces)",
     )
+    p.add_argument(
+        "--calibrate", action="store_true", help="both modes calibrate each sauce on a squeeze over the scale first"
+    )
+    p.add_argument("--test-line", action="store_true", help="with --calibrate: and on one test line (ka.testline)")
     args = p.parse_args(argv)
+    if args.test_line and not args.calibrate:
+        p.error("--test-line: with --calibrate")
     if args.drift_log_sd is not None:
         import ka.adapt
 
         ka.adapt.DRIFT_LOG_SD_PER_CYCLE = args.drift_log_sd
+    calibrated = (
+        " after a calibration squeeze" + (" and a test line" if args.test_line else "") if args.calibrate else ""
+    )
     header = benchmeta.start(
-        "adapt_bench",
-        "Adapting between squeeze cycles (issue 15 §2): width per cycle, open loop vs --adapt",
+        args.out.stem if args.out is not None else "adapt_bench",
+        "Adapting between squeeze cycles (issue 15 §2): width per cycle, open loop vs --adapt" + calibrated,
         f"{args.drawing.name} at {args.width_mm:g} mm from {args.fill_ml:g} ml bottles of each test sauce of the "
         f"reference world, drawn by the runner on the simulated cell (seed {args.seed} + the sauce's index) with the shipped model, "
         "open loop and with the bottle weighed at rest around each cycle (1 s of F/T) and the rest re-planned; "
@@ -133,7 +166,18 @@ def main(argv: list[str] | None = None) -> int:
             for adapt in (False, True):
                 # A cell seed per sauce (the same for both modes): one seed for all would give every
                 # sauce the same F/T noise draws, and so the same weighing errors at the same cycles.
-                r = run_one(model, sauce, drawing, args.width_mm, args.fill_ml, args.seed + k, adapt, Path(tmp))
+                r = run_one(
+                    model,
+                    sauce,
+                    drawing,
+                    args.width_mm,
+                    args.fill_ml,
+                    args.seed + k,
+                    adapt,
+                    Path(tmp),
+                    args.calibrate,
+                    args.test_line,
+                )
                 results.setdefault(sauce, {})["adapt" if adapt else "open"] = r
                 print(
                     f"{sauce} {'adapt' if adapt else 'open '}: rc {r['rc']}, cycles "

@@ -647,7 +647,7 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
         cal.feature.at[:, 0].set(jnp.nan),
         cal.flow,
         cal.feature_std[0],
-        steps=5,
+        steps=400,  # the steps of the calls above: the same compiled program
     )
     encoded = jax.vmap(greybox.encode, (None, 0))(params, cal.x)
     np.testing.assert_allclose(np.asarray(poisoned), np.asarray(encoded), rtol=1e-5, atol=1e-6)
