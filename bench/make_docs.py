@@ -29,6 +29,7 @@ ORDER = (
     "sysid_flow_index",
     "bead_capacity",
     "adapt_bench",
+    "adapt_bench-test-line",
     "worlds_selection",
     "calibration_selection",
     "jobs_bench",
