@@ -364,6 +364,7 @@ def sauce_through_test_line(
     require_safe(plan, cfg, hooks.reachable)
     record.write_json(f"test_line_{sauce.name}_plan.json", plan.to_json())
     record.log(f"{sauce.name}: test line plan passed the safety checks; drawing it")
+    cell.home()  # from the scale, up and to the dispensing pose, as before a drawing's first cycle
     cell.clear_plate()
     laid = lay_test_line(cell, plan.strokes[0], sauce.curves.widths_mm, sauce.curves.stacking_ml_cm, density_g_ml)
     record.write_test_line(sauce.name, plan.strokes[0].motion(), laid.squeeze, laid.widths_mm)
