@@ -225,5 +225,6 @@ def width_band_warning(
     return (
         f"sauce {sauce}: predicted width {band_mm[0]:.1f}-{band_mm[1]:.1f} mm at a {target_width_mm:.3g} mm target "
         f"({100 * level:.0f} % band wider than ±{100 * WIDTH_BAND_WARN_FRACTION:.0f} %): the model is unsure of "
-        f"this sauce; draw with --calibrate (one squeeze over the scale calibrates it) or a test line first"
+        f"this sauce; draw with --calibrate --test-line (one squeeze over the scale and one line on the plate "
+        f"calibrate it)"
     )
