@@ -16,6 +16,9 @@ every motion); ``fit.evaluate`` draws it on a copy of a simulated bottle to scor
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+from pathlib import Path
 
 import numpy as np
 
@@ -56,6 +59,25 @@ class CalibrationLine:
 
     def to_json(self) -> dict[str, float]:
         return {k: round(float(v), 6) for k, v in dataclasses.asdict(self).items()}
+
+
+def read_test_line(path: Path) -> CalibrationLine:
+    """The label a run recorded for its test line (``runs/<timestamp>/test_line_<sauce>.json``,
+    written by ``run.draw --test-line``). Raises ValueError naming the problem and the fix."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(
+            f"{path}: not a readable test line record ({exc}); give a run's test_line_<sauce>.json"
+        ) from None
+    fields = [f.name for f in dataclasses.fields(CalibrationLine)]
+    got = [doc.get(f) for f in fields] if isinstance(doc, dict) else []
+    numbers = [float(v) for v in got if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if len(numbers) != len(fields) or not all(math.isfinite(v) for v in numbers):
+        raise ValueError(
+            f"{path}: a test line record needs finite numbers {', '.join(fields)}; give a run's test_line_<sauce>.json"
+        )
+    return CalibrationLine(*numbers)
 
 
 def drawn_length_mm(t_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, t_start_s: float, t_stop_s: float) -> float:

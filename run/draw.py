@@ -48,6 +48,7 @@ if TYPE_CHECKING:  # the runner and the model import the planner and JAX: after 
     from ka.dataset_records import Dataset
     from ka.drawing import Drawing
     from ka.plan import Plan
+    from ka.testline import CalibrationLine
     from run import runner
     from run.runner import ExploredSauce
     from run.safety import Reachable
@@ -85,6 +86,8 @@ class DrawOptions:
       scale: the drawing's scale, mm per drawing unit (finite, > 0), or None to fit the plate.
       offset_mm: the drawing's offset (x, y) on the plate, mm, or None.
       explore_from: (dataset file, trial id) to plan from (``--plan-only``), or None.
+      test_line_from: a recorded test line's label (``--plan-only --test-line-from``) the
+        sauce's stacking curve is put through (``ka.testline``), or None.
       calibrate_from: (dataset file, trial id) whose exploration and squeeze over the scale
         calibrate the sauce before planning (``--plan-only --calibrate-from``; it may be the
         ``explore_from`` trial itself), or None.
@@ -117,6 +120,7 @@ class DrawOptions:
     offset_mm: tuple[float, float] | None = None
     explore_from: tuple[Path, str] | None = None
     calibrate_from: tuple[Path, str] | None = None
+    test_line_from: CalibrationLine | None = None
     out: Path | None = None
     overwrite: bool = False
     resume: Path | None = None
@@ -212,6 +216,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --calibrate: then draw one 10 cm test line on the plate, read its width (camera or operator) "
         "and put the sauce's stacking curve through it (docs/running.md, 'Calibrating a sauce')",
+    )
+    p.add_argument(
+        "--test-line-from",
+        type=Path,
+        metavar="RUN/test_line_SAUCE.json",
+        help="--plan-only: put the sauce's stacking curve through the test line a run recorded "
+        "(run.draw --calibrate --test-line)",
     )
     p.add_argument(
         "--adapt",
@@ -312,6 +323,7 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
         dry_run=ns.dry_run,
         calibrate=ns.calibrate,
         test_line=_check_test_line(ns, mode),
+        test_line_from=_test_line_from(ns, mode),
         adapt=_check_adapt(ns, mode),
         allow_unseen=ns.allow_unseen,
         allow_extrapolation=ns.allow_extrapolation,
@@ -459,6 +471,19 @@ def _check_test_line(ns: argparse.Namespace, mode: str) -> bool:
     if ns.resume is not None:
         raise UsageError("--resume draws the run's last plan as it is; drop --test-line")
     return True
+
+
+def _test_line_from(ns: argparse.Namespace, mode: str) -> CalibrationLine | None:
+    if ns.test_line_from is None:
+        return None
+    if mode != "plan-only":
+        raise UsageError("--test-line-from plans from a recording (--plan-only); on a cell use --calibrate --test-line")
+    from ka.testline import read_test_line
+
+    try:
+        return read_test_line(ns.test_line_from)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _calibrate_from(ns: argparse.Namespace, mode: str) -> tuple[Path, str] | None:
@@ -618,6 +643,8 @@ def plan_only(options: DrawOptions) -> int:
     runner.refuse_unseen(sauce, explored[sauce].distance, options.allow_unseen)
     if options.calibrate_from is not None:
         explored[sauce] = calibrated_from_recording(model, explored[sauce], options.calibrate_from, ds)
+    if options.test_line_from is not None:
+        explored[sauce] = through_recorded_line(explored[sauce], options.test_line_from)
     plan = runner.build_plan(request, explored, options.cell, model)
     require_safe(plan, options.cell, arm_reachable(options.cell))
     preview = out.with_suffix(".png")
@@ -628,6 +655,26 @@ def plan_only(options: DrawOptions) -> int:
         print(line)
     print(f"wrote {out} ({len(plan.strokes)} cycle(s)) and the preview {preview}")
     return EXIT_OK
+
+
+def through_recorded_line(sauce: ExploredSauce, line: CalibrationLine) -> ExploredSauce:
+    """``sauce`` with its stacking curve through a recorded test ``line`` (its width and the
+    volume per length of ``ka.testline.TEST_LINE_FORM``); an implausible one is refused
+    (:class:`UsageError`)."""
+    from ka.curves import stacking_through
+    from ka.testline import TEST_LINE_FORM
+    from run import runner
+
+    try:
+        _, factor = stacking_through(
+            sauce.curves.widths_mm,
+            sauce.curves.stacking_ml_cm,
+            line.width_mm,
+            line.volume_per_length_ml_cm(TEST_LINE_FORM),
+        )
+    except ValueError as exc:
+        raise UsageError(f"--test-line-from: {exc}") from None
+    return runner.with_stacking_factor(sauce, line, factor)
 
 
 def calibrated_from_recording(

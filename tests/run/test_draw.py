@@ -132,6 +132,55 @@ def test_plan_only_calibrated_on_the_recorded_squeeze(shared_model, recorded, tm
     assert v_plain.size != v_cal.size or np.max(np.abs(v_plain - v_cal)) > 0.01 * np.max(v_plain)
 
 
+def test_plan_only_through_a_recorded_test_line(shared_model, recorded, tmp_path, capsys):
+    """A run's test line (``test_line_<sauce>.json``) puts the sauce's stacking curve through
+    it in a plan made without a cell: a curve scaled by F lays F times the sauce per length."""
+    import re
+
+    line = ["--line-mm", "100", "--width-mm", "10", "--plan-only", "--explore-from", f"{recorded}:t00001"]
+    label = tmp_path / "test_line_maple_syrup.json"
+    label.write_text(json.dumps({"width_mm": 10.0, "landed_ml_cm": 0.3, "planned_ml_cm": 0.2, "form": "landed"}))
+    plain, lined = tmp_path / "plain.json", tmp_path / "lined.json"
+    assert _draw([*line, "--out", str(plain)]) == 0
+    capsys.readouterr()
+    assert _draw([*line, "--out", str(lined), "--test-line-from", str(label)]) == 0
+    found = re.search(
+        r"maple_syrup: test line planned at 10 mm came out 10.0 mm .*stacking curve × ([0-9.]+)",
+        capsys.readouterr().out,
+    )
+    assert found is not None
+    factor = float(found.group(1))
+    assert factor > 1.2  # 0.3 ml/cm at 10 mm is more than the model's maple syrup needs
+
+    def laid_ml_cm(plan_path):  # the volume per length each plan lays its line with: flow / speed
+        s = read_plan(plan_path).strokes[0]
+        moving = s.speed_mm_s > 1.0
+        return float(np.median(10.0 * s.flow_ml_s[moving] / s.speed_mm_s[moving]))
+
+    assert laid_ml_cm(lined) == pytest.approx(factor * laid_ml_cm(plain), rel=0.02)
+
+
+@pytest.mark.parametrize(
+    "content, argv, message",
+    [
+        ('{"width_mm": 10}', ["--plan-only"], "needs finite numbers width_mm, landed_ml_cm, planned_ml_cm"),
+        ("not json", ["--plan-only"], "not a readable test line record"),
+        ('{"width_mm": 10, "landed_ml_cm": 50.0, "planned_ml_cm": 0.2}', ["--plan-only"], "limit 4 x"),
+        ('{"width_mm": 10, "landed_ml_cm": 0.3, "planned_ml_cm": 0.2}', ["--sim"], "on a cell use --calibrate"),
+    ],
+)
+def test_bad_test_line_from_writes_nothing(shared_model, recorded, tmp_path, capsys, content, argv, message):
+    label = tmp_path / "label" / "test_line.json"
+    label.parent.mkdir()
+    label.write_text(content)
+    out = tmp_path / "plan.json"
+    argv = [*argv, "--test-line-from", str(label), "--explore-from", f"{recorded}:t00001", "--out", str(out)]
+    rc = _draw([*argv, "--line-mm", "60", "--width-mm", "8", "--runs-dir", str(tmp_path / "runs")])
+    err = capsys.readouterr().err
+    assert rc == runner.EXIT_BAD_INPUT and message in err and err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["label"]
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
