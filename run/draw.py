@@ -658,23 +658,14 @@ def plan_only(options: DrawOptions) -> int:
 
 
 def through_recorded_line(sauce: ExploredSauce, line: CalibrationLine) -> ExploredSauce:
-    """``sauce`` with its stacking curve through a recorded test ``line`` (its width and the
-    volume per length of ``ka.testline.TEST_LINE_FORM``); an implausible one is refused
-    (:class:`UsageError`)."""
-    from ka.curves import stacking_through
-    from ka.testline import TEST_LINE_FORM
+    """``sauce`` with its stacking curve through a recorded test ``line``
+    (``runner.sauce_through_line``); an implausible one is refused (:class:`UsageError`)."""
     from run import runner
 
     try:
-        _, factor = stacking_through(
-            sauce.curves.widths_mm,
-            sauce.curves.stacking_ml_cm,
-            line.width_mm,
-            line.volume_per_length_ml_cm(TEST_LINE_FORM),
-        )
+        return runner.sauce_through_line(sauce, line)
     except ValueError as exc:
         raise UsageError(f"--test-line-from: {exc}") from None
-    return runner.with_stacking_factor(sauce, line, factor)
 
 
 def calibrated_from_recording(

@@ -371,17 +371,26 @@ def sauce_through_test_line(
     line = laid.label
     cell.home()
     try:
-        _, factor = stacking_through(
-            sauce.curves.widths_mm,
-            sauce.curves.stacking_ml_cm,
-            line.width_mm,
-            line.volume_per_length_ml_cm(TEST_LINE_FORM),
-        )
+        through = sauce_through_line(sauce, line)
     except ValueError as exc:
         record.write_json(f"test_line_{sauce.name}.json", {**line.to_json(), "form": TEST_LINE_FORM, "used": False})
         raise RunRefused(f"{sauce.name}: {exc}") from None
     record.write_json(
-        f"test_line_{sauce.name}.json", {**line.to_json(), "form": TEST_LINE_FORM, "used": True, "factor": factor}
+        f"test_line_{sauce.name}.json",
+        {**line.to_json(), "form": TEST_LINE_FORM, "used": True, "factor": through.stacking_factor},
+    )
+    return through
+
+
+def sauce_through_line(sauce: ExploredSauce, line: CalibrationLine) -> ExploredSauce:
+    """``sauce`` with its stacking curve through a test ``line``: its width and the volume
+    per length of :data:`ka.testline.TEST_LINE_FORM` (``ka.curves.stacking_through``, which
+    raises ValueError for a line that is not plausible)."""
+    _, factor = stacking_through(
+        sauce.curves.widths_mm,
+        sauce.curves.stacking_ml_cm,
+        line.width_mm,
+        line.volume_per_length_ml_cm(TEST_LINE_FORM),
     )
     return with_stacking_factor(sauce, line, factor)
 
