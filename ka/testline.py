@@ -3,7 +3,7 @@ predicted stacking curve passes through what the plate shows.
 
 A squeeze over the scale measures the flow, never a bead; a line on the plate does. After
 the calibration squeeze, one 10 cm line at :data:`TEST_LINE_WIDTH_MM` is planned with the
-calibrated curves and drawn on the plate over the scale (as ``run.collect``'s stacking
+calibrated curves and drawn on a clean plate standing on the scale (as ``run.collect``'s stacking
 streams are), and its width is read along it (``Cell.measure_widths_mm``: a camera or an
 operator). Its label (:class:`CalibrationLine`) is the width read and the volume per length
 that made it, taken from the scale (``landed``) or from the plan (``planned``); the

@@ -215,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--test-line",
         action="store_true",
         help="with --calibrate: then draw one 10 cm test line on the plate, read its width (camera or operator) "
-        "and put the sauce's stacking curve through it (docs/running.md, 'Calibrating a sauce')",
+        "and put the sauce's stacking curve through it (docs/model.md, 'A test line on the plate')",
     )
     p.add_argument(
         "--test-line-from",
