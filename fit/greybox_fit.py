@@ -528,6 +528,31 @@ def stage_loss(
     return loss_fn
 
 
+# The Physics the shared programs below close over: their losses take the feature std from
+# the batch (Batch.feature_std), never from a normaliser, so they have none; an empty one
+# fails loudly if anything ever calls it.
+_NO_NORMALISER = Normaliser(mean=np.zeros(0), std=np.ones(0))
+
+
+@functools.lru_cache(maxsize=8)
+def stage_trainer(
+    geom: Geometry,
+    feature_weight: float,
+    fit_cells: bool = True,
+    viscometer_weight: float = 0.0,
+    density_weight: float = 0.0,
+    volume_weight: float = 0.0,
+) -> tuple[optax.GradientTransformation, Callable]:
+    """The :func:`train_step` of :func:`stage_loss` for the cell ``geom`` and these loss
+    weights, built once per process: every fit of that cell with them (an ensemble's
+    members, a benchmark's folds) runs one compiled step instead of tracing and compiling its
+    own, 15 s each for the reduced fit on a 2-core CPU. The compiled loss does not depend on
+    the fit's feature normaliser (``test_the_compiled_loss_does_not_depend_on_the_normaliser``),
+    so one program serves every fit."""
+    physics = Physics(geom, _NO_NORMALISER)
+    return train_step(stage_loss(physics, feature_weight, fit_cells, viscometer_weight, density_weight, volume_weight))
+
+
 def system_identification(
     physics: Physics,
     full: Batch,
@@ -539,7 +564,8 @@ def system_identification(
 ) -> tuple[jax.Array, greybox.GreyBoxParams, list]:
     """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
     cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
-    ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (built if None)."""
+    ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (:func:`stage_trainer`'s
+    if None)."""
     raw0 = initial_raw_per_liquid(
         physics,
         full,
@@ -550,8 +576,8 @@ def system_identification(
         cfg.start_at_viscometer,
         cfg.volume_weight,
     )
-    trainer = trainer or train_step(
-        stage_loss(physics, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight, cfg.volume_weight)
+    trainer = trainer or stage_trainer(
+        physics.geom, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight, cfg.volume_weight
     )
     run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
     (raw, params), log = _optimise(
@@ -687,18 +713,28 @@ def initial_raw_per_liquid(
     candidates = jnp.asarray(per_liquid, jnp.float32)
     trial_liquid = index[picked]
 
-    # The trials and parameters are arguments, not constants, so that another fit of the
-    # same cell runs the same compiled program.
-    @jax.jit
-    def per_candidate(raw, params, b):
-        flow, stack, recon, _, volume = _trial_losses(physics, params, raw, b, with_volume=volume_weight > 0)
-        return flow + stack + feature_weight * recon + volume_weight * volume
-
+    per_candidate = _candidate_loss(physics.geom, feature_weight, volume_weight)
     losses = np.stack(
         [np.asarray(per_candidate(candidates[trial_liquid, j], params, b)) for j in range(grid.shape[0])]
     )  # [C, n]
     by_liquid = np.stack([losses[:, trial_liquid == i].mean(axis=1) for i in range(n_liquids)])  # [L, C]
     return candidates[jnp.arange(n_liquids), jnp.asarray(np.argmin(by_liquid, axis=1))]
+
+
+@functools.lru_cache(maxsize=8)
+def _candidate_loss(geom: Geometry, feature_weight: float, volume_weight: float) -> Callable:
+    """``(raw [n, 5], params, batch) -> loss [n]``: each trial's physics loss at raw liquid
+    parameters, as :func:`stage_loss` weighs it, jitted once per cell and weights (the trials
+    and parameters are arguments: every fit of the cell runs the same program;
+    :func:`stage_trainer`)."""
+    physics = Physics(geom, _NO_NORMALISER)
+
+    @jax.jit
+    def per_candidate(raw, params, b):
+        flow, stack, recon, _, volume = _trial_losses(physics, params, raw, b, with_volume=volume_weight > 0)
+        return flow + stack + feature_weight * recon + volume_weight * volume
+
+    return per_candidate
 
 
 def _initial_raw() -> np.ndarray:
@@ -881,14 +917,12 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         return Batch.of(some, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
 
     full = batch_of(arrays)
-    trainer = train_step(
-        stage_loss(
-            physics,
-            cfg.feature_weight,
-            viscometer_weight=cfg.viscometer_weight,
-            density_weight=cfg.density_weight,
-            volume_weight=cfg.volume_weight,
-        )
+    trainer = stage_trainer(
+        geom,
+        cfg.feature_weight,
+        viscometer_weight=cfg.viscometer_weight,
+        density_weight=cfg.density_weight,
+        volume_weight=cfg.volume_weight,
     )
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.

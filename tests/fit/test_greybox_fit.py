@@ -77,7 +77,8 @@ def test_stages_share_one_loss_and_train_what_they_say():
     physics = gf.Physics(GEOM, norm)
     params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
     params = params.replace(flow_residual=jax.tree_util.tree_map(lambda a: a + 0.01, params.flow_residual))
-    loss = gf.stage_loss(physics, 0.3)
+    # Compiled once for both stages (the stage is traced data): faster than running it eagerly.
+    grad = jax.jit(jax.grad(gf.stage_loss(physics, 0.3), has_aux=True))
     batch = gf.Batch.of(arrays, norm)
     table = jnp.asarray(gf._initial_raw()[None], jnp.float32)
     idx = jnp.arange(batch.size)
@@ -85,7 +86,7 @@ def test_stages_share_one_loss_and_train_what_they_say():
         (gf.Stage.for_system_identification(), ("table",), ("encoder", "flow_residual")),
         (gf.Stage.for_end_to_end(FAST), ("encoder", "flow_residual"), ("table",)),
     ):
-        (g_table, g_model), _ = jax.grad(loss, has_aux=True)((table, params), batch, idx, stage)
+        (g_table, g_model), _ = grad((table, params), batch, idx, stage)
         norms = {
             "table": float(jnp.abs(g_table).sum()),
             **{
@@ -141,9 +142,10 @@ def test_the_compiled_loss_does_not_depend_on_the_normaliser():
 
 
 @pytest.mark.slow
-def test_a_fit_traces_the_shared_step_once(monkeypatch):
+def test_a_fit_traces_the_shared_step_once(monkeypatch, request):
     """Stages 1 and 3 of a whole fit run one compiled step, also when the end-to-end
-    stage has fewer trials than a minibatch (held-out liquid, small dataset)."""
+    stage has fewer trials than a minibatch (held-out liquid, small dataset); another fit of
+    the same cell (an ensemble's member, with its own normaliser) runs that step too."""
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     truth = [
         Liquid(f(ty), f(k), f(0.6), f(1.1), f(0.0), f(2.0))
@@ -163,6 +165,10 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch):
         return counted
 
     monkeypatch.setattr(gf, "stage_loss", counting_stage_loss)
+    # A fresh process's programs (another test may have built this cell's), and none built
+    # with the counting loss left behind for the tests after this one.
+    gf.stage_trainer.cache_clear()
+    request.addfinalizer(gf.stage_trainer.cache_clear)
     cfg = dataclasses.replace(FAST, sysid_steps=5, encoder_steps=5, finetune_steps=5, eval_every=2)
     result = gf.fit_greybox(arrays, GEOM, cfg)
     assert result.holdout and len(result.log["end_to_end"]) > 0
@@ -180,6 +186,7 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch):
     # its own (it starts from the same liquids and cells), its own networks.
     assert result.identified is not None
     again = gf.fit_greybox(arrays, GEOM, dataclasses.replace(cfg, seed=1), result.identified)
+    assert traces["n"] == 1  # not traced, nor compiled, again
     assert again.log["system_identification"] is result.log["system_identification"]
     assert again.identified is not None
     np.testing.assert_array_equal(np.asarray(again.identified.raw), np.asarray(result.identified.raw))
