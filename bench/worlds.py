@@ -50,7 +50,7 @@ from fit.evaluate import (
 from fit.metrics import flow_curve_errors, log10_errors, mean_scores, stacking_curve_errors
 from ka.dataset import load_dataset
 from ka.dataset_records import Dataset
-from ka.testline import TEST_LINE_FORMS
+from ka.testline import TEST_LINE_FORMS, TEST_LINE_WIDTH_MM
 from ka.uncertainty import WIDTH_BAND_RULE
 from sim.world import WORLD_NAMES, world_by_name
 
@@ -311,6 +311,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="with --calibrate: also put the calibrated stacking curve through one test line, its volume per "
         f"length read as each of these comma-separated forms ({', '.join(TEST_LINE_FORMS)})",
     )
+    p.add_argument(
+        "--test-line-widths",
+        default=f"{TEST_LINE_WIDTH_MM:g}",
+        help="with --test-line: the test lines' target widths, mm, as ';'-separated sets of ','-separated widths, "
+        "each set its own line set, e.g. '10;7,14' (default: one line at %(default)s mm)",
+    )
     p.add_argument("--liquids", default=None, help="collect only these liquids (comma-separated; smoke tests)")
     p.add_argument("--out", type=Path, default=None, help="result file (default bench/results/worlds.json)")
     args = p.parse_args(argv)
@@ -323,6 +329,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.test_line = tuple(f.strip() for f in args.test_line.split(",") if f.strip())
     if args.test_line and (not args.calibrate or any(f not in TEST_LINE_FORMS for f in args.test_line)):
         p.error(f"--test-line: forms of {', '.join(TEST_LINE_FORMS)}, with --calibrate")
+    try:
+        args.test_line_widths = tuple(
+            tuple(float(w) for w in group.split(",")) for group in args.test_line_widths.split(";") if group.strip()
+        )
+    except ValueError:
+        args.test_line_widths = ()
+    if not args.test_line_widths or any(not all(0 < w < 100 for w in ws) for ws in args.test_line_widths):
+        p.error("--test-line-widths: sets of widths in mm, e.g. '10;7,14'")
     if args.fold and not args.validate:
         p.error("--fold: with --validate")
     if args.validate and args.out is None:
@@ -375,15 +389,19 @@ def calibration_tables(per_world: dict) -> list[dict]:
     ]
 
 
-def test_line_tables(per_world: dict) -> list[dict]:
-    """The calibrated grey-box with its stacking curve put through one test line
-    (``--test-line``) beside the squeeze-only calibration and the oracle, per world and form;
-    empty without those line sets."""
+def test_line_tables(
+    per_world: dict, width_sets: tuple[tuple[float, ...], ...] = ((TEST_LINE_WIDTH_MM,),)
+) -> list[dict]:
+    """The calibrated grey-box with its stacking curve put through its test lines
+    (``--test-line``; one set of lines per ``width_sets`` entry, ``--test-line-widths``)
+    beside the squeeze-only calibration and the oracle, per world, form and set; empty
+    without those line sets."""
     rows = []
     for world, w in per_world.items():
         sc = w["scores"]
-        for form in TEST_LINE_FORMS:
-            own, other = calibrated_line_name(CALIBRATED, form), calibrated_line_name(CALIBRATED_OTHER_FILL, form)
+        for form, widths in [(f, ws) for f in TEST_LINE_FORMS for ws in width_sets]:
+            own = calibrated_line_name(CALIBRATED, form, widths)
+            other = calibrated_line_name(CALIBRATED_OTHER_FILL, form, widths)
             if own not in sc or other not in sc:
                 continue
             oracle = sc[ORACLE]["width_error_pct"]
@@ -391,6 +409,7 @@ def test_line_tables(per_world: dict) -> list[dict]:
                 [
                     world,
                     form,
+                    ", ".join(f"{w:g}" for w in widths),
                     _fmt(sc[CALIBRATED]["width_error_pct"], 1),
                     _fmt(sc[own]["width_error_pct"], 1),
                     _fmt(sc[CALIBRATED_OTHER_FILL]["width_error_pct"], 1),
@@ -414,6 +433,7 @@ def test_line_tables(per_world: dict) -> list[dict]:
             [
                 "world",
                 "test line read",
+                "test lines, mm",
                 "width, calibrated",
                 "width, calibrated + test line",
                 "width, calibrated at another fill",
@@ -495,6 +515,7 @@ def main(argv: list[str] | None = None) -> int:
         calibrate_steps=args.calibrate_steps,
         attribute=args.attribute,
         test_line=args.test_line,
+        test_line_widths_mm=args.test_line_widths,
     )
     per_world: dict[str, dict] = {}
     for world in args.worlds:
@@ -593,7 +614,7 @@ def main(argv: list[str] | None = None) -> int:
     tables = [
         benchmeta.table("Per world and method (test sauces only)", columns, rows),
         *calibration_tables(per_world),
-        *test_line_tables(per_world),
+        *test_line_tables(per_world, args.test_line_widths),
         *attribution_tables(per_world),
         benchmeta.table(
             f"Grey-box / paper-MLP error ratio (target ≤ {TARGET_RATIO} on every world)",
@@ -609,6 +630,7 @@ def main(argv: list[str] | None = None) -> int:
             "calibrate": args.calibrate,
             "calibrate_steps": args.calibrate_steps,
             "test_line": list(args.test_line),
+            "test_line_widths_mm": [list(ws) for ws in args.test_line_widths],
             **({"fold": args.fold} if args.validate else {}),
         },
         "worlds": per_world,

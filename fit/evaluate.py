@@ -114,16 +114,26 @@ class EvalConfig:
     # With ``calibrate``: also score the calibrated grey-box with its stacking curve put
     # through one test line, its volume per length read in each of these TEST_LINE_FORMS.
     test_line: tuple[str, ...] = ()
+    # With ``test_line``: the test lines drawn, one after another from the same bottle, as
+    # sets of target widths, mm (one line sets the curve's factor; two or more also tilt it,
+    # ka.curves.stacking_through_lines); each set is its own line set.
+    test_line_widths_mm: tuple[tuple[float, ...], ...] = ((TEST_LINE_WIDTH_MM,),)
 
     def __post_init__(self) -> None:
         unknown = [f for f in self.test_line if f not in TEST_LINE_FORMS]
         if unknown or (self.test_line and not self.calibrate):
             raise ValueError(f"EvalConfig.test_line: forms of {TEST_LINE_FORMS}, with calibrate; got {self.test_line}")
+        sets = self.test_line_widths_mm
+        if not sets or any(not ws or any(not 0 < w < float("inf") for w in ws) for ws in sets):
+            raise ValueError(f"EvalConfig.test_line_widths_mm: sets of positive widths, mm; got {sets}")
 
 
-def calibrated_line_name(base: str, form: str) -> str:
-    """The name of ``base``'s (a calibrated run's) line set with the test line's ``form``."""
-    return f"{base}-line" + ("" if form == "landed" else f"-{form}")
+def calibrated_line_name(base: str, form: str, widths_mm: tuple[float, ...] = (TEST_LINE_WIDTH_MM,)) -> str:
+    """The name of ``base``'s (a calibrated run's) line set with the test lines' ``form``,
+    e.g. ``greybox-calibrated-line`` (one line at TEST_LINE_WIDTH_MM, landed),
+    ``greybox-calibrated-line-planned``, ``greybox-calibrated-line-7-14`` (two lines)."""
+    widths = "" if tuple(widths_mm) == (TEST_LINE_WIDTH_MM,) else "-" + "-".join(f"{w:g}" for w in widths_mm)
+    return f"{base}-line" + ("" if form == "landed" else f"-{form}") + widths
 
 
 def cell_seed(ds: Dataset) -> int:
@@ -261,24 +271,25 @@ def draw_test_line(cell, curves, planner_cell, width_mm: float, density_g_ml: fl
     return lay_test_line(c, stroke, curves.widths_mm, curves.stacking_ml_cm, density_g_ml).label, c
 
 
-def through_test_line(run: dict, lines: list[CalibrationLine | None], form: str) -> dict:
+def through_test_line(run: dict, lines: list[list[CalibrationLine] | None], form: str) -> dict:
     """``run`` (a calibrated run) with each trial's stacking curve (and band) put through its
-    test line (``ka.curves.stacking_through``); a trial without a usable line keeps its curve
-    and is listed in ``no_test_line``."""
-    from ka.curves import stacking_through
+    test lines (``ka.curves.stacking_through_lines``); a trial without usable lines keeps its
+    curve and is listed in ``no_test_line``."""
+    from ka.curves import stacking_through_lines
 
     preds, missing = [], []
-    for i, (p, line) in enumerate(zip(run["predictions"], lines)):
+    for i, (p, trial_lines) in enumerate(zip(run["predictions"], lines)):
         try:
-            if line is None:
+            if not trial_lines:
                 raise ValueError("no test line")
-            lam, factor = stacking_through(
-                p.widths_mm, p.stacking_ml_cm, line.width_mm, line.volume_per_length_ml_cm(form)
-            )
+            points = [(line.width_mm, line.volume_per_length_ml_cm(form)) for line in trial_lines]
+            lam, _, _ = stacking_through_lines(p.widths_mm, p.stacking_ml_cm, points)
         except ValueError:
             preds.append(p)
             missing.append(i)
             continue
+        # The band moves with the curve, knot by knot.
+        factor = lam / np.asarray(p.stacking_ml_cm, float)
         band = None if p.stacking_band_ml_cm is None else np.asarray(p.stacking_band_ml_cm) * factor
         preds.append(dataclasses.replace(p, stacking_ml_cm=lam, stacking_band_ml_cm=band))
     return {**run, "predictions": preds, "no_test_line": missing}
@@ -485,26 +496,30 @@ def evaluate(ds: Dataset, cfg: EvalConfig = EvalConfig(), progress: Callable[[st
 
     # The bottles the lines of a test-line set are drawn from: each after its test line.
     line_cells: dict[str, dict] = {}
-    for base in [b for b in (CALIBRATED, CALIBRATED_OTHER_FILL) if cfg.test_line and b in runs]:
-        progress(f"drawing {len(test.ids)} test lines with {base}")
-        lines: list[CalibrationLine | None] = []
+    bases = [b for b in (CALIBRATED, CALIBRATED_OTHER_FILL) if cfg.test_line and b in runs]
+    for base, widths in [(b, ws) for b in bases for ws in cfg.test_line_widths_mm]:
+        progress(f"drawing {len(test.ids)} x {len(widths)} test lines at {widths} mm with {base}")
+        lines: list[list[CalibrationLine] | None] = []
         after = dict(cells)
         for i, tid in enumerate(test.ids):
-            try:
-                line, after[tid] = draw_test_line(
-                    cells[tid],
-                    line_curves(base, i)[0],
-                    planner_cell,
-                    TEST_LINE_WIDTH_MM,
-                    float(test.density_g_ml[i]),
-                    test.liquid_names[i],
-                )
-            except ValueError:  # a line that cannot be planned: that trial keeps its curve
-                line = None
-            lines.append(line)
+            trial_lines: list[CalibrationLine] = []
+            for width in widths:  # one after another, each from the bottle the last left
+                try:
+                    line, after[tid] = draw_test_line(
+                        after[tid],
+                        line_curves(base, i)[0],
+                        planner_cell,
+                        width,
+                        float(test.density_g_ml[i]),
+                        test.liquid_names[i],
+                    )
+                except ValueError:  # a line that cannot be planned: that trial keeps its curve
+                    break
+                trial_lines.append(line)
+            lines.append(trial_lines if len(trial_lines) == len(widths) else None)
         for form in cfg.test_line:
-            runs[calibrated_line_name(base, form)] = through_test_line(runs[base], lines, form)
-            line_cells[calibrated_line_name(base, form)] = after
+            runs[calibrated_line_name(base, form, widths)] = through_test_line(runs[base], lines, form)
+            line_cells[calibrated_line_name(base, form, widths)] = after
 
     curves = {m: curve_table(m, r["predictions"], flow_truth.get(m, test.flow_ml_s), test) for m, r in runs.items()}
     curves[ORACLE] = {

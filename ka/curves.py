@@ -17,7 +17,7 @@ metric (mean |pred − true| at five evenly spaced points of the x-axis).
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy.interpolate import BSpline, PchipInterpolator, make_smoothing_spline
@@ -396,6 +396,10 @@ STREAM_LABEL_SPAN = (0.2, 0.8)
 # The most a test line may move a predicted stacking curve (factor, either way): beyond it
 # the line, not the prediction, is suspect (a broken stream, a misread width).
 STACKING_FACTOR_LIMIT = 4.0
+# The most two or more test lines may tilt it (the exponent of the width they multiply it by,
+# either way): a predicted curve goes as about width^1-1.5, so beyond 1 the lines would
+# flatten it or double its steepness, which no sauce's rheology explains.
+STACKING_TILT_LIMIT = 1.0
 
 
 def stream_label(
@@ -435,8 +439,7 @@ def stacking_through(
 
     One factor for every width: the point says how far off the sauce's curve is, not how
     its shape is (the prediction's shape comes from the sauce's rheology; a single line
-    cannot tell a slope). The curve is read at ``width_mm`` with :func:`volume_per_length_at`
-    (extrapolated outside the knots).
+    cannot tell a slope). :func:`stacking_through_lines` with one line.
 
     Args:
       widths_mm: knot widths, mm. Shape [W].
@@ -446,21 +449,72 @@ def stacking_through(
     Returns:
       (the scaled curve, ml/cm [W]; the factor).
     Raises:
-      ValueError: a point that is not positive and finite, or a factor beyond
-        :data:`STACKING_FACTOR_LIMIT` either way.
+      ValueError: as :func:`stacking_through_lines`.
     """
-    if not (np.isfinite(width_mm) and width_mm > 0 and np.isfinite(volume_per_length_ml_cm)):
-        raise ValueError(f"test line: width {width_mm} mm, {volume_per_length_ml_cm} ml/cm is not a measurement")
-    if volume_per_length_ml_cm <= 0:
+    curve, factor, _ = stacking_through_lines(widths_mm, vpl_ml_cm, [(width_mm, volume_per_length_ml_cm)])
+    return curve, factor
+
+
+def stacking_through_lines(
+    widths_mm: np.ndarray, vpl_ml_cm: np.ndarray, lines: Sequence[tuple[float, float]]
+) -> tuple[np.ndarray, float, float]:
+    """A predicted stacking curve corrected to pass through measured points (test lines).
+
+    The correction is a power of the width, ``lambda(w) * factor * (w / w_ref)^exponent``
+    with ``w_ref`` the lines' geometric-mean width: one line sets the factor only (exponent
+    0; it cannot tell a slope), two or more also the exponent, by least squares of the log
+    ratios of measured to predicted volume per length against log width. The curve is read
+    at each line's width with :func:`volume_per_length_at` (extrapolated outside the knots).
+
+    Args:
+      widths_mm: knot widths, mm. Shape [W].
+      vpl_ml_cm: the predicted volume per length at the knots, ml/cm. Shape [W].
+      lines: (measured width, mm; the volume per length that gave it, ml/cm) of each line.
+    Returns:
+      (the corrected curve, ml/cm [W]; the factor at ``w_ref``; the exponent).
+    Raises:
+      ValueError: a point that is not positive and finite, a factor beyond
+        :data:`STACKING_FACTOR_LIMIT` at any line, an exponent beyond
+        :data:`STACKING_TILT_LIMIT` either way, or two lines of one width.
+    """
+    if not lines:
+        raise ValueError("test line: none given")
+    w = np.array([float(a) for a, _ in lines])
+    v = np.array([float(b) for _, b in lines])
+    bad = ~(np.isfinite(w) & (w > 0) & np.isfinite(v))
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(f"test line: width {w[i]} mm, {v[i]} ml/cm is not a measurement")
+    if np.any(v <= 0):
         raise ValueError("test line: it laid no sauce; check the bottle and the scale, then draw it again")
-    at = float(volume_per_length_at(width_mm, widths_mm, vpl_ml_cm, extrapolate=True))
-    factor = volume_per_length_ml_cm / at if at > 0 else float("inf")
-    if not 1.0 / STACKING_FACTOR_LIMIT <= factor <= STACKING_FACTOR_LIMIT:
+    at = np.asarray(volume_per_length_at(w, widths_mm, vpl_ml_cm, extrapolate=True), float).reshape(w.shape)
+    ratio = np.where(at > 0, v / np.where(at > 0, at, 1.0), np.inf)
+    worst = int(np.argmax(np.abs(np.log(ratio))))
+    if not 1.0 / STACKING_FACTOR_LIMIT <= ratio[worst] <= STACKING_FACTOR_LIMIT:
         raise ValueError(
-            f"test line: {volume_per_length_ml_cm:.3g} ml/cm at {width_mm:.1f} mm is {factor:.2g} x the predicted "
+            f"test line: {v[worst]:.3g} ml/cm at {w[worst]:.1f} mm is {ratio[worst]:.2g} x the predicted "
             f"stacking curve (limit {STACKING_FACTOR_LIMIT:g} x); check the line's width and draw it again"
         )
-    return np.asarray(vpl_ml_cm, float) * factor, factor
+    log_w, log_r = np.log(w), np.log(ratio)
+    ref = float(np.mean(log_w))
+    exponent = 0.0
+    if w.size > 1:
+        spread = float(np.sum((log_w - ref) ** 2))
+        if spread < np.log(1.1) ** 2:
+            raise ValueError(
+                f"test line: lines {w.tolist()} mm are too alike in width to tell a slope; draw them further apart"
+            )
+        exponent = float(np.sum((log_w - ref) * (log_r - log_r.mean())) / spread)
+        if abs(exponent) > STACKING_TILT_LIMIT:
+            raise ValueError(
+                f"test line: the lines tilt the predicted stacking curve by width^{exponent:.2g} (limit "
+                f"{STACKING_TILT_LIMIT:g} either way); check the lines' widths and draw them again"
+            )
+    if w.size == 1:  # exactly the one line's ratio (no round trip through the log)
+        return np.asarray(vpl_ml_cm, float) * float(ratio[0]), float(ratio[0]), 0.0
+    factor = float(np.exp(log_r.mean()))
+    tilt = np.exp(exponent * (np.log(np.asarray(widths_mm, float)) - ref))
+    return np.asarray(vpl_ml_cm, float) * factor * tilt, factor, exponent
 
 
 # ---------------------------------------------------------------------------------------

@@ -77,9 +77,9 @@ def test_a_test_line_scales_the_curve_and_its_band_through_its_point():
     run = {"predictions": [_prediction(1.0), _prediction(1.0), _prediction(1.0)], "fit_s": 1.0}
     at_10 = 0.01 * 10.0**1.5
     lines = [
-        CalibrationLine(width_mm=10.0, landed_ml_cm=2.0 * at_10, planned_ml_cm=at_10),
+        [CalibrationLine(width_mm=10.0, landed_ml_cm=2.0 * at_10, planned_ml_cm=at_10)],
         None,  # no line drawn: the curve stays
-        CalibrationLine(width_mm=10.0, landed_ml_cm=50.0 * at_10, planned_ml_cm=at_10),  # implausible: stays
+        [CalibrationLine(width_mm=10.0, landed_ml_cm=50.0 * at_10, planned_ml_cm=at_10)],  # implausible: stays
     ]
     landed = through_test_line(run, lines, "landed")
     np.testing.assert_allclose(landed["predictions"][0].stacking_ml_cm, 2.0 * _prediction(1.0).stacking_ml_cm)
@@ -92,9 +92,34 @@ def test_a_test_line_scales_the_curve_and_its_band_through_its_point():
     np.testing.assert_allclose(planned["predictions"][0].stacking_ml_cm, _prediction(1.0).stacking_ml_cm)
 
 
+def test_two_test_lines_tilt_the_curve_and_its_band_through_both_points():
+    """Two lines, one on the curve and one 1.5 x above it at twice the width: the corrected
+    curve goes through both (a power of the width between them), its band with it."""
+    run = {"predictions": [_prediction(1.0)]}
+    at = {w: 0.01 * w**1.5 for w in (7.0, 14.0)}
+    lines = [
+        [
+            CalibrationLine(width_mm=7.0, landed_ml_cm=at[7.0], planned_ml_cm=at[7.0]),
+            CalibrationLine(width_mm=14.0, landed_ml_cm=1.5 * at[14.0], planned_ml_cm=at[14.0]),
+        ]
+    ]
+    got = through_test_line(run, lines, "landed")["predictions"][0]
+    exponent = np.log(1.5) / np.log(2.0)
+    want = _prediction(1.0).stacking_ml_cm * (STACKING_WIDTHS_MM / 7.0) ** exponent
+    np.testing.assert_allclose(got.stacking_ml_cm, want, rtol=2e-3)
+    np.testing.assert_allclose(
+        got.stacking_band_ml_cm,
+        _prediction(1.0).stacking_band_ml_cm * want / _prediction(1.0).stacking_ml_cm,
+        rtol=2e-3,
+    )
+
+
 def test_test_line_names_and_config():
     assert calibrated_line_name("greybox-calibrated", "landed") == "greybox-calibrated-line"
     assert calibrated_line_name("greybox-calibrated", "planned") == "greybox-calibrated-line-planned"
+    assert calibrated_line_name("greybox-calibrated", "landed", (7.0, 14.0)) == "greybox-calibrated-line-7-14"
+    with pytest.raises(ValueError, match="positive widths"):
+        EvalConfig(calibrate=True, test_line=("landed",), test_line_widths_mm=((7.0, -1.0),))
     with pytest.raises(ValueError, match="with calibrate"):
         EvalConfig(test_line=("landed",))
     with pytest.raises(ValueError, match="forms of"):
