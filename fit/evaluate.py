@@ -283,14 +283,12 @@ def through_test_line(run: dict, lines: list[list[CalibrationLine] | None], form
             if not trial_lines:
                 raise ValueError("no test line")
             points = [(line.width_mm, line.volume_per_length_ml_cm(form)) for line in trial_lines]
-            lam, _, _ = stacking_through_lines(p.widths_mm, p.stacking_ml_cm, points)
+            lam, correction = stacking_through_lines(p.widths_mm, p.stacking_ml_cm, points)
         except ValueError:
             preds.append(p)
             missing.append(i)
             continue
-        # The band moves with the curve, knot by knot.
-        factor = lam / np.asarray(p.stacking_ml_cm, float)
-        band = None if p.stacking_band_ml_cm is None else np.asarray(p.stacking_band_ml_cm) * factor
+        band = None if p.stacking_band_ml_cm is None else np.asarray(p.stacking_band_ml_cm) * correction.at(p.widths_mm)
         preds.append(dataclasses.replace(p, stacking_ml_cm=lam, stacking_band_ml_cm=band))
     return {**run, "predictions": preds, "no_test_line": missing}
 

@@ -16,6 +16,7 @@ metric (mean |pred − true| at five evenly spaced points of the x-axis).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable, Sequence
 
@@ -451,13 +452,38 @@ def stacking_through(
     Raises:
       ValueError: as :func:`stacking_through_lines`.
     """
-    curve, factor, _ = stacking_through_lines(widths_mm, vpl_ml_cm, [(width_mm, volume_per_length_ml_cm)])
-    return curve, factor
+    curve, correction = stacking_through_lines(widths_mm, vpl_ml_cm, [(width_mm, volume_per_length_ml_cm)])
+    return curve, correction.factor
+
+
+@dataclasses.dataclass(frozen=True)
+class StackingCorrection:
+    """What test lines say of a predicted stacking curve: it needs multiplying by
+    ``factor * (w / ref_width_mm) ** exponent`` at width w (:func:`stacking_through_lines`).
+
+    Attributes:
+      factor: the multiplier at ``ref_width_mm``, -.
+      exponent: the tilt, - (0 from one line).
+      ref_width_mm: the lines' geometric-mean width, mm.
+    """
+
+    factor: float
+    exponent: float = 0.0
+    ref_width_mm: float = 10.0
+
+    def at(self, widths_mm: np.ndarray) -> np.ndarray:
+        """The multiplier at ``widths_mm`` (mm, any shape), float64 of that shape."""
+        if self.exponent == 0.0:  # exactly the factor (one line)
+            return np.full(np.shape(widths_mm), self.factor)
+        return self.factor * (np.asarray(widths_mm, float) / self.ref_width_mm) ** self.exponent
+
+    def to_json(self) -> dict[str, float]:
+        return {k: round(float(v), 6) for k, v in dataclasses.asdict(self).items()}
 
 
 def stacking_through_lines(
     widths_mm: np.ndarray, vpl_ml_cm: np.ndarray, lines: Sequence[tuple[float, float]]
-) -> tuple[np.ndarray, float, float]:
+) -> tuple[np.ndarray, StackingCorrection]:
     """A predicted stacking curve corrected to pass through measured points (test lines).
 
     The correction is a power of the width, ``lambda(w) * factor * (w / w_ref)^exponent``
@@ -471,7 +497,7 @@ def stacking_through_lines(
       vpl_ml_cm: the predicted volume per length at the knots, ml/cm. Shape [W].
       lines: (measured width, mm; the volume per length that gave it, ml/cm) of each line.
     Returns:
-      (the corrected curve, ml/cm [W]; the factor at ``w_ref``; the exponent).
+      (the corrected curve, ml/cm [W]; the correction).
     Raises:
       ValueError: a point that is not positive and finite, a factor beyond
         :data:`STACKING_FACTOR_LIMIT` at any line, an exponent beyond
@@ -510,11 +536,10 @@ def stacking_through_lines(
                 f"test line: the lines tilt the predicted stacking curve by width^{exponent:.2g} (limit "
                 f"{STACKING_TILT_LIMIT:g} either way); check the lines' widths and draw them again"
             )
-    if w.size == 1:  # exactly the one line's ratio (no round trip through the log)
-        return np.asarray(vpl_ml_cm, float) * float(ratio[0]), float(ratio[0]), 0.0
-    factor = float(np.exp(log_r.mean()))
-    tilt = np.exp(exponent * (np.log(np.asarray(widths_mm, float)) - ref))
-    return np.asarray(vpl_ml_cm, float) * factor * tilt, factor, exponent
+    # One line: exactly its ratio (no round trip through the log).
+    factor = float(ratio[0]) if w.size == 1 else float(np.exp(log_r.mean()))
+    correction = StackingCorrection(factor, exponent, float(np.exp(ref)))
+    return np.asarray(vpl_ml_cm, float) * correction.at(np.asarray(widths_mm, float)), correction
 
 
 # ---------------------------------------------------------------------------------------

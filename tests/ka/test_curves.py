@@ -326,17 +326,18 @@ def test_two_or_more_lines_also_tilt_the_stacking_curve():
     lam = 0.01 * STACKING_WIDTHS_MM**1.5
     # The truth goes as width^1.2 where the prediction says 1.5: lines at 7 and 14 mm on it.
     truth = lambda w: 0.02 * w**1.2  # noqa: E731
-    curve, factor, exponent = stacking_through_lines(STACKING_WIDTHS_MM, lam, [(7.0, truth(7.0)), (14.0, truth(14.0))])
-    assert exponent == pytest.approx(-0.3, abs=5e-3)
+    curve, c = stacking_through_lines(STACKING_WIDTHS_MM, lam, [(7.0, truth(7.0)), (14.0, truth(14.0))])
+    assert c.exponent == pytest.approx(-0.3, abs=5e-3) and c.ref_width_mm == pytest.approx(np.sqrt(98.0))
     np.testing.assert_allclose(curve, truth(STACKING_WIDTHS_MM), rtol=5e-3)
-    assert factor == pytest.approx(truth(np.sqrt(98.0)) / (0.01 * 98.0**0.75), rel=5e-3)
+    np.testing.assert_allclose(c.at(STACKING_WIDTHS_MM) * lam, curve)
+    assert c.factor == pytest.approx(truth(np.sqrt(98.0)) / (0.01 * 98.0**0.75), rel=5e-3)
     # Three lines with noise: the least-squares tilt, between the pairs'.
     three = [(6.0, truth(6.0) * 1.05), (10.0, truth(10.0)), (16.0, truth(16.0) * 0.97)]
-    _, _, e3 = stacking_through_lines(STACKING_WIDTHS_MM, lam, three)
-    assert -0.4 < e3 < -0.3
+    _, c3 = stacking_through_lines(STACKING_WIDTHS_MM, lam, three)
+    assert -0.4 < c3.exponent < -0.3
     # One line: the factor alone, as stacking_through.
-    one, f1, e1 = stacking_through_lines(STACKING_WIDTHS_MM, lam, [(10.0, truth(10.0))])
-    assert e1 == 0.0 and np.allclose(one, f1 * lam)
+    one, c1 = stacking_through_lines(STACKING_WIDTHS_MM, lam, [(10.0, truth(10.0))])
+    assert c1.exponent == 0.0 and np.array_equal(one, c1.factor * lam)
     steep = [(7.0, 0.01 * 7.0**1.5), (14.0, 0.01 * 14.0 ** (1.5 + 1.01 * STACKING_TILT_LIMIT) * 7.0 ** (-1.01))]
     for lines, match in [
         (steep, "tilt"),
