@@ -24,7 +24,8 @@ test trial (timed), and score
   ``TEST_LINE_WIDTH_MM`` planned with the calibrated curves and drawn on the trial's bottle,
   its width read, and the volume per length that gave it taken from the scale (``landed``)
   or from the plan (``planned``) (:func:`calibrated_line_name`); those lines are drawn from
-  the bottle as the test line left it;
+  the bottle as the test line left it. ``EvalConfig.test_line_widths_mm`` adds sets of
+  several test lines, drawn one after another, that also tilt the curve;
 - with ``EvalConfig.attribute``, each method's lines again with its stacking curve, then its
   flow curve, replaced by the truth (:data:`TRUE_STACKING`, :data:`TRUE_FLOW`): which of
   the two curves a method's width error comes from;
