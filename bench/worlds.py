@@ -337,6 +337,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.test_line_widths = ()
     if not args.test_line_widths or any(not all(0 < w < 100 for w in ws) for ws in args.test_line_widths):
         p.error("--test-line-widths: sets of widths in mm, e.g. '10;7,14'")
+    if args.test_line_widths != ((TEST_LINE_WIDTH_MM,),) and not args.test_line:
+        p.error("--test-line-widths: with --test-line")
     if args.fold and not args.validate:
         p.error("--fold: with --validate")
     if args.validate and args.out is None:
