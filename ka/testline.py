@@ -45,11 +45,14 @@ class CalibrationLine:
       landed_ml_cm: the volume per length the scale saw land, ml/cm.
       planned_ml_cm: the volume per length the plan laid it with, ml/cm (the curves' λ at
         the width the plan expected).
+      target_width_mm: the width it was planned at, mm, or None where a record does not say
+        (runs recorded before it was kept).
     """
 
     width_mm: float
     landed_ml_cm: float
     planned_ml_cm: float
+    target_width_mm: float | None = None
 
     def volume_per_length_ml_cm(self, form: str) -> float:
         """The volume per length of ``form`` (one of :data:`TEST_LINE_FORMS`), ml/cm."""
@@ -58,7 +61,7 @@ class CalibrationLine:
         return self.landed_ml_cm if form == "landed" else self.planned_ml_cm
 
     def to_json(self) -> dict[str, float]:
-        return {k: round(float(v), 6) for k, v in dataclasses.asdict(self).items()}
+        return {k: round(float(v), 6) for k, v in dataclasses.asdict(self).items() if v is not None}
 
 
 def read_test_line(path: Path) -> CalibrationLine:
@@ -70,14 +73,17 @@ def read_test_line(path: Path) -> CalibrationLine:
         raise ValueError(
             f"{path}: not a readable test line record ({exc}); give a run's test_line_<sauce>.json"
         ) from None
-    fields = [f.name for f in dataclasses.fields(CalibrationLine)]
+    fields = [f.name for f in dataclasses.fields(CalibrationLine) if f.default is dataclasses.MISSING]
     got = [doc.get(f) for f in fields] if isinstance(doc, dict) else []
     numbers = [float(v) for v in got if isinstance(v, (int, float)) and not isinstance(v, bool)]
     if len(numbers) != len(fields) or not all(math.isfinite(v) for v in numbers):
         raise ValueError(
             f"{path}: a test line record needs finite numbers {', '.join(fields)}; give a run's test_line_<sauce>.json"
         )
-    return CalibrationLine(*numbers)
+    target = doc.get("target_width_mm")
+    known = isinstance(target, (int, float)) and not isinstance(target, bool) and math.isfinite(target) and target > 0
+    width_mm, landed_ml_cm, planned_ml_cm = numbers
+    return CalibrationLine(width_mm, landed_ml_cm, planned_ml_cm, float(target) if known else None)
 
 
 def drawn_length_mm(t_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, t_start_s: float, t_stop_s: float) -> float:
@@ -128,4 +134,4 @@ def lay_test_line(
     expected = expected[np.isfinite(expected)]
     planned_w = float(np.mean(expected)) if expected.size else stroke.target_width_mm
     planned = float(volume_per_length_at(planned_w, widths_mm, stacking_ml_cm, extrapolate=True))
-    return LaidLine(CalibrationLine(width, landed, planned), record, read_mm)
+    return LaidLine(CalibrationLine(width, landed, planned, stroke.target_width_mm), record, read_mm)

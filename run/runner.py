@@ -419,8 +419,9 @@ def line_summary_of(sauce: ExploredSauce) -> str:
     """The summary's line on a sauce's test line."""
     line = sauce.test_line
     assert line is not None
+    planned = "" if line.target_width_mm is None else f" planned at {line.target_width_mm:g} mm"
     return (
-        f"{sauce.name}: test line planned at {TEST_LINE_WIDTH_MM:.0f} mm came out {line.width_mm:.1f} mm with "
+        f"{sauce.name}: test line{planned} came out {line.width_mm:.1f} mm with "
         f"{line.volume_per_length_ml_cm(TEST_LINE_FORM):.3f} ml/cm ({TEST_LINE_FORM}): stacking curve "
         f"× {sauce.stacking_factor:.2f}"
     )

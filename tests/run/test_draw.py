@@ -15,6 +15,7 @@ from ka.cellconfig import SIM_CELL
 from ka.dataset import load_dataset, save_dataset
 from ka.dataset_records import Dataset, Liquid
 from ka.plan import read_plan
+from ka.testline import TEST_LINE_WIDTH_MM
 from run import runner
 from run.collect import TrialTask, collect_trial
 from run.draw import DEFAULT_MODEL, cli
@@ -144,10 +145,8 @@ def test_plan_only_through_a_recorded_test_line(shared_model, recorded, tmp_path
     assert _draw([*line, "--out", str(plain)]) == 0
     capsys.readouterr()
     assert _draw([*line, "--out", str(lined), "--test-line-from", str(label)]) == 0
-    found = re.search(
-        r"maple_syrup: test line planned at 10 mm came out 10.0 mm .*stacking curve × ([0-9.]+)",
-        capsys.readouterr().out,
-    )
+    # A record of a run from before lines kept the width they were planned at: not claimed.
+    found = re.search(r"maple_syrup: test line came out 10.0 mm .*stacking curve × ([0-9.]+)", capsys.readouterr().out)
     assert found is not None
     factor = float(found.group(1))
     assert factor > 1.2  # 0.3 ml/cm at 10 mm is more than the model's maple syrup needs
@@ -158,6 +157,9 @@ def test_plan_only_through_a_recorded_test_line(shared_model, recorded, tmp_path
         return float(np.median(10.0 * s.flow_ml_s[moving] / s.speed_mm_s[moving]))
 
     assert laid_ml_cm(lined) == pytest.approx(factor * laid_ml_cm(plain), rel=0.02)
+    label.write_text(json.dumps({**json.loads(label.read_text()), "target_width_mm": 12.5}))
+    assert _draw([*line, "--out", str(tmp_path / "again.json"), "--test-line-from", str(label)]) == 0
+    assert "maple_syrup: test line planned at 12.5 mm came out 10.0 mm" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
@@ -417,12 +419,14 @@ def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stack
     # The test line, drawn with the doubled curve, came out far too wide; the drawing after it
     # is at least twice closer to its target.
     label = json.loads((record.path / "test_line_ketchup.json").read_text())
-    assert label["used"] and label["width_mm"] > 15.0 and 0.3 < label["factor"] < 0.7
+    target = TEST_LINE_WIDTH_MM
+    assert label["target_width_mm"] == target
+    assert label["used"] and label["width_mm"] > 1.4 * target and 0.3 < label["factor"] < 0.7
     width = _drawn_width_mm(cell, record)
-    assert abs(width - 10.0) < 0.5 * abs(label["width_mm"] - 10.0)
+    assert abs(width / 10.0 - 1.0) < 0.5 * abs(label["width_mm"] / target - 1.0)
     laid = np.load(record.path / "test_line_ketchup.npz")
     assert laid["scale_mass_g"][-1] > 1.0 and laid["widths_mm"].size > 50
-    assert any("test line planned at 10 mm came out" in line for line in said)
+    assert any(f"test line planned at {target:g} mm came out" in line for line in said)
 
 
 @pytest.mark.parametrize(
