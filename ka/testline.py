@@ -27,8 +27,11 @@ from ka.curves import stream_label, volume_per_length_at
 from ka.dataset_records import Squeeze
 from ka.plan import PlannedStroke
 
-# Its target width, mm: the middle of the 5-20 mm a drawing uses, on a log scale.
-TEST_LINE_WIDTH_MM = 10.0
+# Its target width, mm: chosen on held-out train liquids of every world among 8-17.5 mm
+# (docs/model.md, "Which width"). A wide line lays more sauce, more slowly, so the scale
+# reads its mass better; 12.5-17.5 mm were within 0.3 points of each other, 10 mm 2 points
+# and 8 mm 9 points worse.
+TEST_LINE_WIDTH_MM = 15.0
 TEST_LINE_LENGTH_MM = 100.0
 # Where its volume per length is read: the mass the scale saw land, or the plan's.
 TEST_LINE_FORMS = ("landed", "planned")

@@ -361,6 +361,11 @@ def sauce_through_test_line(
         )
     except PlanError as exc:
         raise RunRefused(f"{sauce.name}: the test line cannot be planned: {exc}") from None
+    if len(plan.strokes) > 1:
+        # More than one squeeze cycle lays: the line is its first cycle's part (the label is
+        # read over the length drawn, ka.curves.stream_label), as fit.evaluate draws it.
+        plan = Plan(plan.sample_hz, plan.strokes[:1])
+        record.log(f"{sauce.name}: the test line is cut to what one squeeze cycle lays")
     require_safe(plan, cfg, hooks.reachable)
     record.write_json(f"test_line_{sauce.name}_plan.json", plan.to_json())
     record.log(f"{sauce.name}: test line plan passed the safety checks; drawing it")

@@ -425,7 +425,9 @@ def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stack
     width = _drawn_width_mm(cell, record)
     assert abs(width / 10.0 - 1.0) < 0.5 * abs(label["width_mm"] / target - 1.0)
     laid = np.load(record.path / "test_line_ketchup.npz")
-    assert laid["scale_mass_g"][-1] > 1.0 and laid["widths_mm"].size > 50
+    # Too wide a curve asks more sauce than a cycle lays: the line is that cycle's part of it.
+    assert laid["scale_mass_g"][-1] > 1.0 and laid["widths_mm"].size > 30
+    assert len(read_plan(record.path / "test_line_ketchup_plan.json").strokes) == 1
     assert any(f"test line planned at {target:g} mm came out" in line for line in said)
 
 
