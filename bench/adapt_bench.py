@@ -104,11 +104,10 @@ def run_one(
         est_fill = json.loads((record.path / "adaptation.json").read_text())["cycles"][-1]["fill_ml"]
     else:
         est_fill = last["fill_before_ml"] - last["dispensed_ml"] if last.get("fill_before_ml") is not None else None
-    # The calibration squeeze and the test line come before the drawing's cycles.
-    before = int(calibrate) + int(test_line)
     return {
         "rc": rc,
-        "cycle_error_pct": cycle_errors_pct(cell, width_mm)[before:],
+        # The calibration squeeze and the test line come before the drawing's cycles.
+        "cycle_error_pct": cycle_errors_pct(cell, width_mm)[request.calibration_cycles :],
         "true_fill_ml": true_fill,
         "estimated_fill_ml": est_fill,
         "update_s": update_s,

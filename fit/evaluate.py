@@ -63,7 +63,7 @@ from fit.train import fit_model, subsample
 from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, measured_flow_curve
 from ka.dataset_records import Dataset
 from ka.features import features_of
-from ka.testline import TEST_LINE_FORMS, TEST_LINE_LENGTH_MM, TEST_LINE_WIDTH_MM, CalibrationLine, lay_test_line
+from ka.testline import TEST_LINE_FORMS, TEST_LINE_WIDTH_MM, CalibrationLine, lay_test_line, plan_test_line
 
 TARGET_WIDTHS_MM = (5.0, 10.0, 15.0, 20.0)
 LINE_LENGTH_MM = 100.0
@@ -259,14 +259,12 @@ def draw_line(cell, curves, planner_cell, width_mm: float, sauce: str) -> Stroke
 
 
 def draw_test_line(cell, curves, planner_cell, width_mm: float, density_g_ml: float, sauce: str):
-    """Plan a 10 cm line at ``width_mm`` with ``curves`` and draw it on a copy of ``cell``
-    (``ka.testline.lay_test_line``): its :class:`ka.testline.CalibrationLine` and the copy
+    """Plan a test line at ``width_mm`` with ``curves`` (``ka.testline.plan_test_line``) and
+    draw it on a copy of ``cell`` (``ka.testline.lay_test_line``): its :class:`ka.testline.CalibrationLine` and the copy
     after it (the bottle that much emptier, its noise drawn on), which the lines planned with
     the line's correction are drawn from, as a run draws them after its test line. Raises
     ``ka.plan.PlanError`` (a ValueError) when the line cannot be planned."""
-    from ka.planner import plan_line
-
-    stroke = plan_line(curves, planner_cell, length_mm=TEST_LINE_LENGTH_MM, width_mm=width_mm, sauce=sauce).strokes[0]
+    stroke = plan_test_line(curves, planner_cell, sauce, width_mm)[0].strokes[0]
     c = copy.deepcopy(cell)
     c.clear_plate()
     return lay_test_line(c, stroke, curves.widths_mm, curves.stacking_ml_cm, density_g_ml).label, c

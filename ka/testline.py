@@ -19,13 +19,18 @@ import dataclasses
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ka.cell import Cell
 from ka.curves import stream_label, volume_per_length_at
 from ka.dataset_records import Squeeze
-from ka.plan import PlannedStroke
+from ka.plan import Plan, PlannedStroke
+
+if TYPE_CHECKING:  # the planner only where a line is planned
+    from ka.cellconfig import CellConfig
+    from ka.planner import SauceCurves
 
 # Its target width, mm: chosen on held-out train liquids of every world among 8-17.5 mm
 # (docs/model.md, "Which width"). A wide line lays more sauce, more slowly, so the scale
@@ -77,16 +82,35 @@ def read_test_line(path: Path) -> CalibrationLine:
             f"{path}: not a readable test line record ({exc}); give a run's test_line_<sauce>.json"
         ) from None
     fields = [f.name for f in dataclasses.fields(CalibrationLine) if f.default is dataclasses.MISSING]
-    got = [doc.get(f) for f in fields] if isinstance(doc, dict) else []
-    numbers = [float(v) for v in got if isinstance(v, (int, float)) and not isinstance(v, bool)]
-    if len(numbers) != len(fields) or not all(math.isfinite(v) for v in numbers):
+    numbers = [_finite(doc.get(f)) for f in fields] if isinstance(doc, dict) else [None]
+    if any(v is None for v in numbers):
         raise ValueError(
             f"{path}: a test line record needs finite numbers {', '.join(fields)}; give a run's test_line_<sauce>.json"
         )
-    target = doc.get("target_width_mm")
-    known = isinstance(target, (int, float)) and not isinstance(target, bool) and math.isfinite(target) and target > 0
-    width_mm, landed_ml_cm, planned_ml_cm = numbers
-    return CalibrationLine(width_mm, landed_ml_cm, planned_ml_cm, float(target) if known else None)
+    width_mm, landed_ml_cm, planned_ml_cm = (float(v) for v in numbers if v is not None)
+    target = _finite(doc.get("target_width_mm"))
+    return CalibrationLine(width_mm, landed_ml_cm, planned_ml_cm, target if target is not None and target > 0 else None)
+
+
+def _finite(value: Any) -> float | None:
+    """``value`` as a float where it is a finite JSON number (not a bool), else None."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    return None
+
+
+def plan_test_line(
+    curves: SauceCurves, cfg: CellConfig, sauce: str, width_mm: float = TEST_LINE_WIDTH_MM
+) -> tuple[Plan, bool]:
+    """The test line: a :data:`TEST_LINE_LENGTH_MM` line at ``width_mm`` planned with
+    ``curves`` (``ka.planner.plan_line``), cut to its first squeeze cycle where it asks more
+    sauce than one cycle lays (its label is read over the length drawn,
+    ``ka.curves.stream_label``). Returns (that one-cycle plan; whether it was cut). Raises
+    ``ka.plan.PlanError`` when the line cannot be planned."""
+    from ka.planner import plan_line
+
+    plan = plan_line(curves, cfg, length_mm=TEST_LINE_LENGTH_MM, width_mm=width_mm, sauce=sauce)
+    return Plan(plan.sample_hz, plan.strokes[:1]), len(plan.strokes) > 1
 
 
 def drawn_length_mm(t_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, t_start_s: float, t_stop_s: float) -> float:

@@ -781,10 +781,8 @@ def fault_check(options: DrawOptions, request: runner.DrawRequest) -> Callable[[
         return None
     from run import runner
 
-    calibrations = len(request.sauces) * (1 + request.test_line) if request.calibrate else 0
-
     def check(plan: Plan) -> None:
-        durations = [options.cell.squeeze_profile.duration_s] * calibrations
+        durations = [options.cell.squeeze_profile.duration_s] * request.calibration_cycles
         problem = fault_problem(fault, durations + [float(s.t_s[-1]) for s in plan.strokes])
         if problem is not None:
             raise runner.BadRequest(problem + "; nothing was drawn")

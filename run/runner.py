@@ -27,7 +27,7 @@ from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Trial
 from ka.features import liquid_feature
 from ka.plan import Plan, PlanError
 from ka.planner import SauceCurves, plan_drawing, plan_line
-from ka.testline import TEST_LINE_FORM, TEST_LINE_LENGTH_MM, TEST_LINE_WIDTH_MM, CalibrationLine, lay_test_line
+from ka.testline import TEST_LINE_FORM, CalibrationLine, lay_test_line, plan_test_line
 from ka.uncertainty import plan_width_bands, width_band_text
 from run.record import EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_OK, EXIT_REFUSED, RunRecord
 from run.safety import Reachable, SafetyError, require_safe
@@ -93,6 +93,12 @@ class DrawRequest:
     calibrate: bool = False
     test_line: bool = False
     adapt: bool = False
+
+    @property
+    def calibration_cycles(self) -> int:
+        """The squeeze cycles before the drawing's: per sauce the calibration squeeze and
+        its test line, each where asked."""
+        return len(self.sauces) * (1 + self.test_line) if self.calibrate else 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -356,15 +362,10 @@ def sauce_through_test_line(
     when the line cannot be planned or says something implausible, SafetyError when its plan
     fails the checks."""
     try:
-        plan = plan_line(
-            sauce.curves, cfg, length_mm=TEST_LINE_LENGTH_MM, width_mm=TEST_LINE_WIDTH_MM, sauce=sauce.name
-        )
+        plan, cut = plan_test_line(sauce.curves, cfg, sauce.name)
     except PlanError as exc:
         raise RunRefused(f"{sauce.name}: the test line cannot be planned: {exc}") from None
-    if len(plan.strokes) > 1:
-        # More than one squeeze cycle lays: the line is its first cycle's part (the label is
-        # read over the length drawn, ka.curves.stream_label), as fit.evaluate draws it.
-        plan = Plan(plan.sample_hz, plan.strokes[:1])
+    if cut:
         record.log(f"{sauce.name}: the test line is cut to what one squeeze cycle lays")
     require_safe(plan, cfg, hooks.reachable)
     record.write_json(f"test_line_{sauce.name}_plan.json", plan.to_json())
