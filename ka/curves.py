@@ -433,6 +433,39 @@ def stream_label(
     return max(landed_g, 0.0) / density_g_ml / (length_mm / 10.0), float(np.mean(centre))
 
 
+def middle_volume_per_length(
+    landed_ml_cm: float, read_widths_mm: np.ndarray, widths_mm: np.ndarray, vpl_ml_cm: np.ndarray
+) -> float:
+    """The volume per length a stream laid in its middle, where :func:`stream_label` reads its
+    width, ml/cm: its landed volume per length shared out along it by what its read widths need.
+
+    :func:`stream_label`'s volume is the whole stream's, its width the middle's; that pair
+    is one point of the stacking curve only where the stream is even. A line planned with a
+    flow that runs early or late is not (thin in the middle, a heavy end where the flow
+    caught up), and its whole volume over its middle width reads too high. Here the landed
+    volume is spread along the stream in proportion to λ(w(s)), the volume per length that
+    the width read at each mm needs on the curve ``vpl_ml_cm`` (clipped at 0, linear beyond
+    the knots), and the middle's share is returned: the shape comes from the widths, the
+    amount from the scale, and the curve's own scale cancels. An even stream gives
+    ``landed_ml_cm`` back; one whose widths need no volume anywhere, 0.
+
+    Args:
+      landed_ml_cm: the stream's landed volume per length (:func:`stream_label`), ml/cm.
+      read_widths_mm: its width read along the path, one value per mm, mm. [L].
+      widths_mm, vpl_ml_cm: a stacking curve of the sauce (the one the line was planned
+        with), mm and ml/cm. [W].
+    Raises:
+      ValueError: non-finite widths, or a curve :func:`volume_per_length_at` refuses.
+    """
+    w = _as_1d("read_widths_mm", read_widths_mm)
+    need = np.maximum(volume_per_length_at(w, widths_mm, vpl_ml_cm, extrapolate=True), 0.0)
+    lo, hi = STREAM_LABEL_SPAN
+    centre = need[int(lo * w.size) : int(hi * w.size) + 1]
+    if not np.mean(need) > 0:  # nothing visible along it: its middle holds nothing either
+        return 0.0
+    return float(landed_ml_cm * np.mean(centre) / np.mean(need))
+
+
 def stacking_through(
     widths_mm: np.ndarray, vpl_ml_cm: np.ndarray, width_mm: float, volume_per_length_ml_cm: float
 ) -> tuple[np.ndarray, float]:

@@ -5,9 +5,11 @@ A squeeze over the scale measures the flow, never a bead; a line on the plate do
 the calibration squeeze, one 10 cm line at :data:`TEST_LINE_WIDTH_MM` is planned with the
 calibrated curves and drawn on a clean plate standing on the scale (as ``run.collect``'s stacking
 streams are), and its width is read along it (``Cell.measure_widths_mm``: a camera or an
-operator). Its label (:class:`CalibrationLine`) is the width read and the volume per length
-that made it, taken from the scale (``landed``) or from the plan (``planned``); the
-stacking curve is then scaled through that point (``ka.curves.stacking_through``).
+operator). Its label (:class:`CalibrationLine`) is the width read along its middle and the volume per
+length that made it: the mass the scale saw land over the whole line (``landed``), that mass
+shared out along the line by the widths read, the middle's share (``middle``,
+``ka.curves.middle_volume_per_length``), or the plan's (``planned``); the stacking curve is
+then scaled through that point (``ka.curves.stacking_through``).
 
 ``run.draw --calibrate --test-line`` draws it on a cell (after the safety checks, like
 every motion); ``fit.evaluate`` draws it on a copy of a simulated bottle to score it.
@@ -24,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ka.cell import Cell
-from ka.curves import stream_label, volume_per_length_at
+from ka.curves import middle_volume_per_length, stream_label, volume_per_length_at
 from ka.dataset_records import Squeeze
 from ka.plan import Plan, PlannedStroke
 
@@ -38,8 +40,8 @@ if TYPE_CHECKING:  # the planner only where a line is planned
 # and 8 mm 9 points worse.
 TEST_LINE_WIDTH_MM = 15.0
 TEST_LINE_LENGTH_MM = 100.0
-# Where its volume per length is read: the mass the scale saw land, or the plan's.
-TEST_LINE_FORMS = ("landed", "planned")
+# Where its volume per length is read: the mass the scale saw land, its middle's share, or the plan's.
+TEST_LINE_FORMS = ("landed", "middle", "planned")
 # The form run.draw uses: chosen on held-out train liquids of every world (docs/model.md).
 TEST_LINE_FORM = "landed"
 
@@ -55,17 +57,29 @@ class CalibrationLine:
         the width the plan expected).
       target_width_mm: the width it was planned at, mm, or None where a record does not say
         (runs recorded before it was kept).
+      middle_ml_cm: the landed volume's share that the line's middle holds by the widths
+        read along it (``ka.curves.middle_volume_per_length``), ml/cm, or None where a
+        record does not say (runs recorded before it was kept).
     """
 
     width_mm: float
     landed_ml_cm: float
     planned_ml_cm: float
     target_width_mm: float | None = None
+    middle_ml_cm: float | None = None
 
     def volume_per_length_ml_cm(self, form: str) -> float:
-        """The volume per length of ``form`` (one of :data:`TEST_LINE_FORMS`), ml/cm."""
+        """The volume per length of ``form`` (one of :data:`TEST_LINE_FORMS`), ml/cm.
+        Raises ValueError for an unknown form, or ``middle`` on a label without it."""
         if form not in TEST_LINE_FORMS:
             raise ValueError(f"test line form {form!r}: one of {', '.join(TEST_LINE_FORMS)}")
+        if form == "middle":
+            if self.middle_ml_cm is None:
+                raise ValueError(
+                    "the test line's record has no middle_ml_cm (it was recorded before that label was kept); "
+                    "draw the test line again"
+                )
+            return self.middle_ml_cm
         return self.landed_ml_cm if form == "landed" else self.planned_ml_cm
 
     def to_json(self) -> dict[str, float]:
@@ -88,8 +102,14 @@ def read_test_line(path: Path) -> CalibrationLine:
             f"{path}: a test line record needs finite numbers {', '.join(fields)}; give a run's test_line_<sauce>.json"
         )
     width_mm, landed_ml_cm, planned_ml_cm = (float(v) for v in numbers if v is not None)
-    target = _finite(doc.get("target_width_mm"))
-    return CalibrationLine(width_mm, landed_ml_cm, planned_ml_cm, target if target is not None and target > 0 else None)
+    target, middle = _finite(doc.get("target_width_mm")), _finite(doc.get("middle_ml_cm"))
+    return CalibrationLine(
+        width_mm,
+        landed_ml_cm,
+        planned_ml_cm,
+        target if target is not None and target > 0 else None,
+        middle if middle is not None and middle >= 0 else None,
+    )
 
 
 def _finite(value: Any) -> float | None:
@@ -161,4 +181,5 @@ def lay_test_line(
     expected = expected[np.isfinite(expected)]
     planned_w = float(np.mean(expected)) if expected.size else stroke.target_width_mm
     planned = float(volume_per_length_at(planned_w, widths_mm, stacking_ml_cm, extrapolate=True))
-    return LaidLine(CalibrationLine(width, landed, planned, stroke.target_width_mm), record, read_mm)
+    middle = middle_volume_per_length(landed, read_mm, widths_mm, stacking_ml_cm)
+    return LaidLine(CalibrationLine(width, landed, planned, stroke.target_width_mm, middle), record, read_mm)

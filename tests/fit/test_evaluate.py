@@ -3,6 +3,8 @@ the test line of a calibration (a stacking curve put through one drawn line)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -90,6 +92,12 @@ def test_a_test_line_scales_the_curve_and_its_band_through_its_point():
     # Read from the plan, the same line says the curve was right at 10 mm.
     planned = through_test_line(run, lines, "planned")
     np.testing.assert_allclose(planned["predictions"][0].stacking_ml_cm, _prediction(1.0).stacking_ml_cm)
+    # A line that kept its middle's share is read by it; one without it cannot be.
+    middle = [[dataclasses.replace(lines[0][0], middle_ml_cm=1.5 * at_10)]]
+    got = through_test_line({"predictions": [_prediction(1.0)]}, middle, "middle")["predictions"][0]
+    np.testing.assert_allclose(got.stacking_ml_cm, 1.5 * _prediction(1.0).stacking_ml_cm)
+    with pytest.raises(ValueError, match="no middle_ml_cm"):
+        lines[0][0].volume_per_length_ml_cm("middle")
 
 
 def test_two_test_lines_tilt_the_curve_and_its_band_through_both_points():
@@ -151,6 +159,7 @@ def test_a_test_line_planned_with_the_true_curves_reads_the_true_stacking_curve(
         volume_per_length_at(line.width_mm, STACKING_WIDTHS_MM, truth.stacking_ml_cm, extrapolate=True)
     )
     assert line.landed_ml_cm == pytest.approx(true_at_read, rel=0.2)
+    assert line.middle_ml_cm == pytest.approx(true_at_read, rel=0.2)
     assert cell.fill_ml == fill  # drawn on a copy: the trial's bottle is untouched
     laid_ml = line.landed_ml_cm * 10.0  # 10 cm
     assert laid_ml < fill - after.fill_ml < 3.0 * laid_ml  # the copy gave the line (and its ends)

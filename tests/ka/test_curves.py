@@ -301,6 +301,29 @@ def test_a_stream_label_is_the_mass_landed_per_length_and_the_middle_width():
         stream_label(t, mass * np.nan, 2.0, 4.0, 100.0, widths, 1.25)
 
 
+def test_a_streams_middle_gets_the_share_of_its_volume_that_its_widths_need():
+    """An even stream gives its landed volume per length back; one thin in the middle with a
+    heavy end (a flow that came late) gives the middle the share its widths need, which a
+    deposit made along the curve itself recovers exactly."""
+    from ka.curves import middle_volume_per_length, width_at
+
+    lam = 0.01 * STACKING_WIDTHS_MM**1.5
+    even = np.full(101, 12.0)
+    assert middle_volume_per_length(0.3, even, STACKING_WIDTHS_MM, lam) == pytest.approx(0.3)
+    # The true deposit, ml/cm per mm of path: thin in the middle, a lump in the last fifth.
+    laid = np.concatenate([np.full(80, 0.2), np.full(21, 0.8)])
+    read = width_at(laid, STACKING_WIDTHS_MM, lam, extrapolate=True)
+    landed = float(laid.mean())  # what the scale says: the whole line's volume over its length
+    got = middle_volume_per_length(landed, read, STACKING_WIDTHS_MM, lam)
+    assert got == pytest.approx(float(laid[20:81].mean()), rel=1e-6)
+    assert landed > 1.4 * got  # the whole line's label reads the middle far too heavy
+    # The curve's scale cancels: only its shape shares the volume out.
+    assert middle_volume_per_length(landed, read, STACKING_WIDTHS_MM, 3.0 * lam) == pytest.approx(got)
+    assert middle_volume_per_length(0.3, np.zeros(50), STACKING_WIDTHS_MM, lam) == 0.0  # nothing to see
+    with pytest.raises(ValueError, match="NaN"):
+        middle_volume_per_length(0.3, np.full(10, np.nan), STACKING_WIDTHS_MM, lam)
+
+
 def test_a_stacking_curve_is_scaled_through_a_measured_point():
     from ka.curves import STACKING_FACTOR_LIMIT, stacking_through
 
