@@ -272,11 +272,15 @@ def draw_test_line(cell, curves, planner_cell, width_mm: float, density_g_ml: fl
 
 def through_test_line(run: dict, lines: list[list[CalibrationLine] | None], form: str) -> dict:
     """``run`` (a calibrated run) with each trial's stacking curve (and band) put through its
-    test lines (``ka.curves.stacking_through_lines``); a trial without usable lines keeps its
-    curve and is listed in ``no_test_line``."""
-    from ka.curves import stacking_through_lines
+    test lines (``ka.curves.stacking_through_lines``) and, for a form that times the flow
+    (``timed``), its planning flow (and band) delayed by the lines' mean delay
+    (``ka.curves.delayed_flow``); a trial without usable lines keeps its curves and is listed
+    in ``no_test_line``."""
+    from ka.curves import delayed_flow, stacking_through_lines
 
     preds, missing = [], []
+    flows = list(run.get("plan_flows", ()))
+    bands = list(run.get("plan_flow_bands", ()))
     for i, (p, trial_lines) in enumerate(zip(run["predictions"], lines)):
         try:
             if not trial_lines:
@@ -289,7 +293,18 @@ def through_test_line(run: dict, lines: list[list[CalibrationLine] | None], form
             continue
         band = None if p.stacking_band_ml_cm is None else np.asarray(p.stacking_band_ml_cm) * correction.at(p.widths_mm)
         preds.append(dataclasses.replace(p, stacking_ml_cm=lam, stacking_band_ml_cm=band))
-    return {**run, "predictions": preds, "no_test_line": missing}
+        delay = float(np.mean([line.flow_delay_s(form) for line in trial_lines]))
+        if delay != 0.0 and i < len(flows):
+            t_s, q = flows[i]
+            flows[i] = (t_s, delayed_flow(t_s, q, delay))
+            if i < len(bands) and bands[i] is not None:
+                bands[i] = delayed_flow(t_s, bands[i], delay)
+    out = {**run, "predictions": preds, "no_test_line": missing}
+    if "plan_flows" in run:
+        out["plan_flows"] = flows
+    if "plan_flow_bands" in run:
+        out["plan_flow_bands"] = bands
+    return out
 
 
 def split_attributed(name: str) -> tuple[str, str]:

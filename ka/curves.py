@@ -607,6 +607,27 @@ def flow_at(
     return _pchip(x, y)(np.clip(t, x[0], x[-1]))
 
 
+def delayed_flow(flow_t_s: np.ndarray, flow_ml_s: np.ndarray, delay_s: float) -> np.ndarray:
+    """The flow ``flow_ml_s`` as it would be ``delay_s`` later, on the same times, ml/s:
+    q(t − delay) by linear interpolation, 0 before the squeeze starts and the last value
+    held past its end (a negative delay: earlier). A test line's timing
+    (``ka.testline.line_timing``) moves a planning flow so.
+
+    Args:
+      flow_t_s: times, s, strictly increasing, starting at the squeeze's start. Shape [K].
+      flow_ml_s: flow at those times, ml/s. Shape [..., K].
+      delay_s: how much later, s.
+    """
+    x = _increasing("flow_t_s", flow_t_s)
+    y = np.asarray(flow_ml_s, dtype=np.float64)
+    if y.shape[-1:] != x.shape:
+        raise ValueError(f"flow_ml_s must have {x.size} values on its last axis, got shape {y.shape}")
+    t = x - float(delay_s)
+    rows = y.reshape(-1, x.size)
+    out = np.stack([np.interp(t, x, r, left=0.0, right=float(r[-1])) for r in rows])
+    return out.reshape(y.shape)
+
+
 def curve_error(pred_y: np.ndarray, true_y: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
     """The paper's curve error: mean |pred − true| at five evenly spaced points of the x-axis.
 

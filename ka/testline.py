@@ -26,7 +26,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ka.cell import Cell
-from ka.curves import middle_volume_per_length, stream_label, volume_per_length_at
+from ka.curves import (
+    STREAM_LABEL_SPAN,
+    delayed_flow,
+    middle_volume_per_length,
+    stream_label,
+    volume_per_length_at,
+)
 from ka.dataset_records import Squeeze
 from ka.plan import Plan, PlannedStroke
 
@@ -41,9 +47,20 @@ if TYPE_CHECKING:  # the planner only where a line is planned
 TEST_LINE_WIDTH_MM = 15.0
 TEST_LINE_LENGTH_MM = 100.0
 # Where its volume per length is read: the mass the scale saw land, its middle's share, or the plan's.
-TEST_LINE_FORMS = ("landed", "middle", "planned")
+TEST_LINE_FORMS = ("landed", "middle", "timed", "planned")
 # The form run.draw uses: chosen on held-out train liquids of every world (docs/model.md).
 TEST_LINE_FORM = "landed"
+# The 'timed' form also reads when the sauce came out from the widths along the line
+# (line_timing): the planned flow delayed by up to this much either way, s, in these steps, s.
+# A line laid in the rapid close is drawn in about a second; a flow half a second off its
+# timing would have laid most of it off the line.
+FLOW_SHIFT_LIMIT_S = 0.5
+FLOW_SHIFT_STEP_S = 0.01
+# The share of the line whose widths time the flow: past the start blob, short of the stop's.
+TIMING_SPAN = (0.1, 0.95)
+# The flow is laid on a grid this much finer than the plan's samples, so that a fast nozzle
+# (some 2 mm per plan sample) still puts volume into every 1 mm bin.
+_LAY_SUBSAMPLES = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +77,10 @@ class CalibrationLine:
       middle_ml_cm: the landed volume's share that the line's middle holds by the widths
         read along it (``ka.curves.middle_volume_per_length``), ml/cm, or None where a
         record does not say (runs recorded before it was kept).
+      flow_shift_s: how much later the sauce came out than the plan's flow, s, as the widths
+        along the line tell it (:func:`line_timing`), or None (as ``middle_ml_cm``).
+      timed_ml_cm: the volume per length the line's middle holds when the flow is so delayed,
+        ml/cm, or None (as ``middle_ml_cm``).
     """
 
     width_mm: float
@@ -67,20 +88,35 @@ class CalibrationLine:
     planned_ml_cm: float
     target_width_mm: float | None = None
     middle_ml_cm: float | None = None
+    flow_shift_s: float | None = None
+    timed_ml_cm: float | None = None
 
     def volume_per_length_ml_cm(self, form: str) -> float:
         """The volume per length of ``form`` (one of :data:`TEST_LINE_FORMS`), ml/cm.
-        Raises ValueError for an unknown form, or ``middle`` on a label without it."""
+        Raises ValueError for an unknown form, or one a label (an older record) lacks."""
         if form not in TEST_LINE_FORMS:
             raise ValueError(f"test line form {form!r}: one of {', '.join(TEST_LINE_FORMS)}")
-        if form == "middle":
-            if self.middle_ml_cm is None:
-                raise ValueError(
-                    "the test line's record has no middle_ml_cm (it was recorded before that label was kept); "
-                    "draw the test line again"
-                )
-            return self.middle_ml_cm
-        return self.landed_ml_cm if form == "landed" else self.planned_ml_cm
+        value = {
+            "landed": self.landed_ml_cm,
+            "middle": self.middle_ml_cm,
+            "timed": self.timed_ml_cm,
+            "planned": self.planned_ml_cm,
+        }[form]
+        if value is None:
+            raise ValueError(
+                f"the test line's record has no {form}_ml_cm (it was recorded before that label was kept); "
+                "draw the test line again"
+            )
+        return value
+
+    def flow_delay_s(self, form: str) -> float:
+        """How much later than planned the sauce flows, as ``form`` reads the line, s: the
+        line's timing for ``timed``, else 0 (the other forms leave the flow as it is)."""
+        if form != "timed":
+            return 0.0
+        self.volume_per_length_ml_cm(form)  # an older record without the timing is refused
+        assert self.flow_shift_s is not None
+        return self.flow_shift_s
 
     def to_json(self) -> dict[str, float]:
         return {k: round(float(v), 6) for k, v in dataclasses.asdict(self).items() if v is not None}
@@ -102,13 +138,16 @@ def read_test_line(path: Path) -> CalibrationLine:
             f"{path}: a test line record needs finite numbers {', '.join(fields)}; give a run's test_line_<sauce>.json"
         )
     width_mm, landed_ml_cm, planned_ml_cm = (float(v) for v in numbers if v is not None)
-    target, middle = _finite(doc.get("target_width_mm")), _finite(doc.get("middle_ml_cm"))
+    target, middle, timed = (_finite(doc.get(k)) for k in ("target_width_mm", "middle_ml_cm", "timed_ml_cm"))
+    shift = _finite(doc.get("flow_shift_s"))
     return CalibrationLine(
         width_mm,
         landed_ml_cm,
         planned_ml_cm,
         target if target is not None and target > 0 else None,
         middle if middle is not None and middle >= 0 else None,
+        shift if timed is not None and timed >= 0 else None,
+        timed if shift is not None and timed is not None and timed >= 0 else None,
     )
 
 
@@ -182,4 +221,75 @@ def lay_test_line(
     planned_w = float(np.mean(expected)) if expected.size else stroke.target_width_mm
     planned = float(volume_per_length_at(planned_w, widths_mm, stacking_ml_cm, extrapolate=True))
     middle = middle_volume_per_length(landed, read_mm, widths_mm, stacking_ml_cm)
-    return LaidLine(CalibrationLine(width, landed, planned, stroke.target_width_mm, middle), record, read_mm)
+    shift, timed = line_timing(stroke, read_mm, landed, widths_mm, stacking_ml_cm)
+    label = CalibrationLine(width, landed, planned, stroke.target_width_mm, middle, shift, timed)
+    return LaidLine(label, record, read_mm)
+
+
+def laid_profile_ml_cm(stroke: PlannedStroke, delay_s: float, n_mm: int) -> np.ndarray:
+    """The volume per length ``stroke`` would lay along its path if the sauce flowed as its
+    plan says but ``delay_s`` later (``ka.curves.delayed_flow``), one value per mm of path
+    for the first ``n_mm`` mm, ml/cm: what leaves the nozzle from its leaving the start on,
+    binned under the nozzle and averaged over one target width (a bead's width is set by
+    the volume within about one width, as ``ka.planner.predicted_widths_mm`` reads it).
+    Shape [n_mm]."""
+    if stroke.flow_ml_s is None or stroke.t_start_s is None:
+        raise ValueError(f"{stroke.sauce}: the test line's plan does not say its flow or when it draws")
+    t = np.linspace(stroke.t_s[0], stroke.t_s[-1], _LAY_SUBSAMPLES * (stroke.t_s.size - 1) + 1)
+    q = np.interp(t, stroke.t_s, delayed_flow(stroke.t_s, stroke.flow_ml_s, delay_s))
+    seg = np.hypot(np.diff(stroke.x_mm), np.diff(stroke.y_mm))
+    s = np.interp(t, stroke.t_s, np.concatenate([[0.0], np.cumsum(seg)]))
+    laid = t >= stroke.t_start_s
+    dv = q * float(t[1] - t[0])
+    per_mm = np.histogram(s[laid], bins=np.arange(n_mm + 1) - 0.5, weights=dv[laid])[0]
+    k = max(1, int(round(stroke.target_width_mm)))
+    window = np.convolve(np.pad(per_mm, k, mode="edge"), np.ones(k) / k, mode="same")[k:-k]
+    return 10.0 * window
+
+
+def line_timing(
+    stroke: PlannedStroke,
+    read_widths_mm: np.ndarray,
+    landed_ml_cm: float,
+    widths_mm: np.ndarray,
+    stacking_ml_cm: np.ndarray,
+) -> tuple[float, float]:
+    """When the sauce of a test line came out, and what its middle holds then.
+
+    A line laid while the flow rises or falls fast is thin where the flow came late and
+    heavy where it caught up; its widths read along it tell the flow's timing. For each
+    delay d of the planned flow (±:data:`FLOW_SHIFT_LIMIT_S` in :data:`FLOW_SHIFT_STEP_S`),
+    the profile it would lay (:func:`laid_profile_ml_cm`, scaled to the volume the scale saw
+    land) is set beside λ(w(s)), the volume per length each width read needs on the curve
+    it was planned with; the stacking curve's own error is one factor for every width, so
+    the delay whose profile differs from λ(w(s)) by the most nearly constant factor (the least
+    spread of their log ratio over :data:`TIMING_SPAN` of the line) is the line's timing.
+
+    Args:
+      stroke: the test line's planned cycle (its flow and when it draws).
+      read_widths_mm: its width read along the path, one value per mm, mm. [L].
+      landed_ml_cm: its volume per length from the scale (``ka.curves.stream_label``), ml/cm.
+      widths_mm, stacking_ml_cm: the stacking curve it was planned with, mm and ml/cm. [W].
+    Returns:
+      (the delay, s; the volume per length the delayed profile lays in the line's middle,
+      where its width is read (``ka.curves.STREAM_LABEL_SPAN``), ml/cm).
+    """
+    read = np.asarray(read_widths_mm, float)
+    n = read.size
+    need = np.maximum(volume_per_length_at(read, widths_mm, stacking_ml_cm, extrapolate=True), 1e-6)
+    span = slice(int(TIMING_SPAN[0] * n), int(TIMING_SPAN[1] * n) + 1)
+    middle = slice(int(STREAM_LABEL_SPAN[0] * n), int(STREAM_LABEL_SPAN[1] * n) + 1)
+    steps = int(round(FLOW_SHIFT_LIMIT_S / FLOW_SHIFT_STEP_S))
+    best: tuple[float, float, float] | None = None
+    for d in FLOW_SHIFT_STEP_S * np.arange(-steps, steps + 1):
+        laid = laid_profile_ml_cm(stroke, float(d), n)
+        if not laid.sum() > 0:
+            continue
+        laid = laid * landed_ml_cm * n / laid.sum()
+        ratio = np.log(np.maximum(laid[span], 1e-6)) - np.log(need[span])
+        spread = float(np.std(ratio))
+        if best is None or spread < best[0] - 1e-12:
+            best = (spread, float(d), float(np.mean(laid[middle])))
+    if best is None:  # the plan lays nothing at any delay
+        return 0.0, 0.0
+    return best[1], best[2]

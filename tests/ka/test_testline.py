@@ -1,0 +1,58 @@
+"""ka.testline: a test line's labels, and the flow's timing read from its widths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ka.cellconfig import SIM_CELL
+from ka.curves import STACKING_WIDTHS_MM, delayed_flow, width_at
+from ka.planner import SauceCurves
+from ka.testline import CalibrationLine, laid_profile_ml_cm, line_timing, plan_test_line
+
+T_S = np.round(np.arange(0.0, 17.0 + 1e-9, 0.05), 6)
+LAM = 0.002 * STACKING_WIDTHS_MM**1.5
+
+
+def _curves() -> SauceCurves:
+    """A sauce whose flow spikes at the end of the rapid close, as a thick one's does."""
+    q = 0.4 + 3.0 * np.exp(-0.5 * ((T_S - 2.0) / 0.4) ** 2)
+    return SauceCurves(T_S, np.where(T_S < 1.0, 0.0, q), STACKING_WIDTHS_MM, LAM)
+
+
+def test_a_delayed_flow_is_the_same_flow_later():
+    t = np.arange(0.0, 5.0, 0.5)
+    q = np.array([0.0, 0.0, 1.0, 2.0, 3.0, 3.0, 2.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(delayed_flow(t, q, 0.5), [0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 3.0, 2.0, 1.0, 1.0])
+    np.testing.assert_allclose(delayed_flow(t, q, -1.0)[-3:], [1.0, 1.0, 1.0])  # earlier: the end held
+    np.testing.assert_allclose(delayed_flow(t, np.stack([q, 2 * q]), 0.5)[1], 2 * delayed_flow(t, q, 0.5))
+
+
+@pytest.mark.parametrize("delay_s", [-0.12, 0.0, 0.2])
+def test_the_widths_along_a_test_line_tell_how_late_the_sauce_came(delay_s):
+    """A line drawn while the sauce came ``delay_s`` later than planned, on a sauce that
+    needs 1.3 times the predicted volume per length: the widths read along it give the
+    delay back, and the middle's volume per length with it, whatever the curve's error."""
+    plan, _ = plan_test_line(_curves(), SIM_CELL, "spiky", 15.0)
+    stroke = plan.strokes[0]
+    n = int(np.floor(stroke.length_mm)) + 1
+    laid = laid_profile_ml_cm(stroke, delay_s, n)  # what came out, as the line shows it
+    read = width_at(np.maximum(laid, 1e-4), STACKING_WIDTHS_MM, 1.3 * LAM, extrapolate=True)
+    landed = float(laid.mean())
+    got_delay, got_ml_cm = line_timing(stroke, read, landed, STACKING_WIDTHS_MM, LAM)
+    assert got_delay == pytest.approx(delay_s, abs=0.015)
+    assert got_ml_cm == pytest.approx(float(laid[int(0.2 * n) : int(0.8 * n) + 1].mean()), rel=0.05)
+    if delay_s != 0.0:  # an uneven line: its whole volume over its middle width reads otherwise
+        assert abs(landed / got_ml_cm - 1.0) > 0.05
+
+
+def test_a_label_without_a_form_refuses_it():
+    line = CalibrationLine(width_mm=12.0, landed_ml_cm=0.3, planned_ml_cm=0.25)
+    assert line.flow_delay_s("landed") == 0.0 and line.volume_per_length_ml_cm("planned") == 0.25
+    for form in ("middle", "timed"):
+        with pytest.raises(ValueError, match=f"no {form}_ml_cm"):
+            line.volume_per_length_ml_cm(form)
+    with pytest.raises(ValueError, match="no timed_ml_cm"):
+        line.flow_delay_s("timed")
+    timed = CalibrationLine(12.0, 0.3, 0.25, 15.0, 0.28, 0.11, 0.27)
+    assert timed.flow_delay_s("timed") == 0.11 and timed.volume_per_length_ml_cm("timed") == 0.27
