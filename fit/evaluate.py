@@ -293,7 +293,7 @@ def through_test_line(run: dict, lines: list[list[CalibrationLine] | None], form
             continue
         band = None if p.stacking_band_ml_cm is None else np.asarray(p.stacking_band_ml_cm) * correction.at(p.widths_mm)
         preds.append(dataclasses.replace(p, stacking_ml_cm=lam, stacking_band_ml_cm=band))
-        delay = float(np.mean([line.flow_delay_s(form) for line in trial_lines]))
+        delay = float(np.mean([line.delay_for(form) for line in trial_lines]))
         if delay != 0.0 and i < len(flows):
             t_s, q = flows[i]
             flows[i] = (t_s, delayed_flow(t_s, q, delay))

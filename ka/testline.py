@@ -9,7 +9,9 @@ operator). Its label (:class:`CalibrationLine`) is the width read along its midd
 length that made it: the mass the scale saw land over the whole line (``landed``), that mass
 shared out along the line by the widths read, the middle's share (``middle``,
 ``ka.curves.middle_volume_per_length``), or the plan's (``planned``); the stacking curve is
-then scaled through that point (``ka.curves.stacking_through``).
+then scaled through that point (``ka.curves.stacking_through``). The widths along the line
+also tell when the sauce came out (:func:`line_timing`): ``timed`` reads the line as
+``middle`` does and plans with the flow delayed by that much (``ka.curves.delayed_flow``).
 
 ``run.draw --calibrate --test-line`` draws it on a cell (after the safety checks, like
 every motion); ``fit.evaluate`` draws it on a copy of a simulated bottle to score it.
@@ -27,7 +29,6 @@ import numpy as np
 
 from ka.cell import Cell
 from ka.curves import (
-    STREAM_LABEL_SPAN,
     delayed_flow,
     middle_volume_per_length,
     stream_label,
@@ -77,10 +78,8 @@ class CalibrationLine:
       middle_ml_cm: the landed volume's share that the line's middle holds by the widths
         read along it (``ka.curves.middle_volume_per_length``), ml/cm, or None where a
         record does not say (runs recorded before it was kept).
-      flow_shift_s: how much later the sauce came out than the plan's flow, s, as the widths
-        along the line tell it (:func:`line_timing`), or None (as ``middle_ml_cm``).
-      timed_ml_cm: the volume per length the line's middle holds when the flow is so delayed,
-        ml/cm, or None (as ``middle_ml_cm``).
+      flow_delay_s: how much later the sauce came out than the plan's flow said, s, as the
+        widths along the line tell it (:func:`line_timing`), or None (as ``middle_ml_cm``).
     """
 
     width_mm: float
@@ -88,8 +87,7 @@ class CalibrationLine:
     planned_ml_cm: float
     target_width_mm: float | None = None
     middle_ml_cm: float | None = None
-    flow_shift_s: float | None = None
-    timed_ml_cm: float | None = None
+    flow_delay_s: float | None = None
 
     def volume_per_length_ml_cm(self, form: str) -> float:
         """The volume per length of ``form`` (one of :data:`TEST_LINE_FORMS`), ml/cm.
@@ -99,24 +97,24 @@ class CalibrationLine:
         value = {
             "landed": self.landed_ml_cm,
             "middle": self.middle_ml_cm,
-            "timed": self.timed_ml_cm,
+            "timed": self.middle_ml_cm if self.flow_delay_s is not None else None,
             "planned": self.planned_ml_cm,
         }[form]
         if value is None:
+            missing = "middle_ml_cm" + (" and flow_delay_s" if form == "timed" else "")
             raise ValueError(
-                f"the test line's record has no {form}_ml_cm (it was recorded before that label was kept); "
+                f"the test line's record has no {missing} (it was recorded before they were kept); "
                 "draw the test line again"
             )
         return value
 
-    def flow_delay_s(self, form: str) -> float:
+    def delay_for(self, form: str) -> float:
         """How much later than planned the sauce flows, as ``form`` reads the line, s: the
-        line's timing for ``timed``, else 0 (the other forms leave the flow as it is)."""
-        if form != "timed":
-            return 0.0
-        self.volume_per_length_ml_cm(form)  # an older record without the timing is refused
-        assert self.flow_shift_s is not None
-        return self.flow_shift_s
+        line's timing for ``timed`` (which reads its volume per length as ``middle``), else 0
+        (the other forms leave the flow as it is). Raises ValueError as
+        :meth:`volume_per_length_ml_cm`."""
+        self.volume_per_length_ml_cm(form)
+        return float(self.flow_delay_s) if form == "timed" and self.flow_delay_s is not None else 0.0
 
     def to_json(self) -> dict[str, float]:
         return {k: round(float(v), 6) for k, v in dataclasses.asdict(self).items() if v is not None}
@@ -138,16 +136,14 @@ def read_test_line(path: Path) -> CalibrationLine:
             f"{path}: a test line record needs finite numbers {', '.join(fields)}; give a run's test_line_<sauce>.json"
         )
     width_mm, landed_ml_cm, planned_ml_cm = (float(v) for v in numbers if v is not None)
-    target, middle, timed = (_finite(doc.get(k)) for k in ("target_width_mm", "middle_ml_cm", "timed_ml_cm"))
-    shift = _finite(doc.get("flow_shift_s"))
+    target, middle, delay = (_finite(doc.get(k)) for k in ("target_width_mm", "middle_ml_cm", "flow_delay_s"))
     return CalibrationLine(
         width_mm,
         landed_ml_cm,
         planned_ml_cm,
         target if target is not None and target > 0 else None,
         middle if middle is not None and middle >= 0 else None,
-        shift if timed is not None and timed >= 0 else None,
-        timed if shift is not None and timed is not None and timed >= 0 else None,
+        delay,
     )
 
 
@@ -221,8 +217,8 @@ def lay_test_line(
     planned_w = float(np.mean(expected)) if expected.size else stroke.target_width_mm
     planned = float(volume_per_length_at(planned_w, widths_mm, stacking_ml_cm, extrapolate=True))
     middle = middle_volume_per_length(landed, read_mm, widths_mm, stacking_ml_cm)
-    shift, timed = line_timing(stroke, read_mm, landed, widths_mm, stacking_ml_cm)
-    label = CalibrationLine(width, landed, planned, stroke.target_width_mm, middle, shift, timed)
+    delay = line_timing(stroke, read_mm, widths_mm, stacking_ml_cm)
+    label = CalibrationLine(width, landed, planned, stroke.target_width_mm, middle, delay)
     return LaidLine(label, record, read_mm)
 
 
@@ -250,46 +246,40 @@ def laid_profile_ml_cm(stroke: PlannedStroke, delay_s: float, n_mm: int) -> np.n
 def line_timing(
     stroke: PlannedStroke,
     read_widths_mm: np.ndarray,
-    landed_ml_cm: float,
     widths_mm: np.ndarray,
     stacking_ml_cm: np.ndarray,
-) -> tuple[float, float]:
-    """When the sauce of a test line came out, and what its middle holds then.
+) -> float:
+    """How much later than planned the sauce of a test line came out, s.
 
     A line laid while the flow rises or falls fast is thin where the flow came late and
     heavy where it caught up; its widths read along it tell the flow's timing. For each
     delay d of the planned flow (±:data:`FLOW_SHIFT_LIMIT_S` in :data:`FLOW_SHIFT_STEP_S`),
-    the profile it would lay (:func:`laid_profile_ml_cm`, scaled to the volume the scale saw
-    land) is set beside λ(w(s)), the volume per length each width read needs on the curve
-    it was planned with; the stacking curve's own error is one factor for every width, so
-    the delay whose profile differs from λ(w(s)) by the most nearly constant factor (the least
-    spread of their log ratio over :data:`TIMING_SPAN` of the line) is the line's timing.
+    the profile it would lay (:func:`laid_profile_ml_cm`) is set beside λ(w(s)), the volume
+    per length each width read needs on the curve it was planned with. The flow's amount and
+    the stacking curve's error are each one factor along the whole line, so the delay whose
+    profile differs from λ(w(s)) by the most nearly constant factor (the least spread of
+    their log ratio over :data:`TIMING_SPAN` of the line) is the line's timing. The scale is
+    not needed: the widths' shape times the flow, the mass (``middle``) sets the amount.
 
     Args:
       stroke: the test line's planned cycle (its flow and when it draws).
       read_widths_mm: its width read along the path, one value per mm, mm. [L].
-      landed_ml_cm: its volume per length from the scale (``ka.curves.stream_label``), ml/cm.
       widths_mm, stacking_ml_cm: the stacking curve it was planned with, mm and ml/cm. [W].
     Returns:
-      (the delay, s; the volume per length the delayed profile lays in the line's middle,
-      where its width is read (``ka.curves.STREAM_LABEL_SPAN``), ml/cm).
+      the delay, s (0 where the plan lays nothing at any delay).
     """
     read = np.asarray(read_widths_mm, float)
     n = read.size
     need = np.maximum(volume_per_length_at(read, widths_mm, stacking_ml_cm, extrapolate=True), 1e-6)
     span = slice(int(TIMING_SPAN[0] * n), int(TIMING_SPAN[1] * n) + 1)
-    middle = slice(int(STREAM_LABEL_SPAN[0] * n), int(STREAM_LABEL_SPAN[1] * n) + 1)
     steps = int(round(FLOW_SHIFT_LIMIT_S / FLOW_SHIFT_STEP_S))
-    best: tuple[float, float, float] | None = None
+    best: tuple[float, float] | None = None
     for d in FLOW_SHIFT_STEP_S * np.arange(-steps, steps + 1):
         laid = laid_profile_ml_cm(stroke, float(d), n)
         if not laid.sum() > 0:
             continue
-        laid = laid * landed_ml_cm * n / laid.sum()
         ratio = np.log(np.maximum(laid[span], 1e-6)) - np.log(need[span])
         spread = float(np.std(ratio))
         if best is None or spread < best[0] - 1e-12:
-            best = (spread, float(d), float(np.mean(laid[middle])))
-    if best is None:  # the plan lays nothing at any delay
-        return 0.0, 0.0
-    return best[1], best[2]
+            best = (spread, float(d))
+    return 0.0 if best is None else best[1]

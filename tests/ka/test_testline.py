@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ka.cellconfig import SIM_CELL
-from ka.curves import STACKING_WIDTHS_MM, delayed_flow, width_at
+from ka.curves import STACKING_WIDTHS_MM, delayed_flow, middle_volume_per_length, width_at
 from ka.planner import SauceCurves
 from ka.testline import CalibrationLine, laid_profile_ml_cm, line_timing, plan_test_line
 
@@ -32,15 +32,16 @@ def test_a_delayed_flow_is_the_same_flow_later():
 def test_the_widths_along_a_test_line_tell_how_late_the_sauce_came(delay_s):
     """A line drawn while the sauce came ``delay_s`` later than planned, on a sauce that
     needs 1.3 times the predicted volume per length: the widths read along it give the
-    delay back, and the middle's volume per length with it, whatever the curve's error."""
+    delay back whatever the curve's error, and the scale's mass shared out by them the
+    middle's volume per length."""
     plan, _ = plan_test_line(_curves(), SIM_CELL, "spiky", 15.0)
     stroke = plan.strokes[0]
     n = int(np.floor(stroke.length_mm)) + 1
     laid = laid_profile_ml_cm(stroke, delay_s, n)  # what came out, as the line shows it
     read = width_at(np.maximum(laid, 1e-4), STACKING_WIDTHS_MM, 1.3 * LAM, extrapolate=True)
     landed = float(laid.mean())
-    got_delay, got_ml_cm = line_timing(stroke, read, landed, STACKING_WIDTHS_MM, LAM)
-    assert got_delay == pytest.approx(delay_s, abs=0.015)
+    assert line_timing(stroke, read, STACKING_WIDTHS_MM, LAM) == pytest.approx(delay_s, abs=0.015)
+    got_ml_cm = middle_volume_per_length(landed, read, STACKING_WIDTHS_MM, LAM)
     assert got_ml_cm == pytest.approx(float(laid[int(0.2 * n) : int(0.8 * n) + 1].mean()), rel=0.05)
     if delay_s != 0.0:  # an uneven line: its whole volume over its middle width reads otherwise
         assert abs(landed / got_ml_cm - 1.0) > 0.05
@@ -48,11 +49,12 @@ def test_the_widths_along_a_test_line_tell_how_late_the_sauce_came(delay_s):
 
 def test_a_label_without_a_form_refuses_it():
     line = CalibrationLine(width_mm=12.0, landed_ml_cm=0.3, planned_ml_cm=0.25)
-    assert line.flow_delay_s("landed") == 0.0 and line.volume_per_length_ml_cm("planned") == 0.25
+    assert line.delay_for("landed") == 0.0 and line.volume_per_length_ml_cm("planned") == 0.25
     for form in ("middle", "timed"):
-        with pytest.raises(ValueError, match=f"no {form}_ml_cm"):
+        with pytest.raises(ValueError, match="no middle_ml_cm"):
             line.volume_per_length_ml_cm(form)
-    with pytest.raises(ValueError, match="no timed_ml_cm"):
-        line.flow_delay_s("timed")
-    timed = CalibrationLine(12.0, 0.3, 0.25, 15.0, 0.28, 0.11, 0.27)
-    assert timed.flow_delay_s("timed") == 0.11 and timed.volume_per_length_ml_cm("timed") == 0.27
+    with pytest.raises(ValueError, match="no middle_ml_cm and flow_delay_s"):
+        line.delay_for("timed")
+    timed = CalibrationLine(12.0, 0.3, 0.25, 15.0, 0.28, 0.11)
+    assert timed.delay_for("timed") == 0.11 and timed.volume_per_length_ml_cm("timed") == 0.28
+    assert timed.delay_for("middle") == 0.0  # only 'timed' moves the flow
