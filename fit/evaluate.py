@@ -294,12 +294,11 @@ def through_test_line(run: dict, lines: list[list[CalibrationLine] | None], form
         band = None if p.stacking_band_ml_cm is None else np.asarray(p.stacking_band_ml_cm) * correction.at(p.widths_mm)
         preds.append(dataclasses.replace(p, stacking_ml_cm=lam, stacking_band_ml_cm=band))
         delay = float(np.mean([line.delay_for(form) for line in trial_lines]))
-        gain = float(np.mean([line.flow_factor_for(form) for line in trial_lines]))
-        if (delay != 0.0 or gain != 1.0) and i < len(flows):
+        if delay != 0.0 and i < len(flows):
             t_s, q = flows[i]
-            flows[i] = (t_s, gain * delayed_flow(t_s, q, delay))
+            flows[i] = (t_s, delayed_flow(t_s, q, delay))
             if i < len(bands) and bands[i] is not None:
-                bands[i] = gain * delayed_flow(t_s, bands[i], delay)
+                bands[i] = delayed_flow(t_s, bands[i], delay)
     out = {**run, "predictions": preds, "no_test_line": missing}
     if "plan_flows" in run:
         out["plan_flows"] = flows

@@ -80,8 +80,6 @@ class CalibrationLine:
         record does not say (runs recorded before it was kept).
       flow_delay_s: how much later the sauce came out than the plan's flow said, s, as the
         widths along the line tell it (:func:`line_timing`), or None (as ``middle_ml_cm``).
-      flow_factor: how much more came out than the plan's flow so delayed gives over the
-        same time (:func:`window_flow_factor`), -, or None (as ``middle_ml_cm``).
     """
 
     width_mm: float
@@ -90,7 +88,6 @@ class CalibrationLine:
     target_width_mm: float | None = None
     middle_ml_cm: float | None = None
     flow_delay_s: float | None = None
-    flow_factor: float | None = None
 
     def volume_per_length_ml_cm(self, form: str) -> float:
         """The volume per length of ``form`` (one of :data:`TEST_LINE_FORMS`), ml/cm.
@@ -100,22 +97,16 @@ class CalibrationLine:
         value = {
             "landed": self.landed_ml_cm,
             "middle": self.middle_ml_cm,
-            "timed": self.middle_ml_cm if self.flow_delay_s is not None and self.flow_factor is not None else None,
+            "timed": self.middle_ml_cm if self.flow_delay_s is not None else None,
             "planned": self.planned_ml_cm,
         }[form]
         if value is None:
-            missing = "middle_ml_cm" + (", flow_delay_s and flow_factor" if form == "timed" else "")
+            missing = "middle_ml_cm" + (" and flow_delay_s" if form == "timed" else "")
             raise ValueError(
                 f"the test line's record has no {missing} (it was recorded before they were kept); "
                 "draw the test line again"
             )
         return value
-
-    def flow_factor_for(self, form: str) -> float:
-        """By how much ``form`` scales the flow it plans with, -: the line's for ``timed``,
-        else 1. Raises ValueError as :meth:`volume_per_length_ml_cm`."""
-        self.volume_per_length_ml_cm(form)
-        return float(self.flow_factor) if form == "timed" and self.flow_factor is not None else 1.0
 
     def delay_for(self, form: str) -> float:
         """How much later than planned the sauce flows, as ``form`` reads the line, s: the
@@ -145,8 +136,7 @@ def read_test_line(path: Path) -> CalibrationLine:
             f"{path}: a test line record needs finite numbers {', '.join(fields)}; give a run's test_line_<sauce>.json"
         )
     width_mm, landed_ml_cm, planned_ml_cm = (float(v) for v in numbers if v is not None)
-    keys = ("target_width_mm", "middle_ml_cm", "flow_delay_s", "flow_factor")
-    target, middle, delay, factor = (_finite(doc.get(k)) for k in keys)
+    target, middle, delay = (_finite(doc.get(k)) for k in ("target_width_mm", "middle_ml_cm", "flow_delay_s"))
     return CalibrationLine(
         width_mm,
         landed_ml_cm,
@@ -154,7 +144,6 @@ def read_test_line(path: Path) -> CalibrationLine:
         target if target is not None and target > 0 else None,
         middle if middle is not None and middle >= 0 else None,
         delay,
-        factor if factor is not None and factor > 0 else None,
     )
 
 
@@ -229,8 +218,7 @@ def lay_test_line(
     planned = float(volume_per_length_at(planned_w, widths_mm, stacking_ml_cm, extrapolate=True))
     middle = middle_volume_per_length(landed, read_mm, widths_mm, stacking_ml_cm)
     delay = line_timing(stroke, read_mm, widths_mm, stacking_ml_cm)
-    factor = window_flow_factor(stroke, delay, landed * length / 10.0)
-    label = CalibrationLine(width, landed, planned, stroke.target_width_mm, middle, delay, factor)
+    label = CalibrationLine(width, landed, planned, stroke.target_width_mm, middle, delay)
     return LaidLine(label, record, read_mm)
 
 
@@ -295,19 +283,3 @@ def line_timing(
         if best is None or spread < best[0] - 1e-12:
             best = (spread, float(d))
     return 0.0 if best is None else best[1]
-
-
-def window_flow_factor(stroke: PlannedStroke, delay_s: float, landed_ml: float) -> float | None:
-    """How much more sauce a test line laid than its plan's flow, ``delay_s`` later, gives
-    over the time its label is read (the nozzle leaving the start to ``ka.curves.STREAM_SETTLE_S``
-    after it stops), -: ``landed_ml``, the volume the scale saw land then, ml, over that. None
-    where the plan gives nothing then."""
-    from ka.curves import STREAM_SETTLE_S
-
-    if stroke.flow_ml_s is None or stroke.t_start_s is None or stroke.t_stop_s is None:
-        return None
-    q = delayed_flow(stroke.t_s, stroke.flow_ml_s, delay_s)
-    t_end = stroke.t_stop_s + STREAM_SETTLE_S
-    t = np.linspace(stroke.t_start_s, min(t_end, float(stroke.t_s[-1])), 501)
-    planned_ml = float(np.trapezoid(np.interp(t, stroke.t_s, q), t))
-    return landed_ml / planned_ml if planned_ml > 0 else None

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ka.cell import Cell, CellFault, Motion, SensorFault
 from ka.cellconfig import CellConfig
-from ka.curves import FLOW_T_S, delayed_flow, stacking_through
+from ka.curves import FLOW_T_S, stacking_through
 from ka.dataset import save_dataset
 from ka.dataset_records import Dataset, Exploration, Liquid, Squeeze, Trial
 from ka.features import liquid_feature
@@ -118,9 +118,6 @@ class ExploredSauce:
     # The test line the stacking curve was put through (ka.testline), and by what factor.
     test_line: CalibrationLine | None = None
     stacking_factor: float = 1.0
-    # How much later than predicted the sauce flows, s, as the test line timed it (0 without
-    # one): every flow this sauce is planned with is delayed so (ka.curves.delayed_flow).
-    flow_delay_s: float = 0.0
 
 
 # -- exploration --------------------------------------------------------------------------
@@ -204,19 +201,15 @@ def predict_sauce(
 
 
 def flow_for_fill(
-    model: Model,
-    feature: np.ndarray,
-    density_g_ml: float | None,
-    calibration: SauceCalibration | None = None,
-    delay_s: float = 0.0,
+    model: Model, feature: np.ndarray, density_g_ml: float | None, calibration: SauceCalibration | None = None
 ) -> Callable[[float], np.ndarray] | None:
     """Re-predict the flow curve at another fill (:func:`flow_table` at that one fill), with
-    the sauce's ``calibration`` where it has one and ``delay_s`` later. None when the model
-    gives no density to convert volume to mass."""
+    the sauce's ``calibration`` where it has one. None when the model gives no density to
+    convert volume to mass."""
     if density_g_ml is None or not np.isfinite(density_g_ml):
         return None
     rho = float(density_g_ml)
-    return lambda fill_ml: flow_table(model, feature, rho, np.array([fill_ml], float), calibration, delay_s)[0]
+    return lambda fill_ml: flow_table(model, feature, rho, np.array([fill_ml], float), calibration)[0]
 
 
 def explore_sauce(
@@ -284,19 +277,16 @@ def flow_table(
     density_g_ml: float,
     fills_ml: np.ndarray,
     calibration: SauceCalibration | None = None,
-    delay_s: float = 0.0,
 ) -> np.ndarray:
     """The flow on :data:`fit.model.PLAN_FLOW_T_S` at each of ``fills_ml`` (ml), in one
     batched prediction: the same exploration feature with the total mass of each fill (the
-    model reads the fill from the mass), ``delay_s`` later (a test line's timing,
-    ``ka.curves.delayed_flow``): [K, T] ml/s. Between cycles the re-planner reads it
+    model reads the fill from the mass): [K, T] ml/s. Between cycles the re-planner reads it
     instead of calling the model again."""
     from fit.model import PLAN_FLOW_T_S
 
     x = np.repeat(np.asarray(feature, float)[None], len(fills_ml), axis=0)
     x[:, -1] = model.bottle.mass_empty_g + np.maximum(np.asarray(fills_ml, float), 0.0) * density_g_ml
-    flows = np.array([p.flow_ml_s for p in predict_features_with(model, x, PLAN_FLOW_T_S, calibration)], float)
-    return flows if delay_s == 0.0 else delayed_flow(PLAN_FLOW_T_S, flows, delay_s)
+    return np.array([p.flow_ml_s for p in predict_features_with(model, x, PLAN_FLOW_T_S, calibration)], float)
 
 
 def predict_for_planning(
@@ -337,15 +327,13 @@ def calibrated_sauce(model: Model, sauce: ExploredSauce, trial: Trial, density_g
 
 def with_calibration(model: Model, sauce: ExploredSauce, calibrated: ExploredSauce) -> ExploredSauce:
     """``sauce`` (explored again after the calibration) predicted with ``calibrated``'s
-    calibration, its stacking curve through ``calibrated``'s test line and its flow delayed
-    as that line timed it (each where it has one)."""
+    calibration and its stacking curve through ``calibrated``'s test line (each where it has one)."""
     if calibrated.calibration is not None:
         prediction, curves = predict_for_planning(model, sauce.feature, calibrated.calibration)
         sauce = dataclasses.replace(sauce, prediction=prediction, curves=curves, calibration=calibrated.calibration)
     if calibrated.test_line is None:
         return sauce
-    lined = with_stacking_factor(sauce, calibrated.test_line, calibrated.stacking_factor)
-    return with_flow_delay(lined, calibrated.flow_delay_s)
+    return with_stacking_factor(sauce, calibrated.test_line, calibrated.stacking_factor)
 
 
 def with_stacking_factor(sauce: ExploredSauce, line: CalibrationLine, factor: float) -> ExploredSauce:
@@ -403,25 +391,14 @@ def sauce_through_test_line(
 def sauce_through_line(sauce: ExploredSauce, line: CalibrationLine) -> ExploredSauce:
     """``sauce`` with its stacking curve through a test ``line``: its width and the volume
     per length of :data:`ka.testline.TEST_LINE_FORM` (``ka.curves.stacking_through``, which
-    raises ValueError for a line that is not plausible), and its flow delayed as that form
-    reads the line (:meth:`ka.testline.CalibrationLine.delay_for`)."""
+    raises ValueError for a line that is not plausible)."""
     _, factor = stacking_through(
         sauce.curves.widths_mm,
         sauce.curves.stacking_ml_cm,
         line.width_mm,
         line.volume_per_length_ml_cm(TEST_LINE_FORM),
     )
-    return with_flow_delay(with_stacking_factor(sauce, line, factor), line.delay_for(TEST_LINE_FORM))
-
-
-def with_flow_delay(sauce: ExploredSauce, delay_s: float) -> ExploredSauce:
-    """``sauce`` planned with its flow (and band) ``delay_s`` later, s (``ka.curves.delayed_flow``)."""
-    if delay_s == 0.0:
-        return sauce
-    c = sauce.curves
-    band = None if c.flow_band_ml_s is None else delayed_flow(c.flow_t_s, c.flow_band_ml_s, delay_s)
-    curves = dataclasses.replace(c, flow_ml_s=delayed_flow(c.flow_t_s, c.flow_ml_s, delay_s), flow_band_ml_s=band)
-    return dataclasses.replace(sauce, curves=curves, flow_delay_s=sauce.flow_delay_s + delay_s)
+    return with_stacking_factor(sauce, line, factor)
 
 
 def calibration_lines(sauce: ExploredSauce) -> list[str]:
@@ -452,7 +429,7 @@ def line_summary_of(sauce: ExploredSauce) -> str:
     return (
         f"{sauce.name}: test line{planned} came out {line.width_mm:.1f} mm with "
         f"{line.volume_per_length_ml_cm(TEST_LINE_FORM):.3f} ml/cm ({TEST_LINE_FORM}): stacking curve "
-        f"× {sauce.stacking_factor:.2f}" + (f", flow {sauce.flow_delay_s:+.2f} s later" if sauce.flow_delay_s else "")
+        f"× {sauce.stacking_factor:.2f}"
     )
 
 
@@ -493,9 +470,7 @@ def save_calibration(record: RunRecord, cfg: CellConfig, trial: Trial, density_g
 def build_plan(request: DrawRequest, explored: Mapping[str, ExploredSauce], cfg: CellConfig, model: Model) -> Plan:
     """The whole plan for the request, with fill tracking through the model."""
     refill = {
-        name: flow_for_fill(
-            model, s.feature, s.prediction.properties.get("density_g_ml"), s.calibration, s.flow_delay_s
-        )
+        name: flow_for_fill(model, s.feature, s.prediction.properties.get("density_g_ml"), s.calibration)
         for name, s in explored.items()
     }
     flows = {k: v for k, v in refill.items() if v is not None}
@@ -741,7 +716,7 @@ def make_adapter(
             continue
         # The weighed fill may lie above the model's estimate: the table reaches past it.
         fills = np.linspace(0.0, min(1.25 * fill, model.bottle.capacity_ml), 41)
-        refill[name] = table_flow(fills, flow_table(model, s.feature, est, fills, s.calibration, s.flow_delay_s))
+        refill[name] = table_flow(fills, flow_table(model, s.feature, est, fills, s.calibration))
     try:
         return Adapter.for_run(cell, cfg, request, record, explored, refill, rho, hooks.reachable)
     except AdaptationError as exc:

@@ -53,9 +53,8 @@ def test_a_label_without_a_form_refuses_it():
     for form in ("middle", "timed"):
         with pytest.raises(ValueError, match="no middle_ml_cm"):
             line.volume_per_length_ml_cm(form)
-    with pytest.raises(ValueError, match="no middle_ml_cm, flow_delay_s and flow_factor"):
+    with pytest.raises(ValueError, match="no middle_ml_cm and flow_delay_s"):
         line.delay_for("timed")
-    timed = CalibrationLine(12.0, 0.3, 0.25, 15.0, 0.28, 0.11, 0.9)
+    timed = CalibrationLine(12.0, 0.3, 0.25, 15.0, 0.28, 0.11)
     assert timed.delay_for("timed") == 0.11 and timed.volume_per_length_ml_cm("timed") == 0.28
-    assert timed.flow_factor_for("timed") == 0.9
-    assert timed.delay_for("middle") == 0.0 and timed.flow_factor_for("landed") == 1.0  # only 'timed' moves the flow
+    assert timed.delay_for("middle") == 0.0  # only 'timed' moves the flow
