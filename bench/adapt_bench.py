@@ -4,7 +4,7 @@ cell's noise-free widths, and the fill estimate at the end against the true fill
 
     python bench/adapt_bench.py [--drawing data/drawings/spiral.svg] [--width-mm 10]
                                 [--fill-ml 400] [--seed 0] [--sauces a,b] [--out PATH]
-                                [--calibrate [--test-line]]
+                                [--calibrate [--test-line [--test-line-form middle]]]
 
 Each run is the runner's (``run.runner.execute``) on a fresh ``SimCell`` of the reference
 world with the shipped model: explore, plan, draw — with ``adapt`` the bottle is weighed at
@@ -137,15 +137,27 @@ def main(argv: list[str] | None = None) -> int:
         "--calibrate", action="store_true", help="both modes calibrate each sauce on a squeeze over the scale first"
     )
     p.add_argument("--test-line", action="store_true", help="with --calibrate: and on one test line (ka.testline)")
+    p.add_argument(
+        "--test-line-form",
+        default=None,
+        help="with --test-line: read the line's volume per length so (landed or middle; default the runner's, "
+        "ka.testline.TEST_LINE_FORM), for comparing the forms in a drawing",
+    )
     args = p.parse_args(argv)
     if args.test_line and not args.calibrate:
         p.error("--test-line: with --calibrate")
+    if args.test_line_form is not None:
+        if not args.test_line or args.test_line_form not in ("landed", "middle"):
+            p.error("--test-line-form: landed or middle, with --test-line (the runner reads no flow delay)")
+        runner.TEST_LINE_FORM = args.test_line_form
     if args.drift_log_sd is not None:
         import ka.adapt
 
         ka.adapt.DRIFT_LOG_SD_PER_CYCLE = args.drift_log_sd
     calibrated = (
-        " after a calibration squeeze" + (" and a test line" if args.test_line else "") if args.calibrate else ""
+        " after a calibration squeeze" + (f" and a test line ({runner.TEST_LINE_FORM})" if args.test_line else "")
+        if args.calibrate
+        else ""
     )
     header = benchmeta.start(
         args.out.stem if args.out is not None else "adapt_bench",

@@ -47,9 +47,12 @@ if TYPE_CHECKING:  # the planner only where a line is planned
 # and 8 mm 9 points worse.
 TEST_LINE_WIDTH_MM = 15.0
 TEST_LINE_LENGTH_MM = 100.0
-# Where its volume per length is read: the mass the scale saw land, its middle's share, or the plan's.
+# Where its volume per length is read: the mass the scale saw land, its middle's share, the
+# middle's share with the flow delayed as the line timed it, or the plan's.
 TEST_LINE_FORMS = ("landed", "middle", "timed", "planned")
-# The form run.draw uses: chosen on held-out train liquids of every world (docs/model.md).
+# The form run.draw uses: chosen on held-out train liquids of every world (docs/model.md, "What
+# the scale's mass stands for"). The runner reads only a volume per length: 'timed' also moves
+# the flow, which only fit.evaluate does (it drew worse there, so it was not wired in).
 TEST_LINE_FORM = "landed"
 # The 'timed' form also reads when the sauce came out from the widths along the line
 # (line_timing): the planned flow delayed by up to this much either way, s, in these steps, s.
