@@ -173,6 +173,15 @@ class FitConfig:
     # on every world: 51.2 / 45.5 / 40.3 against 62.2 / 49.5 / 71.4 %, 65.0 / 23.5 / 67.6
     # against 108.5 / 51.5 / 88.3 %. The contract's 1 s knots stay the measured flow (predict_outflow).
     plan_outflow: bool = True
+    # The planning flow (not the contract's knots) averaged over a Gaussian of this standard
+    # deviation in time, s; 0: off. A line laid in the rapid close follows the flow's spike
+    # (sriracha's calibrated flow: 8.7 ml/s two seconds in, the nozzle at up to 196 mm/s), and a
+    # sauce that comes out 0.1 s later than the model says (test lines read such delays,
+    # docs/model.md "What the scale's mass stands for") then lays a thin middle and a heavy
+    # end. If the true flow is the predicted one at an uncertain delay, the speed that lays
+    # the target volume per length on average is the predicted flow averaged over that
+    # delay's spread, not the flow itself.
+    plan_flow_blur_s: float = 0.0
     # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
     # residual correction there. Off: on the held-out train liquids the flow curves were
     # 0.098 / 0.108 / 0.102 against 0.110 / 0.100 / 0.104 ml/s off the truth, worse on

@@ -432,6 +432,7 @@ def physics_flow_at(
     physics_grid_ml_s: np.ndarray,
     dt_s: float,
     outflow_grid_ml_s: np.ndarray | None = None,
+    blur_s: float = 0.0,
 ) -> np.ndarray:
     """The grey-box flow at times ``flow_t_s`` (s) [T]: the physics' measured flow on its
     integration grid (step ``dt_s``) [n, G] plus the residual correction, learned at the
@@ -439,12 +440,21 @@ def physics_flow_at(
     flow there), interpolated linearly between them (it is smooth and bounded; the physics
     carries the fast onset of the flow that 1 s knots cannot show). With
     ``outflow_grid_ml_s`` [n, G] the correction is added to the physics' outflow instead
-    (the flow that leaves the nozzle, not the scale's lagged reading of it). ml/s, [n, T]."""
+    (the flow that leaves the nozzle, not the scale's lagged reading of it). With ``blur_s``
+    > 0 the physics' flow is first averaged over a Gaussian of that standard deviation in
+    time, s (nothing flows before the squeeze; :class:`fit.greybox_fit.FitConfig`'s ``plan_flow_blur_s`` says why).
+    ml/s, [n, T]."""
     from physics.nozzle import grid_index
 
     grid = np.asarray(physics_grid_ml_s, dtype=float)
     residual = np.asarray(knots_ml_s, dtype=float) - grid[:, grid_index(FLOW_T_S, grid.shape[1], dt_s)]
     base = grid if outflow_grid_ml_s is None else np.asarray(outflow_grid_ml_s, dtype=float)
+    if blur_s > 0:
+        from scipy.ndimage import gaussian_filter1d
+
+        pad = int(np.ceil(4 * blur_s / dt_s))
+        before = np.pad(base, ((0, 0), (pad, 0)))  # zeros: the squeeze had not started
+        base = gaussian_filter1d(before, blur_s / dt_s, axis=1, mode="nearest")[:, pad:]
     # The nearest grid point of each time taken in float32, as the compiled fine grid always
     # was: a time half-way between two points (0.05 s on the 0.02 s grid) rounds as it did,
     # so plans stay as they were.
@@ -487,6 +497,7 @@ class GreyBoxModel:
         average_stacking = bool(fit_doc.get("predictive_stacking", False))
         # FitConfig.plan_outflow; a model fitted before the option plans as it did.
         self.plans_outflow = bool(fit_doc.get("plan_outflow", False))
+        self.plan_blur_s = float(fit_doc.get("plan_flow_blur_s", 0.0))  # FitConfig.plan_flow_blur_s
         self.predicts_outflow = bool(fit_doc.get("predict_outflow", False))
 
         def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array, raw=None) -> tuple:
@@ -558,7 +569,12 @@ class GreyBoxModel:
                 q = np.asarray(q) + np.asarray(outflow)[:, at] - np.asarray(q_grid)[:, at]
             return _predictions(q, lam, props)
         fine = physics_flow_at(
-            grid, np.asarray(q), np.asarray(q_grid), DT_S, np.asarray(outflow) if self.plans_outflow else None
+            grid,
+            np.asarray(q),
+            np.asarray(q_grid),
+            DT_S,
+            np.asarray(outflow) if self.plans_outflow else None,
+            self.plan_blur_s,
         )
         return _predictions(fine, lam, props, flow_t_s=grid)
 

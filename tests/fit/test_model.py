@@ -304,3 +304,26 @@ def test_the_planner_can_read_the_outflow_instead_of_the_scale(shipped):
     np.testing.assert_array_equal(planned.predict_features(x)[0].flow_ml_s, knots)
     knot_at = nozzle.grid_index(FLOW_T_S, lead.size)
     np.testing.assert_allclose(predicted.predict_features(x)[0].flow_ml_s, knots + lead[knot_at], atol=1e-4)
+
+
+def test_the_planning_flow_can_be_averaged_over_an_uncertain_delay(shipped):
+    """``plan_flow_blur_s``: the planner's fine flow averaged over a Gaussian in time keeps
+    the volume it gives, lowers the spike of the rapid close, starts no earlier than a
+    blur's reach before the flow does, and leaves the contract's knots as they were."""
+    from fit.model import PLAN_FLOW_T_S, GreyBoxModel
+
+    doc = dict(shipped.config.document)
+    models = {}
+    for blur in (0.0, 0.2):
+        doc["fit"] = {**doc["fit"], "plan_flow_blur_s": blur}
+        models[blur] = GreyBoxModel(shipped.params, ModelConfig.from_document(doc, "test"))
+    x = shipped.normaliser.mean[None]
+    sharp, blurred = (models[b].predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s for b in (0.0, 0.2))
+    dt = float(PLAN_FLOW_T_S[1] - PLAN_FLOW_T_S[0])
+    assert blurred.sum() * dt == pytest.approx(sharp.sum() * dt, rel=0.01)
+    assert blurred.max() < 0.9 * sharp.max()
+    first = PLAN_FLOW_T_S[np.argmax(sharp > 1e-3)]
+    assert PLAN_FLOW_T_S[np.argmax(blurred > 1e-3)] >= first - 4 * 0.2 - 1e-9
+    np.testing.assert_array_equal(
+        models[0.2].predict_features(x)[0].flow_ml_s, models[0.0].predict_features(x)[0].flow_ml_s
+    )
