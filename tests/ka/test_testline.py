@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -58,3 +60,15 @@ def test_a_label_without_a_form_refuses_it():
     timed = CalibrationLine(12.0, 0.3, 0.25, 15.0, 0.28, 0.11)
     assert timed.delay_for("timed") == 0.11 and timed.volume_per_length_ml_cm("timed") == 0.28
     assert timed.delay_for("middle") == 0.0  # only 'timed' moves the flow
+
+
+def test_a_recorded_label_reads_back_as_written(tmp_path):
+    from ka.testline import read_test_line
+
+    line = CalibrationLine(12.0, 0.3, 0.25, 15.0, 0.28, -0.07)
+    path = tmp_path / "test_line_x.json"
+    path.write_text(json.dumps({**line.to_json(), "form": "landed", "used": True}))
+    assert read_test_line(path) == line
+    older = CalibrationLine(12.0, 0.3, 0.25)  # a record from before the middle and the delay were kept
+    path.write_text(json.dumps(older.to_json()))
+    assert read_test_line(path) == older
