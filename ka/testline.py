@@ -58,8 +58,8 @@ TEST_LINE_FORM = "landed"
 # (line_timing): the planned flow delayed by up to this much either way, s, in these steps, s.
 # A line laid in the rapid close is drawn in about a second; a flow half a second off its
 # timing would have laid most of it off the line.
-FLOW_SHIFT_LIMIT_S = 0.5
-FLOW_SHIFT_STEP_S = 0.01
+FLOW_DELAY_LIMIT_S = 0.5
+FLOW_DELAY_STEP_S = 0.01
 # The share of the line whose widths time the flow: past the start blob, short of the stop's.
 TIMING_SPAN = (0.1, 0.95)
 # The flow is laid on a grid this much finer than the plan's samples, so that a fast nozzle
@@ -220,7 +220,8 @@ def lay_test_line(
     planned_w = float(np.mean(expected)) if expected.size else stroke.target_width_mm
     planned = float(volume_per_length_at(planned_w, widths_mm, stacking_ml_cm, extrapolate=True))
     middle = middle_volume_per_length(landed, read_mm, widths_mm, stacking_ml_cm)
-    delay = line_timing(stroke, read_mm, widths_mm, stacking_ml_cm)
+    # A plan read back without its flow cannot be timed; the other labels still stand.
+    delay = None if stroke.flow_ml_s is None else line_timing(stroke, read_mm, widths_mm, stacking_ml_cm)
     label = CalibrationLine(width, landed, planned, stroke.target_width_mm, middle, delay)
     return LaidLine(label, record, read_mm)
 
@@ -256,7 +257,7 @@ def line_timing(
 
     A line laid while the flow rises or falls fast is thin where the flow came late and
     heavy where it caught up; its widths read along it tell the flow's timing. For each
-    delay d of the planned flow (±:data:`FLOW_SHIFT_LIMIT_S` in :data:`FLOW_SHIFT_STEP_S`),
+    delay d of the planned flow (±:data:`FLOW_DELAY_LIMIT_S` in :data:`FLOW_DELAY_STEP_S`),
     the profile it would lay (:func:`laid_profile_ml_cm`) is set beside λ(w(s)), the volume
     per length each width read needs on the curve it was planned with. The flow's amount and
     the stacking curve's error are each one factor along the whole line, so the delay whose
@@ -275,9 +276,9 @@ def line_timing(
     n = read.size
     need = np.maximum(volume_per_length_at(read, widths_mm, stacking_ml_cm, extrapolate=True), 1e-6)
     span = slice(int(TIMING_SPAN[0] * n), int(TIMING_SPAN[1] * n) + 1)
-    steps = int(round(FLOW_SHIFT_LIMIT_S / FLOW_SHIFT_STEP_S))
+    steps = int(round(FLOW_DELAY_LIMIT_S / FLOW_DELAY_STEP_S))
     best: tuple[float, float] | None = None
-    for d in FLOW_SHIFT_STEP_S * np.arange(-steps, steps + 1):
+    for d in FLOW_DELAY_STEP_S * np.arange(-steps, steps + 1):
         laid = laid_profile_ml_cm(stroke, float(d), n)
         if not laid.sum() > 0:
             continue
