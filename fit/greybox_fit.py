@@ -180,7 +180,11 @@ class FitConfig:
     # docs/model.md "What the scale's mass stands for") then lays a thin middle and a heavy
     # end. If the true flow is the predicted one at an uncertain delay, the speed that lays
     # the target volume per length on average is the predicted flow averaged over that
-    # delay's spread, not the flow itself.
+    # delay's spread, not the flow itself. Off: on the held-out train liquids (three folds,
+    # worlds_selection.json) 0.1 s drew the calibrated lines with a test line 14.1 / 16.1 /
+    # 16.1 % off (another fill 18.4 / 20.3 / 21.9) against 14.7 / 17.9 / 16.6 (18.8 / 18.6 /
+    # 21.8), 0.2 s 15.1 / 20.2 / 16.3 (18.2 / 19.8 / 20.7); open loop 48.4 / 42.2 / 46.9 and
+    # 48.3 / 43.2 / 46.4 against 48.3 / 41.3 / 46.7 %: within a third of a point on the mean.
     plan_flow_blur_s: float = 0.0
     # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
     # residual correction there. Off: on the held-out train liquids the flow curves were
