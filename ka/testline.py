@@ -54,6 +54,11 @@ TEST_LINE_FORMS = ("landed", "middle", "timed", "planned")
 # the scale's mass stands for"). The runner reads only a volume per length: 'timed' also moves
 # the flow, which only fit.evaluate does (it drew worse there, so it was not wired in).
 TEST_LINE_FORM = "landed"
+# A line whose whole mass per length (landed) and middle's share (middle) differ by more than
+# this ratio either way came out uneven (a flow early or late against the plan), and its
+# landed label may mislead: sriracha's line in the adapt bench read 1.34 and drew the spiral
+# 54-59 % off (docs/model.md, "What the scale's mass stands for"). The run says so.
+UNEVEN_LINE_RATIO = 1.2
 # The 'timed' form also reads when the sauce came out from the widths along the line
 # (line_timing): the planned flow delayed by up to this much either way, s, in these steps, s.
 # A line laid in the rapid close is drawn in about a second; a flow half a second off its
@@ -110,6 +115,21 @@ class CalibrationLine:
                 "draw the test line again"
             )
         return value
+
+    def uneven_note(self, sauce: str) -> str | None:
+        """A warning for ``sauce``'s summary where the line came out uneven (its landed and
+        middle readings :data:`UNEVEN_LINE_RATIO` or more apart), else None."""
+        middle = self.middle_ml_cm
+        if middle is None or not middle > 0 or not self.landed_ml_cm > 0:
+            return None
+        ratio = self.landed_ml_cm / middle
+        if 1.0 / UNEVEN_LINE_RATIO < ratio < UNEVEN_LINE_RATIO:
+            return None
+        return (
+            f"warning: {sauce}'s test line came out uneven: its middle holds {middle:.3f} ml/cm of the "
+            f"{self.landed_ml_cm:.3f} it laid over its length (the sauce came out earlier or later than "
+            "planned), so its stacking factor may mislead; look at the line before you confirm"
+        )
 
     def delay_for(self, form: str) -> float:
         """How much later than planned the sauce flows, as ``form`` reads the line, s: the

@@ -404,7 +404,9 @@ def sauce_through_line(sauce: ExploredSauce, line: CalibrationLine) -> ExploredS
 def calibration_lines(sauce: ExploredSauce) -> list[str]:
     """The summary's before → after of a calibrated sauce and its test line (nothing for an
     uncalibrated one)."""
-    lines = [] if sauce.test_line is None else [line_summary_of(sauce)]
+    line = sauce.test_line
+    note = None if line is None else line.uneven_note(sauce.name)
+    lines = [] if line is None else [line_summary_of(sauce)] + ([note] if note is not None else [])
     c = sauce.calibration
     if c is None:
         return lines

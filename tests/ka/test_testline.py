@@ -72,3 +72,12 @@ def test_a_recorded_label_reads_back_as_written(tmp_path):
     older = CalibrationLine(12.0, 0.3, 0.25)  # a record from before the middle and the delay were kept
     path.write_text(json.dumps(older.to_json()))
     assert read_test_line(path) == older
+
+
+def test_an_uneven_line_is_named_and_an_even_one_is_not():
+    even = CalibrationLine(12.0, 0.30, 0.25, 15.0, 0.28)
+    assert even.uneven_note("ketchup") is None
+    assert CalibrationLine(12.0, 0.30, 0.25).uneven_note("ketchup") is None  # an older record: nothing to tell
+    for middle in (0.2, 0.4):  # a third short, a third over
+        note = CalibrationLine(12.0, 0.30, 0.25, 15.0, middle).uneven_note("ketchup")
+        assert note is not None and note.startswith("warning: ketchup's test line came out uneven")

@@ -159,7 +159,14 @@ def test_plan_only_through_a_recorded_test_line(shared_model, recorded, tmp_path
     assert laid_ml_cm(lined) == pytest.approx(factor * laid_ml_cm(plain), rel=0.02)
     label.write_text(json.dumps({**json.loads(label.read_text()), "target_width_mm": 12.5}))
     assert _draw([*line, "--out", str(tmp_path / "again.json"), "--test-line-from", str(label)]) == 0
-    assert "maple_syrup: test line planned at 12.5 mm came out 10.0 mm" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "maple_syrup: test line planned at 12.5 mm came out 10.0 mm" in out and "uneven" not in out
+    # A line whose middle holds far less than its whole mass per length is said to be uneven.
+    label.write_text(json.dumps({**json.loads(label.read_text()), "middle_ml_cm": 0.2}))
+    assert _draw([*line, "--out", str(tmp_path / "uneven.json"), "--test-line-from", str(label)]) == 0
+    assert "warning: maple_syrup's test line came out uneven: its middle holds 0.200 ml/cm of the 0.300" in (
+        capsys.readouterr().out
+    )
 
 
 @pytest.mark.parametrize(
