@@ -394,6 +394,15 @@ def width_at(
 # ends are the start and stop blobs).
 STREAM_SETTLE_S = 0.5
 STREAM_LABEL_SPAN = (0.2, 0.8)
+
+
+def path_share(share: tuple[float, float], n: int) -> slice:
+    """The samples of a reading taken along a path, one per mm ([n]), that lie in ``share``
+    (its start and end as fractions of the path): the one rule every label reads a middle by."""
+    lo, hi = share
+    return slice(int(lo * n), int(hi * n) + 1)
+
+
 # The most a test line may move a predicted stacking curve (factor, either way): beyond it
 # the line, not the prediction, is suspect (a broken stream, a misread width).
 STACKING_FACTOR_LIMIT = 4.0
@@ -428,8 +437,7 @@ def stream_label(
     t, m = _as_1d("scale_t_s", scale_t_s, 2), _as_1d("scale_mass_g", scale_mass_g, 2)
     landed_g = float(np.interp(t_stop_s + STREAM_SETTLE_S, t, m) - np.interp(t_start_s, t, m))
     w = _as_1d("widths_mm", widths_mm)
-    lo, hi = STREAM_LABEL_SPAN
-    centre = w[int(lo * w.size) : int(hi * w.size) + 1]
+    centre = w[path_share(STREAM_LABEL_SPAN, w.size)]
     return max(landed_g, 0.0) / density_g_ml / (length_mm / 10.0), float(np.mean(centre))
 
 
@@ -459,8 +467,7 @@ def middle_volume_per_length(
     """
     w = _as_1d("read_widths_mm", read_widths_mm)
     need = np.maximum(volume_per_length_at(w, widths_mm, vpl_ml_cm, extrapolate=True), 0.0)
-    lo, hi = STREAM_LABEL_SPAN
-    centre = need[int(lo * w.size) : int(hi * w.size) + 1]
+    centre = need[path_share(STREAM_LABEL_SPAN, w.size)]
     if not np.mean(need) > 0:  # nothing visible along it: its middle holds nothing either
         return 0.0
     return float(landed_ml_cm * np.mean(centre) / np.mean(need))

@@ -31,6 +31,7 @@ from ka.cell import Cell
 from ka.curves import (
     delayed_flow,
     middle_volume_per_length,
+    path_share,
     stream_label,
     volume_per_length_at,
 )
@@ -295,7 +296,7 @@ def line_timing(
     read = np.asarray(read_widths_mm, float)
     n = read.size
     need = np.maximum(volume_per_length_at(read, widths_mm, stacking_ml_cm, extrapolate=True), 1e-6)
-    span = slice(int(TIMING_SPAN[0] * n), int(TIMING_SPAN[1] * n) + 1)
+    span = path_share(TIMING_SPAN, n)
     steps = int(round(FLOW_DELAY_LIMIT_S / FLOW_DELAY_STEP_S))
     best: tuple[float, float] | None = None
     for d in FLOW_DELAY_STEP_S * np.arange(-steps, steps + 1):

@@ -405,8 +405,10 @@ def calibration_lines(sauce: ExploredSauce) -> list[str]:
     """The summary's before → after of a calibrated sauce and its test line (nothing for an
     uncalibrated one)."""
     line = sauce.test_line
+    lines = [] if line is None else [line_summary_of(sauce)]
     note = None if line is None else line.uneven_note(sauce.name)
-    lines = [] if line is None else [line_summary_of(sauce)] + ([note] if note is not None else [])
+    if note is not None:
+        lines.append(note)
     c = sauce.calibration
     if c is None:
         return lines
