@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy.interpolate import BSpline, PchipInterpolator, make_smoothing_spline
-from scipy.optimize import isotonic_regression
+from scipy.optimize import isotonic_regression, minimize_scalar
 
 # Flow-curve knot times, s: every second of the 17 s squeeze (DATA_FORMAT.md §2). Shape [18].
 FLOW_T_S = np.arange(18.0)
@@ -72,35 +72,56 @@ def _floor_lam(t: np.ndarray) -> float:
     return FLOW_MIN_BANDWIDTH_S**4 / float(np.median(np.diff(t)))
 
 
-def _rss(spline, t: np.ndarray, m: np.ndarray) -> float:
-    return float(np.sum((spline(t) - m) ** 2))
+def _roughness_factor(t: np.ndarray) -> np.ndarray:
+    """M with M Mᵀ = K, the roughness matrix of the cubic smoothing spline at sample times
+    ``t`` [S]: the spline's values at the samples are (I + λK)⁻¹ y, the minimiser of
+    Σ(y − f)² + λ∫f''² (Green & Silverman 1994, §2.1: K = Q R⁻¹ Qᵀ, Q [S, S-2] the second
+    divided differences, R [S-2, S-2] tridiagonal). M = Q L⁻ᵀ with R = L Lᵀ. Shape [S, S-2]."""
+    h = np.diff(t)
+    j = np.arange(t.size - 2)
+    q = np.zeros((t.size, t.size - 2))
+    q[j, j] = 1.0 / h[:-1]
+    q[j + 1, j] = -1.0 / h[:-1] - 1.0 / h[1:]
+    q[j + 2, j] = 1.0 / h[1:]
+    r = np.diag((h[:-1] + h[1:]) / 3.0) + np.diag(h[1:-1] / 6.0, 1) + np.diag(h[1:-1] / 6.0, -1)
+    return np.linalg.solve(np.linalg.cholesky(r), q.T).T
+
+
+def _gcv_lam(t: np.ndarray, y: np.ndarray) -> float:
+    """The λ that generalised cross-validation picks for the cubic smoothing spline of ``y``
+    [S] at ``t`` [S]: the minimiser of n·RSS(λ) / (n − tr A(λ))² over scipy's own interval
+    (0, n), by the same bounded Brent search as ``make_smoothing_spline(lam=None)``.
+
+    Why not scipy's: its GCV inverts a banded matrix element by element in Python, 70 ms a
+    5 Hz squeeze record, which was 18 of the 20 s ``fit.data.trial_arrays`` took on 420
+    trials. Here K = U diag(d) Uᵀ once (an SVD of :func:`_roughness_factor`), after which
+    each λ costs O(S): A(λ) = (I + λK)⁻¹ shrinks the component zᵢ = (Uᵀy)ᵢ by 1/(1 + λdᵢ),
+    and K's two null directions (the straight lines) pass unshrunk. The same λ as scipy's
+    to ~1e-9 (tests/ka/test_curves.py)."""
+    u, s, _ = np.linalg.svd(_roughness_factor(t), full_matrices=False)
+    d, z, n = s**2, u.T @ y, t.size
+
+    def gcv(lam: float) -> float:
+        rss = float(np.sum((lam * d / (1.0 + lam * d) * z) ** 2))
+        trace = 2.0 + float(np.sum(1.0 / (1.0 + lam * d)))
+        return n * rss / (n - trace) ** 2
+
+    return float(minimize_scalar(gcv, bounds=(0.0, n), method="bounded").x)
 
 
 @functools.lru_cache(maxsize=1024)
 def _smoothing_of_bytes(t: bytes, m: bytes) -> tuple[BSpline, float]:
     tt, mm = np.frombuffer(t, np.float64).copy(), np.frombuffer(m, np.float64).copy()
-    gcv = make_smoothing_spline(tt, mm)
-    floor_lam = _floor_lam(tt)
-    floor = make_smoothing_spline(tt, mm, lam=floor_lam)
-    if _rss(gcv, tt, mm) < _rss(floor, tt, mm):
-        return floor, floor_lam
-    # scipy does not return the λ that GCV picked. The minimiser of Σ(y - f)² + λ∫(f'')²
-    # has a third derivative that jumps by (y_i - f(x_i))/λ at each sample x_i, so
-    # λ = Σ r² / Σ r·jump (exact to rounding; tests/ka/test_curves.py).
-    residual = mm - gcv(tt)
-    third = gcv.derivative(3)(0.5 * (tt[1:] + tt[:-1]))
-    jump = np.concatenate([third[:1], np.diff(third), -third[-1:]])
-    return gcv, float(np.sum(residual**2) / np.sum(residual * jump))
+    lam = max(_gcv_lam(tt, mm), _floor_lam(tt))
+    return make_smoothing_spline(tt, mm, lam=lam), lam
 
 
 def _smoothed_mass(t: np.ndarray, m: np.ndarray) -> tuple[BSpline, float]:
     """Cubic smoothing spline of scale mass, g, against time, s (a scipy BSpline), and its λ.
 
-    λ by generalised cross-validation (``make_smoothing_spline(lam=None)``), floored at
-    the λ of :data:`FLOW_MIN_BANDWIDTH_S`. The residual sum of squares grows with λ, so
-    a GCV fit with a smaller residual than the floor fit has a λ below the floor.
-    Remembered by value: a fit reads each record's curve and then its operator
-    (:func:`measured_flow_operator`), and GCV is most of the time of both.
+    λ by generalised cross-validation (:func:`_gcv_lam`, scipy's criterion), floored at
+    the λ of :data:`FLOW_MIN_BANDWIDTH_S`. Remembered by value: a fit reads each record's
+    curve and then its operator (:func:`measured_flow_operator`) with the same smoothing.
     """
     t64, m64 = np.ascontiguousarray(t, np.float64), np.ascontiguousarray(m, np.float64)
     return _smoothing_of_bytes(t64.tobytes(), m64.tobytes())
