@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +38,8 @@ from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM
 from ka.features import feature_matrices
 from physics import greybox, nozzle, slosh
 from physics.params import Geometry, Liquid, LiquidRaw, bounds_of, raw_values
+
+_P = TypeVar("_P")  # a jitted program, or a tuple holding one
 
 # Loss scales: the paper's metric magnitudes (0.1 ml/s, 0.04 ml/cm), so each term is ~1
 # when a curve is off by a typical error.
@@ -547,7 +550,29 @@ def stage_loss(
 _NO_NORMALISER = Normaliser(mean=np.zeros(0), std=np.ones(0))
 
 
-@functools.lru_cache(maxsize=8)
+class shared_program(Generic[_P]):
+    """``functools.lru_cache`` for the builders of the fit's jitted programs, made safe for
+    an ensemble's members fitting at once in threads (fit.train): the first caller builds
+    the program, the others wait for it and get the same object. A jitted function
+    compiles once however many threads call it together, so the members then share one
+    compilation; lru_cache alone lets each thread build, trace and compile its own (three
+    13 s compilations of the stage step at once instead of one)."""
+
+    def __init__(self, build: Callable[..., _P]) -> None:
+        self._cached = functools.lru_cache(maxsize=8)(build)
+        self._lock = threading.Lock()
+        functools.update_wrapper(self, build)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> _P:
+        with self._lock:
+            return self._cached(*args, **kwargs)
+
+    def cache_clear(self) -> None:
+        with self._lock:
+            self._cached.cache_clear()
+
+
+@shared_program
 def stage_trainer(
     geom: Geometry,
     feature_weight: float,
@@ -734,7 +759,7 @@ def initial_raw_per_liquid(
     return candidates[jnp.arange(n_liquids), jnp.asarray(np.argmin(by_liquid, axis=1))]
 
 
-@functools.lru_cache(maxsize=8)
+@shared_program
 def _candidate_loss(geom: Geometry, feature_weight: float, volume_weight: float) -> Callable:
     """``(raw [n, 5], params, batch) -> loss [n]``: each trial's physics loss at raw liquid
     parameters, as :func:`stage_loss` weighs it, jitted once per cell and weights (the trials
@@ -911,6 +936,32 @@ class Identified:
     log: list
 
 
+@shared_program
+def _held_out_programs(geom: Geometry) -> tuple[Callable, Callable]:
+    """Jitted ``(params, held-out Batch) -> (flow [n, 18], stacking [n, 10])`` and the
+    early-stopping score of the same curves, once per cell: the held-out trials are
+    arguments of the programs (not constants of them), so every fit of the cell, an
+    ensemble's members and a benchmark's folds, runs one compilation."""
+    command = jnp.asarray(nozzle.command_on_grid(geom), jnp.float32)
+
+    @jax.jit
+    def held_curves(p, hb: Batch):
+        q, lam, _ = jax.vmap(lambda x, m: greybox.predict_one(p, x, m, geom, command, FLOW_T_S, STACKING_WIDTHS_MM))(
+            hb.x, hb.mass_g
+        )
+        return q, lam
+
+    @jax.jit
+    def held_score(p, hb: Batch):
+        q, lam = held_curves(p, hb)
+        flow_err = jnp.mean(jnp.abs(q - hb.flow))
+        w = hb.stack_mask[:, None] * hb.stack_weight
+        stack_err = jnp.sum(w * jnp.abs(lam - hb.stack)) / jnp.maximum(jnp.sum(w), 1.0)
+        return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
+
+    return held_curves, held_score
+
+
 def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified: Identified | None = None) -> FitResult:
     """Run the three stages on the train trials ``arrays`` of the cell ``geom``; with
     ``identified`` (another fit's :attr:`FitResult.identified` on the same trials), start
@@ -960,22 +1011,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         held_arrays = arrays.subset(is_held)
         held_batch = batch_of(held_arrays)
 
-        # The held-out trials are arguments of the compiled programs (not constants of
-        # them), so that the fits of an ensemble's members share one compilation.
-        @jax.jit
-        def held_curves(p, hb: Batch):
-            q, lam, _ = jax.vmap(
-                lambda x, m: greybox.predict_one(p, x, m, geom, physics.command, FLOW_T_S, STACKING_WIDTHS_MM)
-            )(hb.x, hb.mass_g)
-            return q, lam
-
-        @jax.jit
-        def held_score(p, hb: Batch):
-            q, lam = held_curves(p, hb)
-            flow_err = jnp.mean(jnp.abs(q - hb.flow))
-            w = hb.stack_mask[:, None] * hb.stack_weight
-            stack_err = jnp.sum(w * jnp.abs(lam - hb.stack)) / jnp.maximum(jnp.sum(w), 1.0)
-            return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
+        held_curves, held_score = _held_out_programs(geom)
 
         def evaluate(p):
             return held_score(p, held_batch)

@@ -806,15 +806,16 @@ _T = TypeVar("_T")
 _R = TypeVar("_R")
 
 
-def side_by_side(fn: Callable[[_T], _R], items: Sequence[_T]) -> list[_R]:
-    """``[fn(item) for item in items]`` in threads, one per CPU core at most. JAX releases
-    the GIL while a compiled program runs, so an ensemble's members fit, refine or
-    calibrate at once on a multi-core CPU, each bit for bit what it gives alone; call the
-    first member alone before (:func:`first_then_side_by_side`), so that it compiles the
-    programs the others then reuse instead of each compiling them at once."""
+def side_by_side(fn: Callable[[_T], _R], items: Sequence[_T], workers: int | None = None) -> list[_R]:
+    """``[fn(item) for item in items]`` in threads, ``workers`` at most (default: one per
+    CPU core). JAX releases the GIL while a compiled program runs, so an ensemble's members
+    fit, refine or calibrate at once on a multi-core CPU, each bit for bit what it gives
+    alone. Where each call builds its own jitted programs, call the first member alone
+    before (:func:`first_then_side_by_side`), so that it compiles what the others then find
+    in the compilation cache instead of each compiling them at once."""
     if len(items) <= 1:
         return [fn(item) for item in items]
-    with ThreadPoolExecutor(max_workers=min(len(items), os.cpu_count() or 1)) as pool:
+    with ThreadPoolExecutor(max_workers=min(len(items), workers or os.cpu_count() or 1)) as pool:
         return list(pool.map(fn, items))
 
 

@@ -129,12 +129,16 @@ def fit_model(
         def fit_member(m: int, shared=None):
             return fit_greybox(arrays, geom, member_cfgs[m], shared)
 
-        # The first fit compiles the programs every member runs; the others then run side by
-        # side: each is the same computation as alone, bit for bit, and two on a 2-core CPU
-        # take 21 s, not 33.
-        first = fit_member(0)
-        shared = first.identified if cfg.ensemble_shared_sysid else None
-        results = [first, *side_by_side(lambda m: fit_member(m, shared), list(range(1, k)))]
+        # Each member is the same computation as alone, bit for bit, in its own thread.
+        if cfg.ensemble_shared_sysid:  # the others start from the first's identification
+            first = fit_member(0)
+            results = [first, *side_by_side(lambda m: fit_member(m, first.identified), list(range(1, k)))]
+        else:
+            # All at once, a thread each even past the cores (a member often waits on the GIL
+            # or on a compilation): the first to reach a program compiles it and the others
+            # wait for it (fit.greybox_fit.shared_program), and while the one core compiles
+            # the 13 s stage step, the other runs the members' starting-point searches.
+            results = side_by_side(fit_member, list(range(k)), workers=k)
         members: list[GreyBoxModel] = []
         files: dict[str, bytes | str] = {}
         for m, (result, member_cfg) in enumerate(zip(results, member_cfgs)):

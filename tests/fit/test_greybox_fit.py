@@ -13,7 +13,7 @@ import pytest
 
 from fit import greybox_fit as gf
 from fit.data import VOLUME_T_S, Normaliser, TrialArrays, explore_grid_s, flow_grid_operator
-from fit.model import ModelError, load_model, package_version
+from fit.model import ModelError, load_model, package_version, side_by_side
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
 from ka.curves import FLOW_T_S, measured_flow_curve
 from ka.dataset import load_dataset
@@ -170,7 +170,15 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch, request):
     gf.stage_trainer.cache_clear()
     request.addfinalizer(gf.stage_trainer.cache_clear)
     cfg = dataclasses.replace(FAST, sysid_steps=5, encoder_steps=5, finetune_steps=5, eval_every=2)
+    # Two members fitted at once in threads, as fit.train fits an ensemble: the step is built
+    # and traced once for both (fit.greybox_fit.shared_program), not once per thread, and
+    # each member is bit for bit its seed's fit alone (below).
+    together = side_by_side(lambda seed: gf.fit_greybox(arrays, GEOM, dataclasses.replace(cfg, seed=seed)), [0, 1], 2)
+    assert traces["n"] == 1
     result = gf.fit_greybox(arrays, GEOM, cfg)
+    for a, b in zip(jax.tree_util.tree_leaves(together[0].params), jax.tree_util.tree_leaves(result.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert together[0].holdout == result.holdout and together[1].holdout != result.holdout
     assert result.holdout and len(result.log["end_to_end"]) > 0
     assert set(result.sysid) == set(arrays.liquids) and result.fit_seconds > 0.0
     with pytest.raises(dataclasses.FrozenInstanceError):
