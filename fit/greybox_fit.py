@@ -250,8 +250,12 @@ class Batch:
     def size(self) -> int:
         return int(self.x.shape[0])
 
-    def take(self, idx: jax.Array) -> Batch:
-        """The trials at ``idx`` (inside jit: a gather)."""
+    def take(self, idx: jax.Array | np.ndarray) -> Batch:
+        """The trials at ``idx``: inside jit a gather; outside it, with numpy indices,
+        indexed on the host (the same values, without compiling a gather for every array's
+        shape)."""
+        if isinstance(idx, np.ndarray):
+            return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[idx]), self)
         return jax.tree_util.tree_map(lambda a: a[idx], self)
 
     @classmethod
@@ -284,27 +288,33 @@ class Batch:
         has_volume = np.all(np.isfinite(volume), axis=1)
         return cls(
             x=jnp.asarray(model_inputs(arrays, norm)),
-            mass_g=jnp.asarray(arrays.liquid_mass_g, jnp.float32),
-            flow=jnp.asarray(arrays.flow_ml_s, jnp.float32),
+            mass_g=_on_device_f32(arrays.liquid_mass_g),
+            flow=_on_device_f32(arrays.flow_ml_s),
             flow_weight=jnp.asarray(np.broadcast_to(flow_knot_weights(early_flow_weight), arrays.flow_ml_s.shape)),
-            stack=jnp.asarray(np.nan_to_num(arrays.stacking_ml_cm), jnp.float32),
-            stack_mask=jnp.asarray(arrays.has_stacking, jnp.float32),
-            stack_weight=jnp.asarray(weight, jnp.float32),
-            angle=jnp.asarray(arrays.angle_rad, jnp.float32),
-            feature=jnp.asarray(arrays.feature, jnp.float32),
-            feature_std=jnp.asarray(np.broadcast_to(norm.std, arrays.feature.shape), jnp.float32),
+            stack=_on_device_f32(np.nan_to_num(arrays.stacking_ml_cm)),
+            stack_mask=_on_device_f32(arrays.has_stacking),
+            stack_weight=_on_device_f32(weight),
+            angle=_on_device_f32(arrays.angle_rad),
+            feature=_on_device_f32(arrays.feature),
+            feature_std=_on_device_f32(np.broadcast_to(norm.std, arrays.feature.shape)),
             liquid_index=jnp.asarray(arrays.liquid_index),
-            viscosity_log10=jnp.asarray(np.log10(np.where(has_reading, reading, 1.0)), jnp.float32),
-            viscosity_mask=jnp.asarray(has_reading, jnp.float32),
-            density_log=jnp.asarray(np.log(np.where(has_density, density, 1.0)), jnp.float32),
-            density_mask=jnp.asarray(has_density, jnp.float32),
-            volume=jnp.asarray(np.where(has_volume[:, None], volume, 0.0), jnp.float32),
-            volume_mask=jnp.asarray(has_volume, jnp.float32),
-            flow_operator=jnp.asarray(
-                arrays.flow_operator if through_spline else np.zeros((arrays.feature.shape[0], FLOW_T_S.size, 0)),
-                jnp.float32,
+            viscosity_log10=_on_device_f32(np.log10(np.where(has_reading, reading, 1.0))),
+            viscosity_mask=_on_device_f32(has_reading),
+            density_log=_on_device_f32(np.log(np.where(has_density, density, 1.0))),
+            density_mask=_on_device_f32(has_density),
+            volume=_on_device_f32(np.where(has_volume[:, None], volume, 0.0)),
+            volume_mask=_on_device_f32(has_volume),
+            flow_operator=_on_device_f32(
+                arrays.flow_operator if through_spline else np.zeros((arrays.feature.shape[0], FLOW_T_S.size, 0))
             ),
         )
+
+
+def _on_device_f32(values: Any) -> jax.Array:
+    """``values`` as a float32 device array, cast on the host: ``jnp.asarray(values,
+    jnp.float32)`` of a float64 array compiles a conversion for every shape (a second or
+    so of a fit's start-up over its batches), and both round to nearest."""
+    return jnp.asarray(np.asarray(values, np.float32))
 
 
 class Physics:
@@ -739,7 +749,7 @@ def initial_raw_per_liquid(
     viscometer reading tries the candidates moved to it (:func:`at_viscosity`)."""
     index = np.asarray(full.liquid_index)
     picked = np.concatenate([np.flatnonzero(index == i)[:START_TRIALS_PER_LIQUID] for i in range(n_liquids)])
-    b = full.take(jnp.asarray(picked))
+    b = full.take(picked)
     grid = start_candidates(flow_indices)
     per_liquid = np.repeat(grid[None], n_liquids, axis=0)  # [L, C, 5]
     if at_reading:
