@@ -6,8 +6,8 @@ benchmark). Issue 13's target: a fit <= 60 s on this 2-core CPU.
 
     python bench/fit_bench.py [--data data/bench.h5] [--other data/worlds/meniscus-seed0.h5]
 
-The fit's own time is the one the command reports (the members of an ensemble run side
-by side after the first); the command's time adds start-up, the dataset's loading and
+The fit's own time is the one the command reports (the members of an ensemble run at
+once, a thread each); the command's time adds start-up, the dataset's loading and
 writing MODEL_DIR. Writes ``bench/results/fit_train_cache.json``.
 """
 
@@ -27,7 +27,7 @@ TARGET_FIT_S = 60.0
 
 def fit_seconds(stdout: str) -> float:
     """The fit's own time that ``fit.train`` reports ("... fitted on N trials of L liquids
-    in X s"), s: an ensemble's members run side by side, so theirs do not add up."""
+    in X s"), s: an ensemble's members run at once, so theirs do not add up."""
     found = re.search(r"fitted on \d+ trials of \d+ liquids in ([0-9.]+) s", stdout)
     if found is None:
         sys.exit(f"error: fit.train did not report its fit time:\n{stdout.strip()[-2000:]}")
