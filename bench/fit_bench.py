@@ -59,8 +59,9 @@ def main() -> None:
         "Grey-box fit with the compilation cache",
         "fit.train keeps JAX's compiled programs on disk (ka/jax_cache.py: ~/.cache/kitchen-artist/jax, or "
         "KA_JAX_CACHE_DIR; 'off' turns it off). The compiled fit does not depend on the data (the feature "
-        "normaliser is data of the compiled step, not a constant of it), so an ensemble's members after the "
-        "first, and a fit on another dataset of the same cell, run from the cache. Each row is one process.",
+        "normaliser is data of the compiled step, not a constant of it), so an ensemble's members (fitting at "
+        "once, a thread each) share one compilation, and a fit on another dataset of the same cell runs from the "
+        "cache. Each row is one process.",
     )
     rows = []
     with tempfile.TemporaryDirectory(prefix="fit_bench_") as tmp:

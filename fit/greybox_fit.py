@@ -116,9 +116,9 @@ class FitConfig:
     # Fits with seeds seed, seed + 1, ... averaged (fit.model.EnsembleModel; ``fit.train
     # --ensemble K``). 3 scored better than its members' mean on every world's held-out
     # liquids (flow, stacking and width; docs/model.md): the fit seed alone moves one fit's
-    # held-out width error by up to 19 points, and averaging removes that part. 43 s warm,
-    # 69 s cold, 67 / 90 s on a slower day of the same machine (bench/fit_bench.py, docs/
-    # model.md; a fit is meant to take 60 s on a 2-core CPU). The
+    # held-out width error by up to 19 points, and averaging removes that part. The members
+    # fit at once (fit.train): 39 s warm, 67 s cold for three on a 2-core CPU, against 25 /
+    # 49 s for one (bench/fit_bench.py, docs/model.md; a fit is meant to take 60 s). The
     # reduced fit (``--fast``, fit.train.greybox_config) stays one member.
     ensemble_members: int = 3
     # Members after the first start from the first's system identification (stage 1 uses

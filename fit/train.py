@@ -42,7 +42,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         default=None,
         metavar="K",
         help=(
-            "greybox: average K fits with seeds SEED … SEED+K-1 (the first alone, then the others side by side; "
+            "greybox: average K fits with seeds SEED … SEED+K-1 (fitted at once, a thread each; "
             "default 3, 1 with --fast)"
         ),
     )
