@@ -136,8 +136,9 @@ def fit_model(
         else:
             # All at once, a thread each even past the cores (a member often waits on the GIL
             # or on a compilation): the first to reach a program compiles it and the others
-            # wait for it (fit.greybox_fit.shared_program). Three warm on a 2-core CPU: 39 s,
-            # against 44 s with the first alone and then the others (bench/fit_bench.py).
+            # wait for it (fit.greybox_fit.shared_program). Three warm on a 2-core CPU: 39 s
+            # (bench/fit_bench.py at fe40378; 44 s at 9e657a6, the first alone and then the
+            # others, on another day of the same machine).
             results = side_by_side(fit_member, list(range(k)), workers=k)
         members: list[GreyBoxModel] = []
         files: dict[str, bytes | str] = {}
