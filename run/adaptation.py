@@ -147,13 +147,23 @@ class Adapter:
         self.last[sauce] = w
         return w
 
-    def start(self, sauce: str) -> None:
-        """Weigh a bottle before its first cycle (or after it was put back)."""
+    def start(self, sauce: str, i: int, plan: Plan) -> Plan:
+        """Weigh a bottle before its first cycle ``i`` of ``plan`` (or after it was put back)
+        and return the plan with cycle ``i`` and the rest planned again at the weighed fill
+        (``plan`` itself when the weighing is not usable). Why: the first plan is made at the
+        model's fill estimate, and a cycle drawn at a wrong fill squeezes out another volume
+        than predicted for a reason that is not the flow scale's; the filter would take the
+        miss for one. On chocolate syrup's spiral (bench/adapt_bench.py, cell seed 1), planned
+        at the model's 424 ml for a 400 ml bottle, the first cycle weighed 0.61 of its 7.2 ml
+        and the scale fell to 0.68; planned at the weighed 400 ml, it weighed 0.92 of 3.9 ml
+        and the scale stayed within 0.95-1.0 over the next cycles."""
         w = self.weigh(sauce)
         self.filters.setdefault(sauce, new_filter())
-        if w.usable:
-            self.fill_ml[sauce] = (w.mass_g - self.cell.bottle.mass_empty_g) / self.density_g_ml[sauce]
         self.record.log(f"{sauce}: weighed {w.mass_g:.1f} ± {w.sem_g:.1f} g at rest before drawing")
+        if not w.usable:
+            return plan
+        self.fill_ml[sauce] = (w.mass_g - self.cell.bottle.mass_empty_g) / self.density_g_ml[sauce]
+        return self._replanned_from(i, plan)
 
     def after_cycle(self, i: int, plan: Plan) -> Plan:
         """Weigh after cycle ``i`` of ``plan``, update its sauce, and return the plan with the
@@ -186,13 +196,14 @@ class Adapter:
         )
         if i + 1 >= len(plan.strokes):
             return plan
-        return self._replanned(i, plan)
+        return self._replanned_from(i + 1, plan)
 
-    def _replanned(self, i: int, plan: Plan) -> Plan:
-        """``plan``'s first ``i + 1`` cycles and the rest of the drawing planned again."""
+    def _replanned_from(self, k: int, plan: Plan) -> Plan:
+        """``plan``'s first ``k`` cycles (drawn) and the rest of the drawing from cycle ``k``
+        planned again with each sauce's scale and fill as they now stand."""
         from ka.planner import assemble_plan
 
-        nxt = plan.strokes[i + 1]
+        nxt = plan.strokes[k]
         drawing = request_drawing(self.request, plan)
         rest = remaining_drawing(drawing, nxt.source_stroke, np.array([nxt.x_mm[0], nxt.y_mm[0]]))
         curves, flows = {}, {}
@@ -215,7 +226,7 @@ class Adapter:
             sample_hz=plan.sample_hz,
         )
         offset = nxt.source_stroke
-        done = plan.strokes[: i + 1]
+        done = plan.strokes[:k]
         parts_done = sum(1 for s in done if s.source_stroke == offset)
         renumbered = [
             dataclasses.replace(
@@ -227,10 +238,10 @@ class Adapter:
         ]
         combined = assemble_plan([*done, *renumbered], self.cfg, plan.sample_hz)
         require_safe(combined, self.cfg, self.reachable)
-        self._keep(i, combined)
+        self._keep(k, combined)
         return combined
 
-    def _keep(self, i: int, plan: Plan) -> None:
+    def _keep(self, k: int, plan: Plan) -> None:
         """``plan.json`` becomes ``plan`` (the first plan kept once as ``plans/initial.json``;
         what each cycle commanded is in ``cycles/`` already). Written compact: a plan of a
         whole drawing is megabytes of JSON, and indenting it doubles the time the arm waits."""
@@ -242,4 +253,4 @@ class Adapter:
         if not initial.exists():
             initial.write_bytes((self.record.path / "plan.json").read_bytes())
         write_plan(plan, self.record.path / "plan.json", overwrite=True)
-        self.record.log(f"cycle {i}: the rest planned again: {len(plan.strokes) - i - 1} cycle(s) left")
+        self.record.log(f"from cycle {k}: planned again, {len(plan.strokes) - k} cycle(s) left")

@@ -559,14 +559,16 @@ def draw_cycles(
             i += 1
             continue
         stroke = plan.strokes[i]
-        if stroke.sauce != current_sauce:
+        loaded = stroke.sauce != current_sauce
+        if loaded:
             record.log(f"cycle {i}: load the bottle of {stroke.sauce}")
             cell.load_bottle(stroke.sauce, None)
             current_sauce = stroke.sauce
-            if adapter is not None:
-                adapter.start(stroke.sauce)
-        elif adapter is not None and stroke.sauce not in adapter.last:
-            adapter.start(stroke.sauce)
+        if adapter is not None and (loaded or stroke.sauce not in adapter.last):
+            # Weighed at rest, and this cycle and the rest planned again at the weighed fill.
+            plan = adapter.start(stroke.sauce, i, plan)
+            bar.total = len(plan.strokes) - len(skip)
+            stroke = plan.strokes[i]
         travel = {tr.after_stroke: tr for tr in plan.travel}
         if (i - 1) in travel:
             tr = travel[i - 1]

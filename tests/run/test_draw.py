@@ -643,7 +643,7 @@ def test_a_refusal_after_exploring_draws_an_empty_plate_quietly(shared_model, tm
 
 def test_adapt_weighs_every_cycle_and_draws_the_replanned_rest(model, tmp_path):
     cell = SimCell(seed=2)
-    request = runner.DrawRequest(sauces=("horseradish_sauce",), line_mm=160.0, width_mm=18.0, adapt=True)
+    request = runner.DrawRequest(sauces=("horseradish_sauce",), line_mm=240.0, width_mm=18.0, adapt=True)
     record = RunRecord.create(tmp_path / "runs")
     hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
     assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
@@ -651,13 +651,17 @@ def test_adapt_weighs_every_cycle_and_draws_the_replanned_rest(model, tmp_path):
     plan = read_plan(record.path / "plan.json")
     assert len(cycles) == len(plan.strokes) >= 3 and [c["cycle"] for c in cycles] == list(range(len(cycles)))
     assert all(c["used"] and c["measured_ml"] > 0.3 for c in cycles)
-    # The first plan is kept; plan.json is the one drawn (re-planned), every cycle done.
+    # The first plan is kept; plan.json is the one drawn (re-planned), every cycle done. The
+    # first cycle too was planned again, at the fill weighed before it (the weighing after it
+    # plus what it let out), not at the model's estimate.
     initial = read_plan(record.path / "plans" / "initial.json")
-    assert initial.strokes[0].t_s.size == plan.strokes[0].t_s.size  # the first cycle is the first plan's
+    weighed_fill_ml = cycles[0]["fill_ml"] + cycles[0]["measured_ml"]
+    assert plan.strokes[0].fill_before_ml == pytest.approx(weighed_fill_ml, rel=1e-3)
+    assert initial.strokes[0].fill_before_ml != pytest.approx(weighed_fill_ml, rel=1e-3)
     assert [s.dispensed_ml for s in initial.strokes[1:]] != [s.dispensed_ml for s in plan.strokes[1:]]
     assert json.loads((record.path / "progress.json").read_text())["cycles_done"] == list(range(len(plan.strokes)))
-    # The line is still one 160 mm line, and the weighed fill at the end is the bottle's.
-    assert sum(s.length_mm for s in plan.strokes) == pytest.approx(160.0, abs=1.0)
+    # The line is still one 240 mm line, and the weighed fill at the end is the bottle's.
+    assert sum(s.length_mm for s in plan.strokes) == pytest.approx(240.0, abs=1.0)
     assert cycles[-1]["fill_ml"] == pytest.approx(cell._require_bottle().fill_ml, rel=0.01)
 
 
