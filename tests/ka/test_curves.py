@@ -48,8 +48,11 @@ def _quiet_slow_record(rate_hz: float = 50.0) -> tuple[np.ndarray, np.ndarray]:
     return t, np.round(0.02 * t / SCALE_STEP_G) * SCALE_STEP_G
 
 
-@pytest.mark.parametrize(("rate_hz", "seed"), [(5.0, 0), (5.0, 1), (20.0, 2), (50.0, 3)])
-def test_gcv_smoothing_is_scipys(rate_hz, seed):
+# The 50 Hz record is 6 s long: scipy's own GCV takes 7 s on the whole squeeze's 860 samples.
+@pytest.mark.parametrize(
+    ("rate_hz", "seed", "end_s"), [(5.0, 0, 17.3), (5.0, 1, 17.3), (20.0, 2, 17.3), (50.0, 3, 6.1)]
+)
+def test_gcv_smoothing_is_scipys(rate_hz, seed, end_s):
     """The smoothing GCV picks (ka.curves._gcv_lam, the O(S)-per-λ criterion) is the one
     scipy's make_smoothing_spline(lam=None) picks on the same noisy record, and so is the
     flow curve read through it; scipy's λ is recovered from its spline by the jump of the
@@ -58,18 +61,19 @@ def test_gcv_smoothing_is_scipys(rate_hz, seed):
 
     from ka.curves import _gcv_lam
 
-    t = np.arange(0.1, 17.3, 1.0 / rate_hz)
+    t = np.arange(0.1, end_s, 1.0 / rate_hz)
     mass = _scale(_mass(t), t, seed)
     scipy_fit = make_smoothing_spline(t, mass)
     residual = mass - scipy_fit(t)
     third = scipy_fit.derivative(3)(0.5 * (t[1:] + t[:-1]))
     jump = np.concatenate([third[:1], np.diff(third), -third[-1:]])
     scipy_lam = float(np.sum(residual**2) / np.sum(residual * jump))
-    # Both searches stop within Brent's absolute tolerance of λ, 1e-5 (the 50 Hz record's λ
-    # is 0.15, its GCV flat near the minimum).
+    # Both searches stop within Brent's absolute tolerance of λ, 1e-5 (a 50 Hz record's GCV
+    # is flat near its minimum).
     assert _gcv_lam(t, mass) == pytest.approx(scipy_lam, abs=2e-5)
-    ours = make_smoothing_spline(t, mass, lam=_gcv_lam(t, mass)).derivative()(FLOW_T_S)
-    np.testing.assert_allclose(ours, scipy_fit.derivative()(FLOW_T_S), atol=1e-5)
+    knots = FLOW_T_S[FLOW_T_S <= t[-1]]
+    ours = make_smoothing_spline(t, mass, lam=_gcv_lam(t, mass)).derivative()(knots)
+    np.testing.assert_allclose(ours, scipy_fit.derivative()(knots), atol=1e-5)
 
 
 @pytest.mark.parametrize("record", ["gcv", "floor"])
