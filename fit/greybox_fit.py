@@ -952,7 +952,7 @@ def _held_out_programs(geom: Geometry) -> tuple[Callable, Callable]:
     early-stopping score of the same curves, once per cell: the held-out trials are
     arguments of the programs (not constants of them), so every fit of the cell, an
     ensemble's members and a benchmark's folds, runs one compilation."""
-    command = jnp.asarray(nozzle.command_on_grid(geom), jnp.float32)
+    command = Physics(geom, _NO_NORMALISER).command
 
     @jax.jit
     def held_curves(p, hb: Batch):

@@ -93,11 +93,11 @@ def _gcv_lam(t: np.ndarray, y: np.ndarray) -> float:
     (0, n), by the same bounded Brent search as ``make_smoothing_spline(lam=None)``.
 
     Why not scipy's: its GCV inverts a banded matrix element by element in Python, 70 ms a
-    5 Hz squeeze record, which was 18 of the 20 s ``fit.data.trial_arrays`` took on 420
-    trials. Here K = U diag(d) Uᵀ once (an SVD of :func:`_roughness_factor`), after which
+    5 Hz squeeze record, most of the 18.3 s ``fit.data.trial_arrays`` took on 420 trials
+    (2.8 s with this). Here K = U diag(d) Uᵀ once (an SVD of :func:`_roughness_factor`), after which
     each λ costs O(S): A(λ) = (I + λK)⁻¹ shrinks the component zᵢ = (Uᵀy)ᵢ by 1/(1 + λdᵢ),
     and K's two null directions (the straight lines) pass unshrunk. The same λ as scipy's
-    to ~1e-9 (tests/ka/test_curves.py)."""
+    within its search's tolerance (tests/ka/test_curves.py; 5e-10 relative on 5 Hz records)."""
     u, s, _ = np.linalg.svd(_roughness_factor(t), full_matrices=False)
     d, z, n = s**2, u.T @ y, t.size
 

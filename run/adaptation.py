@@ -156,7 +156,7 @@ class Adapter:
         miss for one. On chocolate syrup's spiral (bench/adapt_bench.py, cell seed 1), planned
         at the model's 424 ml for a 400 ml bottle, the first cycle weighed 0.61 of its 7.2 ml
         and the scale fell to 0.68; planned at the weighed 400 ml, it weighed 0.92 of 3.9 ml
-        and the scale stayed within 0.95-1.0 over the next cycles."""
+        and the scale stayed within 0.95-1.0 over the next three."""
         w = self.weigh(sauce)
         self.filters.setdefault(sauce, new_filter())
         self.record.log(f"{sauce}: weighed {w.mass_g:.1f} ± {w.sem_g:.1f} g at rest before drawing")
