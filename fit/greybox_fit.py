@@ -849,16 +849,26 @@ def fit_encoder(
         # Each group's mean loss, the synthetic one scaled by its weight.
         weight = jnp.concatenate([weight, jnp.full(x_syn.shape[0], cfg.synthetic_weight * batch.size / x_syn.shape[0])])
     n = int(x_all.shape[0])
+    run = OptimiseConfig(cfg.encoder_steps, cfg.encoder_lr, n, cfg.seed, "encoder")
+    data = (x_all, y_all, weight, params)
+    enc, log = _optimise(encoder_trainer(cfg.encoder_weight_decay), params.encoder, data, n, run)
+    return dataclasses.replace(params, encoder=enc), log
+
+
+@shared_program
+def encoder_trainer(weight_decay: float) -> tuple[optax.GradientTransformation, Callable]:
+    """The :func:`train_step` of stage 2's loss (:func:`fit_encoder`), built once per
+    process. The rest of the model (the encoder's bias) is the step's data, not a constant
+    of it, so an ensemble's members, fitting at once, share one compilation instead of
+    tracing and compiling one each."""
 
     def loss_fn(enc, data, idx):
-        x, y, w = data
+        x, y, w, params = data
         pred = jax.vmap(lambda xi: greybox.encode(dataclasses.replace(params, encoder=enc), xi))(x[idx])
         err = jnp.sum(w[idx, None] * (pred - y[idx]) ** 2) / (jnp.sum(w[idx]) * y.shape[1])
         return err, {"raw_mse": err}
 
-    run = OptimiseConfig(cfg.encoder_steps, cfg.encoder_lr, n, cfg.seed, "encoder")
-    enc, log = _optimise(train_step(loss_fn, cfg.encoder_weight_decay), params.encoder, (x_all, y_all, weight), n, run)
-    return dataclasses.replace(params, encoder=enc), log
+    return train_step(loss_fn, weight_decay)
 
 
 def end_to_end(

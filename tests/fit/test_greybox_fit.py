@@ -167,14 +167,17 @@ def test_a_fit_traces_the_shared_step_once(monkeypatch, request):
     monkeypatch.setattr(gf, "stage_loss", counting_stage_loss)
     # A fresh process's programs (another test may have built this cell's), and none built
     # with the counting loss left behind for the tests after this one.
-    gf.stage_trainer.cache_clear()
-    request.addfinalizer(gf.stage_trainer.cache_clear)
+    for builder in (gf.stage_trainer, gf.encoder_trainer):
+        builder.cache_clear()
+        request.addfinalizer(builder.cache_clear)
     cfg = dataclasses.replace(FAST, sysid_steps=5, encoder_steps=5, finetune_steps=5, eval_every=2)
     # Two members fitted at once in threads, as fit.train fits an ensemble: the step is built
     # and traced once for both (fit.greybox_fit.shared_program), not once per thread, and
     # each member is bit for bit its seed's fit alone (below).
     together = side_by_side(lambda seed: gf.fit_greybox(arrays, GEOM, dataclasses.replace(cfg, seed=seed)), [0, 1], 2)
     assert traces["n"] == 1
+    # The encoder's step (stage 2) too: one program, compiled once for both members.
+    assert gf.encoder_trainer(cfg.encoder_weight_decay)[1]._cache_size() == 1
     result = gf.fit_greybox(arrays, GEOM, cfg)
     for a, b in zip(jax.tree_util.tree_leaves(together[0].params), jax.tree_util.tree_leaves(result.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
