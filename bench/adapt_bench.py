@@ -5,6 +5,7 @@ cell's noise-free widths, and the fill estimate at the end against the true fill
     python bench/adapt_bench.py [--drawing data/drawings/spiral.svg] [--width-mm 10]
                                 [--fill-ml 400] [--seed 0] [--sauces a,b] [--out PATH]
                                 [--calibrate [--test-line [--test-line-form middle]]]
+                                [--read-widths]
 
 Each run is the runner's (``run.runner.execute``) on a fresh ``SimCell`` of the reference
 world with the shipped model: explore, plan, draw — with ``adapt`` the bottle is weighed at
@@ -15,6 +16,8 @@ targets: the width error of cycles 3 and later at most half that of cycle 1 with
 calibration; the fill estimate at the end within 3 % of the truth; the update ≤ 0.5 s.
 ``--calibrate`` (and ``--test-line``) runs both modes after a calibration squeeze over the scale
 (and a test line on the plate, ``ka.testline``), scoring the drawing's cycles only.
+``--read-widths`` adapts with the widths of each cycle read too (``--adapt --read-widths``:
+the sauce's stacking scale from them, ``ka.adapt.width_update``).
 Writes ``bench/results/adapt_bench.json``.
 """
 
@@ -31,6 +34,7 @@ from pathlib import Path
 import benchmeta
 import numpy as np
 
+import ka.adapt
 from fit.metrics import width_score
 from fit.model import load_model
 from ka.cellconfig import SIM_CELL
@@ -68,6 +72,7 @@ def run_one(
     runs: Path,
     calibrate: bool = False,
     test_line: bool = False,
+    read_widths: bool = False,
 ) -> dict:
     cell = SimCell(seed=seed)
     drawing = Drawing(tuple(dataclasses.replace(s, sauce=sauce) for s in drawing.strokes))
@@ -77,6 +82,7 @@ def run_one(
         width_mm=width_mm,
         fill_ml=fill_ml,
         adapt=adapt,
+        read_widths=adapt and read_widths,
         calibrate=calibrate,
         test_line=test_line,
     )
@@ -143,6 +149,15 @@ def main(argv: list[str] | None = None) -> int:
         help="with --test-line: read the line's volume per length so (landed or middle; default the runner's, "
         "ka.testline.TEST_LINE_FORM), for comparing the forms in a drawing",
     )
+    p.add_argument(
+        "--read-widths", action="store_true", help="adapt with each cycle's widths read too (run.draw --read-widths)"
+    )
+    p.add_argument(
+        "--width-form",
+        choices=("line", "volume"),
+        default=None,
+        help="with --read-widths: set the widths read against so (ka.adapt.WIDTH_FORMS; default ka.adapt.WIDTH_FORM)",
+    )
     args = p.parse_args(argv)
     if args.test_line and not args.calibrate:
         p.error("--test-line: with --calibrate")
@@ -150,9 +165,9 @@ def main(argv: list[str] | None = None) -> int:
         if not args.test_line or args.test_line_form not in ("landed", "middle"):
             p.error("--test-line-form: landed or middle, with --test-line (the runner reads no flow delay)")
         runner.TEST_LINE_FORM = args.test_line_form
+    if args.width_form is not None:
+        ka.adapt.WIDTH_FORM = args.width_form
     if args.drift_log_sd is not None:
-        import ka.adapt
-
         ka.adapt.DRIFT_LOG_SD_PER_CYCLE = args.drift_log_sd
     calibrated = (
         " after a calibration squeeze" + (f" and a test line ({runner.TEST_LINE_FORM})" if args.test_line else "")
@@ -161,10 +176,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     header = benchmeta.start(
         args.out.stem if args.out is not None else "adapt_bench",
-        "Adapting between squeeze cycles (issue 15 §2): width per cycle, open loop vs --adapt" + calibrated,
-        f"{args.drawing.name} at {args.width_mm:g} mm from {args.fill_ml:g} ml bottles of each test sauce of the "
+        "Adapting between squeeze cycles (issue 15 §2): width per cycle, open loop vs --adapt"
+        + (" --read-widths" if args.read_widths else "")
+        + (f" ({ka.adapt.WIDTH_FORM} form)" if args.read_widths and args.width_form is not None else "")
+        + calibrated
+        + (f", sauces {args.sauces.replace(',', ', ')}" if args.sauces else ""),
+        f"{args.drawing.name} at {args.width_mm:g} mm from {args.fill_ml:g} ml bottles of each "
+        + ("given" if args.sauces else "test")
+        + " sauce of the "
         f"reference world, drawn by the runner on the simulated cell (seed {args.seed} + the sauce's index) with the shipped model, "
-        "open loop and with the bottle weighed at rest around each cycle (1 s of F/T) and the rest re-planned; "
+        "open loop and with the bottle weighed at rest around each cycle (1 s of F/T)"
+        + (" and the widths each cycle drew read as an operator reads them" if args.read_widths else "")
+        + " and the rest re-planned; "
         "widths scored against the deposit's noise-free widths.",
         argv=None if argv is None else ["bench/adapt_bench.py", *argv],
     )
@@ -188,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
                     Path(tmp),
                     args.calibrate,
                     args.test_line,
+                    args.read_widths,
                 )
                 results.setdefault(sauce, {})["adapt" if adapt else "open"] = r
                 print(
@@ -221,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     rows.append(
         [
-            "all test sauces",
+            "all test sauces" if args.sauces is None else "all these sauces",
             None,
             None,
             round(_mean(first), 1),

@@ -1,6 +1,7 @@
 """Adapting between squeeze cycles (issue 15 §2): weigh the bottle at rest before and after
 each cycle, turn the difference into the dispensed volume, and update the sauce's flow scale
-and fill before the next cycles are planned again.
+and fill before the next cycles are planned again; with the widths read after each cycle
+(``run.draw --adapt --read-widths``), its stacking scale too.
 
 Pure numpy, no JAX: the update runs between two cycles in well under a millisecond.
 
@@ -14,6 +15,21 @@ A weighing that is not finite, saturated, or too noisy, and a volume whose innov
 beyond :data:`GATE_SIGMA` standard deviations (a bump of the arm, a bottle touched), leave the
 scale as it was and say why. The fill after a cycle is the weighed liquid mass over the
 density; without a usable weighing, the fill before minus the scaled predicted volume.
+
+The stacking scale ``k`` multiplies the stacking curve λ(w) the same way, from the widths a
+cycle drew (:func:`width_update`). A cycle planned with scale k_i at the width w_p and read
+w_r laid λ(w_r)/λ(w_p) times the volume per length it should have (on the sauce's own curve;
+λ is the predicted one, whose shape is kept), so the next cycle needs
+
+    log k = log k_i + log λ(w_p) − log λ(w_r) + noise,
+
+the noise the width reading's error times the curve's slope d log λ / d log w. This ``k``
+takes in whatever makes a line wider than planned along its middle: the bead spreading
+otherwise than predicted, and the flow's miss in the line's window that the weighing's
+scale has not caught (a weighing sees the whole cycle: the start, and the drip after the
+release, which after a cycle cut short in the squeeze's rapid part is a third of its volume
+or more on the simulated cell). The same filter (:class:`ScaleFilter`), its own prior and
+drift.
 """
 
 from __future__ import annotations
@@ -38,6 +54,27 @@ GATE_SIGMA = 4.0
 MIN_VOLUME_ML = 0.3
 # What is left of a stroke shorter than this is not drawn again, mm.
 MIN_REST_MM = 0.5
+# The stacking scale's prior: the open loop's stacking curves are 40-60 % off on unseen
+# sauces of other worlds (docs/benchmarks.md, "Where the width error comes from"). It drifts
+# as the flow's does (it takes in the flow's miss in the line's window).
+STACKING_PRIOR_LOG_SD = 0.5
+STACKING_DRIFT_LOG_SD_PER_CYCLE = DRIFT_LOG_SD_PER_CYCLE
+# How far one cycle's mean width, as read, lies from what its plan and the sauce make of it,
+# relative: the reading's own error (the simulated cell's operator misjudges a stroke by 3-4 %
+# at 15 mm; the per-reading noise averages away over tens of mm) and, larger, the scatter from
+# cycle to cycle of what the flow lays in a line's middle (open loop, one sauce's cycles at
+# one width lie 5-15 % apart: bench/adapt_bench.py).
+WIDTH_READ_REL_SD = 0.1
+# A cycle whose weighing found less than half or more than twice its predicted volume drew
+# its widths from an anomaly of the flow (a plug that held most of it back, an air pocket):
+# they say more of that than of the sauce's stacking curve, and are not used.
+MAX_VOLUME_MISS = 2.0
+# What a width read is set against (:func:`width_update`): ``line``, the line's own miss
+# (whatever the flow did is the stacking scale's to correct, but for a cycle that missed its
+# volume by more than MAX_VOLUME_MISS); ``volume``, the miss left once the cycle's weighed
+# volume has explained what it can (the flow scale's filter corrects the rest of the flow).
+WIDTH_FORMS = ("line", "volume")
+WIDTH_FORM = "line"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,16 +103,23 @@ class CycleUpdate:
     reason: str = ""
 
     def to_json(self) -> dict:
-        def number(v: float) -> float | None:
-            return float(v) if math.isfinite(v) else None
+        return _json_of(self)
 
-        doc = dataclasses.asdict(self)
-        return {k: number(v) if isinstance(v, float) else v for k, v in doc.items()}
+
+def _json_of(update: CycleUpdate | WidthUpdate) -> dict:
+    """An update record as JSON: its fields, with null for a number that is not finite."""
+
+    def number(v: float) -> float | None:
+        return float(v) if math.isfinite(v) else None
+
+    doc = dataclasses.asdict(update)
+    return {k: number(v) if isinstance(v, float) else v for k, v in doc.items()}
 
 
 @dataclasses.dataclass
-class FlowScaleFilter:
-    """A sauce's flow scale, filtered over its cycles (module docstring).
+class ScaleFilter:
+    """A multiplier on one of a sauce's curves (its flow, or its stacking curve), filtered
+    over its cycles: a random walk of its log, a scalar Kalman filter (module docstring).
 
     Attributes:
       log_scale: the estimate's log. log_var: its variance.
@@ -92,28 +136,40 @@ class FlowScaleFilter:
         return math.exp(self.log_scale)
 
     def update(self, predicted_ml: float, measured_ml: float, measured_sd_ml: float) -> tuple[bool, str]:
-        """One cycle: the random walk's step, then the measurement unless it is refused.
-        ``predicted_ml`` is the cycle's volume at scale 1, ml. Returns (used, reason)."""
-        self.log_var += self.drift_log_sd**2
+        """One cycle's weighing: the random walk's step, then the measurement unless it is
+        refused. ``predicted_ml`` is the cycle's volume at scale 1, ml. Returns (used, reason)."""
         if not all(math.isfinite(v) for v in (predicted_ml, measured_ml, measured_sd_ml)):
-            return False, "no usable weighing"
+            return self.update_log(math.nan, math.nan, "no usable weighing")
         if predicted_ml < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
-            return False, f"less than {MIN_VOLUME_ML} ml predicted or weighed"
+            return self.update_log(math.nan, math.nan, f"less than {MIN_VOLUME_ML} ml predicted or weighed")
         z = math.log(measured_ml) - math.log(predicted_ml)
-        r = (max(measured_sd_ml, 1e-6) / measured_ml) ** 2
-        innovation, s = z - self.log_scale, self.log_var + r
+        return self.update_log(z, (max(measured_sd_ml, 1e-6) / measured_ml) ** 2, "weighed volume")
+
+    def update_log(self, z: float, var: float, what: str) -> tuple[bool, str]:
+        """One cycle: the random walk's step, then the measurement ``z`` of the log scale
+        (variance ``var``) unless it is not finite (then ``what`` is the reason given) or
+        lies beyond the gate. Returns (used, reason)."""
+        self.log_var += self.drift_log_sd**2
+        if not (math.isfinite(z) and math.isfinite(var)):
+            return False, what
+        innovation, s = z - self.log_scale, self.log_var + var
         if abs(innovation) > self.gate_sigma * math.sqrt(s):
-            return False, f"weighed volume {innovation / math.sqrt(s):+.1f} sd from the prediction (a bump?)"
+            return False, f"{what} {innovation / math.sqrt(s):+.1f} sd from the prediction (a bump?)"
         gain = self.log_var / s
         self.log_scale += gain * innovation
         self.log_var *= 1.0 - gain
         return True, ""
 
 
-def new_filter() -> FlowScaleFilter:
-    """A sauce's filter at its prior, with the module's drift per cycle as it is now (a
-    benchmark may set :data:`DRIFT_LOG_SD_PER_CYCLE` to measure another)."""
-    return FlowScaleFilter(drift_log_sd=DRIFT_LOG_SD_PER_CYCLE)
+def new_filter() -> ScaleFilter:
+    """A sauce's flow-scale filter at its prior, with the module's drift per cycle as it is
+    now (a benchmark may set :data:`DRIFT_LOG_SD_PER_CYCLE` to measure another)."""
+    return ScaleFilter(drift_log_sd=DRIFT_LOG_SD_PER_CYCLE)
+
+
+def new_stacking_filter() -> ScaleFilter:
+    """A sauce's stacking-scale filter at its prior (:data:`STACKING_PRIOR_LOG_SD`)."""
+    return ScaleFilter(log_var=STACKING_PRIOR_LOG_SD**2, drift_log_sd=STACKING_DRIFT_LOG_SD_PER_CYCLE)
 
 
 def dispensed_ml(before: Weighing, after: Weighing, density_g_ml: float) -> tuple[float, float]:
@@ -125,7 +181,7 @@ def dispensed_ml(before: Weighing, after: Weighing, density_g_ml: float) -> tupl
 
 
 def cycle_update(
-    filt: FlowScaleFilter,
+    filt: ScaleFilter,
     cycle: int,
     sauce: str,
     predicted_ml: float,
@@ -145,6 +201,78 @@ def cycle_update(
     else:
         fill = fill_before_ml - predicted_ml / scale_before * filt.scale
     return CycleUpdate(cycle, sauce, predicted_ml, measured, sd, scale_before, filt.scale, max(fill, 0.0), used, reason)
+
+
+@dataclasses.dataclass(frozen=True)
+class WidthUpdate:
+    """What one cycle's widths did to the sauce's stacking scale (kept per cycle in the run
+    record, beside its :class:`CycleUpdate`).
+
+    Attributes:
+      cycle: the plan's cycle index. sauce: its sauce.
+      planned_width_mm: the mean width the plan expected over the part read, mm.
+      read_width_mm: the mean width read there, mm (NaN when nothing could be read).
+      scale_before, scale_after: the stacking scale before (the cycle's) and after the update.
+      used: whether the widths updated the scale; reason: why not, else "".
+    """
+
+    cycle: int
+    sauce: str
+    planned_width_mm: float
+    read_width_mm: float
+    scale_before: float
+    scale_after: float
+    used: bool
+    reason: str = ""
+
+    def to_json(self) -> dict:
+        return _json_of(self)
+
+
+def width_update(
+    filt: ScaleFilter,
+    cycle: int,
+    sauce: str,
+    widths_mm: np.ndarray,
+    stacking_ml_cm: np.ndarray,
+    planned_width_mm: float,
+    read_width_mm: float,
+    weighed: CycleUpdate,
+    form: str = "line",
+) -> WidthUpdate:
+    """Update the stacking-scale filter ``filt`` with one cycle's widths (module docstring):
+    the sauce's stacking curve at scale 1 (``widths_mm`` [W] mm, ``stacking_ml_cm`` [W] ml/cm,
+    increasing) and the mean width the plan expected and the mean width read over the same
+    part of the cycle, mm; the cycle was planned at ``filt``'s scale. Refused, saying why,
+    without a width or where one lies off the curve. ``form`` (:data:`WIDTH_FORMS`): ``line``
+    refuses a cycle whose weighing (``weighed``) found a volume more than
+    :data:`MAX_VOLUME_MISS` times off its prediction; ``volume`` takes the weighed miss out of
+    the width's and refuses a cycle without a usable weighing."""
+    from ka.curves import volume_per_length_at
+
+    scale_before = filt.scale
+    lam = lambda w: float(volume_per_length_at(w, widths_mm, stacking_ml_cm, extrapolate=True))  # noqa: E731
+    finite = all(math.isfinite(w) and w > 0 for w in (planned_width_mm, read_width_mm))
+    miss = weighed.measured_ml / weighed.predicted_ml if weighed.used and weighed.predicted_ml > 0 else math.nan
+    if not finite:
+        used, reason = filt.update_log(math.nan, math.nan, "no width read")
+    elif form == "volume" and not math.isfinite(miss):
+        used, reason = filt.update_log(math.nan, math.nan, "no usable weighing to say what was laid")
+    elif form == "line" and math.isfinite(miss) and not 1.0 / MAX_VOLUME_MISS <= miss <= MAX_VOLUME_MISS:
+        used, reason = filt.update_log(math.nan, math.nan, f"the cycle let out {miss:.2f} of its predicted volume")
+    elif not (lam(planned_width_mm) > 0 and lam(read_width_mm) > 0):
+        used, reason = filt.update_log(math.nan, math.nan, "the width read lies off the stacking curve")
+    else:
+        # The curve's slope d log λ / d log w at the width read turns a width's relative
+        # error into the log scale's.
+        slope = (math.log(lam(1.05 * read_width_mm)) - math.log(lam(read_width_mm / 1.05))) / (2 * math.log(1.05))
+        z = filt.log_scale + math.log(lam(planned_width_mm)) - math.log(lam(read_width_mm))
+        var = (slope * WIDTH_READ_REL_SD) ** 2
+        if form == "volume":
+            z += math.log(miss)
+            var += (weighed.measured_sd_ml / weighed.measured_ml) ** 2
+        used, reason = filt.update_log(z, var, "width read")
+    return WidthUpdate(cycle, sauce, planned_width_mm, read_width_mm, scale_before, filt.scale, used, reason)
 
 
 def remaining_drawing(drawing: Drawing, source_stroke: int, start_xy_mm: np.ndarray) -> Drawing:

@@ -179,6 +179,16 @@ class SauceCurves:
             band = band + (flow - self.flow_ml_s)[None]
         return dataclasses.replace(self, flow_ml_s=flow, fill_ml=fill_ml, flow_band_ml_s=band)
 
+    def with_stacking_scale(self, factor: float) -> SauceCurves:
+        """The same curves with the stacking curve and its band multiplied by ``factor`` (a
+        test line's, or what the widths read between cycles say; > 0)."""
+        band = self.stacking_band_ml_cm
+        return dataclasses.replace(
+            self,
+            stacking_ml_cm=np.asarray(self.stacking_ml_cm, float) * factor,
+            stacking_band_ml_cm=None if band is None else np.asarray(band, float) * factor,
+        )
+
     def vpl_for_width(self, width_mm: float) -> float:
         """Volume per length for ``width_mm``, ml/cm (linear extension outside the curve)."""
         return float(volume_per_length_at(width_mm, self.widths_mm, self.stacking_ml_cm, extrapolate=True))

@@ -3,13 +3,20 @@
 Before a bottle's first cycle and after each of its cycles the arm holds still anyway: the
 cell weighs the bottle at rest (``weigh_at_rest``: the wrist F/T averaged over
 :data:`WEIGH_HOLD_S`), the difference is the volume that came out, and a
-:class:`ka.adapt.FlowScaleFilter` per sauce turns it into the sauce's flow scale. The fill
+:class:`ka.adapt.ScaleFilter` per sauce turns it into the sauce's flow scale. The fill
 is what the weighing says is left. Then the rest of the drawing is planned again with the
 scaled flow at that fill, checked by the same safety checks as the first plan, and drawn.
 
+With ``--read-widths`` the widths a cycle drew are read too (``Cell.measure_widths_mm``: a
+camera, or the operator on the real cell), along the middle of its path as a stream's label
+is (``ka.curves.STREAM_LABEL_SPAN``), and a second filter per sauce turns them into the
+sauce's stacking scale (``ka.adapt.width_update``): a weighing tells how much came out, never
+how wide a bead of it spreads, nor how much of it the line's middle got.
+
 Every cycle's predicted and weighed volumes and the update are kept in the run record
-(``adaptation.json``); ``plan.json`` is always the plan being drawn (the first one stays as
-``plans/initial.json``), so ``--resume`` draws what was planned last.
+(``adaptation.json``: ``cycles``, and ``widths`` when they are read); ``plan.json`` is always
+the plan being drawn (the first one stays as ``plans/initial.json``), so ``--resume`` draws
+what was planned last.
 """
 
 from __future__ import annotations
@@ -20,9 +27,20 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ka.adapt import CycleUpdate, FlowScaleFilter, cycle_update, new_filter, remaining_drawing
+from ka import adapt
+from ka.adapt import (
+    CycleUpdate,
+    ScaleFilter,
+    WidthUpdate,
+    cycle_update,
+    new_filter,
+    new_stacking_filter,
+    remaining_drawing,
+    width_update,
+)
 from ka.cell import Cell, Weighing
 from ka.cellconfig import CellConfig
+from ka.curves import STREAM_LABEL_SPAN, path_share
 from ka.drawing import Drawing, DrawingStroke
 from ka.plan import Plan, PlannedStroke
 from ka.planner import SauceCurves, plan_drawing
@@ -109,10 +127,12 @@ class Adapter:
     curves: Mapping[str, SauceCurves]
     density_g_ml: Mapping[str, float]
     reachable: Reachable | None = None
-    filters: dict[str, FlowScaleFilter] = dataclasses.field(default_factory=dict)
+    filters: dict[str, ScaleFilter] = dataclasses.field(default_factory=dict)
+    stacking: dict[str, ScaleFilter] = dataclasses.field(default_factory=dict)
     last: dict[str, Weighing] = dataclasses.field(default_factory=dict)
     fill_ml: dict[str, float] = dataclasses.field(default_factory=dict)
     updates: list[CycleUpdate] = dataclasses.field(default_factory=list)
+    width_updates: list[WidthUpdate] = dataclasses.field(default_factory=list)
 
     @classmethod
     def for_run(
@@ -188,15 +208,51 @@ class Adapter:
         )
         self.updates.append(update)
         self.fill_ml[sauce] = update.fill_ml
-        self.record.write_json("adaptation.json", {"cycles": [u.to_json() for u in self.updates]})
         note = "" if update.used else f" (not used: {update.reason})"
         self.record.log(
             f"cycle {i}: weighed {update.measured_ml:.2f} ml out, {update.predicted_ml:.2f} ml predicted{note}; "
             f"{sauce} flow scale {update.scale_before:.3f} → {update.scale_after:.3f}, fill {update.fill_ml:.0f} ml"
         )
+        doc: dict[str, list] = {"cycles": [u.to_json() for u in self.updates]}
+        if self.request.read_widths:
+            widths = self._widths_update(i, stroke, update)
+            self.width_updates.append(widths)
+            doc["widths"] = [u.to_json() for u in self.width_updates]
+            note = "" if widths.used else f" (not used: {widths.reason})"
+            self.record.log(
+                f"cycle {i}: read {widths.read_width_mm:.1f} mm where {widths.planned_width_mm:.1f} mm was planned{note}; "
+                f"{sauce} stacking scale {widths.scale_before:.3f} → {widths.scale_after:.3f}"
+            )
+        self.record.write_json("adaptation.json", doc)
         if i + 1 >= len(plan.strokes):
             return plan
         return self._replanned_from(i + 1, plan)
+
+    def _widths_update(self, i: int, stroke: PlannedStroke, weighed: CycleUpdate) -> WidthUpdate:
+        """Read the widths cycle ``i`` (``stroke``) drew and update its sauce's stacking scale."""
+        filt = self.stacking.setdefault(stroke.sauce, new_stacking_filter())
+        try:
+            planned_mm, read_mm = self._mean_widths_mm(stroke)
+        except ValueError as exc:  # nothing readable (a fault of the cell aborts the run instead)
+            self.record.log(f"cycle {i}: no widths read: {exc}")
+            planned_mm = read_mm = float("nan")
+        base = self.curves[stroke.sauce]
+        return width_update(
+            filt, i, stroke.sauce, base.widths_mm, base.stacking_ml_cm, planned_mm, read_mm, weighed, adapt.WIDTH_FORM
+        )
+
+    def _mean_widths_mm(self, stroke: PlannedStroke) -> tuple[float, float]:
+        """(the width the plan expected, the width read), mm, each the mean over the middle of
+        the cycle's path (``ka.curves.STREAM_LABEL_SPAN``: its ends are the start and stop)."""
+        readings = np.asarray(self.cell.measure_widths_mm(stroke.motion()), float)  # one per mm of path
+        s_mm = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(stroke.x_mm), np.diff(stroke.y_mm)))])
+        moving = np.concatenate([[True], np.diff(s_mm) > 0])  # where the path advances
+        planned = np.interp(np.arange(readings.size), s_mm[moving], np.asarray(stroke.predicted_width_mm)[moving])
+        middle = path_share(STREAM_LABEL_SPAN, readings.size)
+        ok = np.isfinite(readings[middle]) & np.isfinite(planned[middle])
+        if ok.sum() < 5:
+            raise ValueError(f"{int(ok.sum())} widths read along the middle of a {readings.size} mm cycle")
+        return float(np.mean(planned[middle][ok])), float(np.mean(readings[middle][ok]))
 
     def _replanned_from(self, k: int, plan: Plan) -> Plan:
         """``plan``'s first ``k`` cycles (drawn) and the rest of the drawing from cycle ``k``
@@ -215,6 +271,8 @@ class Adapter:
                 return scale * np.asarray(base(fill_ml), float)
 
             curves[name] = self.curves[name].with_flow(scaled(fill), fill)
+            if name in self.stacking:  # the widths read so far
+                curves[name] = curves[name].with_stacking_scale(self.stacking[name].scale)
             flows[name] = scaled
         new = plan_drawing(
             rest,

@@ -101,8 +101,8 @@ class DrawOptions:
       argv: the command line as given (kept in the run record).
       jax_cache: use JAX's persistent compilation cache (``ka.jax_cache``), as
         ``python -m run.draw`` does; in-process callers (the tests) leave it off.
-      yes, dry_run, calibrate, test_line, adapt, allow_unseen, allow_extrapolation, allow_mismatch,
-        realtime:
+      yes, dry_run, calibrate, test_line, adapt, read_widths, allow_unseen, allow_extrapolation,
+        allow_mismatch, realtime:
         the flags of the same names.
     """
 
@@ -136,6 +136,7 @@ class DrawOptions:
     calibrate: bool = False
     test_line: bool = False
     adapt: bool = False
+    read_widths: bool = False
     allow_unseen: bool = False
     allow_extrapolation: bool = False
     allow_mismatch: bool = False
@@ -229,6 +230,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="weigh the bottle at rest around every squeeze cycle and plan the rest of the drawing again "
         "with the sauce's measured flow and fill (docs/running.md, 'Adapting between cycles')",
+    )
+    p.add_argument(
+        "--read-widths",
+        action="store_true",
+        help="with --adapt: also read the widths of every cycle just drawn (a camera, or the operator on "
+        "the real cell) and put the sauce's stacking curve through them before the rest is planned again",
     )
     p.add_argument(
         "--allow-unseen", action="store_true", help="draw even when the sauce is far outside the training data"
@@ -325,6 +332,7 @@ def parse_args(argv: Sequence[str] | None = None) -> DrawOptions:
         test_line=_check_test_line(ns, mode),
         test_line_from=_test_line_from(ns, mode),
         adapt=_check_adapt(ns, mode),
+        read_widths=_check_read_widths(ns),
         allow_unseen=ns.allow_unseen,
         allow_extrapolation=ns.allow_extrapolation,
         allow_mismatch=ns.allow_mismatch,
@@ -459,6 +467,16 @@ def _check_adapt(ns: argparse.Namespace, mode: str) -> bool:
     return True
 
 
+def _check_read_widths(ns: argparse.Namespace) -> bool:
+    if not ns.read_widths:
+        return False
+    if not ns.adapt:
+        raise UsageError("--read-widths reads the widths between the cycles --adapt weighs; add --adapt")
+    if ns.dry_run:
+        raise UsageError("--read-widths reads the widths a cycle drew; a --dry-run draws nothing: drop one")
+    return True
+
+
 def _check_test_line(ns: argparse.Namespace, mode: str) -> bool:
     if not ns.test_line:
         return False
@@ -589,6 +607,7 @@ def make_request(options: DrawOptions, sauces: tuple[str, ...]) -> runner.DrawRe
         calibrate=options.calibrate,
         test_line=options.test_line,
         adapt=options.adapt,
+        read_widths=options.read_widths,
     )
 
 

@@ -80,6 +80,8 @@ class DrawRequest:
         curve through its width (``ka.testline``; needs ``calibrate``).
       adapt: weigh the bottle at rest around every cycle and plan the rest of the drawing
         again with the sauce's updated flow and fill (``run.adaptation``).
+      read_widths: with ``adapt``, also read each cycle's widths (``Cell.measure_widths_mm``)
+        and scale the sauce's stacking curve through them before the rest is planned again.
     """
 
     sauces: tuple[str, ...]
@@ -93,6 +95,13 @@ class DrawRequest:
     calibrate: bool = False
     test_line: bool = False
     adapt: bool = False
+    read_widths: bool = False
+
+    def __post_init__(self) -> None:
+        if self.read_widths and (not self.adapt or self.dry_run):
+            raise ValueError(
+                "read_widths reads what each cycle drew between the cycles adapt weighs: needs adapt, no dry_run"
+            )
 
     @property
     def calibration_cycles(self) -> int:
@@ -343,13 +352,11 @@ def with_stacking_factor(sauce: ExploredSauce, line: CalibrationLine, factor: fl
     def band(a: np.ndarray | None) -> np.ndarray | None:
         return None if a is None else np.asarray(a, float) * factor
 
-    p, c = sauce.prediction, sauce.curves
+    p = sauce.prediction
     prediction = dataclasses.replace(
         p, stacking_ml_cm=np.asarray(p.stacking_ml_cm, float) * factor, stacking_band_ml_cm=band(p.stacking_band_ml_cm)
     )
-    curves = dataclasses.replace(
-        c, stacking_ml_cm=np.asarray(c.stacking_ml_cm, float) * factor, stacking_band_ml_cm=band(c.stacking_band_ml_cm)
-    )
+    curves = sauce.curves.with_stacking_scale(factor)
     return dataclasses.replace(sauce, prediction=prediction, curves=curves, test_line=line, stacking_factor=factor)
 
 
@@ -756,7 +763,11 @@ def execute(
             lines = summary_lines(explored, plan)
             if request.adapt:
                 adapter = make_adapter(cell, cfg, model, request, record, hooks, explored)
-                lines.append("adapting: the bottle is weighed at rest around every cycle and the rest re-planned")
+                lines.append(
+                    "adapting: the bottle is weighed at rest around every cycle"
+                    + (" and the widths it drew read" if request.read_widths else "")
+                    + " and the rest re-planned"
+                )
             done: list[int] = []
             current = request.sauces[-1]
         else:

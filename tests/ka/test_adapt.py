@@ -9,8 +9,17 @@ import math
 import numpy as np
 import pytest
 
-from ka.adapt import FlowScaleFilter, cycle_update, dispensed_ml, remaining_drawing
+from ka.adapt import (
+    CycleUpdate,
+    ScaleFilter,
+    cycle_update,
+    dispensed_ml,
+    new_stacking_filter,
+    remaining_drawing,
+    width_update,
+)
 from ka.cell import Motion, Weighing
+from ka.curves import volume_per_length_at, width_at
 from ka.drawing import Drawing, DrawingStroke
 from sim.cell import SimCell
 
@@ -40,7 +49,7 @@ def _squeezes(sauce: str, cycles: int, seed: int = 0):
 def test_the_filter_finds_a_wrong_flow_scale_from_weighings(sauce):
     cell, cycles = _squeezes(sauce, 8)
     rho = cell.density_g_ml(sauce)
-    filt = FlowScaleFilter()
+    filt = ScaleFilter()
     errors = []
     for i, (true_ml, before, after) in enumerate(cycles):
         predicted = true_ml / TRUE_OVER_PREDICTED * filt.scale  # the plan's volume at the current scale
@@ -57,7 +66,7 @@ def test_the_filter_finds_a_wrong_flow_scale_from_weighings(sauce):
 def test_corrupted_weighings_leave_the_estimate_and_say_why():
     cell, cycles = _squeezes("ketchup", 6)
     rho = cell.density_g_ml("ketchup")
-    filt = FlowScaleFilter()
+    filt = ScaleFilter()
     nan = Weighing(float("nan"), float("nan"), 500)
     saturated = Weighing(900.0, 0.5, 500, saturated=True)
     reasons = []
@@ -103,3 +112,72 @@ def test_weighing_at_rest_is_near_the_truth_and_leaves_the_cell_stream_alone():
     errs = np.array([x.mass_g - truth for x in w])
     assert np.all(np.abs(errs) < 4 * w[0].sem_g) and 0.3 < w[0].sem_g < 1.5 and w[0].samples == 500
     np.testing.assert_array_equal(a.explore().torque_nm, b.explore().torque_nm)
+
+
+# -- the stacking scale from the widths read ---------------------------------------------------
+
+WIDTHS_MM = np.linspace(5.0, 20.0, 10)
+PREDICTED_ML_CM = 0.004 * WIDTHS_MM**1.5  # a bead law's shape, ml/cm
+TRUE_OVER_PREDICTED_STACKING = 1.6
+
+
+def _weighed(cycle: int, ratio: float = 1.0) -> CycleUpdate:
+    """A cycle's weighing that found ``ratio`` times its predicted 5 ml."""
+    return CycleUpdate(cycle, "s", 5.0, 5.0 * ratio, 0.05, 1.0, 1.0, 300.0, True)
+
+
+def _read_width_mm(filt, planned_mm: float, laid_over_planned: float, rng) -> float:
+    """The width a cycle planned at ``planned_mm`` with ``filt``'s scale draws on a sauce whose
+    true curve is TRUE_OVER_PREDICTED_STACKING times the predicted one, when its line's middle
+    got ``laid_over_planned`` times the planned volume per length, read with 3 % error."""
+    laid = laid_over_planned * filt.scale * float(volume_per_length_at(planned_mm, WIDTHS_MM, PREDICTED_ML_CM))
+    true = width_at(laid, WIDTHS_MM, TRUE_OVER_PREDICTED_STACKING * PREDICTED_ML_CM, extrapolate=True)
+    return float(true) * (1.0 + 0.03 * rng.standard_normal())
+
+
+def test_the_widths_read_bring_the_line_to_its_width():
+    rng = np.random.default_rng(0)
+    filt = new_stacking_filter()
+    for cycle in range(8):
+        read = _read_width_mm(filt, 10.0, 1.0, rng)
+        up = width_update(filt, cycle, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, read, _weighed(cycle))
+        assert up.used, up.reason
+    # 47 % off (log 0.47) at the start, within 6 % after eight cycles read with 3 % errors.
+    assert abs(math.log(filt.scale / TRUE_OVER_PREDICTED_STACKING)) < 0.06
+    # A line whose middle gets 20 % more than planned (the flow's miss in its window) reads
+    # as a curve 20 % lower: the scale brings that line to its width too.
+    for cycle in range(8, 20):
+        width_update(
+            filt,
+            cycle,
+            "s",
+            WIDTHS_MM,
+            PREDICTED_ML_CM,
+            10.0,
+            _read_width_mm(filt, 10.0, 1.2, rng),
+            _weighed(cycle, 1.2),
+        )
+    assert abs(math.log(filt.scale / (TRUE_OVER_PREDICTED_STACKING / 1.2))) < 0.06
+    final = _read_width_mm(filt, 10.0, 1.2, np.random.default_rng(5))
+    assert final == pytest.approx(10.0, rel=0.1)
+
+
+def test_width_readings_that_say_nothing_leave_the_stacking_scale():
+    rng = np.random.default_rng(1)
+    filt = new_stacking_filter()
+    for cycle in range(3):
+        width_update(
+            filt, cycle, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, _read_width_mm(filt, 10.0, 1.0, rng), _weighed(cycle)
+        )
+    scale = filt.scale
+    nothing = width_update(filt, 3, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, math.nan, _weighed(3))
+    misread = width_update(filt, 4, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, 60.0, _weighed(4))  # a smear
+    # A cycle that let out a sixth of its volume (a plug held it back) drew a thin line: that
+    # says nothing of how the sauce stacks.
+    held_back = _read_width_mm(filt, 10.0, 1 / 6, rng)
+    plug = width_update(filt, 5, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, held_back, _weighed(5, 1 / 6))
+    assert nothing.reason == "no width read" and "sd from the prediction" in misread.reason
+    assert plug.reason == "the cycle let out 0.17 of its predicted volume"
+    assert not (nothing.used or misread.used or plug.used)
+    assert filt.scale == pytest.approx(scale)
+    assert nothing.to_json()["read_width_mm"] is None  # JSON: null, not NaN

@@ -6,21 +6,25 @@ unpaced (the default; ``--realtime`` paces it): the same procedure, without the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from fit.metrics import width_score
 from ka.cellconfig import SIM_CELL
 from ka.dataset import load_dataset, save_dataset
 from ka.dataset_records import Dataset, Liquid
+from ka.drawing import Drawing, load_drawing, order_strokes, place_on_plate
 from ka.plan import read_plan
 from ka.testline import TEST_LINE_WIDTH_MM
 from run import runner
 from run.collect import TrialTask, collect_trial
 from run.draw import DEFAULT_MODEL, cli
 from run.record import RunRecord
-from sim.cell import SimCell
+from sim.cell import LABEL_DELAY_S, SimCell
 from sim.loop import Faults
 
 
@@ -638,6 +642,9 @@ def test_a_refusal_after_exploring_draws_an_empty_plate_quietly(shared_model, tm
     assert not [w for w in recwarn if "No artists with labels" in str(w.message)]
 
 
+SPIRAL = Path(__file__).resolve().parents[2] / "data" / "drawings" / "spiral.svg"
+
+
 # -- adapting between cycles ----------------------------------------------------------------------
 
 
@@ -665,6 +672,35 @@ def test_adapt_weighs_every_cycle_and_draws_the_replanned_rest(model, tmp_path):
     assert cycles[-1]["fill_ml"] == pytest.approx(cell._require_bottle().fill_ml, rel=0.01)
 
 
+def test_adapt_reading_widths_brings_the_later_cycles_to_the_width(model, tmp_path):
+    # Honey mustard's spiral at 15 mm (bench/adapt_bench.py's, cell seed 3): its first cycle
+    # comes out a third too wide; open loop its later cycles drift further (21-108 %).
+    drawing = order_strokes(place_on_plate(load_drawing(SPIRAL), SIM_CELL.plate))
+    drawing = Drawing(tuple(dataclasses.replace(s, sauce="honey_mustard") for s in drawing.strokes))
+    cell = SimCell(seed=3)
+    request = runner.DrawRequest(
+        sauces=("honey_mustard",), drawing=drawing, width_mm=15.0, fill_ml=400.0, adapt=True, read_widths=True
+    )
+    record = RunRecord.create(tmp_path / "runs")
+    hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
+    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
+    doc = json.loads((record.path / "adaptation.json").read_text())
+    widths = doc["widths"]
+    assert [w["cycle"] for w in widths] == [c["cycle"] for c in doc["cycles"]] and len(widths) >= 6
+    assert sum(w["used"] for w in widths) >= len(widths) - 1, [w["reason"] for w in widths]
+    # Scored against the deposit's true widths: the cycles after two readings within 15 % on
+    # average, where the first was more than 30 % off.
+    errors = []
+    for stroke, end_s, bead in cell.strokes:
+        true = cell.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead)
+        s_mm = np.arange(0.0, np.floor(stroke.s_mm[-1]) + 1.0)
+        errors.append(width_score(np.interp(s_mm, stroke.s_mm, true), 15.0).error_pct)
+    assert errors[0] > 30.0 and np.mean(errors[2:]) < 15.0, errors
+    # Each cycle after the first was planned with the curve scaled by what the widths said.
+    log = (record.path / "events.log").read_text()
+    assert f"stacking scale {widths[1]['scale_before']:.3f} → {widths[1]['scale_after']:.3f}" in log
+
+
 def test_adapt_on_a_cell_that_cannot_weigh_is_refused_before_anything_moves(model, tmp_path):
     class NoScaleCell(SimCell):
         weigh_at_rest = None  # type: ignore[assignment]
@@ -683,8 +719,18 @@ def test_adapt_on_a_cell_that_cannot_weigh_is_refused_before_anything_moves(mode
     [
         (["--plan-only", "--explore-from", "x.h5:t1", "--out", "p.json", "--adapt"], "drop it with --plan-only"),
         (["--sim", "--resume", "runs/x", "--adapt"], "drop --adapt"),
+        (["--sim", "--line-mm", "60", "--width-mm", "8", "--read-widths"], "add --adapt"),
+        (["--sim", "--line-mm", "60", "--width-mm", "8", "--adapt", "--read-widths", "--dry-run"], "draws nothing"),
     ],
 )
 def test_adapt_usage_errors(argv, message, capsys):
     assert _draw(argv + (["--line-mm", "60", "--width-mm", "8"] if "--plan-only" in argv else [])) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_request_reads_widths_only_of_cycles_adapt_draws():
+    for adapt, dry_run in ((False, False), (True, True)):
+        with pytest.raises(ValueError, match="needs adapt, no dry_run"):
+            runner.DrawRequest(
+                sauces=("ketchup",), line_mm=60.0, width_mm=10.0, adapt=adapt, dry_run=dry_run, read_widths=True
+            )
