@@ -115,8 +115,11 @@ class Adapter:
       flow_for_fill: per sauce, the model's flow at a fill (``runner.flow_for_fill``), ml/s
         on the plan's flow grid.
       curves: per sauce, the curves the first plan used (the flow is replaced).
-      density_g_ml: per sauce, g/ml.
+      density_g_ml: per sauce, the density its weighings are turned into volumes with, g/ml.
       reachable: the arm's reachability check for the re-planned plans.
+      model_density_g_ml: per sauce, the model's own density estimate, g/ml (missing: the
+        same as ``density_g_ml``): the fill the model's flow is read at is counted with it
+        (:meth:`model_fill_ml`).
     """
 
     cell: Cell
@@ -127,6 +130,7 @@ class Adapter:
     curves: Mapping[str, SauceCurves]
     density_g_ml: Mapping[str, float]
     reachable: Reachable | None = None
+    model_density_g_ml: Mapping[str, float] = dataclasses.field(default_factory=dict)
     filters: dict[str, ScaleFilter] = dataclasses.field(default_factory=dict)
     stacking: dict[str, ScaleFilter] = dataclasses.field(default_factory=dict)
     last: dict[str, Weighing] = dataclasses.field(default_factory=dict)
@@ -160,23 +164,31 @@ class Adapter:
                     f"give; draw without --adapt or use a greybox model"
                 )
             flows[name], rho[name] = f, float(d)
-        return cls(cell, cfg, request, record, flows, {k: s.curves for k, s in explored.items()}, rho, reachable)
+        own = {k: float(s.prediction.properties.get("density_g_ml") or rho[k]) for k, s in explored.items()}
+        curves = {k: s.curves for k, s in explored.items()}
+        return cls(cell, cfg, request, record, flows, curves, rho, reachable, model_density_g_ml=own)
 
     def weigh(self, sauce: str) -> Weighing:
         w = self.cell.weigh_at_rest(WEIGH_HOLD_S)  # type: ignore[attr-defined]
         self.last[sauce] = w
         return w
 
+    def model_fill_ml(self, sauce: str, fill_ml: float) -> float:
+        """``fill_ml`` (the liquid's mass over ``density_g_ml``) as the model counts the fill,
+        ml: the same mass over its own density estimate. The model was fitted with every
+        bottle's fill counted so, and its flow follows that fill, not the true one, where its
+        density is off: planned at the true fill, the first cycles of the adapt bench's five
+        train sauces came out 68.6 % off on average against 30.6 % at the model's own fill
+        (bench/adapt_bench.py, their open-loop and adapted cycle 1 before this was so)."""
+        return fill_ml * self.density_g_ml[sauce] / self.model_density_g_ml.get(sauce, self.density_g_ml[sauce])
+
     def start(self, sauce: str, i: int, plan: Plan) -> Plan:
         """Weigh a bottle before its first cycle ``i`` of ``plan`` (or after it was put back)
         and return the plan with cycle ``i`` and the rest planned again at the weighed fill
-        (``plan`` itself when the weighing is not usable). Why: the first plan is made at the
-        model's fill estimate, and a cycle drawn at a wrong fill squeezes out another volume
-        than predicted for a reason that is not the flow scale's; the filter would take the
-        miss for one. On chocolate syrup's spiral (bench/adapt_bench.py, cell seed 1), planned
-        at the model's 424 ml for a 400 ml bottle, the first cycle weighed 0.61 of its 7.2 ml
-        and the scale fell to 0.68; planned at the weighed 400 ml, it weighed 0.92 of 3.9 ml
-        and the scale stayed within 0.95-1.0 over the next three."""
+        (``plan`` itself when the weighing is not usable): the first plan is made at the
+        fill of the exploration's weighing (or the fill a resumed bottle was assumed to
+        have), and a cycle drawn at a wrong fill squeezes out another volume than predicted
+        for a reason that is not the flow scale's; the filter would take the miss for one."""
         w = self.weigh(sauce)
         self.filters.setdefault(sauce, new_filter())
         self.record.log(f"{sauce}: weighed {w.mass_g:.1f} ± {w.sem_g:.1f} g at rest before drawing")
@@ -265,7 +277,10 @@ class Adapter:
         curves, flows = {}, {}
         for name, base in self.flow_for_fill.items():
             scale = self.filters[name].scale if name in self.filters else 1.0  # not drawn yet: as predicted
-            fill = self.fill_ml.get(name, self.curves[name].fill_ml or float("nan"))
+            weighed = self.fill_ml.get(name)
+            fill = (
+                self.model_fill_ml(name, weighed) if weighed is not None else self.curves[name].fill_ml or float("nan")
+            )
 
             def scaled(fill_ml: float, base=base, scale=scale) -> np.ndarray:
                 return scale * np.asarray(base(fill_ml), float)

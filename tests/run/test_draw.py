@@ -19,6 +19,7 @@ from ka.dataset import load_dataset, save_dataset
 from ka.dataset_records import Dataset, Liquid
 from ka.drawing import Drawing, load_drawing, order_strokes, place_on_plate
 from ka.plan import read_plan
+from ka.predictions import read_predictions
 from ka.testline import TEST_LINE_WIDTH_MM
 from run import runner
 from run.collect import TrialTask, collect_trial
@@ -657,14 +658,20 @@ def test_adapt_weighs_every_cycle_and_draws_the_replanned_rest(model, tmp_path):
     cycles = json.loads((record.path / "adaptation.json").read_text())["cycles"]
     plan = read_plan(record.path / "plan.json")
     assert len(cycles) == len(plan.strokes) >= 3 and [c["cycle"] for c in cycles] == list(range(len(cycles)))
-    assert all(c["used"] and c["measured_ml"] > 0.3 for c in cycles)
+    # Every weighing but the last cycle's (a stub at the line's end) updated the flow scale.
+    assert all(c["used"] and c["measured_ml"] > 0.3 for c in cycles[:-1]), cycles
     # The first plan is kept; plan.json is the one drawn (re-planned), every cycle done. The
     # first cycle too was planned again, at the fill weighed before it (the weighing after it
-    # plus what it let out), not at the model's estimate.
+    # plus what it let out), counted as the model counts a fill: that mass over the model's
+    # own density, not the cell's (the record's fills are the true ones).
     initial = read_plan(record.path / "plans" / "initial.json")
     weighed_fill_ml = cycles[0]["fill_ml"] + cycles[0]["measured_ml"]
-    assert plan.strokes[0].fill_before_ml == pytest.approx(weighed_fill_ml, rel=1e-3)
-    assert initial.strokes[0].fill_before_ml != pytest.approx(weighed_fill_ml, rel=1e-3)
+    rho_model = (
+        read_predictions(record.path / "predictions.json").trials["horseradish_sauce"].properties["density_g_ml"]
+    )
+    rho_cell = cell.density_g_ml("horseradish_sauce")
+    assert abs(rho_model / rho_cell - 1.0) > 0.01  # the two counts differ, or the test says nothing
+    assert plan.strokes[0].fill_before_ml == pytest.approx(weighed_fill_ml * rho_cell / rho_model, rel=1e-3)
     assert [s.dispensed_ml for s in initial.strokes[1:]] != [s.dispensed_ml for s in plan.strokes[1:]]
     assert json.loads((record.path / "progress.json").read_text())["cycles_done"] == list(range(len(plan.strokes)))
     # The line is still one 240 mm line, and the weighed fill at the end is the bottle's.
@@ -674,7 +681,7 @@ def test_adapt_weighs_every_cycle_and_draws_the_replanned_rest(model, tmp_path):
 
 def test_adapt_reading_widths_brings_the_later_cycles_to_the_width(model, tmp_path):
     # Honey mustard's spiral at 15 mm (bench/adapt_bench.py's, cell seed 3): its first cycle
-    # comes out a third too wide; open loop its later cycles drift further (21-108 %).
+    # comes out a fifth too wide; open loop its later cycles drift further (20-108 %).
     drawing = order_strokes(place_on_plate(load_drawing(SPIRAL), SIM_CELL.plate))
     drawing = Drawing(tuple(dataclasses.replace(s, sauce="honey_mustard") for s in drawing.strokes))
     cell = SimCell(seed=3)
@@ -688,14 +695,14 @@ def test_adapt_reading_widths_brings_the_later_cycles_to_the_width(model, tmp_pa
     widths = doc["widths"]
     assert [w["cycle"] for w in widths] == [c["cycle"] for c in doc["cycles"]] and len(widths) >= 6
     assert sum(w["used"] for w in widths) >= len(widths) - 1, [w["reason"] for w in widths]
-    # Scored against the deposit's true widths: the cycles after two readings within 15 % on
-    # average, where the first was more than 30 % off.
+    # Scored against the deposit's true widths: the cycles after two readings within 10 % on
+    # average, where the first was more than 20 % off.
     errors = []
     for stroke, end_s, bead in cell.strokes:
         true = cell.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead)
         s_mm = np.arange(0.0, np.floor(stroke.s_mm[-1]) + 1.0)
         errors.append(width_score(np.interp(s_mm, stroke.s_mm, true), 15.0).error_pct)
-    assert errors[0] > 30.0 and np.mean(errors[2:]) < 15.0, errors
+    assert errors[0] > 20.0 and np.mean(errors[2:]) < 10.0, errors
     # Each cycle after the first was planned with the curve scaled by what the widths said.
     log = (record.path / "events.log").read_text()
     assert f"stacking scale {widths[1]['scale_before']:.3f} → {widths[1]['scale_after']:.3f}" in log
