@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--width-form",
-        choices=("line", "volume"),
+        choices=ka.adapt.WIDTH_FORMS,
         default=None,
         help="with --read-widths: set the widths read against so (ka.adapt.WIDTH_FORMS; default ka.adapt.WIDTH_FORM)",
     )

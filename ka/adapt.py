@@ -17,19 +17,19 @@ scale as it was and say why. The fill after a cycle is the weighed liquid mass o
 density; without a usable weighing, the fill before minus the scaled predicted volume.
 
 The stacking scale ``k`` multiplies the stacking curve λ(w) the same way, from the widths a
-cycle drew (:func:`width_update`). A cycle planned with scale k_i at the width w_p and read
-w_r laid λ(w_r)/λ(w_p) times the volume per length it should have (on the sauce's own curve;
-λ is the predicted one, whose shape is kept), so the next cycle needs
+cycle drew (:func:`width_update`). A cycle planned with the stacking scale k_i at the width w_p
+and read w_r laid λ(w_r)/λ(w_p) times the volume per length it should have (on the sauce's own
+curve; λ is the predicted one, whose shape is kept), so the next cycle needs
 
     log k = log k_i + log λ(w_p) − log λ(w_r) + noise,
 
 the noise the width reading's error times the curve's slope d log λ / d log w. This ``k``
 takes in whatever makes a line wider than planned along its middle: the bead spreading
-otherwise than predicted, and the flow's miss in the line's window that the weighing's
-scale has not caught (a weighing sees the whole cycle: the start, and the drip after the
-release, which after a cycle cut short in the squeeze's rapid part is a third of its volume
-or more on the simulated cell). The same filter (:class:`ScaleFilter`), its own prior and
-drift.
+otherwise than predicted, and the flow's miss in the line's window that the weighing's scale
+has not caught (a weighing sees the whole cycle: the start, and the drip after the release,
+which after a cycle cut short in the squeeze's rapid part is a third of its volume or more on
+the simulated cell). The same filter (:class:`ScaleFilter`), its own prior and drift; the
+other ways to share the work between the widths and the weighings are :data:`WIDTH_FORMS`.
 """
 
 from __future__ import annotations
@@ -69,11 +69,16 @@ WIDTH_READ_REL_SD = 0.1
 # its widths from an anomaly of the flow (a plug that held most of it back, an air pocket):
 # they say more of that than of the sauce's stacking curve, and are not used.
 MAX_VOLUME_MISS = 2.0
-# What a width read is set against (:func:`width_update`): ``line``, the line's own miss
-# (whatever the flow did is the stacking scale's to correct, but for a cycle that missed its
-# volume by more than MAX_VOLUME_MISS); ``volume``, the miss left once the cycle's weighed
-# volume has explained what it can (the flow scale's filter corrects the rest of the flow).
-WIDTH_FORMS = ("line", "volume")
+# How the widths read and the weighings share the work (:func:`width_update`,
+# :func:`planned_stacking_scale`): ``line``, the filter holds the stacking scale k, from the
+# line's own miss, and the flow scale s the weighings set moves the nozzle's speed (s / k) on
+# top; ``speed``, the filter holds u = k / s, so that the widths alone set the speed and a
+# weighing's correction does not add to theirs; ``volume``, the filter holds k, from the
+# width's miss less the weighed volume's. ``line`` and ``speed`` do not read a cycle that
+# missed its volume by more than MAX_VOLUME_MISS. Chosen on five train sauces (docs/running.md,
+# "Adapting between cycles"): the flow does drift from cycle to cycle as the bottle empties,
+# and the weighings follow it sooner than the widths.
+WIDTH_FORMS = ("line", "speed", "volume")
 WIDTH_FORM = "line"
 
 
@@ -167,11 +172,6 @@ def new_filter() -> ScaleFilter:
     return ScaleFilter(drift_log_sd=DRIFT_LOG_SD_PER_CYCLE)
 
 
-def new_stacking_filter() -> ScaleFilter:
-    """A sauce's stacking-scale filter at its prior (:data:`STACKING_PRIOR_LOG_SD`)."""
-    return ScaleFilter(log_var=STACKING_PRIOR_LOG_SD**2, drift_log_sd=STACKING_DRIFT_LOG_SD_PER_CYCLE)
-
-
 def dispensed_ml(before: Weighing, after: Weighing, density_g_ml: float) -> tuple[float, float]:
     """The volume that left the bottle between two weighings, and its sd, ml (NaN, NaN unless
     both are usable and the density is positive)."""
@@ -238,19 +238,22 @@ def width_update(
     planned_width_mm: float,
     read_width_mm: float,
     weighed: CycleUpdate,
-    form: str = "line",
+    form: str = WIDTH_FORM,
 ) -> WidthUpdate:
     """Update the stacking-scale filter ``filt`` with one cycle's widths (module docstring):
     the sauce's stacking curve at scale 1 (``widths_mm`` [W] mm, ``stacking_ml_cm`` [W] ml/cm,
     increasing) and the mean width the plan expected and the mean width read over the same
-    part of the cycle, mm; the cycle was planned at ``filt``'s scale. Refused, saying why,
-    without a width or where one lies off the curve. ``form`` (:data:`WIDTH_FORMS`): ``line``
-    refuses a cycle whose weighing (``weighed``) found a volume more than
-    :data:`MAX_VOLUME_MISS` times off its prediction; ``volume`` takes the weighed miss out of
-    the width's and refuses a cycle without a usable weighing."""
+    part of the cycle, mm; the cycle was planned at :func:`planned_stacking_scale`. Refused,
+    saying why, without a width or where one lies off the curve. ``form``
+    (:data:`WIDTH_FORMS`): ``speed`` and ``line`` refuse a cycle whose weighing (``weighed``,
+    whose flow scales before and after are the cycle's and the next one's) found a volume
+    more than :data:`MAX_VOLUME_MISS` times off its prediction; ``volume`` takes the weighed
+    miss out of the width's and refuses a cycle without a usable weighing. The record's
+    scales are the stacking scales planned with, this cycle's and the next one's."""
     from ka.curves import volume_per_length_at
 
-    scale_before = filt.scale
+    flow_now, flow_next = (weighed.scale_before, weighed.scale_after) if form == "speed" else (1.0, 1.0)
+    scale_before = filt.scale * flow_now
     lam = lambda w: float(volume_per_length_at(w, widths_mm, stacking_ml_cm, extrapolate=True))  # noqa: E731
     finite = all(math.isfinite(w) and w > 0 for w in (planned_width_mm, read_width_mm))
     miss = weighed.measured_ml / weighed.predicted_ml if weighed.used and weighed.predicted_ml > 0 else math.nan
@@ -258,7 +261,7 @@ def width_update(
         used, reason = filt.update_log(math.nan, math.nan, "no width read")
     elif form == "volume" and not math.isfinite(miss):
         used, reason = filt.update_log(math.nan, math.nan, "no usable weighing to say what was laid")
-    elif form == "line" and math.isfinite(miss) and not 1.0 / MAX_VOLUME_MISS <= miss <= MAX_VOLUME_MISS:
+    elif form != "volume" and math.isfinite(miss) and not 1.0 / MAX_VOLUME_MISS <= miss <= MAX_VOLUME_MISS:
         used, reason = filt.update_log(math.nan, math.nan, f"the cycle let out {miss:.2f} of its predicted volume")
     elif not (lam(planned_width_mm) > 0 and lam(read_width_mm) > 0):
         used, reason = filt.update_log(math.nan, math.nan, "the width read lies off the stacking curve")
@@ -272,7 +275,28 @@ def width_update(
             z += math.log(miss)
             var += (weighed.measured_sd_ml / weighed.measured_ml) ** 2
         used, reason = filt.update_log(z, var, "width read")
-    return WidthUpdate(cycle, sauce, planned_width_mm, read_width_mm, scale_before, filt.scale, used, reason)
+    return WidthUpdate(
+        cycle, sauce, planned_width_mm, read_width_mm, scale_before, filt.scale * flow_next, used, reason
+    )
+
+
+def new_width_filter(flow_scale: float, form: str) -> ScaleFilter:
+    """A sauce's width filter at its prior (:data:`STACKING_PRIOR_LOG_SD`), made when its first
+    widths are read: its cycles so far were planned with the stacking curve as predicted, so
+    in the ``speed`` form it starts at 1 / the flow scale they were planned with."""
+    filt = ScaleFilter(log_var=STACKING_PRIOR_LOG_SD**2, drift_log_sd=STACKING_DRIFT_LOG_SD_PER_CYCLE)
+    if form == "speed":
+        filt.log_scale = -math.log(flow_scale)
+    return filt
+
+
+def planned_stacking_scale(width_filt: ScaleFilter | None, flow_filt: ScaleFilter | None, form: str) -> float:
+    """The factor the next cycles' stacking curve is planned with: 1 before any widths are
+    read; the width filter's (``line``, ``volume``), or times the flow filter's (``speed``)."""
+    if width_filt is None:
+        return 1.0
+    flow = flow_filt.scale if form == "speed" and flow_filt is not None else 1.0
+    return width_filt.scale * flow
 
 
 def remaining_drawing(drawing: Drawing, source_stroke: int, start_xy_mm: np.ndarray) -> Drawing:

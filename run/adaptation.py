@@ -34,7 +34,8 @@ from ka.adapt import (
     WidthUpdate,
     cycle_update,
     new_filter,
-    new_stacking_filter,
+    new_width_filter,
+    planned_stacking_scale,
     remaining_drawing,
     width_update,
 )
@@ -242,7 +243,9 @@ class Adapter:
 
     def _widths_update(self, i: int, stroke: PlannedStroke, weighed: CycleUpdate) -> WidthUpdate:
         """Read the widths cycle ``i`` (``stroke``) drew and update its sauce's stacking scale."""
-        filt = self.stacking.setdefault(stroke.sauce, new_stacking_filter())
+        if stroke.sauce not in self.stacking:
+            self.stacking[stroke.sauce] = new_width_filter(weighed.scale_before, adapt.WIDTH_FORM)
+        filt = self.stacking[stroke.sauce]
         try:
             planned_mm, read_mm = self._mean_widths_mm(stroke)
         except ValueError as exc:  # nothing readable (a fault of the cell aborts the run instead)
@@ -287,7 +290,8 @@ class Adapter:
 
             curves[name] = self.curves[name].with_flow(scaled(fill), fill)
             if name in self.stacking:  # the widths read so far
-                curves[name] = curves[name].with_stacking_scale(self.stacking[name].scale)
+                factor = planned_stacking_scale(self.stacking[name], self.filters.get(name), adapt.WIDTH_FORM)
+                curves[name] = curves[name].with_stacking_scale(factor)
             flows[name] = scaled
         new = plan_drawing(
             rest,

@@ -14,7 +14,8 @@ from ka.adapt import (
     ScaleFilter,
     cycle_update,
     dispensed_ml,
-    new_stacking_filter,
+    new_width_filter,
+    planned_stacking_scale,
     remaining_drawing,
     width_update,
 )
@@ -137,7 +138,7 @@ def _read_width_mm(filt, planned_mm: float, laid_over_planned: float, rng) -> fl
 
 def test_the_widths_read_bring_the_line_to_its_width():
     rng = np.random.default_rng(0)
-    filt = new_stacking_filter()
+    filt = new_width_filter(1.0, "speed")
     for cycle in range(8):
         read = _read_width_mm(filt, 10.0, 1.0, rng)
         up = width_update(filt, cycle, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, read, _weighed(cycle))
@@ -164,7 +165,7 @@ def test_the_widths_read_bring_the_line_to_its_width():
 
 def test_width_readings_that_say_nothing_leave_the_stacking_scale():
     rng = np.random.default_rng(1)
-    filt = new_stacking_filter()
+    filt = new_width_filter(1.0, "speed")
     for cycle in range(3):
         width_update(
             filt, cycle, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, _read_width_mm(filt, 10.0, 1.0, rng), _weighed(cycle)
@@ -181,3 +182,25 @@ def test_width_readings_that_say_nothing_leave_the_stacking_scale():
     assert not (nothing.used or misread.used or plug.used)
     assert filt.scale == pytest.approx(scale)
     assert nothing.to_json()["read_width_mm"] is None  # JSON: null, not NaN
+
+
+def test_a_flow_miss_the_weighing_corrects_is_not_corrected_twice():
+    # A cycle planned with the predicted curves (k = 1, s = 1) let out 0.75 of its flow: its
+    # line, on a sauce whose stacking curve is the predicted one, came out laid with 0.75 of
+    # the planned volume per length, and the weighing's filter took the flow scale to 0.75.
+    laid = 0.75 * float(volume_per_length_at(10.0, WIDTHS_MM, PREDICTED_ML_CM))
+    read = float(width_at(laid, WIDTHS_MM, PREDICTED_ML_CM))
+    weighed = CycleUpdate(0, "s", 5.0, 3.75, 0.05, 1.0, 0.75, 300.0, True)
+    flow = ScaleFilter(log_scale=math.log(0.75))
+    planned = {}
+    for form in ("speed", "line"):
+        filt = new_width_filter(weighed.scale_before, form)
+        up = width_update(filt, 0, "s", WIDTHS_MM, PREDICTED_ML_CM, 10.0, read, weighed, form)
+        assert up.used
+        planned[form] = planned_stacking_scale(filt, flow, form)
+        assert up.scale_after == pytest.approx(planned[form])
+    # The widths set the speed: the next cycle moves at 0.75 of the first's and lays the
+    # planned volume per length, the stacking curve left within 10 % of the prediction...
+    assert planned["speed"] == pytest.approx(1.0, abs=0.1)
+    # ... where a stacking scale of its own would add the same correction to the flow's.
+    assert planned["line"] > 1.25
