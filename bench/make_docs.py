@@ -32,6 +32,7 @@ ORDER = (
     "adapt_bench-read-widths",
     "adapt_bench-read-widths-seed10",
     "adapt_bench-read-widths-train-line",
+    "adapt_bench-read-widths-train-speed",
     "adapt_bench-read-widths-train-volume",
     "adapt_bench-test-line",
     "worlds_selection",
