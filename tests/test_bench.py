@@ -257,7 +257,15 @@ def test_adapt_bench_scores_every_cycle_open_loop_and_adapted(bench, tmp_path):
     assert abs(r["adapt"]["estimated_fill_ml"] - r["adapt"]["true_fill_ml"]) < 0.03 * r["adapt"]["true_fill_ml"]
     assert len(r["adapt"]["update_s"]) == len(r["adapt"]["cycle_error_pct"]) and r["open"]["update_s"] == []
     rows = doc["tables"][0]["rows"]
-    assert [row[0] for row in rows] == ["honey_mustard", "all test sauces"]
+    assert [row[0] for row in rows] == ["honey_mustard", "all these sauces"]  # --sauces: not the test set
+    # With the widths read (--read-widths, the line form named): the title says so, every
+    # cycle is still drawn and scored.
+    widths = tmp_path / "widths.json"
+    assert bench("adapt_bench").main([*argv[:-1], str(widths), "--read-widths", "--width-form", "line"]) == 0
+    doc = json.loads(widths.read_text())
+    assert "--read-widths (line form)" in doc["title"]
+    adapted = doc["details"]["results"]["honey_mustard"]["adapt"]
+    assert adapted["rc"] == 0 and len(adapted["cycle_error_pct"]) == len(adapted["update_s"]) >= 2
 
 
 def test_a_run_is_dirty_for_changed_code_not_for_regenerated_results(bench, tmp_path, monkeypatch):
