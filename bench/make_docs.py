@@ -35,6 +35,8 @@ ORDER = (
     "adapt_bench-read-widths-train-speed",
     "adapt_bench-read-widths-train-volume",
     "adapt_bench-test-line",
+    "adapt_bench-test-line-read-widths",
+    "adapt_bench-test-line-read-widths-seed10",
     "worlds_selection",
     "calibration_selection",
     "jobs_bench",
