@@ -238,20 +238,21 @@ def width_update(
     planned_width_mm: float,
     read_width_mm: float,
     weighed: CycleUpdate,
-    form: str = WIDTH_FORM,
+    form: str | None = None,
 ) -> WidthUpdate:
     """Update the stacking-scale filter ``filt`` with one cycle's widths (module docstring):
     the sauce's stacking curve at scale 1 (``widths_mm`` [W] mm, ``stacking_ml_cm`` [W] ml/cm,
     increasing) and the mean width the plan expected and the mean width read over the same
     part of the cycle, mm; the cycle was planned at :func:`planned_stacking_scale`. Refused,
     saying why, without a width or where one lies off the curve. ``form``
-    (:data:`WIDTH_FORMS`): ``speed`` and ``line`` refuse a cycle whose weighing (``weighed``,
+    (:data:`WIDTH_FORMS`; None: :data:`WIDTH_FORM` as it is now): ``speed`` and ``line`` refuse a cycle whose weighing (``weighed``,
     whose flow scales before and after are the cycle's and the next one's) found a volume
     more than :data:`MAX_VOLUME_MISS` times off its prediction; ``volume`` takes the weighed
     miss out of the width's and refuses a cycle without a usable weighing. The record's
     scales are the stacking scales planned with, this cycle's and the next one's."""
     from ka.curves import volume_per_length_at
 
+    form = WIDTH_FORM if form is None else form
     flow_now, flow_next = (weighed.scale_before, weighed.scale_after) if form == "speed" else (1.0, 1.0)
     scale_before = filt.scale * flow_now
     lam = lambda w: float(volume_per_length_at(w, widths_mm, stacking_ml_cm, extrapolate=True))  # noqa: E731
@@ -280,22 +281,25 @@ def width_update(
     )
 
 
-def new_width_filter(flow_scale: float, form: str) -> ScaleFilter:
+def new_width_filter(flow_scale: float, form: str | None = None) -> ScaleFilter:
     """A sauce's width filter at its prior (:data:`STACKING_PRIOR_LOG_SD`), made when its first
     widths are read: its cycles so far were planned with the stacking curve as predicted, so
     in the ``speed`` form it starts at 1 / the flow scale they were planned with."""
     filt = ScaleFilter(log_var=STACKING_PRIOR_LOG_SD**2, drift_log_sd=STACKING_DRIFT_LOG_SD_PER_CYCLE)
-    if form == "speed":
+    if (WIDTH_FORM if form is None else form) == "speed":
         filt.log_scale = -math.log(flow_scale)
     return filt
 
 
-def planned_stacking_scale(width_filt: ScaleFilter | None, flow_filt: ScaleFilter | None, form: str) -> float:
+def planned_stacking_scale(
+    width_filt: ScaleFilter | None, flow_filt: ScaleFilter | None, form: str | None = None
+) -> float:
     """The factor the next cycles' stacking curve is planned with: 1 before any widths are
     read; the width filter's (``line``, ``volume``), or times the flow filter's (``speed``)."""
     if width_filt is None:
         return 1.0
-    flow = flow_filt.scale if form == "speed" and flow_filt is not None else 1.0
+    speed = (WIDTH_FORM if form is None else form) == "speed"
+    flow = flow_filt.scale if speed and flow_filt is not None else 1.0
     return width_filt.scale * flow
 
 

@@ -36,6 +36,7 @@ from ka.curves import (
     volume_per_length_at,
 )
 from ka.dataset_records import Squeeze
+from ka.paths import arc_length_mm
 from ka.plan import Plan, PlannedStroke
 
 if TYPE_CHECKING:  # the planner only where a line is planned
@@ -258,8 +259,7 @@ def laid_profile_ml_cm(stroke: PlannedStroke, delay_s: float, n_mm: int) -> np.n
         raise ValueError(f"{stroke.sauce}: the test line's plan does not say its flow or when it draws")
     t = np.linspace(stroke.t_s[0], stroke.t_s[-1], _LAY_SUBSAMPLES * (stroke.t_s.size - 1) + 1)
     q = np.interp(t, stroke.t_s, delayed_flow(stroke.t_s, stroke.flow_ml_s, delay_s))
-    seg = np.hypot(np.diff(stroke.x_mm), np.diff(stroke.y_mm))
-    s = np.interp(t, stroke.t_s, np.concatenate([[0.0], np.cumsum(seg)]))
+    s = np.interp(t, stroke.t_s, arc_length_mm(np.column_stack([stroke.x_mm, stroke.y_mm])))
     laid = t >= stroke.t_start_s
     dv = q * float(t[1] - t[0])
     per_mm = np.histogram(s[laid], bins=np.arange(n_mm + 1) - 0.5, weights=dv[laid])[0]

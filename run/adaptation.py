@@ -27,7 +27,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ka import adapt
 from ka.adapt import (
     CycleUpdate,
     ScaleFilter,
@@ -43,6 +42,7 @@ from ka.cell import Cell, Weighing
 from ka.cellconfig import CellConfig
 from ka.curves import STREAM_LABEL_SPAN, path_share
 from ka.drawing import Drawing, DrawingStroke
+from ka.paths import arc_length_mm
 from ka.plan import Plan, PlannedStroke
 from ka.planner import SauceCurves, plan_drawing
 from run.record import RunRecord
@@ -244,7 +244,7 @@ class Adapter:
     def _widths_update(self, i: int, stroke: PlannedStroke, weighed: CycleUpdate) -> WidthUpdate:
         """Read the widths cycle ``i`` (``stroke``) drew and update its sauce's stacking scale."""
         if stroke.sauce not in self.stacking:
-            self.stacking[stroke.sauce] = new_width_filter(weighed.scale_before, adapt.WIDTH_FORM)
+            self.stacking[stroke.sauce] = new_width_filter(weighed.scale_before)
         filt = self.stacking[stroke.sauce]
         try:
             planned_mm, read_mm = self._mean_widths_mm(stroke)
@@ -252,15 +252,13 @@ class Adapter:
             self.record.log(f"cycle {i}: no widths read: {exc}")
             planned_mm = read_mm = float("nan")
         base = self.curves[stroke.sauce]
-        return width_update(
-            filt, i, stroke.sauce, base.widths_mm, base.stacking_ml_cm, planned_mm, read_mm, weighed, adapt.WIDTH_FORM
-        )
+        return width_update(filt, i, stroke.sauce, base.widths_mm, base.stacking_ml_cm, planned_mm, read_mm, weighed)
 
     def _mean_widths_mm(self, stroke: PlannedStroke) -> tuple[float, float]:
         """(the width the plan expected, the width read), mm, each the mean over the middle of
         the cycle's path (``ka.curves.STREAM_LABEL_SPAN``: its ends are the start and stop)."""
         readings = np.asarray(self.cell.measure_widths_mm(stroke.motion()), float)  # one per mm of path
-        s_mm = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(stroke.x_mm), np.diff(stroke.y_mm)))])
+        s_mm = arc_length_mm(np.column_stack([stroke.x_mm, stroke.y_mm]))
         moving = np.concatenate([[True], np.diff(s_mm) > 0])  # where the path advances
         planned = np.interp(np.arange(readings.size), s_mm[moving], np.asarray(stroke.predicted_width_mm)[moving])
         middle = path_share(STREAM_LABEL_SPAN, readings.size)
@@ -290,7 +288,7 @@ class Adapter:
 
             curves[name] = self.curves[name].with_flow(scaled(fill), fill)
             if name in self.stacking:  # the widths read so far
-                factor = planned_stacking_scale(self.stacking[name], self.filters.get(name), adapt.WIDTH_FORM)
+                factor = planned_stacking_scale(self.stacking[name], self.filters.get(name))
                 curves[name] = curves[name].with_stacking_scale(factor)
             flows[name] = scaled
         new = plan_drawing(
