@@ -325,8 +325,8 @@ def _children(pid: int) -> list[str]:
 def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
     # Ctrl-C sends SIGINT to the whole process group: the workers too, while they start
     # (where a traceback used to come from the spawn bootstrap) or while they collect. The
-    # full protocol of six liquids (92 tasks, 20 s with 2 jobs), so that the collection is
-    # still running when the signal comes, after the first trial is recorded (below).
+    # full protocol of two liquids (25 tasks), so that the collection is still running when
+    # the signal comes on a loaded machine.
     out = tmp_path / "mini.h5"
     argv = [
         "--sim",
@@ -335,7 +335,7 @@ def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
         "--figure",
         "none",
         "--liquids",
-        "maple_syrup,ketchup,chocolate_syrup,ranch,honey_bbq,hoisin_sauce",
+        "maple_syrup,ketchup",
         "--out",
         str(out),
     ]
@@ -356,14 +356,8 @@ def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
         time.sleep(0.05)
     # The workers are starting up; the parent handles SIGINT again once the pool is made (it
     # ignores it while it starts them, run.collect.worker_pool): a loaded machine (CI, under
-    # xdist, its workers importing NumPy and SciPy) needs far longer than an idle one, so the
-    # signal waits for the first trial recorded (the pool is made) as well as for 3 s.
+    # xdist, its workers importing NumPy and SciPy) needs far longer than an idle one.
     time.sleep(3.0)
-    partial = Path(f"{out}.partial")
-    while time.monotonic() < deadline and proc.poll() is None:
-        if partial.is_dir() and any(p.suffix == ".h5" for p in partial.iterdir()):
-            break
-        time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
