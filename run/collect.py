@@ -23,7 +23,8 @@ import multiprocessing
 import multiprocessing.pool
 import signal
 import sys
-from collections.abc import Iterator, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -253,6 +254,35 @@ def worker_pool(
         signal.signal(signal.SIGINT, previous)
     with pool:
         yield pool
+
+
+@contextlib.contextmanager
+def ctrl_c_remembered() -> Iterator[Callable[[], bool]]:
+    """While the block runs, Ctrl-C raises KeyboardInterrupt as usual and is remembered too;
+    yields ``pressed()``, true once it came.
+
+    Python prints and drops an exception raised inside a finaliser (a ``__del__`` or a
+    callback the garbage collector runs), and a Ctrl-C handled there would be lost: a loop
+    that checks ``pressed()`` after each step stops at the next one all the same. Where
+    SIGINT is not Python's default handler (ignored, as in a shell's background job, or
+    the caller's own), or off the main thread, nothing changes and ``pressed()`` stays false.
+    """
+    came = threading.Event()
+
+    def handler(signum: int, frame: object) -> None:
+        came.set()
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread() or (
+        signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield came.is_set
+        return
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield came.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _results(
@@ -497,10 +527,15 @@ def main(args: argparse.Namespace) -> int:
         pending = _pending(tasks, journal)
         if len(pending) < len(tasks):
             print(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} tasks already in {journal.path}")
-        with tqdm(total=len(tasks), initial=len(tasks) - len(pending), unit="task", desc="collect") as bar:
+        with (
+            ctrl_c_remembered() as pressed,
+            tqdm(total=len(tasks), initial=len(tasks) - len(pending), unit="task", desc="collect") as bar,
+        ):
             for liquids, trials in _results(pending, args.jobs, args.seed, driver, args.world):
                 journal.record(liquids=liquids, trials=trials)
                 bar.update(1)
+                if pressed():  # its KeyboardInterrupt was dropped in a finaliser
+                    raise KeyboardInterrupt
         dataset = journal.finish(overwrite=args.overwrite)
     except KeyboardInterrupt:
         return _interrupted(journal)

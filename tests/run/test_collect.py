@@ -310,6 +310,62 @@ def test_pool_workers_ignore_sigint_and_the_parent_keeps_its_handler():
         assert pool.apply(signal.getsignal, (signal.SIGINT,)) == signal.SIG_IGN
 
 
+class _DropsCtrlC:
+    """An object whose finaliser takes a Ctrl-C: Python prints and drops the KeyboardInterrupt."""
+
+    def __del__(self):
+        signal.raise_signal(signal.SIGINT)
+
+
+@pytest.fixture
+def python_sigint(monkeypatch):
+    """Python's own SIGINT handler, as in a terminal's foreground job (a background job
+    starts with SIGINT ignored); yields the exceptions Python drops ("Exception ignored in")."""
+    dropped: list = []
+    monkeypatch.setattr(sys, "unraisablehook", dropped.append)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield dropped
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_a_ctrl_c_dropped_in_a_finaliser_is_remembered(python_sigint):
+    with collect.ctrl_c_remembered() as pressed:
+        assert not pressed()
+        _DropsCtrlC()  # collected at once: its KeyboardInterrupt never reaches this frame
+        assert pressed()
+    assert [type(u.exc_value) for u in python_sigint] == [KeyboardInterrupt]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_background_job_keeps_ignoring_ctrl_c():
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with collect.ctrl_c_remembered() as pressed:
+            assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+            signal.raise_signal(signal.SIGINT)
+            assert not pressed()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_a_collection_stops_at_the_next_trial_when_its_ctrl_c_was_dropped(tmp_path, monkeypatch, python_sigint):
+    real_record = TrialJournal.record
+    calls = {"n": 0}
+
+    def record_then_ctrl_c(self, **kw):
+        calls["n"] += 1
+        real_record(self, **kw)
+        if calls["n"] == 2:
+            _DropsCtrlC()
+
+    monkeypatch.setattr(TrialJournal, "record", record_then_ctrl_c)
+    out, rc = _run(tmp_path)
+    assert [type(u.exc_value) for u in python_sigint] == [KeyboardInterrupt]
+    assert rc == 130 and not out.exists()
+    assert calls["n"] == 2  # no trial collected after it
+    assert len(TrialJournal(out, *_cell_args()).done_ids()) == 2
+
+
 def _children(pid: int) -> list[str]:
     """The child processes of ``pid``, started from any of its threads."""
     found: list[str] = []
@@ -358,9 +414,10 @@ def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
     # ignores it while it starts them, run.collect.worker_pool): a loaded machine (CI, under
     # xdist, its workers importing NumPy and SciPy) needs far longer than an idle one.
     time.sleep(3.0)
+    running = proc.poll() is None
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    assert proc.returncode == 130, f"exit {proc.returncode}, running when signalled: {running}; stderr: {err[-2000:]}"
     assert "Traceback" not in err and "KeyboardInterrupt" not in err and "Error" not in err
     lines = [line for line in err.replace("\r", "\n").splitlines() if line.strip() and not line.startswith("collect:")]
     assert lines == [
