@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -73,6 +74,49 @@ def rows_of(doc: dict) -> list[list]:
                 ]
             )
     return rows
+
+
+_FOLD_TAG = re.compile(r"^(.*?) \[fold (\d+)\](.*)$")
+FOLDS = 3  # bench/worlds.py's VALIDATION_FOLDS
+MEAN_COLUMNS = (2, 3, 4, 5)  # flow, stacking, width, viscosity: the columns averaged over the folds
+WIDTH_COLUMN = 4
+
+
+def setting_and_fold(label: str) -> tuple[str, int]:
+    """A row's setting without its fold tag, and the fold (0 when the label names none):
+    ``"x=1 [fold 2]; greybox-calibrated"`` is ``("x=1; greybox-calibrated", 2)``."""
+    m = _FOLD_TAG.match(label)
+    return (m.group(1) + m.group(3), int(m.group(2))) if m else (label, 0)
+
+
+def fold_means(rows: list[list]) -> list[list]:
+    """Per setting and world measured on every fold (the latest row of each: a setting
+    measured again replaces its earlier row), the mean of the flow, stacking, width and
+    viscosity errors over the folds, and the folds' widths: one fold's four liquids move the
+    width error by 10-20 points from fold to fold, so settings are compared on these.
+    Settings whose rows are the same numbers (the defaults of commits that did not change
+    them) are one row, labelled with all their names."""
+    latest: dict[tuple[str, str, int], list] = {}
+    for row in rows:
+        setting, fold = setting_and_fold(str(row[0]))
+        if not setting.startswith("(paper MLP)"):
+            latest[(setting, str(row[1]), fold)] = row
+    measured: dict[str, list[list]] = {}
+    for setting, world in dict.fromkeys((s, w) for s, w, _ in latest):
+        folds = [latest.get((setting, world, k)) for k in range(FOLDS)]
+        if any(r is None for r in folds):
+            continue
+        means = []
+        for col in MEAN_COLUMNS:
+            values = [r[col] for r in folds if r is not None]
+            ok = all(isinstance(v, (int, float)) for v in values)
+            means.append(_fmt(float(np.mean(values)), 1 if col == WIDTH_COLUMN else 3) if ok else None)
+        widths = " / ".join("–" if r is None or r[WIDTH_COLUMN] is None else f"{r[WIDTH_COLUMN]:.1f}" for r in folds)
+        measured.setdefault(setting, []).append([world, *means, widths])
+    names: dict[str, list[str]] = {}  # the settings' numbers, as text -> their names
+    for setting, world_rows in measured.items():
+        names.setdefault(json.dumps(world_rows), []).append(setting)
+    return [[" = ".join(group), *r] for key, group in names.items() for r in json.loads(key)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,7 +176,20 @@ def main(argv: list[str] | None = None) -> int:
     ]
     details = {"runs": earlier_runs + [{k: d[k] for k in ("command", "machine", "run") if k in d} for d in docs]}
     table = benchmeta.table("Validation (held-out train liquids) per setting and world", columns, rows)
-    benchmeta.write(header, [table], details, out=out)
+    means = benchmeta.table(
+        f"The settings measured on all {FOLDS} folds: means over the folds",
+        [
+            "setting",
+            "world",
+            "flow vs truth, ml/s",
+            "stacking vs truth, ml/cm",
+            "width error, %",
+            "viscosity |log10| (median)",
+            "width error per fold 0 / 1 / 2, %",
+        ],
+        fold_means(rows),
+    )
+    benchmeta.write(header, [table, means], details, out=out)
     return 0
 
 

@@ -241,6 +241,34 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
     assert "not bench/worlds.py --validate results" in capsys.readouterr().err
 
 
+def test_worlds_selection_averages_a_setting_over_its_three_folds(bench):
+    selection = bench("worlds_selection")
+
+    def row(label: str, world: str, flow: float, width: float | None) -> list:
+        return [label, world, flow, 0.1, width, 0.2, 0.0, *([None] * 6)]
+
+    rows = [
+        row("defaults of commit a", "meniscus", 0.09, 40.0),
+        row("(paper MLP)", "meniscus", 0.2, 90.0),
+        row("x=1", "meniscus", 0.3, 10.0),  # measured again below: the later row counts
+        row("defaults of commit a [fold 1]", "meniscus", 0.12, 50.0),
+        row("defaults of commit a [fold 2]", "meniscus", 0.06, None),  # not drawn
+        row("x=1", "meniscus", 0.08, 30.0),
+        row("x=1 [fold 1]", "meniscus", 0.10, 45.0),
+        row("x=1 [fold 2]", "meniscus", 0.09, 36.0),
+        row("y=2", "meniscus", 0.05, 20.0),  # one fold only: no mean
+        row("defaults of commit b", "meniscus", 0.09, 40.0),  # the same numbers as commit a's
+        row("defaults of commit b [fold 1]", "meniscus", 0.12, 50.0),
+        row("defaults of commit b [fold 2]", "meniscus", 0.06, None),
+        row("x=1 [fold 1]; greybox-calibrated", "meniscus", 0.03, 20.0),
+    ]
+    assert selection.setting_and_fold("x=1 [fold 1]; greybox-calibrated") == ("x=1; greybox-calibrated", 1)
+    assert selection.fold_means(rows) == [
+        ["defaults of commit a = defaults of commit b", "meniscus", 0.09, 0.1, None, 0.2, "40.0 / 50.0 / –"],
+        ["x=1", "meniscus", 0.09, 0.1, 37.0, 0.2, "30.0 / 45.0 / 36.0"],
+    ]
+
+
 @pytest.mark.slow
 def test_adapt_bench_scores_every_cycle_open_loop_and_adapted(bench, tmp_path):
     out = tmp_path / "adapt.json"
