@@ -253,6 +253,16 @@ class Prediction:
     stacking_band_ml_cm: np.ndarray | None = None
     calibration: SauceCalibration | None = None
 
+    def with_stacking_scale(self, factor: float) -> Prediction:
+        """The same prediction with its stacking curve and band multiplied by ``factor`` (a
+        test line's; as ``ka.planner.SauceCurves.with_stacking_scale`` for the planner's)."""
+        band = self.stacking_band_ml_cm
+        return dataclasses.replace(
+            self,
+            stacking_ml_cm=np.asarray(self.stacking_ml_cm, float) * factor,
+            stacking_band_ml_cm=None if band is None else np.asarray(band, float) * factor,
+        )
+
 
 @dataclasses.dataclass(frozen=True)
 class SauceCalibration:

@@ -348,16 +348,13 @@ def with_calibration(model: Model, sauce: ExploredSauce, calibrated: ExploredSau
 def with_stacking_factor(sauce: ExploredSauce, line: CalibrationLine, factor: float) -> ExploredSauce:
     """``sauce`` with its stacking curves (the prediction's and the planner's, with their
     bands) scaled by ``factor``, the test ``line``'s."""
-
-    def band(a: np.ndarray | None) -> np.ndarray | None:
-        return None if a is None else np.asarray(a, float) * factor
-
-    p = sauce.prediction
-    prediction = dataclasses.replace(
-        p, stacking_ml_cm=np.asarray(p.stacking_ml_cm, float) * factor, stacking_band_ml_cm=band(p.stacking_band_ml_cm)
+    return dataclasses.replace(
+        sauce,
+        prediction=sauce.prediction.with_stacking_scale(factor),
+        curves=sauce.curves.with_stacking_scale(factor),
+        test_line=line,
+        stacking_factor=factor,
     )
-    curves = sauce.curves.with_stacking_scale(factor)
-    return dataclasses.replace(sauce, prediction=prediction, curves=curves, test_line=line, stacking_factor=factor)
 
 
 def sauce_through_test_line(

@@ -3,6 +3,7 @@ grey-box model's predictions, and the refusals of damaged or foreign model direc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -18,6 +19,7 @@ from fit.model import (
     GreyBoxModel,
     ModelConfig,
     ModelError,
+    Prediction,
     base_config,
     check_version,
     load_model,
@@ -327,3 +329,17 @@ def test_the_planning_flow_can_be_averaged_over_an_uncertain_delay(shipped):
     np.testing.assert_array_equal(
         models[0.2].predict_features(x)[0].flow_ml_s, models[0.0].predict_features(x)[0].flow_ml_s
     )
+
+
+def test_a_prediction_scaled_by_a_test_line_scales_its_stacking_curve_and_band_only():
+    widths = np.linspace(5.0, 20.0, 10)
+    lam = np.linspace(0.05, 0.5, 10)
+    p = Prediction(
+        FLOW_T_S, np.ones(FLOW_T_S.size), widths, lam, {"fill_ml": 300.0}, None, np.stack([0.8 * lam, 1.25 * lam])
+    )
+    scaled = p.with_stacking_scale(1.5)
+    np.testing.assert_allclose(scaled.stacking_ml_cm, 1.5 * lam)
+    np.testing.assert_allclose(scaled.stacking_band_ml_cm, [1.2 * lam, 1.875 * lam])
+    np.testing.assert_array_equal(scaled.flow_ml_s, p.flow_ml_s)
+    assert scaled.properties == p.properties and scaled.flow_band_ml_s is None
+    assert dataclasses.replace(p, stacking_band_ml_cm=None).with_stacking_scale(2.0).stacking_band_ml_cm is None
