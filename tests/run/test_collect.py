@@ -396,17 +396,23 @@ def test_ctrl_c_with_workers_prints_one_line_and_no_traceback(tmp_path):
         str(out),
     ]
     root = Path(__file__).resolve().parents[2]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "run.collect", *argv],
-        cwd=root,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,  # its own process group, as a terminal's foreground job
-        # A terminal's job takes Ctrl-C; a shell's background job (a CI runner's `cmd &`)
-        # inherits SIGINT ignored, and Python then never installs its handler.
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
+    # A terminal's job takes Ctrl-C; a shell's background job (a CI runner's `cmd &`)
+    # inherits SIGINT ignored, and Python then never installs its handler. So the child is
+    # started while this process handles SIGINT (a handler is reset to the default at exec,
+    # an ignored signal stays ignored), not by a preexec_fn: that runs Python in a fork of
+    # this process, whose JAX threads make a fork unsafe.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "run.collect", *argv],
+            cwd=root,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,  # its own process group, as a terminal's foreground job
+        )
+    finally:
+        signal.signal(signal.SIGINT, previous)
     deadline = time.monotonic() + 60.0
     while len(_children(proc.pid)) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
