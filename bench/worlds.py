@@ -44,6 +44,7 @@ from fit.evaluate import (
     TRUE_FLOW,
     TRUE_STACKING,
     EvalConfig,
+    EvaluationError,
     calibrated_line_name,
     evaluate,
 )
@@ -533,7 +534,11 @@ def main(argv: list[str] | None = None) -> int:
             ds = validation_split(ds, [s.name for s in world_by_name(world).train_sauces], args.fold)
             world_cfg = dataclasses.replace(cfg, line_trials=validation_line_trials(ds, test_fills))
         print(f"[{world}] {len(ds.trials)} trials from {path} ({time.perf_counter() - t0:.0f} s)")
-        result = evaluate(ds, world_cfg, progress=lambda msg, w=world: print(f"[{w}] {msg}", flush=True))
+        try:
+            result = evaluate(ds, world_cfg, progress=lambda msg, w=world: print(f"[{w}] {msg}", flush=True))
+        except EvaluationError as exc:  # nothing is written: a result needs every world
+            print(f"error: [{world}] {exc}", file=sys.stderr)
+            return 2
         viscometer = {name: liq.viscosity_cp for name, liq in ds.liquids.items()}
         scores = score_world(result, viscometer)
         if args.refine and "greybox" in result["runs"]:

@@ -425,6 +425,15 @@ def curve_table(method: str, preds: list[Prediction], flow_true: np.ndarray, tes
     """Per-trial curve errors of one method; Simple and WF copy the true stacking curve, so
     their stacking error is not reported (the paper's N/A)."""
     q, lam = _curves_of(preds)
+    # Simple and WF's copied stacking curve may hold gaps; a fitted curve may not.
+    unfinite = ~np.isfinite(q).all(axis=1) | (~np.isfinite(lam).all(axis=1) & (method not in ("simple", "wf")))
+    if unfinite.any():
+        bad = [test.ids[i] for i in np.flatnonzero(unfinite)]
+        raise EvaluationError(
+            f"{method} predicted a non-finite curve for {len(bad)} of {len(preds)} test trials "
+            f"({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}): its fit diverged; fit it again with another "
+            f"seed or other settings"
+        )
     flow_err = flow_curve_errors(q, flow_true)
     stack_err = (
         np.full(len(preds), np.nan) if method in ("simple", "wf") else stacking_curve_errors(lam, test.stacking_ml_cm)

@@ -163,3 +163,22 @@ def test_a_test_line_planned_with_the_true_curves_reads_the_true_stacking_curve(
     assert cell.fill_ml == fill  # drawn on a copy: the trial's bottle is untouched
     laid_ml = line.landed_ml_cm * 10.0  # 10 cm
     assert laid_ml < fill - after.fill_ml < 3.0 * laid_ml  # the copy gave the line (and its ends)
+
+
+def test_a_non_finite_predicted_curve_stops_the_evaluation_naming_its_trials():
+    import types
+
+    from fit.evaluate import EvaluationError, curve_table
+
+    def pred(q0: float, lam0: float = 0.1) -> Prediction:
+        lam = np.full(len(STACKING_WIDTHS_MM), lam0)
+        return Prediction(PLAN_FLOW_T_S, np.full(PLAN_FLOW_T_S.size, q0), STACKING_WIDTHS_MM, lam, {})
+
+    test = types.SimpleNamespace(ids=["t1", "t2", "t3"])
+    with pytest.raises(
+        EvaluationError, match=r"greybox predicted a non-finite curve for 2 of 3 test trials \(t2, t3\)"
+    ):
+        curve_table("greybox", [pred(1.0), pred(np.nan), pred(1.0, np.inf)], np.ones((3, PLAN_FLOW_T_S.size)), test)
+    # Simple and WF copy the measured stacking curve, gaps and all: only their flow must be finite.
+    with pytest.raises(EvaluationError, match="simple predicted a non-finite curve for 1 of 3"):
+        curve_table("simple", [pred(1.0, np.nan), pred(np.nan), pred(1.0)], np.ones((3, PLAN_FLOW_T_S.size)), test)
