@@ -82,6 +82,12 @@ WIDTH_FORMS = ("line", "speed", "volume")
 WIDTH_FORM = "line"
 
 
+def _width_form(form: str | None) -> str:
+    """``form``, or :data:`WIDTH_FORM` as it is when called (None): read late, as
+    :func:`new_filter` reads its drift, so that a bench may set the module's form."""
+    return WIDTH_FORM if form is None else form
+
+
 @dataclasses.dataclass(frozen=True)
 class CycleUpdate:
     """What one cycle's weighing did to the estimate (kept per cycle in the run record).
@@ -252,7 +258,7 @@ def width_update(
     scales are the stacking scales planned with, this cycle's and the next one's."""
     from ka.curves import volume_per_length_at
 
-    form = WIDTH_FORM if form is None else form
+    form = _width_form(form)
     flow_now, flow_next = (weighed.scale_before, weighed.scale_after) if form == "speed" else (1.0, 1.0)
     scale_before = filt.scale * flow_now
     lam = lambda w: float(volume_per_length_at(w, widths_mm, stacking_ml_cm, extrapolate=True))  # noqa: E731
@@ -286,7 +292,7 @@ def new_width_filter(flow_scale: float, form: str | None = None) -> ScaleFilter:
     widths are read: its cycles so far were planned with the stacking curve as predicted, so
     in the ``speed`` form it starts at 1 / the flow scale they were planned with."""
     filt = ScaleFilter(log_var=STACKING_PRIOR_LOG_SD**2, drift_log_sd=STACKING_DRIFT_LOG_SD_PER_CYCLE)
-    if (WIDTH_FORM if form is None else form) == "speed":
+    if _width_form(form) == "speed":
         filt.log_scale = -math.log(flow_scale)
     return filt
 
@@ -298,8 +304,7 @@ def planned_stacking_scale(
     read; the width filter's (``line``, ``volume``), or times the flow filter's (``speed``)."""
     if width_filt is None:
         return 1.0
-    speed = (WIDTH_FORM if form is None else form) == "speed"
-    flow = flow_filt.scale if speed and flow_filt is not None else 1.0
+    flow = flow_filt.scale if _width_form(form) == "speed" and flow_filt is not None else 1.0
     return width_filt.scale * flow
 
 
