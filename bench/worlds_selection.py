@@ -103,15 +103,15 @@ def fold_means(rows: list[list]) -> list[list]:
             latest[(setting, str(row[1]), fold)] = row
     measured: dict[str, list[list]] = {}
     for setting, world in dict.fromkeys((s, w) for s, w, _ in latest):
-        folds = [latest.get((setting, world, k)) for k in range(FOLDS)]
-        if any(r is None for r in folds):
+        folds = [latest[(setting, world, k)] for k in range(FOLDS) if (setting, world, k) in latest]
+        if len(folds) < FOLDS:
             continue
         means = []
         for col in MEAN_COLUMNS:
-            values = [r[col] for r in folds if r is not None]
+            values = [r[col] for r in folds]
             ok = all(isinstance(v, (int, float)) for v in values)
             means.append(_fmt(float(np.mean(values)), 1 if col == WIDTH_COLUMN else 3) if ok else None)
-        widths = " / ".join("–" if r is None or r[WIDTH_COLUMN] is None else f"{r[WIDTH_COLUMN]:.1f}" for r in folds)
+        widths = " / ".join("–" if r[WIDTH_COLUMN] is None else f"{r[WIDTH_COLUMN]:.1f}" for r in folds)
         measured.setdefault(setting, []).append([world, *means, widths])
     names: dict[str, list[str]] = {}  # the settings' numbers, as text -> their names
     for setting, world_rows in measured.items():

@@ -425,8 +425,9 @@ def curve_table(method: str, preds: list[Prediction], flow_true: np.ndarray, tes
     """Per-trial curve errors of one method; Simple and WF copy the true stacking curve, so
     their stacking error is not reported (the paper's N/A)."""
     q, lam = _curves_of(preds)
-    # Simple and WF's copied stacking curve may hold gaps; a fitted curve may not.
-    unfinite = ~np.isfinite(q).all(axis=1) | (~np.isfinite(lam).all(axis=1) & (method not in ("simple", "wf")))
+    copied_stacking = method in ("simple", "wf")
+    # The copied stacking curve may hold gaps; a fitted curve may not.
+    unfinite = ~np.isfinite(q).all(axis=1) | (~np.isfinite(lam).all(axis=1) & (not copied_stacking))
     if unfinite.any():
         bad = [test.ids[i] for i in np.flatnonzero(unfinite)]
         raise EvaluationError(
@@ -435,9 +436,7 @@ def curve_table(method: str, preds: list[Prediction], flow_true: np.ndarray, tes
             f"seed or other settings"
         )
     flow_err = flow_curve_errors(q, flow_true)
-    stack_err = (
-        np.full(len(preds), np.nan) if method in ("simple", "wf") else stacking_curve_errors(lam, test.stacking_ml_cm)
-    )
+    stack_err = np.full(len(preds), np.nan) if copied_stacking else stacking_curve_errors(lam, test.stacking_ml_cm)
     visc = np.array(
         [
             np.nan if p.properties.get("viscosity_cp_at_10_per_s") is None else p.properties["viscosity_cp_at_10_per_s"]
