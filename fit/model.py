@@ -38,7 +38,7 @@ from fit.bands import BAND_LEVEL as BAND_LEVEL  # the share of held-out curve po
 from fit.bands import BandCalibration
 from fit.data import EXPLORE_DT_S, Normaliser
 from ka.config import Bottle, SqueezeProfile
-from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at, measured_flow_curve
+from ka.curves import FLOW_T_S, STACKING_WIDTHS_MM, flow_at, measured_flow_curve, with_stacking_scaled
 from ka.dataset_records import Liquid as DatasetLiquid
 from ka.dataset_records import Trial
 from ka.features import FEATURE_DIM, liquid_feature
@@ -256,12 +256,7 @@ class Prediction:
     def with_stacking_scale(self, factor: float) -> Prediction:
         """The same prediction with its stacking curve and band multiplied by ``factor`` (a
         test line's; as ``ka.planner.SauceCurves.with_stacking_scale`` for the planner's)."""
-        band = self.stacking_band_ml_cm
-        return dataclasses.replace(
-            self,
-            stacking_ml_cm=np.asarray(self.stacking_ml_cm, float) * factor,
-            stacking_band_ml_cm=None if band is None else np.asarray(band, float) * factor,
-        )
+        return with_stacking_scaled(self, factor)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Sequence
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 from scipy.interpolate import BSpline, PchipInterpolator, make_smoothing_spline
@@ -605,6 +606,34 @@ def stacking_through_lines(
 
 # ---------------------------------------------------------------------------------------
 # Flow between knots, and the curve metric
+
+
+class _StackingCurves(Protocol):
+    """A dataclass with a stacking curve and its band (what :func:`with_stacking_scaled` takes)."""
+
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
+    @property
+    def stacking_ml_cm(self) -> np.ndarray: ...
+
+    @property
+    def stacking_band_ml_cm(self) -> np.ndarray | None: ...
+
+
+_Curves = TypeVar("_Curves", bound=_StackingCurves)
+
+
+def with_stacking_scaled(curves: _Curves, factor: float) -> _Curves:
+    """A copy of ``curves`` (a dataclass with a stacking curve ``stacking_ml_cm`` [W] and a
+    band ``stacking_band_ml_cm`` [2, W] or None, ml/cm: ``ka.planner.SauceCurves``,
+    ``fit.model.Prediction``) with the curve and the band multiplied by ``factor`` (> 0: a
+    test line's, or what the widths read between cycles say)."""
+    band = curves.stacking_band_ml_cm
+    return dataclasses.replace(
+        curves,
+        stacking_ml_cm=np.asarray(curves.stacking_ml_cm, float) * factor,
+        stacking_band_ml_cm=None if band is None else np.asarray(band, float) * factor,
+    )
 
 
 def flow_at(

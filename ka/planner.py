@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ka.cellconfig import CellConfig
-from ka.curves import volume_per_length_at, width_at
+from ka.curves import volume_per_length_at, width_at, with_stacking_scaled
 from ka.paths import (
     LENGTH_EPS_MM,
     PathSpeedCap,
@@ -182,12 +182,7 @@ class SauceCurves:
     def with_stacking_scale(self, factor: float) -> SauceCurves:
         """The same curves with the stacking curve and its band multiplied by ``factor`` (a
         test line's, or what the widths read between cycles say; > 0)."""
-        band = self.stacking_band_ml_cm
-        return dataclasses.replace(
-            self,
-            stacking_ml_cm=np.asarray(self.stacking_ml_cm, float) * factor,
-            stacking_band_ml_cm=None if band is None else np.asarray(band, float) * factor,
-        )
+        return with_stacking_scaled(self, factor)
 
     def vpl_for_width(self, width_mm: float) -> float:
         """Volume per length for ``width_mm``, ml/cm (linear extension outside the curve)."""
