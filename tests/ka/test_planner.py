@@ -390,3 +390,14 @@ def test_drawing_file_pipeline_plans_the_examples(tmp_path):
 
     with pytest.raises(DrawingError, match="does not fit the plate at scale 5"):
         plan_drawing_file(drawings / "heart.svg", {"ketchup": curves()}, CELL, scale=5.0)
+
+
+def test_a_stacking_scale_plans_the_same_width_with_that_much_more_sauce_per_length():
+    base = curves()
+    band = np.stack([0.8 * base.stacking_ml_cm, 1.25 * base.stacking_ml_cm])
+    scaled = dataclasses.replace(base, stacking_band_ml_cm=band).with_stacking_scale(1.5)
+    assert isinstance(scaled, SauceCurves)
+    assert scaled.vpl_for_width(12.0) == pytest.approx(1.5 * base.vpl_for_width(12.0))
+    np.testing.assert_allclose(scaled.stacking_band_ml_cm, 1.5 * band)
+    np.testing.assert_array_equal(scaled.flow_ml_s, base.flow_ml_s)
+    assert base.with_stacking_scale(2.0).stacking_band_ml_cm is None
