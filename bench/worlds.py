@@ -292,6 +292,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         choices=range(len(VALIDATION_FOLDS)),
         help="with --validate: which set of train liquids is held out (bench/worlds.py VALIDATION_FOLDS)",
     )
+    p.add_argument(
+        "--label",
+        default=None,
+        help="with --validate: what the run's code is, where the overrides do not say it (e.g. an "
+        "experiment's branch); bench/worlds_selection.py labels its rows with it",
+    )
     p.add_argument("--refine", action="store_true", help="also score the grey-box after test-time refinement")
     p.add_argument(
         "--calibrate",
@@ -342,6 +348,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--test-line-widths: with --test-line")
     if args.fold and not args.validate:
         p.error("--fold: with --validate")
+    if args.label is not None and not (args.validate and args.label.strip()):
+        p.error("--label: a non-empty name, with --validate")
     if args.validate and args.out is None:
         p.error("--validate writes no committed result: give --out PATH")
     return args
@@ -639,6 +647,7 @@ def main(argv: list[str] | None = None) -> int:
             "test_line": list(args.test_line),
             "test_line_widths_mm": [list(ws) for ws in args.test_line_widths],
             **({"fold": args.fold} if args.validate else {}),
+            **({"label": args.label.strip()} if args.label else {}),
         },
         "worlds": per_world,
     }

@@ -32,13 +32,15 @@ def _fmt(x: object, digits: int = 3) -> float | None:
 
 
 def setting_label(doc: dict, method: str = "greybox") -> str:
-    """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs, or the defaults of
-    the commit it ran at (defaults change: the label must say which); a calibrated method's
-    label names it and the calibration's steps where the run set them."""
+    """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs, after the run's own
+    label (``bench/worlds.py --label``, e.g. an experiment's branch) with the commit it ran
+    at, or else the defaults of that commit (defaults change: the label must say which); a
+    calibrated method's label names it and the calibration's steps where the run set them."""
     config = doc.get("details", {}).get("config", {})
     overrides = config.get("greybox") or {}
     commit = (doc.get("run") or {}).get("commit")
-    label = ", ".join(f"{k}={v}" for k, v in overrides.items()) or f"defaults of commit {commit}"
+    named = [f"{config['label']} (commit {commit})"] if config.get("label") else []
+    label = ", ".join(named + [f"{k}={v}" for k, v in overrides.items()]) or f"defaults of commit {commit}"
     if config.get("fold"):  # another set of held-out liquids (bench/worlds.py --fold)
         label = f"{label} [fold {config['fold']}]"
     if method == "greybox":

@@ -212,6 +212,12 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
     folded = run({}, 0.1)
     folded["details"]["config"]["fold"] = 1
     assert selection.rows_of(folded)[0][0] == "defaults of commit None [fold 1]"
+    # A run that names its code (bench/worlds.py --label, e.g. a branch) is labelled with
+    # that name and its commit, before any overrides.
+    named = run({"seed": 1}, 0.1)
+    named["details"]["config"]["label"] = "pad play (branch exp)"
+    named["run"] = {"commit": "abc1234"}
+    assert selection.rows_of(named)[0][0] == "pad play (branch exp) (commit abc1234), seed=1"
     # A calibrated method is labelled as such (with its steps where the run set them).
     doc = run({}, 0.1)
     doc["details"]["config"]["calibrate_steps"] = 75
