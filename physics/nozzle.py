@@ -112,16 +112,29 @@ def hb_tube_flow_m3_s(
     Q = pi R³ n / (K^(1/n) tau_w³) x^(1+1/n) [x²/(1+3n) + 2 tau_y x/(1+2n) + tau_y²/(1+n)];
     Q = 0 when tau_w <= tau_y (no flow below dp = 2 tau_y L / R). Reduces to
     Hagen–Poiseuille for tau_y = 0, n = 1 and to Buckingham–Reiner for n = 1.
+
+    Evaluated as the exponential of its logarithm: the factors K^(1/n), tau_w³ and
+    x^(1+1/n) span hundreds of decades for a thin, strongly shear-thinning estimate
+    (K 1e-3 Pa·s^n, n 0.2), and multiplied out in float32 they under- and overflow, which
+    made the gradient -inf or NaN just above the yield pressure. The excess stress is
+    floored at 1e-6 tau_w (a flow 1e-12 of what tau_w alone would drive: no flow to
+    speak of) so that the logarithm's derivative 1/x stays finite at the onset.
     """
     n = flow_index
     tau_w = dp_pa * radius_m / (2.0 * length_m)
     excess = tau_w - yield_stress_pa
     flowing = excess > 0.0
     tau_w_safe = jnp.where(flowing, tau_w, 1.0)
-    x = jnp.where(flowing, excess, 1.0)
+    x = jnp.where(flowing, jnp.maximum(excess, 1e-6 * tau_w_safe), 1.0)
     bracket = x**2 / (1.0 + 3.0 * n) + 2.0 * yield_stress_pa * x / (1.0 + 2.0 * n) + yield_stress_pa**2 / (1.0 + n)
-    q = jnp.pi * radius_m**3 * n / (consistency_pa_sn ** (1.0 / n) * tau_w_safe**3) * x ** (1.0 + 1.0 / n) * bracket
-    return jnp.where(flowing, q, 0.0)
+    log_q = (
+        jnp.log(jnp.pi * radius_m**3 * n)
+        - jnp.log(consistency_pa_sn) / n
+        - 3.0 * jnp.log(tau_w_safe)
+        + (1.0 + 1.0 / n) * jnp.log(x)
+        + jnp.log(bracket)
+    )
+    return jnp.where(flowing, jnp.exp(log_q), 0.0)
 
 
 def squeezed_volume_m3(

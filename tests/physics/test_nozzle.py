@@ -61,6 +61,27 @@ def test_no_flow_below_the_yield_pressure():
     assert float(out["dispensed_ml"][-1]) == 0.0
 
 
+def test_a_thin_strongly_shear_thinning_estimate_stays_finite_in_float32():
+    # One fit's encoder read held-out water as K 1.4e-3 Pa·s^n, n 0.20, tau_y 0.013 Pa.
+    # Multiplied out in float32, the law's factors (K^(1/n), tau_w³, x^(1+1/n)) under- and
+    # overflowed, its gradient was -inf or NaN just above the yield pressure, and the
+    # squeeze's implicit step turned the whole curve NaN.
+    with jax.enable_x64(False):
+        tau, k, n, length = np.float32(0.0129), np.float32(1.45e-3), np.float32(0.202), np.float32(0.0232)
+        onset_pa = 2.0 * tau * length / np.float32(R)
+        dp = jnp.asarray(onset_pa * np.array([1.00001, 1.001, 1.1, 2.0, 10.0, 1e3, 1e4]), jnp.float32)
+        law = jax.vmap(jax.value_and_grad(lambda p: nozzle.hb_tube_flow_m3_s(p, np.float32(R), length, tau, k, n)))
+        q, dq_dp = (np.asarray(a) for a in law(dp))
+        assert np.all(np.isfinite(q)) and np.all(np.isfinite(dq_dp))
+        assert np.all(np.diff(q) > 0) and np.all(dq_dp >= 0)
+        f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
+        thin = Liquid(f32(tau), f32(k), f32(n), f32(0.88), f32(170.0), f32(2.0))
+        cell = nozzle.init_nozzle_cell(nozzle_length_m=float(length), gripper_lag_s=0.0065)
+        out = nozzle.simulate_flow(cell, thin, GEOM, jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32))
+        assert out["flow_ml_s"].dtype == jnp.float32
+        assert all(np.all(np.isfinite(np.asarray(v))) for v in out.values())
+
+
 def test_volume_balance_of_a_runny_liquid():
     # Water: the outflow is what the fingers squeezed, less what the air pocket and the
     # wall stored as pressure rose: V_out = dS - (C_air + C_w) dp (linearised gas law).
