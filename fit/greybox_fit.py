@@ -21,7 +21,7 @@ import dataclasses
 import functools
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
 import jax
@@ -395,9 +395,17 @@ def train_step(loss_fn: Callable, weight_decay: float = 0.0) -> tuple[optax.Grad
             jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads)])
         )
         keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+        parts = {**parts, "skipped": jnp.where(finite, 0.0, 1.0)}
         return jax.tree.map(keep, new_p, p), jax.tree.map(keep, new_s, s), loss, parts
 
     return opt, step
+
+
+def skipped_steps(log: Mapping[str, Sequence[Mapping[str, float]]]) -> dict[str, int]:
+    """Steps of each stage of a fit's ``log`` (stage name -> :func:`_optimise`'s entries) that
+    :func:`train_step` skipped on a non-finite loss or gradient; 0 for a log from before the
+    count was kept."""
+    return {stage: int(entries[-1].get("skipped", 0)) if entries else 0 for stage, entries in log.items()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -435,7 +443,9 @@ def _optimise(
     """``run.steps`` of ``trainer`` (:func:`train_step`) from a fresh optimiser state, each
     on a random minibatch of the trials ``items`` (indices into ``data``, or a count: the
     first ``items``); ``args`` go to the loss. Returns the best parameters by ``evaluate``
-    (lower is better; or the last) and a log of the loss terms every 10 steps."""
+    (lower is better; or the last) and a log of the loss terms every 10 steps, each entry
+    with ``skipped``: how many steps so far had a non-finite loss or gradient
+    (:func:`train_step` leaves the parameters as they were on those)."""
     opt, step = trainer
     schedule = np.asarray(optax.cosine_decay_schedule(run.lr, run.steps, 0.05)(np.arange(run.steps)), np.float32)
     state = opt.init(params)
@@ -445,12 +455,15 @@ def _optimise(
 
     log: list[dict[str, float]] = []
     best, best_score, stale = params, np.inf, 0
+    skipped = jnp.zeros(())  # summed on the device: read with the log, not every step
     bar = tqdm(range(run.steps), desc=run.desc, unit="step", leave=False, mininterval=1.0)
     for i in bar:
         idx = jnp.asarray(pool[rng.choice(pool.size, size=size, replace=False)])
         params, state, loss, parts = step(params, state, data, idx, schedule[i], *args)
+        skipped = skipped + parts.pop("skipped", 0.0)
         if i % 10 == 0 or i == run.steps - 1:
             entry = {"step": i, "loss": float(loss), **{k: float(v) for k, v in parts.items()}}
+            entry["skipped"] = int(skipped)
             if evaluate is not None and (i % run.eval_every == 0 or i == run.steps - 1):
                 entry["holdout"] = score = float(evaluate(params))
                 if score < best_score - 1e-4:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from collections.abc import Sequence
@@ -180,6 +181,15 @@ def fit_model(
     return fit_wf(ds, arrays.ids, arrays.flow_ml_s, seed, **extra)
 
 
+def greybox_skipped_steps(files: dict[str, bytes | str]) -> int:
+    """Optimiser steps a grey-box fit (every member, every stage) skipped on a non-finite loss
+    or gradient, read from the model files' training logs."""
+    from fit.greybox_fit import skipped_steps
+
+    logs = [json.loads(text) for name, text in files.items() if name.endswith("training_log.json")]
+    return sum(sum(skipped_steps(log).values()) for log in logs)
+
+
 def main(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.overwrite:
         print(f"error: {args.out} exists; pass --overwrite to replace it or choose another --out", file=sys.stderr)
@@ -221,6 +231,12 @@ def main(args: argparse.Namespace) -> int:
         f"wrote {args.out}: {args.method} model fitted on {len(arrays.ids)} trials of "
         f"{len(arrays.liquids)} liquids in {seconds:.1f} s{extra}"
     )
+    skipped = greybox_skipped_steps(files) if args.method == "greybox" else 0
+    if skipped:
+        print(
+            f"note: {skipped} optimiser step(s) skipped on a non-finite loss or gradient "
+            "(training_log.json, 'skipped'); a fit that skips many may be worse than it should be"
+        )
     return 0
 
 

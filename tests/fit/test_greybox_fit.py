@@ -69,6 +69,23 @@ def test_optimiser_step_compiles_once_for_both_stages():
     assert log[-1]["loss"] <= log[0]["loss"]
 
 
+def test_a_step_with_a_non_finite_loss_is_skipped_and_counted():
+    data = jnp.array([0.0, 1.0, 2.0, jnp.nan])  # a minibatch holding the last trial is NaN
+
+    def loss(p, data, idx):
+        return jnp.sum((p - data[idx].sum()) ** 2), {}
+
+    run = gf.OptimiseConfig(steps=30, lr=0.1, batch_size=2, seed=3, desc="test")
+    p, log = gf._optimise(gf.train_step(loss), jnp.zeros(2), data, 4, run)
+    rng = np.random.default_rng(3)  # the minibatches _optimise draws
+    poisoned = sum(3 in rng.choice(4, size=2, replace=False) for _ in range(run.steps))
+    assert 0 < poisoned < run.steps
+    assert log[-1]["skipped"] == poisoned and gf.skipped_steps({"stage": log}) == {"stage": poisoned}
+    # The finite steps still trained: the parameters moved, and no NaN reached them.
+    assert np.all(np.isfinite(np.asarray(p))) and np.all(np.asarray(p) > 0.1)
+    assert gf.skipped_steps({"old": [{"step": 0, "loss": 1.0}], "none": []}) == {"old": 0, "none": 0}
+
+
 def test_stages_share_one_loss_and_train_what_they_say():
     """System identification moves the per-liquid table, not the encoder; the end-to-end
     stage moves the encoder and the residuals, not the table."""
