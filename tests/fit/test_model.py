@@ -33,21 +33,21 @@ from physics import bead, greybox
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
 # The shipped model's first member's predictions (the directory itself, loadable alone: the
 # single fit the model was before it became an ensemble) for the feature at its normaliser's
-# mean, printed when it was refitted with the bead's learned yield shape (float32 programs:
-# what another compilation of the same maths may move is ~1e-6).
+# mean, printed when it was refitted with the HB law in log space (float32 programs: what
+# another compilation of the same maths may move is ~1e-6).
 SHIPPED_FLOW_ML_S = np.array(
-    [-8.48987140e-03, 7.71351220e-01, 5.44810390e00, 1.83679259e00, 6.00070710e-01, 3.74590900e-01]
-    + [3.35095470e-01, 3.31481640e-01, 3.40426740e-01, 3.52929650e-01, 3.54902650e-01, 3.67967430e-01]
-    + [3.75504340e-01, 3.82801890e-01, 3.89929980e-01, 3.97886070e-01, 4.05761780e-01, 3.82916360e-01]
+    [-1.091305e-02, 1.08024156e00, 5.16948128e00, 1.59944618e00, 5.9868705e-01, 4.7313726e-01]
+    + [4.6764719e-01, 4.3003252e-01, 4.0615168e-01, 4.3789744e-01, 3.9576426e-01, 4.1713503e-01]
+    + [4.1016066e-01, 3.963173e-01, 4.0970334e-01, 4.2825812e-01, 4.3141246e-01, 3.5929531e-01]
 )
 SHIPPED_STACKING_ML_CM = np.array(
-    [0.03609889, 0.06381594, 0.09769589, 0.13511451, 0.17267630, 0.20829096, 0.24133608, 0.27314985, 0.30369613]
-    + [0.33363968]
+    [0.04339655, 0.07693256, 0.12104516, 0.17531312, 0.22088239, 0.27273315, 0.30641443, 0.33161631, 0.36393082]
+    + [0.40191236]
 )
 # The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s: the outflow (FitConfig.plan_outflow).
 SHIPPED_FINE_IDX = [0, 10, 20, 30, 40, 100, 340]
-SHIPPED_FINE_ML_S = np.array([-0.00848987, 0.14498474, 2.46349424, 5.50539419, 8.85690641, 0.32002169, 0.38744116])
-SHIPPED_FILL_ML = 335.4098205566406
+SHIPPED_FINE_ML_S = np.array([-0.01091305, 0.30782673, 2.73454106, 5.26216787, 8.4599638, 0.44461957, 0.36390942])
+SHIPPED_FILL_ML = 362.6109313964844
 FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1 ml/s error
 
 
