@@ -604,10 +604,6 @@ def stacking_through_lines(
     return np.asarray(vpl_ml_cm, float) * correction.at(np.asarray(widths_mm, float)), correction
 
 
-# ---------------------------------------------------------------------------------------
-# Flow between knots, and the curve metric
-
-
 class _StackingCurves(Protocol):
     """A dataclass with a stacking curve and its band (what :func:`with_stacking_scaled` takes)."""
 
@@ -634,6 +630,10 @@ def with_stacking_scaled(curves: _Curves, factor: float) -> _Curves:
         stacking_ml_cm=np.asarray(curves.stacking_ml_cm, float) * factor,
         stacking_band_ml_cm=None if band is None else np.asarray(band, float) * factor,
     )
+
+
+# ---------------------------------------------------------------------------------------
+# Flow between knots, and the curve metric
 
 
 def flow_at(
