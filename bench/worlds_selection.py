@@ -32,15 +32,18 @@ def _fmt(x: object, digits: int = 3) -> float | None:
 
 
 def setting_label(doc: dict, method: str = "greybox") -> str:
-    """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs, after the run's own
-    label (``bench/worlds.py --label``, e.g. an experiment's branch) with the commit it ran
-    at, or else the defaults of that commit (defaults change: the label must say which); a
-    calibrated method's label names it and the calibration's steps where the run set them."""
+    """The grey-box overrides of a validation run, as ``KEY=VALUE`` pairs with the commit it
+    ran at (the defaults under them change), after the run's own label (``bench/worlds.py
+    --label``, e.g. an experiment's branch) with that commit, or else the defaults of that
+    commit; a calibrated method's label names it and the calibration's steps where the run
+    set them."""
     config = doc.get("details", {}).get("config", {})
     overrides = config.get("greybox") or {}
     commit = (doc.get("run") or {}).get("commit")
     named = [f"{config['label']} (commit {commit})"] if config.get("label") else []
     label = ", ".join(named + [f"{k}={v}" for k, v in overrides.items()]) or f"defaults of commit {commit}"
+    if overrides and not named and commit:  # a setting measured again at another commit is another row
+        label = f"{label} (commit {commit})"
     if config.get("fold"):  # another set of held-out liquids (bench/worlds.py --fold)
         label = f"{label} [fold {config['fold']}]"
     if method == "greybox":

@@ -218,6 +218,10 @@ def test_worlds_selection_merges_validation_runs_and_refuses_others(bench, tmp_p
     named["details"]["config"]["label"] = "pad play (branch exp)"
     named["run"] = {"commit": "abc1234"}
     assert selection.rows_of(named)[0][0] == "pad play (branch exp) (commit abc1234), seed=1"
+    # Overrides measured at a known commit say which (the defaults under them change).
+    later = run({"seed": 1}, 0.1)
+    later["run"] = {"commit": "abc1234"}
+    assert selection.rows_of(later)[0][0] == "seed=1 (commit abc1234)"
     # A calibrated method is labelled as such (with its steps where the run set them).
     doc = run({}, 0.1)
     doc["details"]["config"]["calibrate_steps"] = 75
