@@ -42,7 +42,7 @@ from ka.drawing import Drawing, load_drawing, order_strokes, place_on_plate
 from run import adaptation, runner
 from run.draw import DEFAULT_MODEL
 from run.record import RunRecord
-from sim.cell import LABEL_DELAY_S, SimCell
+from sim.cell import SimCell
 from sim.world import REFERENCE
 
 DRAWINGS = benchmeta.REPO / "data" / "drawings"
@@ -50,15 +50,8 @@ DRAWINGS = benchmeta.REPO / "data" / "drawings"
 
 def cycle_errors_pct(cell: SimCell, target_mm: float) -> list[float]:
     """The width error of each drawn cycle against the deposit's true widths, %."""
-    out = []
-    for stroke, end_s, bead in cell.strokes:
-        true = cell.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead)
-        s = np.arange(0.0, np.floor(stroke.s_mm[-1]) + 1.0)
-        if s.size < 5:  # a stub of a cycle: no interior to score
-            out.append(float("nan"))
-            continue
-        out.append(width_score(np.interp(s, stroke.s_mm, true), target_mm).error_pct)
-    return out
+    # A stub of a cycle (under 5 mm) has no interior to score.
+    return [float("nan") if w.size < 5 else width_score(w, target_mm).error_pct for w in cell.true_widths_mm()]
 
 
 def run_one(

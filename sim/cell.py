@@ -370,6 +370,16 @@ class SimCell:
         widths = np.interp(s_query, stroke.s_mm, true)
         return self.world.label_widths_mm(widths, self._rng)
 
+    def true_widths_mm(self) -> list[np.ndarray]:
+        """The deposit's true widths of each stroke drawn so far (:attr:`strokes`), one per mm
+        of its path from its start, as they are ``LABEL_DELAY_S`` after it, without an
+        operator's reading error, mm. One array per stroke."""
+        out = []
+        for stroke, end_s, bead in self.strokes:
+            true = self.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead)
+            out.append(np.interp(np.arange(0.0, np.floor(stroke.s_mm[-1]) + 1.0), stroke.s_mm, true))
+        return out
+
     def clear_plate(self) -> None:
         self.strokes.clear()
         self.stroke_liquids.clear()

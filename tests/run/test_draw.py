@@ -25,7 +25,7 @@ from run import runner
 from run.collect import TrialTask, collect_trial
 from run.draw import DEFAULT_MODEL, cli
 from run.record import RunRecord
-from sim.cell import LABEL_DELAY_S, SimCell
+from sim.cell import SimCell
 from sim.loop import Faults
 
 
@@ -707,12 +707,7 @@ def _spiral_cycle_errors_pct(model, tmp_path: Path, sauce: str, seed: int, **ada
     record = RunRecord.create(tmp_path / "runs")
     hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
     assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
-    errors = []
-    for stroke, end_s, bead in cell.strokes:
-        true = cell.world.stroke_widths_mm(stroke, end_s + LABEL_DELAY_S, bead)
-        s_mm = np.arange(0.0, np.floor(stroke.s_mm[-1]) + 1.0)
-        errors.append(width_score(np.interp(s_mm, stroke.s_mm, true), 15.0).error_pct)
-    return errors, record.path
+    return [width_score(w, 15.0).error_pct for w in cell.true_widths_mm()], record.path
 
 
 def test_adapt_reading_widths_brings_the_later_cycles_to_the_width(model, tmp_path):
