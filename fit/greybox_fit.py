@@ -62,7 +62,11 @@ class FitConfig:
     sysid_lr: float = 0.03
     encoder_steps: int = 1500
     encoder_lr: float = 3e-3
-    encoder_weight_decay: float = 1e-2  # 20 liquids are few: keep the encoder smooth
+    # 20 liquids are few: keep the encoder smooth. AdamW's decay 1 (0.01 barely regularised:
+    # 2.3 % shrink over stage 2) drew the held-out lines 40.6 / 36.8 / 48.4 % off against
+    # 47.1 / 42.8 / 45.2 % (fit seed 1: 43.9 / 37.7 / 52.4 against 47.4 / 49.2 / 50.7), flow
+    # level or better (bench/results/worlds_selection.json, three folds, docs/model.md).
+    encoder_weight_decay: float = 1.0
     finetune_steps: int = 300
     finetune_lr: float = 3e-3
     holdout_fraction: float = 0.15
