@@ -33,21 +33,21 @@ from physics import bead, greybox
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
 # The shipped model's first member's predictions (the directory itself, loadable alone: the
 # single fit the model was before it became an ensemble) for the feature at its normaliser's
-# mean, printed when it was refitted with the HB law in log space (float32 programs: what
+# mean, printed when it was refitted with encoder_weight_decay 1 (float32 programs: what
 # another compilation of the same maths may move is ~1e-6).
 SHIPPED_FLOW_ML_S = np.array(
-    [-1.091305e-02, 1.08024156e00, 5.16948128e00, 1.59944618e00, 5.9868705e-01, 4.7313726e-01]
-    + [4.6764719e-01, 4.3003252e-01, 4.0615168e-01, 4.3789744e-01, 3.9576426e-01, 4.1713503e-01]
-    + [4.1016066e-01, 3.963173e-01, 4.0970334e-01, 4.2825812e-01, 4.3141246e-01, 3.5929531e-01]
+    [-8.535860e-03, 4.67329204e-01, 4.42287683e00, 1.95840681e00, 7.6916647e-01, 5.3049737e-01]
+    + [4.6013343e-01, 4.3425974e-01, 4.3225843e-01, 4.3208861e-01, 3.9548713e-01, 4.3052089e-01]
+    + [4.2131683e-01, 3.9388669e-01, 4.1839036e-01, 4.3506598e-01, 4.2449304e-01, 3.5910964e-01]
 )
 SHIPPED_STACKING_ML_CM = np.array(
-    [0.04339655, 0.07693256, 0.12104516, 0.17531312, 0.22088239, 0.27273315, 0.30641443, 0.33161631, 0.36393082]
-    + [0.40191236]
+    [0.05999602, 0.10874522, 0.1684396, 0.23527262, 0.27922469, 0.33560413, 0.37511182, 0.40444696, 0.43902898]
+    + [0.47858745]
 )
 # The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s: the outflow (FitConfig.plan_outflow).
 SHIPPED_FINE_IDX = [0, 10, 20, 30, 40, 100, 340]
-SHIPPED_FINE_ML_S = np.array([-0.01091305, 0.30782673, 2.73454106, 5.26216787, 8.4599638, 0.44461957, 0.36390942])
-SHIPPED_FILL_ML = 362.6109313964844
+SHIPPED_FINE_ML_S = np.array([-0.00853586, 0.1257605, 1.25010777, 4.0547961, 7.74963522, 0.44824976, 0.36370721])
+SHIPPED_FILL_ML = 337.81524658203125
 FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1 ml/s error
 
 
