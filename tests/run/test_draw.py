@@ -388,8 +388,12 @@ def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stack
     """One calibrated run (issue 15 §1) of a model whose stacking curves are twice the truth:
     the squeeze over the scale is kept as a training trial and calibrates the flow, and the
     test line after it sees the lines come out too wide and puts the curve through what the
-    plate shows."""
+    plate shows. Honey BBQ: a calibrated ketchup's planned flow is off in the line's window by
+    more than the doubled curve (test_a_calibrated_ketchup_line_comes_out_at_its_width, a known
+    defect), so that its test line came out 16.1 mm at 15 mm and hid the doubling."""
     import dataclasses
+
+    sauce = "honey_bbq"
 
     predict = runner.predict_features_with
 
@@ -405,55 +409,65 @@ def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stack
 
     monkeypatch.setattr(runner, "predict_features_with", doubled)
     cell = SimCell(seed=11)
-    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=10.0, calibrate=True, test_line=True)
+    request = runner.DrawRequest(sauces=(sauce,), line_mm=60.0, width_mm=10.0, calibrate=True, test_line=True)
     record = RunRecord.create(tmp_path / "runs")
     hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
     said: list[str] = []
     assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=said.append) == 0
-    ds = load_dataset(record.path / "trial_ketchup.h5")
+    ds = load_dataset(record.path / f"trial_{sauce}.h5")
     (trial,) = ds.trials.values()
-    assert ds.liquids["ketchup"].split == "train" and trial.squeeze.scale_mass_g[-1] > 5.0
+    assert ds.liquids[sauce].split == "train" and trial.squeeze.scale_mass_g[-1] > 5.0
     # The trial's exploration is kept; the one after the calibration lies beside it.
-    first = np.load(record.path / "exploration_ketchup.npz")
+    first = np.load(record.path / f"exploration_{sauce}.npz")
     np.testing.assert_array_equal(first["torque_nm"], trial.explore.torque_nm)
-    assert (record.path / "exploration_ketchup_after_calibration.npz").is_file()
+    assert (record.path / f"exploration_{sauce}_after_calibration.npz").is_file()
     # The squeeze calibrated the sauce (issue 15 §1): the plan's prediction says so, through
     # the contract's reader, and explains the squeeze better than the exploration alone did.
     from ka.predictions import read_predictions
 
-    entry = read_predictions(record.path / "predictions.json").trials["ketchup"]
+    entry = read_predictions(record.path / "predictions.json").trials[sauce]
     assert entry.calibration is not None and entry.calibration.trial == trial.id
     assert entry.calibration.after["viscosity_cp_at_10_per_s"] != entry.calibration.before["viscosity_cp_at_10_per_s"]
-    doc = json.loads((record.path / "predictions.json").read_text())["trials"]["ketchup"]["calibration"]
+    doc = json.loads((record.path / "predictions.json").read_text())["trials"][sauce]["calibration"]
     assert doc["flow_error_after_ml_s"] < doc["flow_error_before_ml_s"]
-    assert "ketchup: calibrated on the squeeze over the scale" in (record.path / "events.log").read_text()
+    assert f"{sauce}: calibrated on the squeeze over the scale" in (record.path / "events.log").read_text()
 
     # The test line, drawn with the doubled curve, came out too wide, and the curve the
-    # drawing after it was planned with is lowered (how close that drawing comes is
-    # test_a_calibrated_ketchup_line_comes_out_at_its_width's).
-    label = json.loads((record.path / "test_line_ketchup.json").read_text())
+    # drawing after it was planned with is lowered (how close a drawing after a test line
+    # comes is test_a_calibrated_ketchup_line_comes_out_at_its_width's).
+    label = json.loads((record.path / f"test_line_{sauce}.json").read_text())
     target = TEST_LINE_WIDTH_MM
     assert label["target_width_mm"] == target
     assert label["used"] and label["width_mm"] > 1.1 * target and 0.3 < label["factor"] < 0.95
-    laid = np.load(record.path / "test_line_ketchup.npz")
+    laid = np.load(record.path / f"test_line_{sauce}.npz")
     # Too wide a curve asks more sauce than a cycle lays: the line is that cycle's part of it.
     assert laid["scale_mass_g"][-1] > 1.0 and laid["widths_mm"].size > 30
-    assert len(read_plan(record.path / "test_line_ketchup_plan.json").strokes) == 1
+    assert len(read_plan(record.path / f"test_line_{sauce}_plan.json").strokes) == 1
     assert any(f"test line planned at {target:g} mm came out" in line for line in said)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known (issue 15 note, 2026-12-24): the shipped model calibrates ketchup to a spike that "
-    "leads the cell's by ~0.25 s and peaks higher; the line comes out 6.7 mm (2.9 mm without the test "
-    "line) at 10 mm, and came out 14.2 mm (14.1) with the model fitted before 116df6a",
+@pytest.mark.parametrize(
+    "test_line",
+    [
+        True,
+        pytest.param(
+            False,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="known (issue 15 notes, 2026-12-24): the shipped model calibrates ketchup to a spike "
+                "that leads the cell's by ~0.25 s and peaks higher, and the line is laid in its rise; without "
+                "the test line it comes out 2.9 mm at 10 mm (open loop 18.4 mm)",
+            ),
+        ),
+    ],
 )
-def test_a_calibrated_ketchup_line_comes_out_at_its_width(model, tmp_path):
-    """Calibrated on its squeeze and corrected by a test line, a 60 mm ketchup line at 10 mm
-    comes out within 20 % of its width (open loop: 12.5 mm with the shipped model, 13.7 mm with
-    the one fitted before 116df6a)."""
+def test_a_calibrated_ketchup_line_comes_out_at_its_width(model, tmp_path, test_line):
+    """Calibrated on its squeeze (and corrected by a test line), a 60 mm ketchup line at 10 mm
+    comes out within 20 % of its width. With the shipped model (encoder_weight_decay 1): 8.7 mm
+    with the test line, whose reading folds the calibrated flow's miss in the line's window into
+    the stacking curve; 2.9 mm without it; 18.4 mm open loop."""
     cell = SimCell(seed=11)
-    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=10.0, calibrate=True, test_line=True)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=10.0, calibrate=True, test_line=test_line)
     record = RunRecord.create(tmp_path / "runs")
     hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
     assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
