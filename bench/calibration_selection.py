@@ -34,6 +34,7 @@ from fit.data import trial_arrays
 from fit.evaluate import cell_seed, explored_cell
 from fit.greybox_fit import CALIBRATE_FLOW_CARRY, CALIBRATE_STEPS
 from fit.metrics import flow_curve_errors, stacking_curve_errors
+from fit.model import mean_predictions
 from fit.predict import calibration_partners
 from fit.train import fit_model, greybox_config
 from ka.dataset import load_dataset
@@ -61,6 +62,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if not args.steps or min(args.steps) < 1 or not args.carry:
         p.error("--steps: positive integers; --carry: one share or more")
     return args
+
+
+def params_predictions(model, features: np.ndarray, calibrations: list) -> list:
+    """Predictions for features [n, 33] wholly from the calibrated sauce parameters, the
+    stacking curve included (``predict_calibrated`` keeps the encoder's): each member of an
+    ensemble with its own row of the calibrations' ``raw`` [k, 5], averaged."""
+    members = getattr(model, "members", None)
+    if members is None:  # one GreyBoxModel: raw [5] per calibration
+        return model._predict(features, np.stack([c.raw for c in calibrations]))
+    per_member = [m._predict(features, np.stack([c.raw[j] for c in calibrations])) for j, m in enumerate(members)]
+    return mean_predictions(per_member)
 
 
 def world_rows(world: str, path: Path, args: argparse.Namespace) -> list[list]:
@@ -97,7 +109,7 @@ def world_rows(world: str, path: Path, args: argparse.Namespace) -> list[list]:
         cals = model.calibrate(trials, densities, steps=steps)
         per_trial_s = (time.perf_counter() - t0) / len(trials)
         chosen = [cals[partners[i]] for i in have]  # type: ignore[index]
-        own_params = model._predict(feats, np.stack([c.raw for c in chosen]))
+        own_params = params_predictions(model, feats, chosen)
         stack_params = float(
             stacking_curve_errors(np.array([p.stacking_ml_cm for p in own_params]), stack_true[have]).mean()
         )

@@ -396,3 +396,32 @@ def test_bead_capacity_holds_the_shape_only_for_liu_and_mei(bench):
             else:
                 assert const["yield_exponent"] < 1.4
     assert errors[True] < 0.7 * errors[False]
+
+
+def test_calibration_selection_predicts_wholly_from_each_members_own_parameters(bench):
+    """The ensemble's members each get their own row of a calibration's raw parameters: given
+    every member's encoder estimate as the "calibration", the stacking and flow curves are
+    the ensemble's own open-loop ones (a member given another's row, or the encoder's stacking
+    kept, would differ: the members' estimates are not the same)."""
+    import dataclasses
+
+    from fit.model import SauceCalibration, feature_rows, load_model
+    from physics import greybox
+
+    model = load_model(Path(__file__).resolve().parent.parent / "data" / "models" / "greybox-sim")
+    features = model.normaliser.mean[None] * np.array([[1.0], [0.97]])
+    raws = [
+        np.asarray(greybox.encode(m.params, m.normaliser(feature_rows(m.normaliser, features)).astype(np.float32)))
+        for m in model.members
+    ]
+    assert np.max(np.abs(raws[0] - raws[1])) > 1e-3
+    blank = SauceCalibration("t", np.zeros(5), {}, {}, 0.0, 0.0, np.zeros(18))
+    cals = [dataclasses.replace(blank, raw=np.stack([r[i] for r in raws])) for i in range(features.shape[0])]
+    got = bench("calibration_selection").params_predictions(model, features, cals)
+    want = model.predict_features(features)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g.stacking_ml_cm, w.stacking_ml_cm, rtol=1e-4)
+        np.testing.assert_allclose(g.flow_ml_s, w.flow_ml_s, atol=1e-4)
+    swapped = [dataclasses.replace(c, raw=c.raw[::-1]) for c in cals]
+    other = bench("calibration_selection").params_predictions(model, features, swapped)
+    assert np.max(np.abs(other[0].stacking_ml_cm - want[0].stacking_ml_cm)) > 1e-4
