@@ -89,7 +89,9 @@ class FitConfig:
     # error: the rapid close, where a 10 cm line is drawn, seen at 5 Hz instead of at the
     # three 1 s flow knots 0, 1, 2 s. 0: not used. Off: at 1 (with plan_outflow) the
     # held-out train liquids' lines drew 52.8 / 67.9 / 59.0 % off against 43.4 / 61.2 /
-    # 52.9 % without it (worlds_selection.json).
+    # 52.9 % without it (worlds_selection.json); on the working fit (fb28f12, three folds)
+    # 43.1 / 52.2 / 64.2 % at 1 and 37.8 / 50.8 / 76.6 % at 3 against 40.6 / 36.8 / 48.4 %:
+    # the other worlds' scales are not the model's first-order lag.
     volume_weight: float = 0.0
     # Weight of the train liquids' viscometer readings (DATA_FORMAT.md §1: a training label)
     # on the identified and encoded viscosity at 10 1/s, per VISCOMETER_SCALE_LOG10 of error.

@@ -706,9 +706,9 @@ class GreyBoxModel:
         at ``flow_t_s``, s, plus each calibration's ``flow_offset_ml_s`` (floored at 0).
 
         The stacking curve stays the encoder's: a squeeze measures the flow, not the beads,
-        and on held-out train liquids the calibrated parameters' stacking was worse on two
-        worlds of three (springback 0.102 → 0.124, meniscus 0.101 → 0.117 ml/cm; reference
-        0.076 → 0.073; ``python bench/calibration_selection.py``). They carry their
+        and on held-out train liquids the calibrated parameters' stacking was worse on every
+        world (reference 0.069 → 0.093, springback 0.088 → 0.113, meniscus 0.092 → 0.105 ml/cm
+        at 75 steps; ``python bench/calibration_selection.py``, commit 4f618ee). They carry their
         calibration and no uncertainty band: the bands are calibrated for the encoder's
         errors, which a calibrated sauce no longer has."""
         if len(calibrations) != np.atleast_2d(features).shape[0]:
