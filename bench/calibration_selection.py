@@ -34,7 +34,7 @@ from fit.data import trial_arrays
 from fit.evaluate import cell_seed, explored_cell
 from fit.greybox_fit import CALIBRATE_FLOW_CARRY, CALIBRATE_STEPS
 from fit.metrics import flow_curve_errors, stacking_curve_errors
-from fit.model import mean_predictions
+from fit.model import EnsembleModel, GreyBoxModel, Prediction, SauceCalibration, mean_predictions
 from fit.predict import calibration_partners
 from fit.train import fit_model, greybox_config
 from ka.dataset import load_dataset
@@ -64,14 +64,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def params_predictions(model, features: np.ndarray, calibrations: list) -> list:
+def params_predictions(
+    model: GreyBoxModel | EnsembleModel, features: np.ndarray, calibrations: list[SauceCalibration]
+) -> list[Prediction]:
     """Predictions for features [n, 33] wholly from the calibrated sauce parameters, the
     stacking curve included (``predict_calibrated`` keeps the encoder's): each member of an
     ensemble with its own row of the calibrations' ``raw`` [k, 5], averaged."""
-    members = getattr(model, "members", None)
-    if members is None:  # one GreyBoxModel: raw [5] per calibration
+    if isinstance(model, GreyBoxModel):  # one fit: raw [5] per calibration
         return model._predict(features, np.stack([c.raw for c in calibrations]))
-    per_member = [m._predict(features, np.stack([c.raw[j] for c in calibrations])) for j, m in enumerate(members)]
+    per_member = [m._predict(features, np.stack([c.raw[j] for c in calibrations])) for j, m in enumerate(model.members)]
     return mean_predictions(per_member)
 
 
@@ -82,6 +83,7 @@ def world_rows(world: str, path: Path, args: argparse.Namespace) -> list[list]:
     train, held = trial_arrays(ds, "train"), trial_arrays(ds, "test")
     print(f"[{world}] fitting the grey-box on {len(train.ids)} trials; {len(held.ids)} held out", flush=True)
     model, _ = fit_model("greybox", ds, train, seed=args.seed, greybox_cfg=greybox_config(False, args.seed))
+    assert isinstance(model, (GreyBoxModel, EnsembleModel))  # the grey-box fit: one fit or an ensemble
     trials = [ds.trials[i] for i in held.ids]
     densities = [ds.liquids[t.liquid].density_g_ml for t in trials]
     cells = [explored_cell(ds, cell_seed(ds), t.id) for t in trials]
@@ -108,7 +110,7 @@ def world_rows(world: str, path: Path, args: argparse.Namespace) -> list[list]:
         t0 = time.perf_counter()
         cals = model.calibrate(trials, densities, steps=steps)
         per_trial_s = (time.perf_counter() - t0) / len(trials)
-        chosen = [cals[partners[i]] for i in have]  # type: ignore[index]
+        chosen = [cals[j] for j in partners if j is not None]
         own_params = params_predictions(model, feats, chosen)
         stack_params = float(
             stacking_curve_errors(np.array([p.stacking_ml_cm for p in own_params]), stack_true[have]).mean()

@@ -708,7 +708,7 @@ class GreyBoxModel:
         The stacking curve stays the encoder's: a squeeze measures the flow, not the beads,
         and on held-out train liquids the calibrated parameters' stacking was worse on every
         world (reference 0.069 → 0.093, springback 0.088 → 0.113, meniscus 0.092 → 0.105 ml/cm
-        at 75 steps; ``python bench/calibration_selection.py``, commit 4f618ee). They carry their
+        at 75 steps; ``python bench/calibration_selection.py``, commit 177fa7a). They carry their
         calibration and no uncertainty band: the bands are calibrated for the encoder's
         errors, which a calibrated sauce no longer has."""
         if len(calibrations) != np.atleast_2d(features).shape[0]:
