@@ -180,7 +180,9 @@ class FitConfig:
     # wall and forming slip layer delay the onset, which the model's lag stands in for).
     # On the other held-out liquids (bench/worlds.py --fold 1 / 2) the outflow plan is better
     # on every world: 51.2 / 45.5 / 40.3 against 62.2 / 49.5 / 71.4 %, 65.0 / 23.5 / 67.6
-    # against 108.5 / 51.5 / 88.3 %. The contract's 1 s knots stay the measured flow (predict_outflow).
+    # against 108.5 / 51.5 / 88.3 %. On the working fit (fb28f12, three folds) planned with the
+    # measured flow: 62.8 / 53.5 / 77.0 % against 40.6 / 36.8 / 48.4 %. The contract's 1 s knots
+    # stay the measured flow (predict_outflow).
     plan_outflow: bool = True
     # The planning flow (not the contract's knots) averaged over a Gaussian of this standard
     # deviation in time, s; 0: off. A line laid in the rapid close follows the flow's spike
