@@ -103,8 +103,13 @@ def run_one(
         est_fill = json.loads((record.path / "adaptation.json").read_text())["cycles"][-1]["fill_ml"]
     else:
         est_fill = last["fill_before_ml"] - last["dispensed_ml"] if last.get("fill_before_ml") is not None else None
+    outcome = json.loads((record.path / "outcome.json").read_text())
     return {
         "rc": rc,
+        # How the run ended (run.record's outcome.json): "refused" when a re-planned rest of the
+        # drawing did not pass the planner (e.g. a flow too low to draw), with its reason.
+        "status": outcome["status"],
+        "reason": outcome["reason"],
         # The calibration squeeze and the test line come before the drawing's cycles.
         "cycle_error_pct": cycle_errors_pct(cell, width_mm)[request.calibration_cycles :],
         "true_fill_ml": true_fill,
@@ -116,6 +121,14 @@ def run_one(
 def _mean(v) -> float:
     a = np.asarray([x for x in v if x is not None and np.isfinite(x)], float)
     return float(a.mean()) if a.size else float("nan")
+
+
+def ended(run: dict) -> str:
+    """How a run ended, for the table: "drawn" for a whole drawing, else its status and the
+    cycles it drew before (results from before the status was kept: its exit code)."""
+    status = run.get("status", "completed" if run["rc"] == 0 else f"exit {run['rc']}")
+    n = len(run["cycle_error_pct"])
+    return "drawn" if run["rc"] == 0 else f"{status} after {n} cycle{'' if n == 1 else 's'}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -234,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
                 round(_mean(a[2:]), 1),
                 None if fo_err is None else round(fo_err, 2),
                 round(fe, 2),
+                ended(r["open"]),
+                ended(r["adapt"]),
             ]
         )
     rows.append(
@@ -246,11 +261,15 @@ def main(argv: list[str] | None = None) -> int:
             round(_mean(later_adapt), 1),
             None,
             round(_mean(fill_err), 2),
+            f"{sum(r['open']['rc'] == 0 for r in results.values())} of {len(results)} drawn",
+            f"{sum(r['adapt']['rc'] == 0 for r in results.values())} of {len(results)} drawn",
         ]
     )
     tables = [
         benchmeta.table(
-            "Width error per cycle, % of the target (against the true deposit), and the fill estimate at the end",
+            "Width error per cycle, % of the target (against the true deposit), and the fill estimate at the end; "
+            "the means over the sauces skip a run that ended before its third cycle (the last columns say how "
+            "each ended)",
             [
                 "sauce",
                 "cycles, open loop",
@@ -260,6 +279,8 @@ def main(argv: list[str] | None = None) -> int:
                 "cycles 3+, adapted",
                 "fill error at the end, open loop, %",
                 "fill error at the end, adapted, %",
+                "open loop run",
+                "adapted run",
             ],
             rows,
         ),

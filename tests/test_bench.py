@@ -296,6 +296,9 @@ def test_adapt_bench_scores_every_cycle_open_loop_and_adapted(bench, tmp_path):
     assert len(r["adapt"]["update_s"]) == len(r["adapt"]["cycle_error_pct"]) and r["open"]["update_s"] == []
     rows = doc["tables"][0]["rows"]
     assert [row[0] for row in rows] == ["honey_mustard", "all these sauces"]  # --sauces: not the test set
+    # How each run ended is kept and shown: both drew the whole heart.
+    assert r["adapt"]["status"] == r["open"]["status"] == "completed"
+    assert rows[0][-2:] == ["drawn", "drawn"] and rows[1][-2:] == ["1 of 1 drawn", "1 of 1 drawn"]
     # With the widths read (--read-widths, the line form named): the title says so, every
     # cycle is still drawn and scored.
     widths = tmp_path / "widths.json"
