@@ -47,6 +47,14 @@ from ka.drawing import Drawing
 # 5 % per cycle of random walk.
 PRIOR_LOG_SD = 0.3
 DRIFT_LOG_SD_PER_CYCLE = 0.05
+# How much of the model's own change of a full squeeze's volume from one cycle's fill to the
+# next may be wrong, as more random walk of the log scale in that step (1: all of it). The
+# scale corrects the flow at the fill drawn last, but the model's fill dependence is a guess
+# too: for a yield-stress sauce near its threshold it can be far steeper than the sauce's
+# (hoisin on the simulated cell: the model's squeeze falls from 4.1 to 0.13 ml over 80 ml
+# of fill where the sauce's stays near 3 ml), and the ratio the scale holds then moves as
+# fast as the model's volume does; 5 % per cycle could not follow it.
+MODEL_FILL_DRIFT_FRACTION = 1.0
 # A volume this many standard deviations from the prediction is not believed (a bump).
 GATE_SIGMA = 4.0
 # Volumes below this are not used to update the scale (nothing came out: the log is undefined
@@ -146,21 +154,29 @@ class ScaleFilter:
     def scale(self) -> float:
         return math.exp(self.log_scale)
 
-    def update(self, predicted_ml: float, measured_ml: float, measured_sd_ml: float) -> tuple[bool, str]:
+    def update(
+        self, predicted_ml: float, measured_ml: float, measured_sd_ml: float, extra_drift_log_sd: float = 0.0
+    ) -> tuple[bool, str]:
         """One cycle's weighing: the random walk's step, then the measurement unless it is
-        refused. ``predicted_ml`` is the cycle's volume at scale 1, ml. Returns (used, reason)."""
+        refused. ``predicted_ml`` is the cycle's volume at scale 1, ml; the volume expected is
+        that times the scale, and one under :data:`MIN_VOLUME_ML` is not used (as a weighed
+        one). ``extra_drift_log_sd``: more random walk in this step (:meth:`update_log`).
+        Returns (used, reason)."""
         if not all(math.isfinite(v) for v in (predicted_ml, measured_ml, measured_sd_ml)):
-            return self.update_log(math.nan, math.nan, "no usable weighing")
-        if predicted_ml < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
-            return self.update_log(math.nan, math.nan, f"less than {MIN_VOLUME_ML} ml predicted or weighed")
+            return self.update_log(math.nan, math.nan, "no usable weighing", extra_drift_log_sd)
+        if predicted_ml * self.scale < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
+            return self.update_log(
+                math.nan, math.nan, f"less than {MIN_VOLUME_ML} ml predicted or weighed", extra_drift_log_sd
+            )
         z = math.log(measured_ml) - math.log(predicted_ml)
-        return self.update_log(z, (max(measured_sd_ml, 1e-6) / measured_ml) ** 2, "weighed volume")
+        return self.update_log(z, (max(measured_sd_ml, 1e-6) / measured_ml) ** 2, "weighed volume", extra_drift_log_sd)
 
-    def update_log(self, z: float, var: float, what: str) -> tuple[bool, str]:
-        """One cycle: the random walk's step, then the measurement ``z`` of the log scale
-        (variance ``var``) unless it is not finite (then ``what`` is the reason given) or
-        lies beyond the gate. Returns (used, reason)."""
-        self.log_var += self.drift_log_sd**2
+    def update_log(self, z: float, var: float, what: str, extra_drift_log_sd: float = 0.0) -> tuple[bool, str]:
+        """One cycle: the random walk's step (``drift_log_sd`` and ``extra_drift_log_sd`` in
+        quadrature), then the measurement ``z`` of the log scale (variance ``var``) unless it
+        is not finite (then ``what`` is the reason given) or lies beyond the gate. Returns
+        (used, reason)."""
+        self.log_var += self.drift_log_sd**2 + extra_drift_log_sd**2
         if not (math.isfinite(z) and math.isfinite(var)):
             return False, what
         innovation, s = z - self.log_scale, self.log_var + var
@@ -196,12 +212,17 @@ def cycle_update(
     density_g_ml: float,
     empty_g: float,
     fill_before_ml: float,
+    model_fill_change_log: float = 0.0,
 ) -> CycleUpdate:
     """Update ``filt`` with one cycle (``predicted_ml`` at the filter's scale before, ml) and
-    return what changed; the fill after is the weighed one where ``after`` is usable."""
+    return what changed; the fill after is the weighed one where ``after`` is usable.
+    ``model_fill_change_log``: how much the log of the model's full squeeze changed from the
+    sauce's previous cycle's fill to this one's (0 for its first); times
+    :data:`MODEL_FILL_DRIFT_FRACTION`, more random walk in this step."""
     scale_before = filt.scale
     measured, sd = dispensed_ml(before, after, density_g_ml)
-    used, reason = filt.update(predicted_ml / scale_before, measured, sd)
+    extra = MODEL_FILL_DRIFT_FRACTION * abs(model_fill_change_log) if math.isfinite(model_fill_change_log) else 0.0
+    used, reason = filt.update(predicted_ml / scale_before, measured, sd, extra)
     if after.usable and math.isfinite(density_g_ml) and density_g_ml > 0:
         fill = (after.mass_g - empty_g) / density_g_ml
     else:

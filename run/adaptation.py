@@ -22,6 +22,7 @@ what was planned last.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
@@ -136,6 +137,8 @@ class Adapter:
     stacking: dict[str, ScaleFilter] = dataclasses.field(default_factory=dict)
     last: dict[str, Weighing] = dataclasses.field(default_factory=dict)
     fill_ml: dict[str, float] = dataclasses.field(default_factory=dict)
+    # Per sauce, the log of the model's full squeeze at its last cycle's fill (log ml).
+    model_log_volume: dict[str, float] = dataclasses.field(default_factory=dict)
     updates: list[CycleUpdate] = dataclasses.field(default_factory=list)
     width_updates: list[WidthUpdate] = dataclasses.field(default_factory=list)
 
@@ -208,6 +211,9 @@ class Adapter:
         before = self.last.get(sauce, Weighing(float("nan"), float("nan"), 0))
         after = self.weigh(sauce)
         fill_before = stroke.fill_before_ml if stroke.fill_before_ml is not None else float("nan")
+        log_volume = self._model_log_volume_ml(sauce, fill_before)
+        previous = self.model_log_volume.get(sauce, log_volume)
+        self.model_log_volume[sauce] = log_volume
         update = cycle_update(
             filt,
             i,
@@ -218,6 +224,7 @@ class Adapter:
             self.density_g_ml[sauce],
             self.cell.bottle.mass_empty_g,
             self.fill_ml.get(sauce, fill_before),
+            log_volume - previous,
         )
         self.updates.append(update)
         self.fill_ml[sauce] = update.fill_ml
@@ -240,6 +247,15 @@ class Adapter:
         if i + 1 >= len(plan.strokes):
             return plan
         return self._replanned_from(i + 1, plan)
+
+    def _model_log_volume_ml(self, sauce: str, fill_ml: float) -> float:
+        """The log of the volume the model (scale 1) squeezes out over a whole squeeze at the
+        plan's ``fill_ml`` (the model's count), log ml; NaN where it cannot say."""
+        if not math.isfinite(fill_ml):
+            return math.nan
+        t_s = np.asarray(self.curves[sauce].flow_t_s, float)
+        volume = float(np.trapezoid(np.asarray(self.flow_for_fill[sauce](fill_ml), float), t_s))
+        return math.log(volume) if volume > 0 else math.nan
 
     def _widths_update(self, i: int, stroke: PlannedStroke, weighed: CycleUpdate) -> WidthUpdate:
         """Read the widths cycle ``i`` (``stroke``) drew and update its sauce's stacking scale."""

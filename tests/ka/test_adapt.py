@@ -85,6 +85,45 @@ def test_corrupted_weighings_leave_the_estimate_and_say_why():
     assert abs(math.log(filt.scale / TRUE_OVER_PREDICTED)) < 0.25
 
 
+def test_the_scale_follows_a_model_whose_flow_falls_with_the_fill_where_the_sauce_does_not():
+    # The sauce lets out 3 ml every cycle; the model's squeeze falls 15 % per cycle as the
+    # fill drops (hoisin on the simulated cell, docs/running.md): the ratio the scale holds
+    # grows as fast. Told how much the model's own volume moved, the filter keeps within
+    # about a cycle and a half of it (it holds no trend: 0.24 in log against a step of
+    # 0.16); with the 5 % per cycle drift alone it falls further behind, to 0.55.
+    def run(tell_the_model: bool) -> list[float]:
+        filt, misses, mass_g = ScaleFilter(), [], 600.0
+        for i in range(20):
+            model_ml = 3.0 * 0.85**i  # at scale 1
+            before = Weighing(mass_g, 0.3, 500)
+            mass_g -= 3.0
+            after = Weighing(mass_g, 0.3, 500)
+            change = math.log(0.85) if tell_the_model and i > 0 else 0.0
+            up = cycle_update(
+                filt, i, "hoisin", model_ml * filt.scale, before, after, 1.0, 200.0, 400.0 - 3 * i, change
+            )
+            assert up.used, up.reason
+            # The next cycle's plan, at the next cycle's fill: how far from the 3 ml out.
+            misses.append(abs(math.log(0.85 ** (i + 1) * filt.scale)))
+        return misses
+
+    told, alone = run(True), run(False)
+    assert max(told) < 0.25 and alone[-1] > 2 * told[-1]
+    assert alone[-1] > alone[5] > told[5]  # alone, the miss grows
+
+
+def test_a_volume_under_the_floor_at_scale_one_is_used_when_the_scale_expects_more():
+    # The model at scale 1 expects 0.2 ml (under MIN_VOLUME_ML), the scale 10 of the cycles
+    # before: 2 ml are expected, 2.5 ml weighed, and the weighing is used.
+    filt = ScaleFilter(log_scale=math.log(10.0), log_var=0.01)
+    used, reason = filt.update(0.2, 2.5, 0.3)
+    assert used, reason
+    assert filt.scale > 10.0
+    # Nothing expected and nothing weighed: not used, and said why.
+    used, reason = ScaleFilter().update(0.2, 0.1, 0.3)
+    assert not used and "less than 0.3 ml" in reason
+
+
 def test_dispensed_volume_needs_two_usable_weighings():
     good = Weighing(500.0, 0.5, 500)
     assert dispensed_ml(good, Weighing(495.0, 0.5, 500), 1.25) == pytest.approx((4.0, math.hypot(0.5, 0.5) / 1.25))
