@@ -31,6 +31,7 @@ ORDER = (
     "adapt_bench",
     "adapt_bench-read-widths",
     "adapt_bench-read-widths-seed10",
+    "adapt_bench-train",
     "adapt_bench-read-widths-train-line",
     "adapt_bench-read-widths-train-speed",
     "adapt_bench-read-widths-train-volume",
