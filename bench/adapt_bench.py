@@ -5,10 +5,11 @@ cell's noise-free widths, and the fill estimate at the end against the true fill
     python bench/adapt_bench.py [--drawing data/drawings/spiral.svg] [--width-mm 10]
                                 [--fill-ml 400] [--seed 0] [--sauces a,b] [--out PATH]
                                 [--calibrate [--test-line [--test-line-form middle]]]
-                                [--read-widths]
+                                [--read-widths] [--world W --model MODEL_DIR]
 
 Each run is the runner's (``run.runner.execute``) on a fresh ``SimCell`` of the reference
-world with the shipped model: explore, plan, draw — with ``adapt`` the bottle is weighed at
+world with the shipped model (``--world W --model MODEL_DIR``: another world, with a model
+fitted on its train liquids): explore, plan, draw — with ``adapt`` the bottle is weighed at
 rest around each cycle and the rest of the drawing re-planned (``run.adaptation``). Widths
 are the deposit's true widths (``World.stroke_widths_mm``, read when an operator would label
 them), one per mm, scored as the paper does (``fit.metrics.width_score``). The issue's
@@ -43,7 +44,7 @@ from run import adaptation, runner
 from run.draw import DEFAULT_MODEL
 from run.record import RunRecord
 from sim.cell import SimCell
-from sim.world import REFERENCE
+from sim.world import REFERENCE, WORLD_NAMES, World, world_by_name
 
 DRAWINGS = benchmeta.REPO / "data" / "drawings"
 
@@ -66,8 +67,9 @@ def run_one(
     calibrate: bool = False,
     test_line: bool = False,
     read_widths: bool = False,
+    world: World = REFERENCE,
 ) -> dict:
-    cell = SimCell(seed=seed)
+    cell = SimCell(seed=seed, world=world)
     drawing = Drawing(tuple(dataclasses.replace(s, sauce=sauce) for s in drawing.strokes))
     request = runner.DrawRequest(
         sauces=(sauce,),
@@ -97,11 +99,12 @@ def run_one(
     finally:
         adaptation.Adapter.after_cycle = real  # type: ignore[method-assign]
     true_fill = float(cell._require_bottle().fill_ml)
-    plan = json.loads((record.path / "plan.json").read_text())
-    last = plan["strokes"][-1]
-    if adapt:
+    # A run refused before its plan (or, adapted, before its first cycle's weighing) has no fill estimate.
+    est_fill = None
+    if adapt and (record.path / "adaptation.json").exists():
         est_fill = json.loads((record.path / "adaptation.json").read_text())["cycles"][-1]["fill_ml"]
-    else:
+    elif not adapt and (record.path / "plan.json").exists():
+        last = json.loads((record.path / "plan.json").read_text())["strokes"][-1]
         est_fill = last["fill_before_ml"] - last["dispensed_ml"] if last.get("fill_before_ml") is not None else None
     outcome = json.loads((record.path / "outcome.json").read_text())
     return {
@@ -137,7 +140,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--width-mm", type=float, default=10.0)
     p.add_argument("--fill-ml", type=float, default=400.0)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--sauces", default=None, help="comma-separated (default: the reference world's test sauces)")
+    p.add_argument("--sauces", default=None, help="comma-separated (default: the world's test sauces)")
+    p.add_argument("--world", choices=WORLD_NAMES, default="reference", help="the simulated cell's world")
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="model directory (default: the shipped model; for another --world, one fitted on its train liquids)",
+    )
     p.add_argument("--out", type=Path, default=None)
     p.add_argument(
         "--drift-log-sd",
@@ -165,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         help="with --read-widths: set the widths read against so (ka.adapt.WIDTH_FORMS; default ka.adapt.WIDTH_FORM)",
     )
     args = p.parse_args(argv)
+    if args.world != "reference" and args.model is None:
+        p.error(f"--world {args.world}: give --model, one fitted on that world's train liquids (python -m fit.train)")
     if args.test_line and not args.calibrate:
         p.error("--test-line: with --calibrate")
     if args.test_line_form is not None:
@@ -186,19 +198,23 @@ def main(argv: list[str] | None = None) -> int:
         + (" --read-widths" if args.read_widths else "")
         + (f" ({ka.adapt.WIDTH_FORM} form)" if args.read_widths and args.width_form is not None else "")
         + calibrated
+        + (f", {args.world} world" if args.world != "reference" else "")
         + (f", sauces {args.sauces.replace(',', ', ')}" if args.sauces else ""),
         f"{args.drawing.name} at {args.width_mm:g} mm from {args.fill_ml:g} ml bottles of each "
         + ("given" if args.sauces else "test")
         + " sauce of the "
-        f"reference world, drawn by the runner on the simulated cell (seed {args.seed} + the sauce's index) with the shipped model, "
+        f"{args.world} world, drawn by the runner on the simulated cell (seed {args.seed} + the sauce's index) with "
+        + ("the shipped model" if args.model is None else f"the model {args.model.name} fitted on its train liquids")
+        + ", "
         "open loop and with the bottle weighed at rest around each cycle (1 s of F/T)"
         + (" and the widths each cycle drew read as an operator reads them" if args.read_widths else "")
         + " and the rest re-planned; "
         "widths scored against the deposit's noise-free widths.",
         argv=None if argv is None else ["bench/adapt_bench.py", *argv],
     )
-    sauces = args.sauces.split(",") if args.sauces else [s.name for s in REFERENCE.test_sauces]
-    model = load_model(DEFAULT_MODEL)
+    world = world_by_name(args.world)
+    sauces = args.sauces.split(",") if args.sauces else [s.name for s in world.test_sauces]
+    model = load_model(DEFAULT_MODEL if args.model is None else args.model)
     drawing = order_strokes(place_on_plate(load_drawing(args.drawing), SIM_CELL.plate))
     results: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -218,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
                     args.calibrate,
                     args.test_line,
                     args.read_widths,
+                    world,
                 )
                 results.setdefault(sauce, {})["adapt" if adapt else "open"] = r
                 print(
@@ -229,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     rows, first, later_open, later_adapt, fill_err, updates = [], [], [], [], [], []
     for sauce, r in results.items():
         o, a = r["open"]["cycle_error_pct"], r["adapt"]["cycle_error_pct"]
-        fe = 100.0 * abs(r["adapt"]["estimated_fill_ml"] - r["adapt"]["true_fill_ml"]) / r["adapt"]["true_fill_ml"]
+        fa = r["adapt"]["estimated_fill_ml"]
+        fe = 100.0 * abs(fa - r["adapt"]["true_fill_ml"]) / r["adapt"]["true_fill_ml"] if fa is not None else None
         fo = r["open"]["estimated_fill_ml"]
         fo_err = 100.0 * abs(fo - r["open"]["true_fill_ml"]) / r["open"]["true_fill_ml"] if fo is not None else None
         first.append(o[0] if o else float("nan"))
@@ -246,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
                 round(_mean(o[2:]), 1),
                 round(_mean(a[2:]), 1),
                 None if fo_err is None else round(fo_err, 2),
-                round(fe, 2),
+                None if fe is None else round(fe, 2),
                 ended(r["open"]),
                 ended(r["adapt"]),
             ]

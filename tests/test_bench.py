@@ -279,6 +279,16 @@ def test_worlds_selection_averages_a_setting_over_its_three_folds(bench):
     ]
 
 
+def test_adapt_bench_on_another_world_needs_a_model_fitted_there(bench, tmp_path, capsys):
+    # The shipped model is the reference world's: on another world it would measure a model
+    # on a cell it was not fitted for, so the bench refuses before drawing anything.
+    out = tmp_path / "adapt.json"
+    with pytest.raises(SystemExit) as exc:
+        bench("adapt_bench").main(["--world", "springback", "--out", str(out)])
+    assert exc.value.code == 2 and "give --model" in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_adapt_bench_scores_every_cycle_open_loop_and_adapted(bench, tmp_path):
     out = tmp_path / "adapt.json"
