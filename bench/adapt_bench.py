@@ -127,11 +127,16 @@ def _mean(v) -> float:
 
 
 def ended(run: dict) -> str:
-    """How a run ended, for the table: "drawn" for a whole drawing, else its status and the
-    cycles it drew before (results from before the status was kept: its exit code)."""
-    status = run.get("status", "completed" if run["rc"] == 0 else f"exit {run['rc']}")
+    """How a run (:func:`run_one`'s) ended, for the table: "drawn" for a whole drawing, else
+    its status and the cycles it drew before."""
     n = len(run["cycle_error_pct"])
-    return "drawn" if run["rc"] == 0 else f"{status} after {n} cycle{'' if n == 1 else 's'}"
+    return "drawn" if run["rc"] == 0 else f"{run['status']} after {n} cycle{'' if n == 1 else 's'}"
+
+
+def fill_error_pct(run: dict) -> float | None:
+    """How far a run's fill estimate at the end lies from the true fill, %; None without one."""
+    est = run["estimated_fill_ml"]
+    return None if est is None else 100.0 * abs(est - run["true_fill_ml"]) / run["true_fill_ml"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -246,10 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     rows, first, later_open, later_adapt, fill_err, updates = [], [], [], [], [], []
     for sauce, r in results.items():
         o, a = r["open"]["cycle_error_pct"], r["adapt"]["cycle_error_pct"]
-        fa = r["adapt"]["estimated_fill_ml"]
-        fe = 100.0 * abs(fa - r["adapt"]["true_fill_ml"]) / r["adapt"]["true_fill_ml"] if fa is not None else None
-        fo = r["open"]["estimated_fill_ml"]
-        fo_err = 100.0 * abs(fo - r["open"]["true_fill_ml"]) / r["open"]["true_fill_ml"] if fo is not None else None
+        fe, fo_err = fill_error_pct(r["adapt"]), fill_error_pct(r["open"])
         first.append(o[0] if o else float("nan"))
         later_open.append(_mean(o[2:]))
         later_adapt.append(_mean(a[2:]))

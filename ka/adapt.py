@@ -160,23 +160,21 @@ class ScaleFilter:
         """One cycle's weighing: the random walk's step, then the measurement unless it is
         refused. ``predicted_ml`` is the cycle's volume at scale 1, ml; the volume expected is
         that times the scale, and one under :data:`MIN_VOLUME_ML` is not used (as a weighed
-        one). ``extra_drift_log_sd``: more random walk in this step (:meth:`update_log`).
-        Returns (used, reason)."""
+        one). ``extra_drift_log_sd``: more random walk in this step, in quadrature with
+        ``drift_log_sd``. Returns (used, reason)."""
+        self.log_var += extra_drift_log_sd**2
         if not all(math.isfinite(v) for v in (predicted_ml, measured_ml, measured_sd_ml)):
-            return self.update_log(math.nan, math.nan, "no usable weighing", extra_drift_log_sd)
+            return self.update_log(math.nan, math.nan, "no usable weighing")
         if predicted_ml * self.scale < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
-            return self.update_log(
-                math.nan, math.nan, f"less than {MIN_VOLUME_ML} ml predicted or weighed", extra_drift_log_sd
-            )
+            return self.update_log(math.nan, math.nan, f"less than {MIN_VOLUME_ML} ml predicted or weighed")
         z = math.log(measured_ml) - math.log(predicted_ml)
-        return self.update_log(z, (max(measured_sd_ml, 1e-6) / measured_ml) ** 2, "weighed volume", extra_drift_log_sd)
+        return self.update_log(z, (max(measured_sd_ml, 1e-6) / measured_ml) ** 2, "weighed volume")
 
-    def update_log(self, z: float, var: float, what: str, extra_drift_log_sd: float = 0.0) -> tuple[bool, str]:
-        """One cycle: the random walk's step (``drift_log_sd`` and ``extra_drift_log_sd`` in
-        quadrature), then the measurement ``z`` of the log scale (variance ``var``) unless it
-        is not finite (then ``what`` is the reason given) or lies beyond the gate. Returns
-        (used, reason)."""
-        self.log_var += self.drift_log_sd**2 + extra_drift_log_sd**2
+    def update_log(self, z: float, var: float, what: str) -> tuple[bool, str]:
+        """One cycle: the random walk's step, then the measurement ``z`` of the log scale
+        (variance ``var``) unless it is not finite (then ``what`` is the reason given) or
+        lies beyond the gate. Returns (used, reason)."""
+        self.log_var += self.drift_log_sd**2
         if not (math.isfinite(z) and math.isfinite(var)):
             return False, what
         innovation, s = z - self.log_scale, self.log_var + var
