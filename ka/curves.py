@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
-from scipy.interpolate import BSpline, PchipInterpolator, make_smoothing_spline
+from scipy.interpolate import BSpline, PchipInterpolator, PPoly, make_smoothing_spline
 from scipy.optimize import isotonic_regression, minimize_scalar
 
 # Flow-curve knot times, s: every second of the 17 s squeeze (DATA_FORMAT.md §2). Shape [18].
@@ -43,8 +43,10 @@ FLOW_MIN_BANDWIDTH_S = 0.15
 FLOW_MAX_HOLD_S = 0.5
 # Fewest scale samples for a flow curve: a cubic smoothing spline needs more than 4.
 _MIN_SCALE_SAMPLES = 5
-# Bisection steps of width_at: halves a ≤ 1 m interval to below float resolution.
-_BISECTION_STEPS = 60
+# Most steps of width_at's safeguarded Newton iteration: each either halves the bracket (a
+# bisection step) or converges quadratically, so 60 bound even the bisection-only case of a
+# ≤ 1 m segment to below float resolution; a smooth segment takes 4–6.
+_INVERSE_MAX_STEPS = 60
 
 
 def _as_1d(name: str, values: np.ndarray, min_size: int = 1) -> np.ndarray:
@@ -230,14 +232,43 @@ def _end_slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.polyfit(x, y, 1)[0]) if x.size > 2 else float((y[-1] - y[0]) / (x[-1] - x[0]))
 
 
+def _pchip_end_slope(h0: np.ndarray, h1: np.ndarray, m0: np.ndarray, m1: np.ndarray) -> np.ndarray:
+    """PCHIP's slope at an end knot: the one-sided three-point estimate, kept to the end
+    segment's sign and within 3× its slope (Moler, Numerical Computing with MATLAB, §3.6)."""
+    d = ((2 * h0 + h1) * m0 - h0 * m1) / (h0 + h1)
+    sign_flip = np.sign(d) != np.sign(m0)
+    too_steep = ~sign_flip & (np.sign(m0) != np.sign(m1)) & (np.abs(d) > 3.0 * np.abs(m0))
+    return np.where(sign_flip, 0.0, np.where(too_steep, 3.0 * m0, d))
+
+
 @functools.lru_cache(maxsize=256)
-def _pchip_of_bytes(x: bytes, y: bytes, y_shape: tuple[int, ...]) -> PchipInterpolator:
-    return PchipInterpolator(
-        np.frombuffer(x, np.float64).copy(), np.frombuffer(y, np.float64).reshape(y_shape).copy(), axis=-1
-    )
+def _pchip_of_bytes(x: bytes, y: bytes, y_shape: tuple[int, ...]) -> PPoly:
+    """scipy's ``PchipInterpolator(x, y, axis=-1)``, to the bit, built without its input
+    checks and array-API dispatch (which cost ~0.4 ms a spline, 15 % of re-planning a long
+    drawing; the knots are checked by the callers): the Fritsch–Carlson slopes (a weighted
+    harmonic mean of the neighbouring secants, 0 where they differ in sign or one is 0)
+    and the cubic Hermite coefficients, in scipy's order of operations."""
+    knots = np.frombuffer(x, np.float64).copy()
+    values = np.moveaxis(np.frombuffer(y, np.float64).reshape(y_shape), -1, 0)  # [K, ...]
+    h = np.diff(knots).reshape((-1,) + (1,) * (values.ndim - 1))
+    m = (values[1:] - values[:-1]) / h
+    slope = np.empty_like(values)
+    if knots.size == 2:  # one segment: the straight line
+        slope[0] = slope[1] = m[0]
+    else:
+        flat = (np.sign(m[1:]) != np.sign(m[:-1])) | (m[1:] == 0) | (m[:-1] == 0)
+        w1, w2 = 2 * h[1:] + h[:-1], h[1:] + 2 * h[:-1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mean = (w1 / m[:-1] + w2 / m[1:]) / (w1 + w2)
+            slope[1:-1] = np.where(flat, 0.0, 1.0 / mean)
+        slope[0] = _pchip_end_slope(h[0], h[1], m[0], m[1])
+        slope[-1] = _pchip_end_slope(h[-1], h[-2], m[-1], m[-2])
+    t = (slope[:-1] + slope[1:] - 2 * m) / h
+    c = np.stack((t / h, (m - slope[:-1]) / h - t, slope[:-1], values[:-1]))
+    return PPoly.construct_fast(c, knots, extrapolate=True, axis=len(y_shape) - 1)
 
 
-def _pchip(x: np.ndarray, y: np.ndarray) -> PchipInterpolator:
+def _pchip(x: np.ndarray, y: np.ndarray) -> PPoly:
     """PCHIP through knots ``x`` [K] and values ``y`` [..., K] (along the last axis),
     remembered by value: planning a drawing reads the same few curves thousands of times,
     and building the spline was most of that time (``bench/adapt_bench.py``'s update)."""
@@ -363,15 +394,50 @@ def volume_per_length_at(
     return _pchip_linear_ends(x, y)(w)
 
 
+def _segment_inverse(c: np.ndarray, h: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The t in [0, h] at which the increasing cubic c0 t³ + c1 t² + c2 t + c3 equals ``v``.
+
+    Newton's method from the segment's secant, safeguarded: the bracket [lo, hi] shrinks
+    to each iterate's side, and a Newton step that leaves it (or a flat slope) is replaced
+    by the bracket's midpoint. Stops when no step moves t by more than 1e-13 of the segment
+    (float resolution) or after :data:`_INVERSE_MAX_STEPS`. The cubic is evaluated
+    directly: the spline's own call costs ~50 µs each, and the planner inverts every
+    sample of every cycle (``bench/adapt_bench.py``'s update).
+
+    Args:
+      c: the segment cubics' coefficients (PCHIP ``c[:, seg]``), shape [4, ...].
+      h: the segments' lengths, > 0, shape [...]. v: the values, shape [...].
+    Returns:
+      t, shape [...].
+    """
+    v0, v1 = c[3], ((c[0] * h + c[1]) * h + c[2]) * h + c[3]
+    t = h * np.clip((v - v0) / np.maximum(v1 - v0, 1e-300), 0.0, 1.0)
+    lo, hi = np.zeros_like(t), np.array(h, dtype=np.float64, copy=True)
+    for _ in range(_INVERSE_MAX_STEPS):
+        f = ((c[0] * t + c[1]) * t + c[2]) * t + c[3] - v
+        below = f < 0
+        lo = np.where(below, t, lo)
+        hi = np.where(below, hi, t)
+        slope = (3.0 * c[0] * t + 2.0 * c[1]) * t + c[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            newton = t - f / slope
+        step = np.where((slope > 0) & (newton > lo) & (newton < hi), newton, 0.5 * (lo + hi)) - t
+        step = np.where(f == 0, 0.0, step)  # on the value already
+        t = t + step
+        if not np.any(np.abs(step) > 1e-13 * h):
+            break
+    return t
+
+
 def width_at(
     vpl_ml_cm: np.ndarray | float, widths_mm: np.ndarray, vpl_curve: np.ndarray, *, extrapolate: bool = False
 ) -> np.ndarray:
     """Inverse of :func:`volume_per_length_at`: the width, mm, that a volume per length gives.
 
     The curve must increase strictly (then its PCHIP is strictly increasing and the
-    inverse is unique). Inside the range: bisection on the PCHIP segment that brackets
-    the value (exact to float resolution); outside, with ``extrapolate``, the inverse of
-    the linear end segments.
+    inverse is unique). Inside the range: Newton's method on the PCHIP segment that
+    brackets the value, kept inside the bracket by bisection (exact to float resolution);
+    outside, with ``extrapolate``, the inverse of the linear end segments.
 
     Args:
       vpl_ml_cm: query volumes per length, ml/cm, any shape.
@@ -394,17 +460,7 @@ def width_at(
     if not extrapolate:
         _range_check("volume per length", "ml/cm", v, y[0], y[-1])
     seg = np.clip(np.searchsorted(y, v, side="right") - 1, 0, x.size - 2)
-    # The bracketing segment's cubic, c0 t³ + c1 t² + c2 t + c3 in t = w − x[seg], evaluated
-    # directly: the spline's own call costs ~50 µs each, 60 times per query.
-    c = _pchip(x, y).c[:, seg]
-    lo, hi = x[seg], x[seg + 1]
-    for _ in range(_BISECTION_STEPS):
-        mid = 0.5 * (lo + hi)
-        t = mid - x[seg]
-        below = ((c[0] * t + c[1]) * t + c[2]) * t + c[3] < v
-        lo = np.where(below, mid, lo)
-        hi = np.where(below, hi, mid)
-    inside = 0.5 * (lo + hi)
+    inside = x[seg] + _segment_inverse(_pchip(x, y).c[:, seg], x[seg + 1] - x[seg], np.clip(v, y[0], y[-1]))
     slope_lo = (y[1] - y[0]) / (x[1] - x[0])
     slope_hi = (y[-1] - y[-2]) / (x[-1] - x[-2])
     return np.where(v < y[0], x[0] + (v - y[0]) / slope_lo, np.where(v > y[-1], x[-1] + (v - y[-1]) / slope_hi, inside))

@@ -38,8 +38,6 @@ START_VOLUME_ML = 0.05
 # after a release lands there (as in the stacking streams, whose scale reading is taken
 # then).
 DRIP_DWELL_S = 0.5
-# Bisection steps of the braking ramp's slope: 2^-50 of accel·dt, far below float noise in mm.
-_STOP_BISECTION_STEPS = 50
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,33 +140,50 @@ def _accel_limited(speed_cap: np.ndarray, t_s: np.ndarray, accel: float) -> np.n
     return -accel * t_s + np.minimum.accumulate((forward + accel * t_s)[::-1])[::-1]
 
 
+def _ramp_path_mm(speed: np.ndarray, k: int, slope: float, dt: float) -> tuple[float, np.ndarray]:
+    """The path of ``speed[: k + 1]`` capped by a ramp down to 0 at sample k falling
+    ``slope`` mm/s per sample (the trapezoid rule), mm, and the capped speeds [k + 1]."""
+    capped = np.minimum(speed[: k + 1], slope * (k - np.arange(k + 1, dtype=float)))
+    return float(np.sum(0.5 * (capped[1:] + capped[:-1]) * dt)), capped
+
+
+def _ramp_slope(speed: np.ndarray, k: int, length_mm: float, dt: float) -> float:
+    """The ramp slope (mm/s per sample) at which :func:`_ramp_path_mm` of ``speed`` and k
+    covers ``length_mm``, solved exactly: the path is piecewise linear in the slope, each
+    sample i < k following the ramp (slope·(k − i)) below its breakpoint speed_i / (k − i)
+    and its own speed above. Sorting the breakpoints gives the pieces; the first whose end
+    reaches ``length_mm`` holds the slope. (The trapezoid weighs sample 0 by ½, sample k is
+    0.) ``length_mm`` must be reachable: at most the path of ``speed[: k + 1]`` uncapped."""
+    steps = k - np.arange(k, dtype=float)  # k − i for i < k, >= 1
+    weight = np.ones(k)
+    weight[0] = 0.5
+    order = np.argsort(speed[:k] / steps)
+    breaks = (speed[:k] / steps)[order]
+    saturated = np.cumsum((weight * speed[:k])[order]) * dt  # path of the samples at their own speed
+    ramp = np.sum(weight * steps) * dt - np.cumsum((weight * steps)[order]) * dt  # per unit slope, the rest
+    j = int(np.searchsorted(saturated + breaks * ramp, length_mm))  # first piece end reaching it
+    if j == 0:
+        return length_mm / (float(np.sum(weight * steps)) * dt)
+    if j >= k:
+        return float(breaks[-1])
+    return float(breaks[j - 1] + (length_mm - saturated[j - 1] - breaks[j - 1] * ramp[j - 1]) / ramp[j - 1])
+
+
 def _stop_at(speed: np.ndarray, s_mm: np.ndarray, length_mm: float, accel: float, dt: float) -> tuple[np.ndarray, int]:
     """Brake so that the path ends exactly at ``length_mm``, at rest on a sample.
 
     The stop sample k is the earliest at which a ramp down to 0 at ``accel`` (capping the
-    speeds before k) still reaches ``length_mm``; the ramp's slope is then lowered (by
-    bisection) until the trapezoid of the speeds lands on ``length_mm`` exactly, which
-    keeps every sample-to-sample change within ``accel``·dt. Returns (speed [P], k).
+    speeds before k) still reaches ``length_mm``; the ramp's slope is then lowered
+    (:func:`_ramp_slope`) until the trapezoid of the speeds lands on ``length_mm`` exactly,
+    which keeps every sample-to-sample change within ``accel``·dt. Returns (speed [P], k).
     """
     n = speed.size
-    steps = np.arange(n, dtype=float)
-
-    def reached(k: int, slope: float) -> tuple[float, np.ndarray]:
-        capped = np.minimum(speed[: k + 1], slope * (k - steps[: k + 1]))
-        return float(np.sum(0.5 * (capped[1:] + capped[:-1]) * dt)), capped
-
     k = int(np.searchsorted(s_mm, length_mm - LENGTH_EPS_MM))
-    while k < n - 1 and reached(k, accel * dt)[0] < length_mm - LENGTH_EPS_MM:
+    while k < n - 1 and _ramp_path_mm(speed, k, accel * dt, dt)[0] < length_mm - LENGTH_EPS_MM:
         k += 1
-    lo, hi = 0.0, accel * dt
-    for _ in range(_STOP_BISECTION_STEPS):
-        mid = 0.5 * (lo + hi)
-        if reached(k, mid)[0] < length_mm:
-            lo = mid
-        else:
-            hi = mid
+    slope = min(_ramp_slope(speed, k, length_mm, dt), accel * dt) if k > 0 else accel * dt
     out = np.zeros_like(speed)
-    out[: k + 1] = reached(k, hi)[1]
+    out[: k + 1] = _ramp_path_mm(speed, k, slope, dt)[1]
     return out, k
 
 

@@ -398,3 +398,36 @@ def test_two_or_more_lines_also_tilt_the_stacking_curve():
     ]:
         with pytest.raises(ValueError, match=match):
             stacking_through_lines(STACKING_WIDTHS_MM, lam, lines)
+
+
+def test_width_inverts_a_curve_with_a_nearly_flat_segment():
+    # A segment rising by 1e-7 ml/cm between steep ones: Newton steps from its secant
+    # overshoot the bracket there, and the bisection that replaces them must still land.
+    vpl_curve = _vpl_power(STACKING_WIDTHS_MM)
+    vpl_curve[6:] += 1.0
+    vpl_curve[6] = vpl_curve[5] + 1e-7
+    w = np.linspace(5.0, 20.0, 601)
+    back = width_at(volume_per_length_at(w, STACKING_WIDTHS_MM, vpl_curve), STACKING_WIDTHS_MM, vpl_curve)
+    lam = volume_per_length_at(back, STACKING_WIDTHS_MM, vpl_curve)
+    # Where the curve is flat a width is only as exact as the volume it is read from.
+    np.testing.assert_allclose(lam, volume_per_length_at(w, STACKING_WIDTHS_MM, vpl_curve), atol=1e-13)
+    steep = (w <= STACKING_WIDTHS_MM[5]) | (w >= STACKING_WIDTHS_MM[6])
+    np.testing.assert_allclose(back[steep], w[steep], atol=1e-9)
+
+
+@pytest.mark.parametrize("shape", [(12,), (3, 12), (2, 2, 12), (2,)])
+def test_the_planners_pchip_is_scipys_to_the_bit(shape):
+    from scipy.interpolate import PchipInterpolator
+
+    from ka.curves import _pchip
+
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        x = np.cumsum(rng.uniform(0.05, 2.0, shape[-1]))
+        # Sign changes, zero runs and monotone rows: each branch of the slope rule.
+        y = rng.normal(size=shape) * (rng.uniform(size=shape) < 0.7)
+        y[..., ::4] = np.abs(np.cumsum(y[..., ::4], axis=-1))
+        q = rng.uniform(x[0], x[-1], 40)
+        expected = PchipInterpolator(x, y, axis=-1)
+        assert np.array_equal(_pchip(x, y).c, expected.c)
+        assert np.array_equal(_pchip(x, y)(q), expected(q))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import orjson
 import pytest
 
 from ka.cellconfig import CellConfig
@@ -24,6 +25,8 @@ def test_plan_json_round_trip_follows_the_contract(tmp_path):
         assert len({len(s[k]) for k in ("t_s", "x_mm", "y_mm", "speed_mm_s", "gripper_mm", "z_mm")}) == 1
     path = tmp_path / "plan.json"
     write_plan(plan, path)
+    # Written from numpy arrays (orjson's numpy option): the same bytes as from the lists.
+    assert path.read_bytes() == orjson.dumps(doc)
     back = read_plan(path)
     assert len(back.strokes) == len(plan.strokes) and len(back.travel) == len(plan.travel)
     for a, b in zip(plan.strokes, back.strokes):

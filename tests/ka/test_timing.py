@@ -102,3 +102,25 @@ def test_schedule_refuses_a_volume_per_length_that_is_not_positive(vpl):
     c = curves()
     with pytest.raises(PlanError, match="volume per length must be positive"):
         squeeze_schedule(c.flow_t_s, c.flow_ml_s, CycleConfig.of_cell(CELL), vpl_ml_cm=vpl, length_mm=50.0)
+
+
+def test_the_stop_lands_on_the_length_at_the_first_sample_it_can_within_the_limit():
+    from ka.timing import LENGTH_EPS_MM, _accel_limited, _ramp_path_mm, _stop_at, trapezoid_cumulative
+
+    rng = np.random.default_rng(3)
+    accel = 500.0
+    for _ in range(200):
+        n = int(rng.integers(20, 1700))
+        t = np.arange(n) * DT_S
+        cap = np.maximum(60.0 * np.sin(t * rng.uniform(0.1, 3.0)) ** 2 + rng.uniform(0, 40, n), 0.0)
+        cap[: int(rng.integers(0, n // 3))] = 0.0
+        cap[-1] = 0.0
+        speed = _accel_limited(cap, t, accel)
+        s = trapezoid_cumulative(speed, DT_S)
+        length = float(rng.uniform(0.3, 1.0) * s[-1])
+        out, k = _stop_at(speed, s, length, accel, DT_S)
+        assert trapezoid_cumulative(out, DT_S)[-1] == pytest.approx(length, abs=1e-9)
+        assert np.all(np.abs(np.diff(out)) <= accel * DT_S * (1 + 1e-9)) and np.all(out <= speed + 1e-12)
+        assert np.all(out[k:] == 0.0)
+        # k is the first stop sample a full-limit ramp still reaches the length from.
+        assert k == 0 or _ramp_path_mm(speed, k - 1, accel * DT_S, DT_S)[0] < length - LENGTH_EPS_MM
