@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from ka.cell import Weighing
-from ka.drawing import Drawing
+from ka.drawing import Drawing, DrawingStroke
 
 # The open loop's flow error on unseen sauces is about 30 % (docs/benchmarks.md): the prior
 # on the log scale. Between cycles the sauce may change (shear thinning recovers, air gets in):
@@ -327,20 +327,59 @@ def planned_stacking_scale(
     return width_filt.scale * flow
 
 
-def remaining_drawing(drawing: Drawing, source_stroke: int, start_xy_mm: np.ndarray) -> Drawing:
-    """The part of ``drawing`` still to draw when the next cycle starts at ``start_xy_mm``
-    (plate mm) on drawing stroke ``source_stroke``: that stroke from the point of it nearest
-    the start on, and every later stroke."""
-    stroke = drawing.strokes[source_stroke]
-    xy = np.asarray(stroke.xy_mm, float)
-    p = np.asarray(start_xy_mm, float)
-    a, b = xy[:-1], xy[1:]
+def _foot_on(xy_mm: np.ndarray, point_mm: np.ndarray) -> tuple[int, np.ndarray]:
+    """The point of polyline ``xy_mm`` [P, 2] nearest ``point_mm`` [2] (plate mm): the index
+    of its segment and the point [2]."""
+    a, b = xy_mm[:-1], xy_mm[1:]
     d = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12), 0.0, 1.0)
+    t = np.clip(np.einsum("ij,ij->i", point_mm - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12), 0.0, 1.0)
     foot = a + t[:, None] * d
-    k = int(np.argmin(np.linalg.norm(foot - p, axis=1)))
-    rest = np.concatenate([foot[k : k + 1], xy[k + 1 :]])
-    later = drawing.strokes[source_stroke + 1 :]
-    if float(np.sum(np.linalg.norm(np.diff(rest, axis=0), axis=1))) < MIN_REST_MM:
-        return Drawing(tuple(later))  # the stroke is done: what is left of it is no line
-    return Drawing((dataclasses.replace(stroke, xy_mm=rest), *later))
+    k = int(np.argmin(np.linalg.norm(foot - point_mm, axis=1)))
+    return k, foot[k]
+
+
+def _length_mm(xy_mm: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(xy_mm, axis=0), axis=1)))
+
+
+def arc_position_mm(drawing: Drawing, source_stroke: int, xy_mm: np.ndarray) -> float:
+    """How far along drawing stroke ``source_stroke`` the point of it nearest ``xy_mm``
+    (plate mm) lies, mm: where a cycle that starts or ends there is on its stroke."""
+    xy = np.asarray(drawing.strokes[source_stroke].xy_mm, float)
+    k, foot = _foot_on(xy, np.asarray(xy_mm, float))
+    return _length_mm(xy[: k + 1]) + float(np.linalg.norm(foot - xy[k]))
+
+
+def drawing_between(
+    drawing: Drawing,
+    source_stroke: int,
+    start_xy_mm: np.ndarray,
+    end: tuple[int, np.ndarray] | None = None,
+) -> tuple[Drawing, int]:
+    """The part of ``drawing`` from ``start_xy_mm`` (plate mm) on drawing stroke
+    ``source_stroke`` — the point of that stroke nearest it — up to ``end`` (drawing stroke,
+    point: the same on that stroke, which must come later), or to the drawing's end; and the
+    index in ``drawing`` of the part's first stroke. What is left of the first stroke (or
+    kept of the last) is left out when shorter than :data:`MIN_REST_MM`: no line.
+
+    The rest of a drawing when the next cycle starts at a point, and the stretch between two
+    cycles of an earlier plan (``run.adaptation``)."""
+    last = len(drawing.strokes) - 1 if end is None else end[0]
+    pieces: list[tuple[int, DrawingStroke]] = []
+    for i in range(source_stroke, last + 1):
+        stroke = drawing.strokes[i]
+        starts, ends = i == source_stroke, end is not None and i == end[0]
+        if not (starts or ends):
+            pieces.append((i, stroke))
+            continue
+        xy = np.asarray(stroke.xy_mm, float)
+        if starts:
+            k, foot = _foot_on(xy, np.asarray(start_xy_mm, float))
+            xy = np.concatenate([foot[None], xy[k + 1 :]])
+        if ends:
+            k, foot = _foot_on(xy, np.asarray(end[1], float))  # type: ignore[index]
+            xy = np.concatenate([xy[: k + 1], foot[None]])
+        if _length_mm(xy) >= MIN_REST_MM:
+            pieces.append((i, dataclasses.replace(stroke, xy_mm=xy)))
+    first = pieces[0][0] if pieces else last + 1
+    return Drawing(tuple(p for _, p in pieces)), first

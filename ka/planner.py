@@ -426,10 +426,18 @@ def _check_inside(stroke: PlannedStroke, cell: CellConfig, index: int) -> None:
 
 
 def _plan_path(
-    xy_mm: np.ndarray, width_mm: float, state: _SauceState, cell: CellConfig, source: int, sample_hz: float
-) -> list[PlannedStroke]:
+    xy_mm: np.ndarray,
+    width_mm: float,
+    state: _SauceState,
+    cell: CellConfig,
+    source: int,
+    sample_hz: float,
+    max_cycles: float = math.inf,
+) -> tuple[list[PlannedStroke], bool]:
     """The squeeze cycles of drawing stroke ``source`` (a polyline [P, 2] in plate mm) at target
-    width ``width_mm``, mm, with the sauce of ``state`` (whose fill they lower)."""
+    width ``width_mm``, mm, with the sauce of ``state`` (whose fill they lower): all of them, or
+    the first ``max_cycles`` (each planned as it is in the whole stroke's plan); and whether
+    they draw the whole stroke."""
     xy = dedupe_vertices(xy_mm)
     if xy.shape[0] < 2:
         raise PlanError(f"drawing stroke {source} has no length; remove it from the drawing")
@@ -437,7 +445,7 @@ def _plan_path(
     total = float(s_vertex[-1])
     out: list[PlannedStroke] = []
     s0 = 0.0
-    while s0 < total - LENGTH_EPS_MM:
+    while s0 < total - LENGTH_EPS_MM and len(out) < max_cycles:
         curves = state.curves
         reach = cell_schedule(curves, cell, width_mm, math.inf, sample_hz).length_mm
         fill_note = "" if state.fill_ml is None else f" at a fill of {state.fill_ml:.0f} ml"
@@ -487,7 +495,7 @@ def _plan_path(
         out.append(stroke)
         state.after(schedule.dispensed_ml, schedule.length_mm, f"cycle {stroke.part} of drawing stroke {source}")
         s0 = s1
-    return out
+    return out, not s0 < total - LENGTH_EPS_MM
 
 
 # ---------------------------------------------------------------------------------------
@@ -579,7 +587,7 @@ def plan_line(
             f"(drawable half extent {hx:g} × {hy:g} mm inside the margin); shorten the line"
         )
     state = _SauceState(sauce, curves, flow_for_fill, path_mm=length_mm)
-    return assemble_plan(_plan_path(xy, width_mm, state, cell, 0, sample_hz), cell, sample_hz)
+    return assemble_plan(_plan_path(xy, width_mm, state, cell, 0, sample_hz)[0], cell, sample_hz)
 
 
 def plan_drawing(
@@ -606,6 +614,45 @@ def plan_drawing(
       PlanError: a stroke with an unknown sauce or no width, a width out of range, a
         stroke off the plate, a sauce that runs out or cannot flow.
     """
+    strokes, _ = _plan_strokes(drawing, curves, cell, width_mm, flow_for_fill, allow_extrapolation, sample_hz, math.inf)
+    return assemble_plan(strokes, cell, sample_hz)
+
+
+def plan_drawing_ahead(
+    drawing: Drawing,
+    curves: Mapping[str, SauceCurves],
+    cell: CellConfig,
+    *,
+    max_cycles: int,
+    width_mm: float | None = None,
+    flow_for_fill: Mapping[str, FlowForFill] | None = None,
+    allow_extrapolation: bool = False,
+    sample_hz: float = DEFAULT_SAMPLE_HZ,
+) -> tuple[list[PlannedStroke], bool]:
+    """The first ``max_cycles`` (>= 1) squeeze cycles of :func:`plan_drawing`'s plan of the
+    same arguments, each exactly as planned there (the planner lays cycles one after the
+    other, each from the fill and the point the one before left), at a cost in proportion to
+    them, not to the drawing: what ``run.adaptation`` re-plans between two cycles; and
+    whether they draw the whole drawing (fewer cycles when it needs fewer). Raises PlanError
+    as :func:`plan_drawing` does for those cycles (and for any stroke of the drawing that
+    cannot be planned at all)."""
+    if max_cycles < 1:
+        raise ValueError(f"max_cycles must be >= 1, got {max_cycles}")
+    return _plan_strokes(drawing, curves, cell, width_mm, flow_for_fill, allow_extrapolation, sample_hz, max_cycles)
+
+
+def _plan_strokes(
+    drawing: Drawing,
+    curves: Mapping[str, SauceCurves],
+    cell: CellConfig,
+    width_mm: float | None,
+    flow_for_fill: Mapping[str, FlowForFill] | None,
+    allow_extrapolation: bool,
+    sample_hz: float,
+    max_cycles: float,
+) -> tuple[list[PlannedStroke], bool]:
+    """The squeeze cycles of :func:`plan_drawing`, at most ``max_cycles`` of them, and
+    whether they draw the whole drawing."""
     if not curves:
         raise PlanError("no sauce curves given; predict the curves of at least one sauce")
     if width_mm is not None and not (math.isfinite(width_mm) and width_mm > 0):
@@ -657,8 +704,13 @@ def plan_drawing(
         jobs.append((xy, sauce, float(width), i))
     planned: list[PlannedStroke] = []
     for xy, sauce, width, i in jobs:
-        planned.extend(_plan_path(xy, width, states[sauce], cell, i, sample_hz))
-    return assemble_plan(planned, cell, sample_hz)
+        if len(planned) >= max_cycles:
+            return planned, False
+        cycles, finished = _plan_path(xy, width, states[sauce], cell, i, sample_hz, max_cycles - len(planned))
+        planned.extend(cycles)
+        if not finished:
+            return planned, False
+    return planned, True
 
 
 def plan_drawing_file(

@@ -4,8 +4,11 @@ Before a bottle's first cycle and after each of its cycles the arm holds still a
 cell weighs the bottle at rest (``weigh_at_rest``: the wrist F/T averaged over
 :data:`WEIGH_HOLD_S`), the difference is the volume that came out, and a
 :class:`ka.adapt.ScaleFilter` per sauce turns it into the sauce's flow scale. The fill
-is what the weighing says is left. Then the rest of the drawing is planned again with the
-scaled flow at that fill, checked by the same safety checks as the first plan, and drawn.
+is what the weighing says is left. Then the next :data:`REPLAN_CYCLES` cycles are planned
+again with the scaled flow at that fill — each as a plan of the whole rest would have it —
+joined to the rest of the plan before by the stretch between, and the whole checked by the
+same safety checks as the first plan; so every cycle is planned again before it is drawn,
+and an update costs the same on a long drawing as on a short one.
 
 With ``--read-widths`` the widths a cycle drew are read too (``Cell.measure_widths_mm``: a
 camera, or the operator on the real cell), along the middle of its path as a stream's label
@@ -16,27 +19,30 @@ how wide a bead of it spreads, nor how much of it the line's middle got.
 Every cycle's predicted and weighed volumes and the update are kept in the run record
 (``adaptation.json``: ``cycles``, and ``widths`` when they are read); ``plan.json`` is always
 the plan being drawn (the first one stays as ``plans/initial.json``), so ``--resume`` draws
-what was planned last.
+what was planned last: its next cycles as the last update planned them, the later ones as
+an earlier one did.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ka.adapt import (
+    MIN_REST_MM,
     CycleUpdate,
     ScaleFilter,
     WidthUpdate,
+    arc_position_mm,
     cycle_update,
+    drawing_between,
     new_filter,
     new_width_filter,
     planned_stacking_scale,
-    remaining_drawing,
     width_update,
 )
 from ka.cell import Cell, Weighing
@@ -45,7 +51,7 @@ from ka.curves import STREAM_LABEL_SPAN, path_share
 from ka.drawing import Drawing, DrawingStroke
 from ka.paths import arc_length_mm
 from ka.plan import Plan, PlannedStroke
-from ka.planner import SauceCurves, plan_drawing
+from ka.planner import SauceCurves, assemble_plan, plan_drawing, plan_drawing_ahead
 from run.record import RunRecord
 from run.safety import Reachable, require_safe
 
@@ -56,6 +62,11 @@ if TYPE_CHECKING:
 # noise per 500 Hz reading) a 1 s mean has a standard error of about 0.5 g, below the drift
 # between two weighings (bench/adapt_bench.py measures what the estimate then reaches).
 WEIGH_HOLD_S = 1.0
+# How many cycles ahead an update plans again (run.adaptation.Adapter._replanned_from): the
+# next one, which is drawn with it, and two more, so that a sauce that will not reach far
+# enough is refused a couple of cycles ahead rather than at the last moment. Later cycles are
+# planned again when they come this near.
+REPLAN_CYCLES = 3
 
 
 class AdaptationError(RuntimeError):
@@ -285,19 +296,73 @@ class Adapter:
 
     def _replanned_from(self, k: int, plan: Plan) -> Plan:
         """``plan``'s first ``k`` cycles (drawn) and the rest of the drawing from cycle ``k``
-        planned again with each sauce's scale and fill as they now stand."""
-        from ka.planner import assemble_plan
-
+        planned again with each sauce's scale and fill as they now stand: its next
+        :data:`REPLAN_CYCLES` cycles, each exactly as a plan of the whole rest would have it,
+        then the stretch up to the first later cycle of ``plan`` that starts beyond them
+        (planned whole), then ``plan``'s cycles from there as they were. Every cycle is planned
+        again before it is drawn, and an update costs a few cycles' planning, not the whole
+        rest's (re-planning 200 cycles took up to 2.9 s: bench/adapt_bench.py, springback)."""
         nxt = plan.strokes[k]
         drawing = request_drawing(self.request, plan)
-        rest = remaining_drawing(drawing, nxt.source_stroke, np.array([nxt.x_mm[0], nxt.y_mm[0]]))
-        curves, flows = {}, {}
+        rest, first = drawing_between(drawing, nxt.source_stroke, np.array([nxt.x_mm[0], nxt.y_mm[0]]))
+        if not rest.strokes:  # what is left is a stub at the drawing's very end: draw it as planned
+            return plan
+        curves, flows = self._planning_curves({})
+        ahead, complete = plan_drawing_ahead(
+            rest,
+            curves,
+            self.cfg,
+            max_cycles=REPLAN_CYCLES,
+            width_mm=self.request.width_mm,
+            flow_for_fill=flows,
+            allow_extrapolation=self.request.allow_extrapolation,
+            sample_hz=plan.sample_hz,
+        )
+        ahead = [dataclasses.replace(s, source_stroke=s.source_stroke + first) for s in ahead]
+        bridge: list[PlannedStroke] = []
+        kept: tuple[PlannedStroke, ...] = ()
+        if not complete:
+            end = ahead[-1]
+            end_xy = np.array([end.x_mm[-1], end.y_mm[-1]])
+            b = _first_cycle_beyond(drawing, plan.strokes, k + 1, end.source_stroke, end_xy)
+            upto = None if b is None else (plan.strokes[b].source_stroke, _start_xy(plan.strokes[b]))
+            stretch, offset = drawing_between(drawing, end.source_stroke, end_xy, upto)
+            if stretch.strokes:
+                curves, flows = self._planning_curves(_fills_after(ahead))
+                bridge = [
+                    dataclasses.replace(s, source_stroke=s.source_stroke + offset)
+                    for s in plan_drawing(
+                        stretch,
+                        curves,
+                        self.cfg,
+                        width_mm=self.request.width_mm,
+                        flow_for_fill=flows,
+                        allow_extrapolation=self.request.allow_extrapolation,
+                        sample_hz=plan.sample_hz,
+                    ).strokes
+                ]
+            kept = plan.strokes[b:] if b is not None else ()
+        combined = assemble_plan(_numbered([*plan.strokes[:k], *ahead, *bridge, *kept]), self.cfg, plan.sample_hz)
+        require_safe(combined, self.cfg, self.reachable)
+        self._keep(k, combined, len(ahead) + len(bridge))
+        return combined
+
+    def _planning_curves(
+        self, model_fill_ml: Mapping[str, float]
+    ) -> tuple[dict[str, SauceCurves], dict[str, Callable[[float], np.ndarray]]]:
+        """Each sauce's curves to plan with — the flow at its scale (1: not drawn yet, as
+        predicted) and at ``model_fill_ml`` (the model's count; missing: the fill weighed
+        last, else the first plan's), the stacking curve at the scale its widths read say —
+        and its scaled flow at a fill."""
+        curves: dict[str, SauceCurves] = {}
+        flows: dict[str, Callable[[float], np.ndarray]] = {}
         for name, base in self.flow_for_fill.items():
-            scale = self.filters[name].scale if name in self.filters else 1.0  # not drawn yet: as predicted
+            scale = self.filters[name].scale if name in self.filters else 1.0
             weighed = self.fill_ml.get(name)
-            fill = (
-                self.model_fill_ml(name, weighed) if weighed is not None else self.curves[name].fill_ml or float("nan")
-            )
+            fill = model_fill_ml.get(name)
+            if fill is None:
+                fill = self.model_fill_ml(name, weighed) if weighed is not None else self.curves[name].fill_ml
+            fill = float("nan") if fill is None else fill
 
             def scaled(fill_ml: float, base=base, scale=scale) -> np.ndarray:
                 return scale * np.asarray(base(fill_ml), float)
@@ -307,32 +372,9 @@ class Adapter:
                 factor = planned_stacking_scale(self.stacking[name], self.filters.get(name))
                 curves[name] = curves[name].with_stacking_scale(factor)
             flows[name] = scaled
-        new = plan_drawing(
-            rest,
-            curves,
-            self.cfg,
-            width_mm=self.request.width_mm,
-            flow_for_fill=flows,
-            allow_extrapolation=self.request.allow_extrapolation,
-            sample_hz=plan.sample_hz,
-        )
-        offset = nxt.source_stroke
-        done = plan.strokes[:k]
-        parts_done = sum(1 for s in done if s.source_stroke == offset)
-        renumbered = [
-            dataclasses.replace(
-                s,
-                source_stroke=s.source_stroke + offset,
-                part=s.part + (parts_done if s.source_stroke == 0 else 0),
-            )
-            for s in new.strokes
-        ]
-        combined = assemble_plan([*done, *renumbered], self.cfg, plan.sample_hz)
-        require_safe(combined, self.cfg, self.reachable)
-        self._keep(k, combined)
-        return combined
+        return curves, flows
 
-    def _keep(self, k: int, plan: Plan) -> None:
+    def _keep(self, k: int, plan: Plan, planned: int) -> None:
         """``plan.json`` becomes ``plan`` (the first plan kept once as ``plans/initial.json``;
         what each cycle commanded is in ``cycles/`` already). Written compact: a plan of a
         whole drawing is megabytes of JSON, and indenting it doubles the time the arm waits."""
@@ -344,4 +386,49 @@ class Adapter:
         if not initial.exists():
             initial.write_bytes((self.record.path / "plan.json").read_bytes())
         write_plan(plan, self.record.path / "plan.json", overwrite=True)
-        self.record.log(f"from cycle {k}: planned again, {len(plan.strokes) - k} cycle(s) left")
+        left = len(plan.strokes) - k
+        self.record.log(
+            f"from cycle {k}: {planned} cycle(s) planned again, {left - planned} as planned before; {left} left"
+        )
+
+
+def _start_xy(stroke: PlannedStroke) -> np.ndarray:
+    return np.array([stroke.x_mm[0], stroke.y_mm[0]])
+
+
+def _first_cycle_beyond(
+    drawing: Drawing, strokes: Sequence[PlannedStroke], start: int, source_stroke: int, xy_mm: np.ndarray
+) -> int | None:
+    """The index of the first of ``strokes`` from ``start`` on that begins beyond the point
+    ``xy_mm`` of drawing stroke ``source_stroke`` — on a later stroke, or at least
+    :data:`ka.adapt.MIN_REST_MM` further along the same one (so the stretch between is a
+    line) — or None when none does."""
+    at = arc_position_mm(drawing, source_stroke, xy_mm)
+    for i in range(start, len(strokes)):
+        s = strokes[i]
+        if s.source_stroke > source_stroke or (
+            s.source_stroke == source_stroke
+            and arc_position_mm(drawing, source_stroke, _start_xy(s)) >= at + MIN_REST_MM
+        ):
+            return i
+    return None
+
+
+def _fills_after(cycles: Sequence[PlannedStroke]) -> dict[str, float]:
+    """Each sauce's fill after the last of ``cycles`` that squeezes it, ml (the planner's count)."""
+    fills = {}
+    for s in cycles:
+        if s.fill_before_ml is not None and s.dispensed_ml is not None:
+            fills[s.sauce] = s.fill_before_ml - s.dispensed_ml
+    return fills
+
+
+def _numbered(strokes: Sequence[PlannedStroke]) -> list[PlannedStroke]:
+    """``strokes`` with each one's ``part`` its place among the cycles of its drawing stroke."""
+    seen: dict[int, int] = {}
+    out = []
+    for s in strokes:
+        part = seen.get(s.source_stroke, 0)
+        seen[s.source_stroke] = part + 1
+        out.append(s if s.part == part else dataclasses.replace(s, part=part))
+    return out

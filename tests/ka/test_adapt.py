@@ -12,11 +12,12 @@ import pytest
 from ka.adapt import (
     CycleUpdate,
     ScaleFilter,
+    arc_position_mm,
     cycle_update,
     dispensed_ml,
+    drawing_between,
     new_width_filter,
     planned_stacking_scale,
-    remaining_drawing,
     width_update,
 )
 from ka.cell import Motion, Weighing
@@ -135,11 +136,32 @@ def test_the_rest_of_a_drawing_starts_where_the_next_cycle_does():
     zigzag = DrawingStroke(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), "ketchup", 8.0)
     second = DrawingStroke(np.array([[20.0, 0.0], [30.0, 0.0]]), "ketchup", 8.0)
     drawing = Drawing((zigzag, second))
-    rest = remaining_drawing(drawing, 0, np.array([10.2, 4.0]))  # just off the second segment
+    rest, first = drawing_between(drawing, 0, np.array([10.2, 4.0]))  # just off the second segment
     np.testing.assert_allclose(rest.strokes[0].xy_mm, [[10.0, 4.0], [10.0, 10.0]])
-    assert rest.strokes[1] is second and rest.strokes[0].width_mm == 8.0
-    # At a stroke's very end nothing is left of it.
-    assert remaining_drawing(drawing, 0, np.array([10.0, 10.0])).strokes == (second,)
+    assert rest.strokes[1] is second and rest.strokes[0].width_mm == 8.0 and first == 0
+    # At a stroke's very end nothing is left of it: the rest begins with the next stroke.
+    rest, first = drawing_between(drawing, 0, np.array([10.0, 10.0]))
+    assert rest.strokes == (second,) and first == 1
+
+
+def test_a_stretch_between_two_points_of_a_drawing():
+    zigzag = DrawingStroke(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), "ketchup", 8.0)
+    middle = DrawingStroke(np.array([[12.0, 0.0], [12.0, 5.0]]), "ketchup", 8.0)
+    last = DrawingStroke(np.array([[20.0, 0.0], [30.0, 0.0]]), "ketchup", 8.0)
+    drawing = Drawing((zigzag, middle, last))
+    assert arc_position_mm(drawing, 0, np.array([10.1, 4.0])) == pytest.approx(14.0)
+    # On one stroke: from 4 mm along its first segment to 3 mm up its second.
+    part, first = drawing_between(drawing, 0, np.array([4.0, 0.0]), (0, np.array([10.0, 3.0])))
+    assert first == 0 and len(part.strokes) == 1
+    np.testing.assert_allclose(part.strokes[0].xy_mm, [[4.0, 0.0], [10.0, 0.0], [10.0, 3.0]])
+    # Across strokes: the end of the first, the whole middle one, the start of the last.
+    part, first = drawing_between(drawing, 0, np.array([10.0, 6.0]), (2, np.array([25.0, 0.0])))
+    assert first == 0 and part.strokes[1] is middle
+    np.testing.assert_allclose(part.strokes[0].xy_mm, [[10.0, 6.0], [10.0, 10.0]])
+    np.testing.assert_allclose(part.strokes[2].xy_mm, [[20.0, 0.0], [25.0, 0.0]])
+    # Up to the very start of a stroke: nothing of it.
+    part, _ = drawing_between(drawing, 0, np.array([10.0, 6.0]), (2, np.array([20.0, 0.0])))
+    assert len(part.strokes) == 2 and part.strokes[1] is middle
 
 
 def test_weighing_at_rest_is_near_the_truth_and_leaves_the_cell_stream_alone():

@@ -263,6 +263,25 @@ def test_plan_drawing_two_sauces_with_separate_fills():
     assert len(plan.travel) == len(plan.strokes) - 1
 
 
+def test_planning_ahead_gives_the_whole_plans_first_cycles_as_they_are_there():
+    from ka.drawing import Drawing
+    from ka.planner import plan_drawing_ahead
+
+    d = Drawing((_square(120.0, sauce="ketchup", width=10.0), _square(40.0, (30, 30), sauce="mustard", width=8.0)))
+    c = {"ketchup": curves(0.3, fill_ml=300.0), "mustard": curves(1.0, fill_ml=200.0)}
+    fff = {"ketchup": lambda fill: smooth_flow(0.3 * fill / 300.0), "mustard": lambda fill: smooth_flow(fill / 200.0)}
+    whole = plan_drawing(d, c, CELL, flow_for_fill=fff).strokes  # 4 ketchup cycles, 1 mustard
+    for n in (1, 3, 4, 5, 9):
+        ahead, complete = plan_drawing_ahead(d, c, CELL, max_cycles=n, flow_for_fill=fff)
+        assert len(ahead) == min(n, len(whole)) and complete == (n >= len(whole))
+        for a, b in zip(ahead, whole):  # the fill each left the next with included
+            for key in ("t_s", "x_mm", "y_mm", "gripper_mm", "predicted_width_mm"):
+                np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+            assert (a.fill_before_ml, a.part, a.source_stroke) == (b.fill_before_ml, b.part, b.source_stroke)
+    with pytest.raises(ValueError, match="max_cycles must be >= 1"):
+        plan_drawing_ahead(d, c, CELL, max_cycles=0)
+
+
 def test_plan_drawing_errors():
     from ka.drawing import Drawing
 

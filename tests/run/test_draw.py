@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from ka.cellconfig import SIM_CELL
 from ka.dataset import load_dataset, save_dataset
 from ka.dataset_records import Dataset, Liquid
 from ka.drawing import Drawing, load_drawing, order_strokes, place_on_plate
+from ka.paths import arc_length_mm
 from ka.plan import read_plan
 from ka.predictions import read_predictions
 from ka.testline import TEST_LINE_WIDTH_MM
@@ -708,6 +710,77 @@ def test_adapt_weighs_every_cycle_and_draws_the_replanned_rest(model, tmp_path):
     # The line is still one 240 mm line, and the weighed fill at the end is the bottle's.
     assert sum(s.length_mm for s in plan.strokes) == pytest.approx(240.0, abs=1.0)
     assert cycles[-1]["fill_ml"] == pytest.approx(cell._require_bottle().fill_ml, rel=0.01)
+
+
+def test_adapt_plans_a_few_cycles_ahead_and_draws_what_planning_the_whole_rest_draws(model, tmp_path, monkeypatch):
+    from run import adaptation
+
+    def run(replan_cycles: int, where: str):
+        monkeypatch.setattr(adaptation, "REPLAN_CYCLES", replan_cycles)
+        cell = SimCell(seed=2)
+        request = runner.DrawRequest(sauces=("horseradish_sauce",), line_mm=240.0, width_mm=18.0, adapt=True)
+        record = RunRecord.create(tmp_path / where)
+        hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
+        assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
+        return cell, record.path
+
+    whole_cell, whole = run(10_000, "whole")
+    ahead_cell, ahead = run(1, "ahead")
+    # One cycle ahead, the later ones as planned before (then each planned again in its turn).
+    log = (ahead / "events.log").read_text()
+    assert re.search(r"\d+ cycle\(s\) planned again, [1-9]\d* as planned before", log), log
+    assert "0 as planned before" in (whole / "events.log").read_text()
+    # The same cycles drawn: the plans equal, and so the deposits' widths.
+    a, b = read_plan(whole / "plan.json"), read_plan(ahead / "plan.json")
+    assert len(a.strokes) == len(b.strokes) >= 4
+    for x, y in zip(a.strokes, b.strokes):
+        for key in ("t_s", "x_mm", "y_mm", "gripper_mm"):
+            np.testing.assert_array_equal(getattr(x, key), getattr(y, key))
+        assert (x.part, x.source_stroke) == (y.part, y.source_stroke)
+    for x, y in zip(whole_cell.true_widths_mm(), ahead_cell.true_widths_mm()):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_an_update_plan_is_the_whole_drawing_joined_up(model, tmp_path, monkeypatch):
+    # After the first update of a spiral, plan.json holds the drawn cycle, one planned again
+    # and the rest from the first plan, bridged: one path, each cycle starting where the one
+    # before ended, numbered in order.
+    from run import adaptation
+
+    monkeypatch.setattr(adaptation, "REPLAN_CYCLES", 1)
+    plans: list = []
+    real = adaptation.Adapter.after_cycle
+
+    def first_update_only(self, i, plan):
+        new = real(self, i, plan)
+        plans.append(new)
+        raise KeyboardInterrupt("stop after the first update")
+
+    monkeypatch.setattr(adaptation.Adapter, "after_cycle", first_update_only)
+    drawing = order_strokes(place_on_plate(load_drawing(SPIRAL), SIM_CELL.plate))
+    drawing = Drawing(tuple(dataclasses.replace(s, sauce="honey_mustard") for s in drawing.strokes))
+    cell = SimCell(seed=3)
+    request = runner.DrawRequest(sauces=("honey_mustard",), drawing=drawing, width_mm=15.0, fill_ml=400.0, adapt=True)
+    record = RunRecord.create(tmp_path / "runs")
+    hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
+    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == runner.EXIT_ABORTED
+    (plan,) = plans
+    initial = read_plan(record.path / "plans" / "initial.json")
+    assert len(plan.strokes) >= 5
+    np.testing.assert_allclose(
+        plan.strokes[-1].x_mm, initial.strokes[-1].x_mm, atol=1e-6
+    )  # kept as it was (read rounded)
+    for before, after in zip(plan.strokes[:-1], plan.strokes[1:]):
+        if after.source_stroke == before.source_stroke:
+            assert after.part == before.part + 1
+            assert np.hypot(after.x_mm[0] - before.x_mm[-1], after.y_mm[0] - before.y_mm[-1]) < 1e-6
+        else:
+            assert after.part == 0
+    path_mm = sum(float(arc_length_mm(np.asarray(s.xy_mm))[-1]) for s in drawing.strokes)
+    assert sum(s.length_mm for s in plan.strokes) == pytest.approx(path_mm, abs=0.5)
+    written = read_plan(record.path / "plan.json")  # the plan the update wrote is this one
+    assert len(written.strokes) == len(plan.strokes)
+    np.testing.assert_allclose(written.strokes[1].x_mm, plan.strokes[1].x_mm, atol=1e-6)
 
 
 def _spiral_cycle_errors_pct(model, tmp_path: Path, sauce: str, seed: int, **adapt) -> tuple[list[float], Path]:
