@@ -179,6 +179,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="with --read-widths: set the widths read against so (ka.adapt.WIDTH_FORMS; default ka.adapt.WIDTH_FORM)",
     )
+    p.add_argument(
+        "--flow-filter",
+        choices=ka.adapt.FLOW_FILTERS,
+        default=None,
+        help="the flow scale's filter (ka.adapt.FLOW_FILTERS; default ka.adapt.FLOW_FILTER), for choosing it on train sauces",
+    )
     args = p.parse_args(argv)
     if args.world != "reference" and args.model is None:
         p.error(f"--world {args.world}: give --model, one fitted on that world's train liquids (python -m fit.train)")
@@ -192,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         ka.adapt.WIDTH_FORM = args.width_form
     if args.drift_log_sd is not None:
         ka.adapt.DRIFT_LOG_SD_PER_CYCLE = args.drift_log_sd
+    if args.flow_filter is not None:
+        ka.adapt.FLOW_FILTER = args.flow_filter
     calibrated = (
         " after a calibration squeeze" + (f" and a test line ({runner.TEST_LINE_FORM})" if args.test_line else "")
         if args.calibrate
@@ -202,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         "Adapting between squeeze cycles (issue 15 §2): width per cycle, open loop vs --adapt"
         + (" --read-widths" if args.read_widths else "")
         + (f" ({ka.adapt.WIDTH_FORM} form)" if args.read_widths and args.width_form is not None else "")
+        + (f", {ka.adapt.FLOW_FILTER} flow filter" if args.flow_filter is not None else "")
         + calibrated
         + (f", {args.world} world" if args.world != "reference" else "")
         + (f", sauces {args.sauces.replace(',', ', ')}" if args.sauces else ""),

@@ -55,6 +55,13 @@ DRIFT_LOG_SD_PER_CYCLE = 0.05
 # of fill where the sauce's stays near 3 ml), and the ratio the scale holds then moves as
 # fast as the model's volume does; 5 % per cycle could not follow it.
 MODEL_FILL_DRIFT_FRACTION = 1.0
+# The flow filter (new_filter): "level", one scale (ScaleFilter, with the model's change as
+# drift), or "trend", a level and the share of the model's fill dependence that is wrong
+# (TrendScaleFilter: its prior sd, and its random walk per cycle).
+FLOW_FILTERS = ("level", "trend")
+FLOW_FILTER = "level"
+SLOPE_PRIOR_SD = 1.0
+SLOPE_DRIFT_SD_PER_CYCLE = 0.02
 # A volume this many standard deviations from the prediction is not believed (a bump).
 GATE_SIGMA = 4.0
 # Volumes below this are not used to update the scale (nothing came out: the log is undefined
@@ -186,9 +193,82 @@ class ScaleFilter:
         return True, ""
 
 
-def new_filter() -> ScaleFilter:
-    """A sauce's flow-scale filter at its prior, with the module's drift per cycle as it is
-    now (a benchmark may set :data:`DRIFT_LOG_SD_PER_CYCLE` to measure another)."""
+@dataclasses.dataclass
+class TrendScaleFilter:
+    """The flow scale as a level and a share of the model's fill dependence: a two-state
+    Kalman filter on each cycle's log volume,
+
+        log V_measured − log V_model(f) = a + g · (log V_model(f) − log V_model(f_0)) + noise,
+
+    V_model(f) the model's full squeeze at the cycle's fill f (scale 1), f_0 the sauce's first
+    cycle's. g = 0: the model's fill dependence is right; g = −1: the sauce's volume does not
+    follow it at all. The scale at a fill is exp(a + g · (log V_model(f) − log V_model(f_0))),
+    so a re-plan's later cycles follow the fill dependence learned, where the level filter
+    (:class:`ScaleFilter`) holds one scale and takes a step of the model's change as more
+    random walk, a cycle and a half behind a steady miss of it.
+
+    Attributes:
+      mean: (a, g). cov: their covariance [2, 2]. ref_log_volume: log V_model(f_0), log ml
+        (NaN before the first cycle). last_x: the last cycle's log V_model(f) − ref.
+      drift_log_sd, slope_drift_sd: the random walks of a and g per cycle. gate_sigma: the gate.
+    """
+
+    mean: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
+    cov: np.ndarray = dataclasses.field(default_factory=lambda: np.diag([PRIOR_LOG_SD**2, SLOPE_PRIOR_SD**2]))
+    ref_log_volume: float = math.nan
+    last_x: float = 0.0
+    drift_log_sd: float = DRIFT_LOG_SD_PER_CYCLE
+    slope_drift_sd: float = SLOPE_DRIFT_SD_PER_CYCLE
+    gate_sigma: float = GATE_SIGMA
+
+    @property
+    def log_scale(self) -> float:
+        return float(self.mean[0] + self.mean[1] * self.last_x)
+
+    @property
+    def scale(self) -> float:
+        """The scale at the last cycle's fill."""
+        return math.exp(self.log_scale)
+
+    def scale_at(self, model_log_volume: float) -> float:
+        """The scale at a fill where the model's full squeeze is exp(``model_log_volume``) ml
+        (the last cycle's scale where that is not finite or no cycle was weighed yet)."""
+        if not (math.isfinite(model_log_volume) and math.isfinite(self.ref_log_volume)):
+            return self.scale
+        return math.exp(float(self.mean[0] + self.mean[1] * (model_log_volume - self.ref_log_volume)))
+
+    def update(
+        self, predicted_ml: float, measured_ml: float, measured_sd_ml: float, model_log_volume: float
+    ) -> tuple[bool, str]:
+        """One cycle's weighing (as :meth:`ScaleFilter.update`), the cycle's fill giving the
+        model a full squeeze of exp(``model_log_volume``) ml. Returns (used, reason)."""
+        self.cov = self.cov + np.diag([self.drift_log_sd**2, self.slope_drift_sd**2])
+        if math.isfinite(model_log_volume):
+            if not math.isfinite(self.ref_log_volume):
+                self.ref_log_volume = model_log_volume
+            self.last_x = model_log_volume - self.ref_log_volume
+        if not all(math.isfinite(v) for v in (predicted_ml, measured_ml, measured_sd_ml)):
+            return False, "no usable weighing"
+        if predicted_ml * self.scale < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
+            return False, f"less than {MIN_VOLUME_ML} ml predicted or weighed"
+        z = math.log(measured_ml) - math.log(predicted_ml)
+        h = np.array([1.0, self.last_x])
+        innovation = z - float(h @ self.mean)
+        s = float(h @ self.cov @ h) + (max(measured_sd_ml, 1e-6) / measured_ml) ** 2
+        if abs(innovation) > self.gate_sigma * math.sqrt(s):
+            return False, f"weighed volume {innovation / math.sqrt(s):+.1f} sd from the prediction (a bump?)"
+        gain = self.cov @ h / s
+        self.mean = self.mean + gain * innovation
+        self.cov = self.cov - np.outer(gain, h @ self.cov)
+        return True, ""
+
+
+def new_filter() -> ScaleFilter | TrendScaleFilter:
+    """A sauce's flow-scale filter at its prior (:data:`FLOW_FILTER`'s kind), with the
+    module's drift per cycle as it is now (a benchmark may set :data:`DRIFT_LOG_SD_PER_CYCLE`
+    or :data:`FLOW_FILTER` to measure another)."""
+    if FLOW_FILTER == "trend":
+        return TrendScaleFilter(drift_log_sd=DRIFT_LOG_SD_PER_CYCLE)
     return ScaleFilter(drift_log_sd=DRIFT_LOG_SD_PER_CYCLE)
 
 
@@ -201,7 +281,7 @@ def dispensed_ml(before: Weighing, after: Weighing, density_g_ml: float) -> tupl
 
 
 def cycle_update(
-    filt: ScaleFilter,
+    filt: ScaleFilter | TrendScaleFilter,
     cycle: int,
     sauce: str,
     predicted_ml: float,
@@ -211,16 +291,23 @@ def cycle_update(
     empty_g: float,
     fill_before_ml: float,
     model_fill_change_log: float = 0.0,
+    model_log_volume: float = math.nan,
 ) -> CycleUpdate:
-    """Update ``filt`` with one cycle (``predicted_ml`` at the filter's scale before, ml) and
-    return what changed; the fill after is the weighed one where ``after`` is usable.
+    """Update ``filt`` with one cycle (``predicted_ml`` at the scale it was planned with, ml)
+    and return what changed; the fill after is the weighed one where ``after`` is usable.
     ``model_fill_change_log``: how much the log of the model's full squeeze changed from the
-    sauce's previous cycle's fill to this one's (0 for its first); times
-    :data:`MODEL_FILL_DRIFT_FRACTION`, more random walk in this step."""
-    scale_before = filt.scale
+    sauce's previous cycle's fill to this one's (0 for its first); for a :class:`ScaleFilter`,
+    times :data:`MODEL_FILL_DRIFT_FRACTION`, more random walk in this step.
+    ``model_log_volume``: that log at this cycle's fill, log ml (a :class:`TrendScaleFilter`'s
+    input; the cycle was planned at its scale there)."""
     measured, sd = dispensed_ml(before, after, density_g_ml)
-    extra = MODEL_FILL_DRIFT_FRACTION * abs(model_fill_change_log) if math.isfinite(model_fill_change_log) else 0.0
-    used, reason = filt.update(predicted_ml / scale_before, measured, sd, extra)
+    if isinstance(filt, TrendScaleFilter):
+        scale_before = filt.scale_at(model_log_volume)
+        used, reason = filt.update(predicted_ml / scale_before, measured, sd, model_log_volume)
+    else:
+        scale_before = filt.scale
+        extra = MODEL_FILL_DRIFT_FRACTION * abs(model_fill_change_log) if math.isfinite(model_fill_change_log) else 0.0
+        used, reason = filt.update(predicted_ml / scale_before, measured, sd, extra)
     if after.usable and math.isfinite(density_g_ml) and density_g_ml > 0:
         fill = (after.mass_g - empty_g) / density_g_ml
     else:
@@ -317,7 +404,7 @@ def new_width_filter(flow_scale: float, form: str | None = None) -> ScaleFilter:
 
 
 def planned_stacking_scale(
-    width_filt: ScaleFilter | None, flow_filt: ScaleFilter | None, form: str | None = None
+    width_filt: ScaleFilter | None, flow_filt: ScaleFilter | TrendScaleFilter | None, form: str | None = None
 ) -> float:
     """The factor the next cycles' stacking curve is planned with: 1 before any widths are
     read; the width filter's (``line``, ``volume``), or times the flow filter's (``speed``)."""

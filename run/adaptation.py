@@ -36,6 +36,7 @@ from ka.adapt import (
     MIN_REST_MM,
     CycleUpdate,
     ScaleFilter,
+    TrendScaleFilter,
     WidthUpdate,
     arc_position_mm,
     cycle_update,
@@ -144,7 +145,7 @@ class Adapter:
     density_g_ml: Mapping[str, float]
     reachable: Reachable | None = None
     model_density_g_ml: Mapping[str, float] = dataclasses.field(default_factory=dict)
-    filters: dict[str, ScaleFilter] = dataclasses.field(default_factory=dict)
+    filters: dict[str, ScaleFilter | TrendScaleFilter] = dataclasses.field(default_factory=dict)
     stacking: dict[str, ScaleFilter] = dataclasses.field(default_factory=dict)
     last: dict[str, Weighing] = dataclasses.field(default_factory=dict)
     fill_ml: dict[str, float] = dataclasses.field(default_factory=dict)
@@ -236,6 +237,7 @@ class Adapter:
             self.cell.bottle.mass_empty_g,
             self.fill_ml.get(sauce, fill_before),
             log_volume - previous,
+            log_volume,
         )
         self.updates.append(update)
         self.fill_ml[sauce] = update.fill_ml
@@ -356,16 +358,21 @@ class Adapter:
         and its scaled flow at a fill."""
         curves: dict[str, SauceCurves] = {}
         flows: dict[str, Callable[[float], np.ndarray]] = {}
+        t_s = {name: np.asarray(c.flow_t_s, float) for name, c in self.curves.items()}
         for name, base in self.flow_for_fill.items():
-            scale = self.filters[name].scale if name in self.filters else 1.0
+            filt = self.filters.get(name)  # none: not drawn yet, as predicted
             weighed = self.fill_ml.get(name)
             fill = model_fill_ml.get(name)
             if fill is None:
                 fill = self.model_fill_ml(name, weighed) if weighed is not None else self.curves[name].fill_ml
             fill = float("nan") if fill is None else fill
 
-            def scaled(fill_ml: float, base=base, scale=scale) -> np.ndarray:
-                return scale * np.asarray(base(fill_ml), float)
+            def scaled(fill_ml: float, base=base, filt=filt, t_s=t_s[name]) -> np.ndarray:
+                flow = np.asarray(base(fill_ml), float)
+                if isinstance(filt, TrendScaleFilter):  # the scale at this fill
+                    volume = float(np.trapezoid(flow, t_s))
+                    return filt.scale_at(math.log(volume) if volume > 0 else math.nan) * flow
+                return (1.0 if filt is None else filt.scale) * flow
 
             curves[name] = self.curves[name].with_flow(scaled(fill), fill)
             if name in self.stacking:  # the widths read so far

@@ -12,6 +12,7 @@ import pytest
 from ka.adapt import (
     CycleUpdate,
     ScaleFilter,
+    TrendScaleFilter,
     arc_position_mm,
     cycle_update,
     dispensed_ml,
@@ -111,6 +112,46 @@ def test_the_scale_follows_a_model_whose_flow_falls_with_the_fill_where_the_sauc
     told, alone = run(True), run(False)
     assert max(told) < 0.25 and alone[-1] > 2 * told[-1]
     assert alone[-1] > alone[5] > told[5]  # alone, the miss grows
+
+
+def test_the_trend_filter_learns_how_much_of_the_models_fill_dependence_is_real():
+    # The same sauce and model as above. The trend filter learns that none of the model's
+    # fall is the sauce's (g -> -1): after a few cycles its next-cycle miss is the weighing's
+    # noise, where the level filter stays a cycle and a half behind.
+    filt, misses, mass_g = TrendScaleFilter(), [], 600.0
+    for i in range(20):
+        model_ml = 3.0 * 0.85**i  # at scale 1
+        before = Weighing(mass_g, 0.3, 500)
+        mass_g -= 3.0
+        after = Weighing(mass_g, 0.3, 500)
+        m = math.log(model_ml)
+        planned = model_ml * filt.scale_at(m)
+        up = cycle_update(filt, i, "hoisin", planned, before, after, 1.0, 200.0, 400.0 - 3 * i, model_log_volume=m)
+        assert up.used, up.reason
+        assert up.scale_before == pytest.approx(planned / model_ml)
+        next_ml = 3.0 * 0.85 ** (i + 1)
+        misses.append(abs(math.log(next_ml * filt.scale_at(math.log(next_ml)) / 3.0)))
+    assert max(misses[5:]) < 0.03 and misses[-1] < 0.01, misses  # the level filter: 0.24
+    assert filt.mean[1] == pytest.approx(-1.0, abs=0.05)
+    # A bump is still refused, and leaves the estimate.
+    mean = filt.mean.copy()
+    used, reason = filt.update(3.0 * 0.85**20, 30.0, 0.3, math.log(3.0 * 0.85**20))
+    assert not used and "sd from the prediction" in reason and np.array_equal(filt.mean, mean)
+
+
+def test_the_trend_filter_where_the_model_is_right_is_the_level_filter():
+    # A model whose fill dependence is the sauce's, 30 % low: the trend stays near 0 and the
+    # scale converges to 1 / 0.7 as the level filter's does.
+    filt, mass_g = TrendScaleFilter(), 600.0
+    for i in range(12):
+        true_ml = 3.0 * 0.97**i
+        model_ml = 0.7 * true_ml
+        before, after = Weighing(mass_g, 0.3, 500), Weighing(mass_g - true_ml, 0.3, 500)
+        mass_g -= true_ml
+        m = math.log(model_ml)
+        cycle_update(filt, i, "x", model_ml * filt.scale_at(m), before, after, 1.0, 200.0, 400.0, model_log_volume=m)
+    assert abs(filt.mean[1]) < 0.3
+    assert filt.scale == pytest.approx(1 / 0.7, rel=0.05)
 
 
 def test_a_volume_under_the_floor_at_scale_one_is_used_when_the_scale_expects_more():
