@@ -1,10 +1,14 @@
-"""Planning time of a 20-stroke drawing (issue 5 target: <= 1 s after the model is loaded).
+"""Planning time of a 20-stroke drawing (issue 5 target: <= 1 s after the model is loaded),
+and of a long one, whole and a few cycles ahead (what an adapted run's update plans).
 
 Builds a drawing of 20 strokes (the two-sauce example's four, plus 16 wavy lines and
 arcs), places and orders it, and plans it with synthetic sauce curves of the shape the
 grey-box model predicts (a flow rising over ~2 s then easing, a convex stacking curve).
-Prints the median and the worst of repeated runs of each stage and writes them to
-``bench/results/plan_bench.json`` (``bench/benchmeta.py``).
+Then the spiral example at 15 mm with a thin flow (0.04 ml/s at its peak, with the 80 %
+bands a model gives): some 180 squeeze cycles, planned whole and written as ``plan.json``,
+and its first ``run.adaptation.REPLAN_CYCLES`` cycles planned alone
+(``ka.planner.plan_drawing_ahead``). Prints the median and the worst of repeated runs of
+each stage and writes them to ``bench/results/plan_bench.json`` (``bench/benchmeta.py``).
 
     python bench/plan_bench.py [--repeat 5]
 """
@@ -78,6 +82,7 @@ def main() -> None:
         print(f"{name}: median {statistics.median(t):.3f} s, worst {max(t):.3f} s over {args.repeat} runs")
     length_mm = sum(s.length_mm for s in drawing.strokes)
     rows = [[name, round(statistics.median(t), 3), round(max(t), 3), args.repeat] for name, t in times.items()]
+    long_caption, long_rows = long_drawing(cell, args.repeat)
     benchmeta.write(
         header,
         [
@@ -86,9 +91,48 @@ def main() -> None:
                 f"{len(plan.warnings)} warnings",
                 ["stage", "median, s", "worst, s", "runs"],
                 rows,
-            )
+            ),
+            benchmeta.table(long_caption, ["stage", "median, s", "worst, s", "runs"], long_rows),
         ],
     )
+
+
+def long_drawing(cell: CellConfig, repeat: int) -> tuple[str, list[list]]:
+    """The spiral at 15 mm with a thin flow: planned whole, written, and planned a few cycles
+    ahead; (caption, rows of stage, median s, worst s, runs)."""
+    import dataclasses
+    import tempfile
+
+    from ka.plan import write_plan
+    from ka.planner import plan_drawing_ahead
+    from run.adaptation import REPLAN_CYCLES
+
+    c = bench_curves(0.04, 400.0)
+    c = dataclasses.replace(
+        c,
+        flow_band_ml_s=np.stack([0.8 * c.flow_ml_s, 1.25 * c.flow_ml_s]),
+        stacking_band_ml_cm=np.stack([0.9 * c.stacking_ml_cm, 1.1 * c.stacking_ml_cm]),
+    )
+    fff = {"syrup": lambda fill: c.flow_ml_s * (0.5 + fill / 800.0)}
+    spiral = order_strokes(place_on_plate(load_drawing(DRAWINGS / "spiral.svg"), cell.plate))
+    spiral = Drawing(tuple(dataclasses.replace(s, sauce="syrup") for s in spiral.strokes))
+    times: dict[str, list[float]] = {"plan whole": [], "write plan.json": [], f"plan {REPLAN_CYCLES} cycles ahead": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            plan = plan_drawing(spiral, {"syrup": c}, cell, width_mm=15.0, flow_for_fill=fff)
+            t1 = time.perf_counter()
+            write_plan(plan, Path(tmp) / "plan.json", overwrite=True)
+            t2 = time.perf_counter()
+            plan_drawing_ahead(spiral, {"syrup": c}, cell, max_cycles=REPLAN_CYCLES, width_mm=15.0, flow_for_fill=fff)
+            t3 = time.perf_counter()
+            for name, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2)):
+                times[name].append(dt)
+    for name, t in times.items():
+        print(f"spiral, {name}: median {statistics.median(t):.3f} s, worst {max(t):.3f} s over {repeat} runs")
+    length_mm = sum(s.length_mm for s in spiral.strokes)
+    caption = f"the spiral at 15 mm, {length_mm:.0f} mm, 0.04 ml/s peak flow: {len(plan.strokes)} squeeze cycles"
+    return caption, [[name, round(statistics.median(t), 3), round(max(t), 3), repeat] for name, t in times.items()]
 
 
 if __name__ == "__main__":
