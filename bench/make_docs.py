@@ -37,6 +37,8 @@ ORDER = (
     "adapt_bench-read-widths-meniscus",
     "adapt_bench-train",
     "adapt_bench-read-widths-train-line",
+    "adapt_bench-train-trend",
+    "adapt_bench-read-widths-train-line-trend",
     "adapt_bench-read-widths-train-speed",
     "adapt_bench-read-widths-train-volume",
     "adapt_bench-test-line",
