@@ -10,9 +10,11 @@ arm stopped, fingers open, record saved, a one-line reason, a non-zero exit stat
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -733,6 +735,25 @@ def make_adapter(
         raise RunRefused(str(exc)) from None
 
 
+@contextlib.contextmanager
+def settled_heap() -> Iterator[None]:
+    """While the cycles are drawn, the objects the run made before (the model, JAX's compiled
+    code, the first plan) are kept out of the garbage collector's way (``gc.freeze``, after
+    one collection); what drawing makes is still collected, and the frozen objects are handed
+    back at the end (``gc.unfreeze``). A full collection walks every live object: in a process
+    holding the model it took 0.2-0.45 s, and one that fell inside an update made it 0.60 s
+    against 0.07 s median (``bench/adapt_bench.py --read-widths --world springback``, garlic
+    aioli); on the real cell such a pause inside a squeeze stalls the 500 Hz servo stream."""
+    ours = gc.get_freeze_count() == 0  # unfreezing hands back all: only when none were frozen before
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        if ours:
+            gc.unfreeze()
+
+
 def execute(
     cell: Cell,
     cfg: CellConfig,
@@ -778,7 +799,8 @@ def execute(
         if not hooks.confirm(lines):
             raise RunRefused("not confirmed; nothing was drawn (pass --yes to skip the question)")
         record.log("confirmed")
-        draw_cycles(cell, plan, record, dry_run=request.dry_run, done=done, current_sauce=current, adapter=adapter)
+        with settled_heap():
+            draw_cycles(cell, plan, record, dry_run=request.dry_run, done=done, current_sauce=current, adapter=adapter)
         cell.home()
     except BadRequest as exc:
         status, reason, code = "refused", str(exc), EXIT_BAD_INPUT

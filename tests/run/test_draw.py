@@ -783,6 +783,27 @@ def test_an_update_plan_is_the_whole_drawing_joined_up(model, tmp_path, monkeypa
     np.testing.assert_allclose(written.strokes[1].x_mm, plan.strokes[1].x_mm, atol=1e-6)
 
 
+def test_the_cycles_are_drawn_with_the_runs_earlier_objects_frozen_out_of_the_collector(model, tmp_path, monkeypatch):
+    import gc
+
+    seen = []
+    real = runner.draw_cycles
+
+    def drawing(*args, **kwargs):
+        seen.append(gc.get_freeze_count())  # the model, the plan ... moved out of gc's way
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "draw_cycles", drawing)
+    frozen_before = gc.get_freeze_count()
+    cell = SimCell(seed=2)
+    request = runner.DrawRequest(sauces=("ketchup",), line_mm=60.0, width_mm=12.0)
+    record = RunRecord.create(tmp_path / "runs")
+    hooks = runner.Hooks(confirm=lambda lines: True)
+    assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
+    assert len(seen) == 1 and seen[0] > frozen_before + 1000
+    assert gc.get_freeze_count() == frozen_before  # handed back
+
+
 def _spiral_cycle_errors_pct(model, tmp_path: Path, sauce: str, seed: int, **adapt) -> tuple[list[float], Path]:
     """The width error of each squeeze cycle of ``sauce``'s spiral at 15 mm from a 400 ml
     bottle on the simulated cell ``seed``, % of the target, scored against the deposit's
