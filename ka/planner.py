@@ -425,6 +425,13 @@ def _check_inside(stroke: PlannedStroke, cell: CellConfig, index: int) -> None:
         )
 
 
+def _max_cycles(length_mm: float) -> int:
+    """The most squeeze cycles one drawing stroke of ``length_mm`` may take: ten times what
+    cycles of :data:`MIN_CYCLE_MM` need (a cycle reaches at least that far, and corners cut
+    few of them short), so that a stroke the planner cannot advance along is refused."""
+    return 10 * math.ceil(length_mm / MIN_CYCLE_MM) + 10
+
+
 def _plan_path(
     xy_mm: np.ndarray,
     width_mm: float,
@@ -458,6 +465,12 @@ def _plan_path(
         s1 = total if reach >= total - s0 - LENGTH_EPS_MM else choose_break_mm(xy, s_vertex, s0, reach)
         schedule, pos = corner_limited_schedule(curves, cell, width_mm, sub_path(xy, s_vertex, s0, s1), sample_hz)
         s1 = s0 + schedule.length_mm  # corners may slow a cycle short of its break
+        if not schedule.length_mm > LENGTH_EPS_MM or len(out) > _max_cycles(total):
+            # A cycle that gets nowhere would be planned again from the same point for ever.
+            raise PlanError(
+                f"drawing stroke {source}: a squeeze cycle cannot get past {s0:.1f} of its {total:.1f} mm "
+                f"(a turn too sharp for the cell's acceleration limit?); smooth or simplify the drawing there"
+            )
         widths = predicted_widths_mm(schedule, curves, width_mm)
         notes = width_warnings(schedule, curves, cell, width_mm, widths)
         if reach < LOW_FLOW_CYCLE_MM:

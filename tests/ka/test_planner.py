@@ -282,6 +282,24 @@ def test_planning_ahead_gives_the_whole_plans_first_cycles_as_they_are_there():
         plan_drawing_ahead(d, c, CELL, max_cycles=0)
 
 
+def test_a_stroke_the_planner_cannot_advance_along_is_refused_not_planned_for_ever(monkeypatch):
+    import ka.planner
+
+    real = ka.planner.corner_limited_schedule
+
+    def stuck(*args, **kwargs):  # a cycle that gets nowhere (and then 0.01 mm: nearly nowhere)
+        schedule, pos = real(*args, **kwargs)
+        s = np.minimum(schedule.s_mm, stuck.mm)
+        return dataclasses.replace(schedule, s_mm=s), pos
+
+    monkeypatch.setattr(ka.planner, "corner_limited_schedule", stuck)
+    # Without fill tracking nothing else ends it (with it, the bottle runs out first).
+    for mm, at in ((0.0, "0.0"), (0.01, "4.1")):
+        stuck.mm = mm
+        with pytest.raises(PlanError, match=f"drawing stroke 0: a squeeze cycle cannot get past {at} of its 120.0 mm"):
+            plan_line(curves(fill_ml=None), CELL, length_mm=120.0, width_mm=10.0, sauce="ketchup")
+
+
 def test_plan_drawing_errors():
     from ka.drawing import Drawing
 
