@@ -142,6 +142,16 @@ def _json_of(update: CycleUpdate | WidthUpdate) -> dict:
     return {k: number(v) if isinstance(v, float) else v for k, v in doc.items()}
 
 
+def _unusable_weighing(expected_ml: float, measured_ml: float, measured_sd_ml: float) -> str | None:
+    """Why a weighing cannot update a flow scale — not finite, or under :data:`MIN_VOLUME_ML`
+    expected (at the scale) or weighed — or None when it can."""
+    if not all(math.isfinite(v) for v in (expected_ml, measured_ml, measured_sd_ml)):
+        return "no usable weighing"
+    if expected_ml < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
+        return f"less than {MIN_VOLUME_ML} ml predicted or weighed"
+    return None
+
+
 @dataclasses.dataclass
 class ScaleFilter:
     """A multiplier on one of a sauce's curves (its flow, or its stacking curve), filtered
@@ -170,10 +180,9 @@ class ScaleFilter:
         one). ``extra_drift_log_sd``: more random walk in this step, in quadrature with
         ``drift_log_sd``. Returns (used, reason)."""
         self.log_var += extra_drift_log_sd**2
-        if not all(math.isfinite(v) for v in (predicted_ml, measured_ml, measured_sd_ml)):
-            return self.update_log(math.nan, math.nan, "no usable weighing")
-        if predicted_ml * self.scale < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
-            return self.update_log(math.nan, math.nan, f"less than {MIN_VOLUME_ML} ml predicted or weighed")
+        refusal = _unusable_weighing(predicted_ml * self.scale, measured_ml, measured_sd_ml)
+        if refusal is not None:
+            return self.update_log(math.nan, math.nan, refusal)
         z = math.log(measured_ml) - math.log(predicted_ml)
         return self.update_log(z, (max(measured_sd_ml, 1e-6) / measured_ml) ** 2, "weighed volume")
 
@@ -247,10 +256,9 @@ class TrendScaleFilter:
             if not math.isfinite(self.ref_log_volume):
                 self.ref_log_volume = model_log_volume
             self.last_x = model_log_volume - self.ref_log_volume
-        if not all(math.isfinite(v) for v in (predicted_ml, measured_ml, measured_sd_ml)):
-            return False, "no usable weighing"
-        if predicted_ml * self.scale < MIN_VOLUME_ML or measured_ml < MIN_VOLUME_ML:
-            return False, f"less than {MIN_VOLUME_ML} ml predicted or weighed"
+        refusal = _unusable_weighing(predicted_ml * self.scale, measured_ml, measured_sd_ml)
+        if refusal is not None:
+            return False, refusal
         z = math.log(measured_ml) - math.log(predicted_ml)
         h = np.array([1.0, self.last_x])
         innovation = z - float(h @ self.mean)

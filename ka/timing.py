@@ -157,13 +157,15 @@ def _ramp_slope(speed: np.ndarray, k: int, length_mm: float, dt: float) -> float
     steps = k - np.arange(k, dtype=float)  # k − i for i < k, >= 1
     weight = np.ones(k)
     weight[0] = 0.5
-    order = np.argsort(speed[:k] / steps)
-    breaks = (speed[:k] / steps)[order]
+    breakpoints = speed[:k] / steps
+    order = np.argsort(breakpoints)
+    breaks = breakpoints[order]
     saturated = np.cumsum((weight * speed[:k])[order]) * dt  # path of the samples at their own speed
-    ramp = np.sum(weight * steps) * dt - np.cumsum((weight * steps)[order]) * dt  # per unit slope, the rest
+    all_ramp = float(np.sum(weight * steps)) * dt  # path per unit slope with every sample on the ramp
+    ramp = all_ramp - np.cumsum((weight * steps)[order]) * dt  # per unit slope, the rest
     j = int(np.searchsorted(saturated + breaks * ramp, length_mm))  # first piece end reaching it
     if j == 0:
-        return length_mm / (float(np.sum(weight * steps)) * dt)
+        return length_mm / all_ramp
     if j >= k:
         return float(breaks[-1])
     return float(breaks[j - 1] + (length_mm - saturated[j - 1] - breaks[j - 1] * ramp[j - 1]) / ramp[j - 1])

@@ -266,9 +266,7 @@ class Adapter:
         plan's ``fill_ml`` (the model's count), log ml; NaN where it cannot say."""
         if not math.isfinite(fill_ml):
             return math.nan
-        t_s = np.asarray(self.curves[sauce].flow_t_s, float)
-        volume = float(np.trapezoid(np.asarray(self.flow_for_fill[sauce](fill_ml), float), t_s))
-        return math.log(volume) if volume > 0 else math.nan
+        return _log_volume_ml(np.asarray(self.flow_for_fill[sauce](fill_ml), float), self.curves[sauce].flow_t_s)
 
     def _widths_update(self, i: int, stroke: PlannedStroke, weighed: CycleUpdate) -> WidthUpdate:
         """Read the widths cycle ``i`` (``stroke``) drew and update its sauce's stacking scale."""
@@ -306,7 +304,7 @@ class Adapter:
         rest's (re-planning 200 cycles took up to 2.9 s: bench/adapt_bench.py, springback)."""
         nxt = plan.strokes[k]
         drawing = request_drawing(self.request, plan)
-        rest, first = drawing_between(drawing, nxt.source_stroke, np.array([nxt.x_mm[0], nxt.y_mm[0]]))
+        rest, first = drawing_between(drawing, nxt.source_stroke, _start_xy(nxt))
         if not rest.strokes:  # what is left is a stub at the drawing's very end: draw it as planned
             return plan
         curves, flows = self._planning_curves({})
@@ -370,8 +368,7 @@ class Adapter:
             def scaled(fill_ml: float, base=base, filt=filt, t_s=t_s[name]) -> np.ndarray:
                 flow = np.asarray(base(fill_ml), float)
                 if isinstance(filt, TrendScaleFilter):  # the scale at this fill
-                    volume = float(np.trapezoid(flow, t_s))
-                    return filt.scale_at(math.log(volume) if volume > 0 else math.nan) * flow
+                    return filt.scale_at(_log_volume_ml(flow, t_s)) * flow
                 return (1.0 if filt is None else filt.scale) * flow
 
             curves[name] = self.curves[name].with_flow(scaled(fill), fill)
@@ -397,6 +394,13 @@ class Adapter:
         self.record.log(
             f"from cycle {k}: {planned} cycle(s) planned again, {left - planned} as planned before; {left} left"
         )
+
+
+def _log_volume_ml(flow_ml_s: np.ndarray, flow_t_s: np.ndarray) -> float:
+    """The log of a flow curve's volume over the squeeze (knots ``flow_t_s`` s, ``flow_ml_s``
+    ml/s, the trapezoid rule), log ml; NaN where nothing flows."""
+    volume = float(np.trapezoid(flow_ml_s, np.asarray(flow_t_s, float)))
+    return math.log(volume) if volume > 0 else math.nan
 
 
 def _start_xy(stroke: PlannedStroke) -> np.ndarray:

@@ -87,6 +87,17 @@ def test_corrupted_weighings_leave_the_estimate_and_say_why():
     assert abs(math.log(filt.scale / TRUE_OVER_PREDICTED)) < 0.25
 
 
+def _steady_sauce_falling_model(cycles: int = 20):
+    """Per cycle of a sauce that lets out 3 ml every cycle against a model whose squeeze falls
+    15 % per cycle (hoisin on the simulated cell, docs/running.md): the cycle, the model's
+    volume at scale 1 (ml), and the weighings before and after it."""
+    mass_g = 600.0
+    for i in range(cycles):
+        before = Weighing(mass_g, 0.3, 500)
+        mass_g -= 3.0
+        yield i, 3.0 * 0.85**i, before, Weighing(mass_g, 0.3, 500)
+
+
 def test_the_scale_follows_a_model_whose_flow_falls_with_the_fill_where_the_sauce_does_not():
     # The sauce lets out 3 ml every cycle; the model's squeeze falls 15 % per cycle as the
     # fill drops (hoisin on the simulated cell, docs/running.md): the ratio the scale holds
@@ -94,12 +105,8 @@ def test_the_scale_follows_a_model_whose_flow_falls_with_the_fill_where_the_sauc
     # about a cycle and a half of it (it holds no trend: 0.24 in log against a step of
     # 0.16); with the 5 % per cycle drift alone it falls further behind, to 0.55.
     def run(tell_the_model: bool) -> list[float]:
-        filt, misses, mass_g = ScaleFilter(), [], 600.0
-        for i in range(20):
-            model_ml = 3.0 * 0.85**i  # at scale 1
-            before = Weighing(mass_g, 0.3, 500)
-            mass_g -= 3.0
-            after = Weighing(mass_g, 0.3, 500)
+        filt, misses = ScaleFilter(), []
+        for i, model_ml, before, after in _steady_sauce_falling_model():
             change = math.log(0.85) if tell_the_model and i > 0 else 0.0
             up = cycle_update(
                 filt, i, "hoisin", model_ml * filt.scale, before, after, 1.0, 200.0, 400.0 - 3 * i, change
@@ -118,12 +125,8 @@ def test_the_trend_filter_learns_how_much_of_the_models_fill_dependence_is_real(
     # The same sauce and model as above. The trend filter learns that none of the model's
     # fall is the sauce's (g -> -1): after a few cycles its next-cycle miss is the weighing's
     # noise, where the level filter stays a cycle and a half behind.
-    filt, misses, mass_g = TrendScaleFilter(), [], 600.0
-    for i in range(20):
-        model_ml = 3.0 * 0.85**i  # at scale 1
-        before = Weighing(mass_g, 0.3, 500)
-        mass_g -= 3.0
-        after = Weighing(mass_g, 0.3, 500)
+    filt, misses = TrendScaleFilter(), []
+    for i, model_ml, before, after in _steady_sauce_falling_model():
         m = math.log(model_ml)
         planned = model_ml * filt.scale_at(m)
         up = cycle_update(filt, i, "hoisin", planned, before, after, 1.0, 200.0, 400.0 - 3 * i, model_log_volume=m)
