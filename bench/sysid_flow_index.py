@@ -68,7 +68,8 @@ def identify(ds, flow_indices: tuple[float, ...]) -> tuple[list[str], dict[str, 
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
     full = gf.Batch.of(arrays, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight)
     t0 = time.perf_counter()
-    raw, _, _ = gf.system_identification(physics, full, len(arrays.liquids), params, cfg)
+    table, _, _ = gf.system_identification(physics, full, len(arrays.liquids), params, cfg)
+    raw, _ = gf.split_table(table)
     seconds = time.perf_counter() - t0
     liquid = jax.vmap(greybox.raw_to_liquid, (0, None, None))(raw, jnp.float32(300.0), geom)
     fields = ("yield_stress_pa", "consistency_pa_sn", "flow_index")

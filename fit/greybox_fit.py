@@ -51,6 +51,19 @@ EARLY_FLOW_T_S = (1.0, 3.0)
 VISCOMETER_SCALE_LOG10 = 0.1  # a viscosity off by 10^0.1 (26 %) costs as much as a typical curve error
 DENSITY_SCALE = 0.03  # a density off by 3 % costs as much as a typical curve error
 VOLUME_SCALE_ML = 0.2  # a scale volume off by 0.2 ml (0.1 ml/s for 2 s) costs as much as a typical curve error
+# A stacking label pairs a whole stream's dispensed volume over its length (DATA_FORMAT.md
+# §1: a 10 cm stream) with the width read in its middle. What lands at the stream's ends
+# beyond the middle's share (the onset before the nozzle moves, the drip while the fingers
+# open, a tail carried past the end) makes the label say more volume per length than the
+# middle's bead holds (FitConfig.stream_excess). Its range per liquid, ml: labels that read
+# a little wide to three millilitres of drip.
+STREAM_LENGTH_CM = 10.0
+STREAM_EXCESS_ML = (-0.5, 3.0)
+# ... and how far one liquid's excess may stray from the liquids' mean, ml (a Gaussian prior:
+# the excess comes mostly from the cell's protocol, its drip and onset, and a liquid's labels
+# alone cannot tell its excess from its wetting height).
+STREAM_EXCESS_SPREAD_ML = 0.3
+LIQUID_RAW_SIZE = len(dataclasses.fields(LiquidRaw))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,6 +232,13 @@ class FitConfig:
     # fit_greybox run each, ensemble_members=1, seed 0; a scratch script, docs/model.md):
     # it stands in for the bottle's own slowness, not for the spline.
     spline_observation: bool = False
+    # Read each train liquid's stacking labels as they were made: the stream's label is its
+    # middle's volume per length plus an excess volume (ml, per liquid, fitted beside its
+    # parameters in stages 1 and 3, STREAM_EXCESS_ML) over the stream's length, so that the
+    # bead law learns the middle's bead (what a line is drawn with, and the truth is scored
+    # on) instead of the whole stream's average. A training nuisance only: the predicted
+    # stacking curve is the law's, and a saved model does not change form.
+    stream_excess: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -382,6 +402,38 @@ def _curve_losses(
     return flow, stack
 
 
+def stream_excess_ml(raw: jax.Array) -> jax.Array:
+    """A liquid's stream excess, ml (:attr:`FitConfig.stream_excess`), from its raw value:
+    a sigmoid scaled to :data:`STREAM_EXCESS_ML`. Shape of ``raw``."""
+    lo, hi = STREAM_EXCESS_ML
+    return lo + (hi - lo) * jax.nn.sigmoid(raw)
+
+
+def with_stream_excess(raw: jax.Array) -> jax.Array:
+    """The per-liquid table of system identification with a stream-excess column: raw
+    liquid parameters [L, 5] and, last, each liquid's raw excess at 0 ml. [L, 6]"""
+    lo, hi = STREAM_EXCESS_ML
+    start = float(np.log(-lo / hi))  # sigmoid(start) = -lo / (hi - lo): an excess of 0 ml
+    return jnp.concatenate([raw, jnp.full((raw.shape[0], 1), start, raw.dtype)], axis=1)
+
+
+def split_table(rows: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(raw liquid parameters [..., 5], offset of the stacking labels, ml/cm [...]) of rows
+    of the per-liquid table: the excess over :data:`STREAM_LENGTH_CM`, 0 for a table
+    without the excess column (:func:`with_stream_excess`)."""
+    raw = rows[..., :LIQUID_RAW_SIZE]
+    if rows.shape[-1] == LIQUID_RAW_SIZE:
+        return raw, jnp.zeros(rows.shape[:-1], rows.dtype)
+    return raw, stream_excess_ml(rows[..., LIQUID_RAW_SIZE]) / STREAM_LENGTH_CM
+
+
+def stream_excess_prior(table: jax.Array) -> jax.Array:
+    """Mean squared distance of the liquids' stream excesses from their mean, in units of
+    :data:`STREAM_EXCESS_SPREAD_ML`, of a per-liquid table with the excess column [L, 6]."""
+    excess = stream_excess_ml(table[:, LIQUID_RAW_SIZE])
+    return jnp.mean(((excess - jnp.mean(excess)) / STREAM_EXCESS_SPREAD_ML) ** 2)
+
+
 def train_step(loss_fn: Callable, weight_decay: float = 0.0) -> tuple[optax.GradientTransformation, Callable]:
     """AdamW without its learning rate, and one jitted step
     ``(params, state, data, idx, lr, *args) -> (params, state, loss, parts)`` of
@@ -538,17 +590,19 @@ def stage_loss(
     reconstruction (weight ``feature_weight``), the viscometer readings (weight
     ``viscometer_weight``), the scale volumes (weight ``volume_weight``; not computed at 0)
     and, as ``stage`` says, the anchor of the encoder to the per-liquid raw parameters
-    ``table`` [L, 5] and the residuals' size. With ``fit_cells`` False the cells get no
+    ``table`` [L, 5] and the residuals' size; a table with a stream-excess column [L, 6]
+    (:func:`with_stream_excess`) also reads each liquid's stacking labels as its curve plus
+    its excess over the stream's length. With ``fit_cells`` False the cells get no
     gradient."""
 
     def loss_fn(p, data, idx, stage: Stage):
         table, model = p
         model = model if fit_cells else jax.lax.stop_gradient(model)
         b = data.take(idx)
-        table_raw = table[b.liquid_index]
+        table_raw, stack_offset = split_table(table[b.liquid_index])
         raw = jnp.where(stage.use_encoder, jax.vmap(lambda x: greybox.encode(model, x))(b.x), table_raw)
         flow, stack, recon, residual, volume = _trial_losses(
-            physics, model, raw, b, stage.use_residuals, with_volume=volume_weight > 0
+            physics, model, raw, b, stage.use_residuals, with_volume=volume_weight > 0, stack_offset_ml_cm=stack_offset
         )
         anchored = jnp.mean((raw - jax.lax.stop_gradient(table_raw)) ** 2)
         stack_mean = stack.sum() / jnp.maximum(b.stack_mask.sum(), 1.0)
@@ -564,6 +618,9 @@ def stage_loss(
             + stage.residual_weight * residual.mean()
         )
         parts = {"flow": flow.mean(), "stack": stack_mean, "feature": recon.mean(), "anchor": anchored}
+        if table.shape[1] > LIQUID_RAW_SIZE:  # static: the table's shape says
+            parts["excess"] = stream_excess_prior(table)
+            total = total + parts["excess"]
         if volume_weight > 0:
             volume_mean = volume.sum() / jnp.maximum(b.volume_mask.sum(), 1.0)
             total = total + volume_weight * volume_mean
@@ -631,10 +688,11 @@ def system_identification(
     fit_cells: bool = True,
     trainer=None,
 ) -> tuple[jax.Array, greybox.GreyBoxParams, list]:
-    """Stage 1: per-liquid raw parameters [L, 5] and (unless ``fit_cells`` is False) the
-    cells, physics only, from the best start of :func:`initial_raw_per_liquid`.
-    ``trainer``: the :func:`train_step` of :func:`stage_loss` to run (:func:`stage_trainer`'s
-    if None)."""
+    """Stage 1: the per-liquid table, raw parameters [L, 5] (with ``cfg.stream_excess``
+    and each liquid's raw stream excess last, [L, 6]: :func:`split_table`), and (unless
+    ``fit_cells`` is False) the cells, physics only, from the best start of
+    :func:`initial_raw_per_liquid`. ``trainer``: the :func:`train_step` of
+    :func:`stage_loss` to run (:func:`stage_trainer`'s if None)."""
     raw0 = initial_raw_per_liquid(
         physics,
         full,
@@ -648,11 +706,13 @@ def system_identification(
     trainer = trainer or stage_trainer(
         physics.geom, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight, cfg.volume_weight
     )
+    if cfg.stream_excess:
+        raw0 = with_stream_excess(raw0)
     run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
-    (raw, params), log = _optimise(
+    (table, params), log = _optimise(
         trainer, (raw0, params), full, full.size, run, args=(Stage.for_system_identification(),)
     )
-    return raw, params, log
+    return table, params, log
 
 
 def _trial_losses(
@@ -662,13 +722,15 @@ def _trial_losses(
     b: Batch,
     use_residuals: bool | jax.Array = False,
     with_volume: bool = False,
+    stack_offset_ml_cm: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
     """Per-trial scaled losses [n] (flow, stacking, feature reconstruction), the size of
     the residual corrections [n] and (``with_volume``, else zeros) the scaled L1 of the
     scale volumes [n] for raw liquid parameters [n, 5], one row per trial of ``b``; the
     curves with the residual MLPs where ``use_residuals``, else the physics alone; the flow
     read through each trial's smoothing spline where ``b`` carries its operators
-    (``Batch.of(through_spline=True)``), else at the knots."""
+    (``Batch.of(through_spline=True)``), else at the knots; each trial's stacking label
+    compared with its curve plus ``stack_offset_ml_cm`` [n] (ml/cm; None: 0)."""
     liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw, b.mass_g, physics.geom)
     through_spline = b.flow_operator.shape[-1] > 0  # static: the batch's shape says
     if with_volume or through_spline:
@@ -679,7 +741,10 @@ def _trial_losses(
     q, lam = jnp.where(use_residuals, q_res, q_phys), jnp.where(use_residuals, lam_res, lam_phys)
     # The label's reading of the model's flow; the residual's correction is added at the knots.
     q_read = jnp.einsum("nkg,ng->nk", b.flow_operator, scale_flow) + (q - q_phys) if through_spline else q
-    flow, stack = jax.vmap(_curve_losses)(q_read, lam, b.flow, b.flow_weight, b.stack, b.stack_mask, b.stack_weight)
+    lam_read = lam if stack_offset_ml_cm is None else lam + stack_offset_ml_cm[:, None]
+    flow, stack = jax.vmap(_curve_losses)(
+        q_read, lam_read, b.flow, b.flow_weight, b.stack, b.stack_mask, b.stack_weight
+    )
     volume = jnp.zeros_like(flow)
     if with_volume:
         # The residual's correction of the flow, interpolated between the knots, adds its volume.
@@ -895,14 +960,15 @@ def encoder_trainer(weight_decay: float) -> tuple[optax.GradientTransformation, 
 def end_to_end(
     trainer,
     full: Batch,
-    table_raw: jax.Array,
+    table: jax.Array,
     params: greybox.GreyBoxParams,
     train_items: np.ndarray,
     cfg: FitConfig,
     evaluate: Callable | None,
 ) -> tuple[greybox.GreyBoxParams, list]:
     """Stage 3: everything together on the trials ``train_items`` of ``full``, anchored
-    to the identified raw parameters ``table_raw`` [L, 5] (frozen), with the
+    to the identified raw parameters of the per-liquid ``table`` [L, 5] (frozen; a
+    stream-excess column, [L, 6], goes on fitting), with the
     :func:`train_step` of :func:`stage_loss` that system identification ran; early
     stopping on ``evaluate(model params)`` when given."""
     judge = None if evaluate is None else (lambda p: evaluate(p[1]))
@@ -916,7 +982,7 @@ def end_to_end(
         cfg.patience_evals,
     )
     (_, params), log = _optimise(
-        trainer, (table_raw, params), full, train_items, run, judge, args=(Stage.for_end_to_end(cfg),)
+        trainer, (table, params), full, train_items, run, judge, args=(Stage.for_end_to_end(cfg),)
     )
     return params, log
 
@@ -967,8 +1033,9 @@ class FitResult:
 @dataclasses.dataclass(frozen=True)
 class Identified:
     """What system identification (stage 1) found, for another fit of the same train
-    trials to start from (:attr:`FitConfig.ensemble_shared_sysid`): the per-liquid raw
-    parameters [L, 5] and the fitted cells; its loss log."""
+    trials to start from (:attr:`FitConfig.ensemble_shared_sysid`): the per-liquid table
+    (raw parameters [L, 5], or [L, 6] with the stream excess: :func:`split_table`) and the
+    fitted cells; its loss log."""
 
     raw: jax.Array
     nozzle: Any
@@ -980,7 +1047,8 @@ class Identified:
 @shared_program
 def _held_out_programs(geom: Geometry) -> tuple[Callable, Callable]:
     """Jitted ``(params, held-out Batch) -> (flow [n, 18], stacking [n, 10])`` and the
-    early-stopping score of the same curves, once per cell: the held-out trials are
+    early-stopping score of the same curves (``(params, Batch, offset of the stacking
+    labels [n], ml/cm)``: :func:`split_table`), once per cell: the held-out trials are
     arguments of the programs (not constants of them), so every fit of the cell, an
     ensemble's members and a benchmark's folds, runs one compilation."""
     command = Physics(geom, _NO_NORMALISER).command
@@ -993,11 +1061,11 @@ def _held_out_programs(geom: Geometry) -> tuple[Callable, Callable]:
         return q, lam
 
     @jax.jit
-    def held_score(p, hb: Batch):
+    def held_score(p, hb: Batch, stack_offset_ml_cm: jax.Array):
         q, lam = held_curves(p, hb)
         flow_err = jnp.mean(jnp.abs(q - hb.flow))
         w = hb.stack_mask[:, None] * hb.stack_weight
-        stack_err = jnp.sum(w * jnp.abs(lam - hb.stack)) / jnp.maximum(jnp.sum(w), 1.0)
+        stack_err = jnp.sum(w * jnp.abs(lam + stack_offset_ml_cm[:, None] - hb.stack)) / jnp.maximum(jnp.sum(w), 1.0)
         return flow_err / FLOW_SCALE_ML_S + stack_err / STACKING_SCALE_ML_CM
 
     return held_curves, held_score
@@ -1032,11 +1100,14 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
     if identified is None:
-        raw, params, log_sysid = system_identification(physics, full, len(arrays.liquids), params, cfg, trainer=trainer)
+        table, params, log_sysid = system_identification(
+            physics, full, len(arrays.liquids), params, cfg, trainer=trainer
+        )
     else:  # this fit's own networks (its seed's), the identified liquids and cells
-        raw, log_sysid = identified.raw, identified.log
+        table, log_sysid = identified.raw, identified.log
         params = dataclasses.replace(params, nozzle=identified.nozzle, slosh=identified.slosh, bead=identified.bead)
-    found = Identified(raw, params.nozzle, params.slosh, params.bead, log_sysid)
+    found = Identified(table, params.nozzle, params.slosh, params.bead, log_sysid)
+    raw, _ = split_table(table)
     train = arrays.subset(~is_held)
     # The identified raw parameters, re-indexed to the training subset's liquids.
     train_raw = raw[jnp.asarray([arrays.liquids.index(n) for n in train.liquids])]
@@ -1053,14 +1124,18 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         held_batch = batch_of(held_arrays)
 
         held_curves, held_score = _held_out_programs(geom)
+        table_rows = np.array([arrays.liquids.index(n) for n in held_arrays.liquid_names])
+        # Each held-out liquid's labels read as its identified stream excess says (stage 1
+        # fitted every train liquid's; 0 without the excess column).
+        held_offset = split_table(table[jnp.asarray(table_rows)])[1]
 
         def evaluate(p):
-            return held_score(p, held_batch)
+            return held_score(p, held_batch, held_offset)
 
         def predict_held(p):
             return held_curves(p, held_batch)
 
-    params, log_e2e = end_to_end(trainer, full, raw, params, np.flatnonzero(~is_held), cfg, evaluate)
+    params, log_e2e = end_to_end(trainer, full, table, params, np.flatnonzero(~is_held), cfg, evaluate)
     liquids_phys = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(
         raw,
         jnp.asarray([arrays.liquid_mass_g[arrays.liquid_index == i].mean() for i in range(len(arrays.liquids))]),
@@ -1070,15 +1145,21 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         name: {k: float(np.asarray(v)[i]) for k, v in greybox.properties(liquids_phys).items() if k != "fill_ml"}
         for i, name in enumerate(arrays.liquids)
     }
+    if table.shape[1] > LIQUID_RAW_SIZE:  # what stage 1 read of each labelled liquid's streams
+        excess = np.asarray(stream_excess_ml(table[:, LIQUID_RAW_SIZE]), float)
+        for i, name in enumerate(arrays.liquids):
+            if name in stacking_liquids:
+                sysid[name]["stream_excess_ml"] = float(excess[i])
     cal = None
     encoder_error = None
     if predict_held is not None:  # held_arrays and held_batch are the held-out trials' (above)
         # The encoder's error on liquids it never saw, against their identified parameters.
         enc_raw = jax.vmap(lambda x: greybox.encode(params, x))(held_batch.x)
-        table_rows = np.array([arrays.liquids.index(n) for n in held_arrays.liquid_names])
         miss = np.asarray(enc_raw, float) - np.asarray(raw, float)[table_rows]  # float64: a sound moment
         encoder_error = miss.T @ miss / miss.shape[0]
         q_held, lam_held = (np.asarray(a, float) for a in predict_held(params))
+        # The bands hold the truth as the labels tell it: the curve plus the label's excess.
+        lam_held = lam_held + np.asarray(held_offset, float)[:, None]
         labelled = held_arrays.has_stacking[:, None] & np.isfinite(held_arrays.stacking_ml_cm)
         if held_arrays.stacking_labelled is not None:
             labelled &= held_arrays.stacking_labelled

@@ -281,6 +281,67 @@ def test_scale_volumes_cost_nothing_at_the_liquid_and_see_the_residuals_correcti
     np.testing.assert_allclose(gf.knot_volume_matrix() @ correction, np.asarray(summed), rtol=1e-5, atol=1e-6)
 
 
+def test_stream_excess_reads_a_stacking_label_as_its_middles_curve_plus_the_excess_over_its_length():
+    """A stream's label is its whole volume over its 10 cm (FitConfig.stream_excess): with a
+    liquid's labels its physics curve plus 0.8 ml / 10 cm, the table's excess column at
+    0.8 ml costs nothing on stacking and at 0 ml (its start) costs what a table without the
+    column does; its gradient moves the excess towards the labels'. The flow loss does not
+    see it."""
+    truth = Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))
+    arrays = _synthetic_arrays([truth])
+    arrays = dataclasses.replace(arrays, stacking_ml_cm=arrays.stacking_ml_cm + 0.8 / gf.STREAM_LENGTH_CM)
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    b = gf.Batch.of(arrays, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    raw = jnp.asarray(gf.sauce_raw(5.0, 3.0, 0.5, 1.1, 2.0)[None], jnp.float32)
+    plain = gf.with_stream_excess(raw)
+    assert float(gf.stream_excess_ml(plain[0, -1])) == pytest.approx(0.0, abs=1e-6)
+    lo, hi = gf.STREAM_EXCESS_ML
+    at_label = plain.at[0, -1].set(float(np.log((0.8 - lo) / (hi - 0.8))))  # sigmoid⁻¹
+    np.testing.assert_allclose(gf.split_table(at_label)[1], [0.08], rtol=1e-5)
+    np.testing.assert_array_equal(gf.split_table(raw)[1], [0.0])
+
+    loss = gf.stage_loss(physics, 0.3)
+    stage = gf.Stage.for_system_identification()
+    idx = jnp.arange(b.size)
+    parts = {name: loss((t, params), b, idx, stage)[1] for name, t in (("5", raw), ("0", plain), ("0.8", at_label))}
+    assert float(parts["0.8"]["stack"]) < 1e-3 < float(parts["0"]["stack"])
+    assert float(parts["0"]["stack"]) == pytest.approx(float(parts["5"]["stack"]), rel=1e-6)
+    assert float(parts["0.8"]["flow"]) == pytest.approx(float(parts["5"]["flow"]), rel=1e-6)
+    (g_table, _), _ = jax.grad(loss, has_aux=True)((plain, params), b, idx, stage)
+    assert float(g_table[0, -1]) < 0.0  # more excess lowers the loss
+
+
+def test_system_identification_reads_the_streams_excess_from_the_labels():
+    """Two liquids whose stacking labels carry 0.6 ml of excess over a 10 cm stream: system
+    identification with the excess column (FitConfig.stream_excess) reads about that much,
+    and the identified curves then sit nearer the labels' middle (the physics' own curve)
+    than those identified without it."""
+    truths = [
+        Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0))),
+        Liquid(*(jnp.asarray(v, jnp.float32) for v in (40.0, 20.0, 0.4, 1.25, 0.0, 3.0))),
+    ]
+    arrays = _synthetic_arrays(truths)
+    middle = arrays.stacking_ml_cm
+    arrays = dataclasses.replace(arrays, stacking_ml_cm=middle + 0.6 / gf.STREAM_LENGTH_CM)
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    full = gf.Batch.of(arrays, norm)
+    miss = {}
+    for excess in (False, True):
+        cfg = dataclasses.replace(FAST, sysid_steps=300, stream_excess=excess)
+        params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+        table, params, _ = gf.system_identification(physics, full, 2, params, cfg)
+        raw, offset = gf.split_table(table)
+        liquid = jax.vmap(greybox.raw_to_liquid, (0, 0, None))(raw[full.liquid_index], full.mass_g, GEOM)
+        _, lam = jax.vmap(physics.curves, (None, 0))(params, liquid)
+        miss[excess] = float(np.mean(np.abs(np.asarray(lam) - middle)))
+        if excess:
+            np.testing.assert_allclose(np.asarray(offset) * gf.STREAM_LENGTH_CM, 0.6, atol=0.2)
+    assert miss[True] < 0.5 * miss[False], miss
+
+
 def test_spline_observation_reads_the_models_flow_as_the_labels_were_read():
     """Labels made as the cell's are (the model's own scale flow summed into a 5 Hz mass
     record, 2 s past the squeeze, and differentiated by ka.curves' smoothing spline): read
