@@ -28,6 +28,7 @@ ORDER = (
     "draw_window-meniscus",
     "sysid_flow_index",
     "bead_capacity",
+    "stream_labels",
     "adapt_bench",
     "adapt_bench-read-widths",
     "adapt_bench-read-widths-seed10",

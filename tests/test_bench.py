@@ -411,6 +411,39 @@ def test_bead_capacity_holds_the_shape_only_for_liu_and_mei(bench):
     assert errors[True] < 0.7 * errors[False]
 
 
+def test_stream_labels_reads_each_train_streams_excess_over_the_true_curve(bench, monkeypatch, tmp_path):
+    """bench/stream_labels.py: a label 0.05 ml/cm above the world's true curve at its width is
+    0.5 ml of excess over the 10 cm stream; test sauces and liquids without streams are left
+    out."""
+    from types import SimpleNamespace
+
+    from ka.cellconfig import SIM_CELL
+    from sim.deposit import BeadLiquid
+    from sim.oracle import age_when_read_s, stacking_ml_cm
+    from sim.world import world_by_name
+
+    sl = bench("stream_labels")
+    world = world_by_name("meniscus")
+    s = next(r for r in world.train_sauces if r.name == "ketchup")
+    bead = BeadLiquid(
+        s.density_g_ml, s.surface_tension_n_m, s.contact_angle_deg, s.yield_stress_pa, s.consistency_pa_sn, s.flow_index
+    )
+    widths = np.array([6.0, 9.0, 14.0])
+    truth = stacking_ml_cm(world, bead, age_when_read_s(SIM_CELL.squeeze_profile, world), widths)
+    stacking = SimpleNamespace(volume_per_length_ml_cm=truth + 0.05, thickness_mm=widths)
+    liquids = {
+        "ketchup": SimpleNamespace(split="train", stacking=stacking),
+        "water": SimpleNamespace(split="train", stacking=None),
+        "tahini": SimpleNamespace(split="test", stacking=stacking),
+    }
+    seen = []
+    monkeypatch.setattr(sl, "load_dataset", lambda path: seen.append(path) or SimpleNamespace(liquids=liquids))
+    excess = sl.label_excess_ml("meniscus", tmp_path)
+    assert seen == [tmp_path / "meniscus-seed0.h5"]
+    assert list(excess) == ["ketchup"]
+    np.testing.assert_allclose(excess["ketchup"], 0.5, atol=1e-6)
+
+
 def test_calibration_selection_predicts_wholly_from_each_members_own_parameters(bench):
     """The ensemble's members each get their own row of a calibration's raw parameters: given
     every member's encoder estimate as the "calibration", the stacking and flow curves are
