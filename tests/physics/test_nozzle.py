@@ -82,6 +82,26 @@ def test_a_thin_strongly_shear_thinning_estimate_stays_finite_in_float32():
         assert all(np.all(np.isfinite(np.asarray(v))) for v in out.values())
 
 
+def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_float32():
+    """One ensemble member read a held-out thin syrup as K 3.7e-3 Pa·s^n, n 0.19: a few Pa of
+    drive past a stop make the law's flow ~1e5 m³/s for one step, and the implicit step's
+    q + dq/dp·dp cancelled in float32 to a 12,000 ml/s spike that dispensed 240 ml in 20 ms.
+    Written as the weighted mean of q and the squeeze's supply it is, the step keeps the
+    outflow within what the fingers squeeze (the bottle squeezes ~20 ml in all)."""
+    with jax.enable_x64(False):
+        f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
+        syrup = Liquid(f32(0.00275), f32(0.00368), f32(0.191), f32(1.47), f32(410.9), f32(2.0))
+        cell = nozzle.init_nozzle_cell(nozzle_length_m=0.012, gripper_lag_s=0.03)
+        cmd = jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32)
+        out = {k: np.asarray(v) for k, v in nozzle.simulate_flow(cell, syrup, GEOM, cmd).items()}
+        c = nozzle.nozzle_cell_physical(cell)
+        squeezed = lambda d: nozzle.squeezed_volume_m3(d, GEOM.radius_m, c.squeezed_length_m, c.spread_m_m, c.wall_mm)  # noqa: E731
+        supply_ml = float(squeezed(float(np.min(cmd))) - squeezed(float(cmd[0]))) * 1e6
+        assert 0.0 < out["dispensed_ml"][-1] <= 1.05 * supply_ml
+        assert np.max(out["flow_ml_s"]) < 30.0
+        assert np.all(np.abs(np.diff(out["air_ml"])) < 5.0)  # no step empties the bottle into the air
+
+
 def test_volume_balance_of_a_runny_liquid():
     # Water: the outflow is what the fingers squeezed, less what the air pocket and the
     # wall stored as pressure rose: V_out = dS - (C_air + C_w) dp (linearised gas law).
