@@ -237,8 +237,15 @@ class FitConfig:
     # parameters in stages 1 and 3, STREAM_EXCESS_ML) over the stream's length, so that the
     # bead law learns the middle's bead (what a line is drawn with, and the truth is scored
     # on) instead of the whole stream's average. A training nuisance only: the predicted
-    # stacking curve is the law's, and a saved model does not change form.
-    stream_excess: bool = False
+    # stacking curve is the law's, and a saved model does not change form. On: on the
+    # held-out train liquids of three folds (bench/worlds.py --validate --fold K --calibrate,
+    # commit 9a9436f, worlds_selection.json) the stacking curves came 0.058 / 0.097 / 0.082
+    # ml/cm off the truth against 0.063 / 0.113 / 0.099, the open-loop lines 40.6 / 37.9 /
+    # 39.9 % off against 42.6 / 36.4 / 47.0 % (reference / springback / meniscus), flow level;
+    # calibrated on a squeeze 19.1 / 23.8 / 25.1 against 17.5 / 20.9 / 29.9 % (at another fill
+    # 20.2 / 25.8 / 30.6 against 18.9 / 23.0 / 34.6): the labels' excess had been hiding the
+    # outflow's early start (lines too thin) behind curves too high (lines too wide).
+    stream_excess: bool = True
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
