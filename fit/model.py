@@ -995,13 +995,22 @@ def save_model(
 
 
 def sysid_table(sysid: dict) -> str:
-    """Markdown table of the identified train liquids."""
-    lines = ["| liquid | η at 10 1/s (cP) | τ_y (Pa) | K (Pa·sⁿ) | n | ρ (g/ml) |", "|---|---|---|---|---|---|"]
+    """Markdown table of the identified train liquids (with the stream excess their stacking
+    labels were read with, ml, where the fit read one: ``FitConfig.stream_excess``)."""
+    excess = any("stream_excess_ml" in p for p in sysid.values())
+    head = "| liquid | η at 10 1/s (cP) | τ_y (Pa) | K (Pa·sⁿ) | n | ρ (g/ml) |"
+    lines = [
+        head + (" stream excess (ml) |" if excess else ""),
+        "|---|---|---|---|---|---|" + ("---|" if excess else ""),
+    ]
     for name, p in sysid.items():
-        lines.append(
+        row = (
             f"| {name} | {p['viscosity_cp_at_10_per_s']:.4g} | {p['yield_stress_pa']:.3g} | "
             f"{p['consistency_pa_sn']:.3g} | {p['flow_index']:.2f} | {p['density_g_ml']:.3f} |"
         )
+        if excess:
+            row += f" {p['stream_excess_ml']:.2f} |" if "stream_excess_ml" in p else " – |"
+        lines.append(row)
     return "\n".join(lines) + "\n"
 
 

@@ -24,6 +24,7 @@ from fit.model import (
     check_version,
     load_model,
     read_config,
+    sysid_table,
 )
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
 from ka.curves import FLOW_T_S
@@ -33,21 +34,21 @@ from physics import bead, greybox
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
 # The shipped model's first member's predictions (the directory itself, loadable alone: the
 # single fit the model was before it became an ensemble) for the feature at its normaliser's
-# mean, printed when it was refitted with encoder_weight_decay 1 (float32 programs: what
-# another compilation of the same maths may move is ~1e-6).
+# mean, printed when it was refitted with the stream excess (FitConfig.stream_excess; float32
+# programs: what another compilation of the same maths may move is ~1e-6).
 SHIPPED_FLOW_ML_S = np.array(
-    [-8.535860e-03, 4.67329204e-01, 4.42287683e00, 1.95840681e00, 7.6916647e-01, 5.3049737e-01]
-    + [4.6013343e-01, 4.3425974e-01, 4.3225843e-01, 4.3208861e-01, 3.9548713e-01, 4.3052089e-01]
-    + [4.2131683e-01, 3.9388669e-01, 4.1839036e-01, 4.3506598e-01, 4.2449304e-01, 3.5910964e-01]
+    [-1.3873124e-02, 9.4476408e-01, 5.27205515e00, 1.66416883e00, 6.1733019e-01, 4.9172765e-01]
+    + [4.6147954e-01, 4.4137099e-01, 4.1749638e-01, 4.3303296e-01, 3.8931039e-01, 4.1961694e-01]
+    + [4.1903451e-01, 3.8489959e-01, 3.9307448e-01, 4.2386189e-01, 4.3156844e-01, 3.4566990e-01]
 )
 SHIPPED_STACKING_ML_CM = np.array(
-    [0.05999602, 0.10874522, 0.1684396, 0.23527262, 0.27922469, 0.33560413, 0.37511182, 0.40444696, 0.43902898]
-    + [0.47858745]
+    [0.04887116, 0.09453545, 0.14329226, 0.20275827, 0.24311821, 0.29553401, 0.33242825, 0.35994214, 0.39464626]
+    + [0.43447226]
 )
 # The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s: the outflow (FitConfig.plan_outflow).
 SHIPPED_FINE_IDX = [0, 10, 20, 30, 40, 100, 340]
-SHIPPED_FINE_ML_S = np.array([-0.00853586, 0.1257605, 1.25010777, 4.0547961, 7.74963522, 0.44824976, 0.36370721])
-SHIPPED_FILL_ML = 337.81524658203125
+SHIPPED_FINE_ML_S = np.array([-0.01387312, 0.23977006, 2.45518088, 5.19918513, 8.50152302, 0.46187633, 0.35013518])
+SHIPPED_FILL_ML = 348.1121826171875
 FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1 ml/s error
 
 
@@ -343,3 +344,16 @@ def test_a_prediction_scaled_by_a_test_line_scales_its_stacking_curve_and_band_o
     np.testing.assert_array_equal(scaled.flow_ml_s, p.flow_ml_s)
     assert scaled.properties == p.properties and scaled.flow_band_ml_s is None
     assert dataclasses.replace(p, stacking_band_ml_cm=None).with_stacking_scale(2.0).stacking_band_ml_cm is None
+
+
+def test_the_sysid_table_shows_the_stream_excess_where_the_fit_read_one():
+    """sysid.md: each labelled liquid's stream excess (FitConfig.stream_excess) in its own
+    column, a dash for a liquid without streams; no column for a fit without it."""
+    row = {"viscosity_cp_at_10_per_s": 2500.0, "yield_stress_pa": 20.0, "consistency_pa_sn": 3.0}
+    row |= {"flow_index": 0.4, "density_g_ml": 1.1}
+    plain = sysid_table({"ketchup": row, "water": row})
+    assert "excess" not in plain and plain.count("\n") == 4
+    table = sysid_table({"ketchup": row | {"stream_excess_ml": 0.734}, "water": row}).splitlines()
+    assert table[0].endswith("| stream excess (ml) |") and table[1].count("---") == 7
+    assert table[2].startswith("| ketchup |") and table[2].endswith("| 0.73 |")
+    assert table[3].startswith("| water |") and table[3].endswith("| – |")
