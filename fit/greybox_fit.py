@@ -238,13 +238,13 @@ class FitConfig:
     # bead law learns the middle's bead (what a line is drawn with, and the truth is scored
     # on) instead of the whole stream's average. A training nuisance only: the predicted
     # stacking curve is the law's, and a saved model does not change form. On: on the
-    # held-out train liquids of three folds (bench/worlds.py --validate --fold K --calibrate,
-    # commit 9a9436f, worlds_selection.json) the stacking curves came 0.058 / 0.097 / 0.082
-    # ml/cm off the truth against 0.063 / 0.113 / 0.099, the open-loop lines 40.6 / 37.9 /
-    # 39.9 % off against 42.6 / 36.4 / 47.0 % (reference / springback / meniscus), flow level;
-    # calibrated on a squeeze 19.1 / 23.8 / 25.1 against 17.5 / 20.9 / 29.9 % (at another fill
-    # 20.2 / 25.8 / 30.6 against 18.9 / 23.0 / 34.6): the labels' excess had been hiding the
-    # outflow's early start (lines too thin) behind curves too high (lines too wide).
+    # held-out train liquids of three folds (bench/worlds.py --validate --fold K, commits
+    # 696bcac + this code and cdbfa9a; worlds_selection.json) the stacking curves came 0.058 /
+    # 0.095 / 0.078 ml/cm off the truth against 0.061 / 0.114 / 0.101, the open-loop lines
+    # 40.0 / 35.6 / 40.1 % off against 41.8 / 37.2 / 48.7 % (reference / springback /
+    # meniscus), flow level but for one held-out springback trial whose squeeze blew up
+    # (0.207 against 0.095 ml/s on that fold: tests/physics/test_nozzle.py's xfail); calibrated
+    # on a squeeze (fold 0, commit ad1dd92) 16.3 / 28.7 / 20.3 against 18.6 / 25.8 / 31.6 %.
     stream_excess: bool = True
 
     @property

@@ -230,11 +230,7 @@ def simulate_flow(
         # Linearly implicit (Rosenbrock–Euler) step in p: stable however stiff R_h C is.
         dp = dt_s * (source - q) / (compliance + dt_s * dq_dp)
         p_new = state.pressure_pa + dp
-        # q + dq_dp dp written as the weighted mean of q and the squeeze's supply it is: where
-        # the HB law is steep (a thin sauce read as strongly shear-thinning, n ~ 0.2, a few Pa
-        # past a stop) q can be 1e5 m³/s for one step, and in float32 q + dq_dp dp cancels to
-        # ±1e-2 m³/s of noise: one 20 ms step dispensed 240 ml.
-        q_new = jnp.maximum((q * compliance + source * dt_s * dq_dp) / (compliance + dt_s * dq_dp), 0.0)
+        q_new = jnp.maximum(q + dq_dp * dp, 0.0)
         dispensed = state.dispensed_m3 + dt_s * q_new
         measured = q_new + (state.measured_flow_m3_s - q_new) * scale_decay
         new = SqueezeState(p_new, dispensed, d_new, measured)
