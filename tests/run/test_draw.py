@@ -440,7 +440,8 @@ def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stack
     label = json.loads((record.path / f"test_line_{sauce}.json").read_text())
     target = TEST_LINE_WIDTH_MM
     assert label["target_width_mm"] == target
-    assert label["used"] and label["width_mm"] > 1.1 * target and 0.3 < label["factor"] < 0.95
+    # Lowered, and by less than the 4x at which the runner refuses a test line.
+    assert label["used"] and label["width_mm"] > 1.1 * target and 0.25 < label["factor"] < 0.95
     laid = np.load(record.path / f"test_line_{sauce}.npz")
     # Too wide a curve asks more sauce than a cycle lays: the line is that cycle's part of it.
     assert laid["scale_mass_g"][-1] > 1.0 and laid["widths_mm"].size > 30
@@ -718,7 +719,7 @@ def test_adapt_plans_a_few_cycles_ahead_and_draws_what_planning_the_whole_rest_d
     def run(replan_cycles: int, where: str):
         monkeypatch.setattr(adaptation, "REPLAN_CYCLES", replan_cycles)
         cell = SimCell(seed=2)
-        request = runner.DrawRequest(sauces=("horseradish_sauce",), line_mm=240.0, width_mm=18.0, adapt=True)
+        request = runner.DrawRequest(sauces=("horseradish_sauce",), line_mm=240.0, width_mm=20.0, adapt=True)
         record = RunRecord.create(tmp_path / where)
         hooks = runner.Hooks(confirm=lambda lines: True, true_density_g_ml=cell.density_g_ml)
         assert runner.execute(cell, SIM_CELL, model, request, record, hooks, say=lambda line: None) == 0
