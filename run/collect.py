@@ -279,10 +279,20 @@ def ctrl_c_remembered() -> Iterator[Callable[[], bool]]:
         yield came.is_set
         return
     previous = signal.signal(signal.SIGINT, handler)
+    previous_hook = sys.unraisablehook
+
+    def quiet(unraisable: sys.UnraisableHookArgs) -> None:
+        # Python would print the dropped KeyboardInterrupt as "Exception ignored in ...",
+        # a traceback on the one-line exit; it is remembered, so it is not printed.
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            previous_hook(unraisable)
+
+    sys.unraisablehook = quiet
     try:
         yield came.is_set
     finally:
         signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = previous_hook
 
 
 def _results(

@@ -328,13 +328,24 @@ def python_sigint(monkeypatch):
     signal.signal(signal.SIGINT, previous)
 
 
-def test_a_ctrl_c_dropped_in_a_finaliser_is_remembered(python_sigint):
+class _RaisesInDel:
+    def __del__(self):
+        raise ValueError("a finaliser's own error")
+
+
+def test_a_ctrl_c_dropped_in_a_finaliser_is_remembered_and_not_printed(python_sigint):
+    """The KeyboardInterrupt Python drops in a finaliser is remembered, not handed to the
+    unraisable hook (which would print "Exception ignored in ..." and a traceback on the
+    one-line exit); a finaliser's other errors still are, and the hook is restored after."""
     with collect.ctrl_c_remembered() as pressed:
         assert not pressed()
         _DropsCtrlC()  # collected at once: its KeyboardInterrupt never reaches this frame
         assert pressed()
-    assert [type(u.exc_value) for u in python_sigint] == [KeyboardInterrupt]
+        _RaisesInDel()
+    assert [type(u.exc_value) for u in python_sigint] == [ValueError]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    _DropsCtrlC()  # outside the block: Python's own handling again
+    assert [type(u.exc_value) for u in python_sigint] == [ValueError, KeyboardInterrupt]
 
 
 def test_a_background_job_keeps_ignoring_ctrl_c():
@@ -360,7 +371,7 @@ def test_a_collection_stops_at_the_next_trial_when_its_ctrl_c_was_dropped(tmp_pa
 
     monkeypatch.setattr(TrialJournal, "record", record_then_ctrl_c)
     out, rc = _run(tmp_path)
-    assert [type(u.exc_value) for u in python_sigint] == [KeyboardInterrupt]
+    assert python_sigint == []  # dropped in the finaliser, remembered, not printed
     assert rc == 130 and not out.exists()
     assert calls["n"] == 2  # no trial collected after it
     assert len(TrialJournal(out, *_cell_args()).done_ids()) == 2
