@@ -40,14 +40,7 @@ _SHAPE = ("yield_exponent", "yield_prefactor")
 def true_stacking_ml_cm(world, sauce, age_s: float) -> np.ndarray:
     """The world's stacking curve of a shelf row at the reading age, ml/cm [10]
     (``sim.oracle.stacking_ml_cm`` of the row's nominal bead)."""
-    liquid = BeadLiquid(
-        sauce.density_g_ml,
-        sauce.surface_tension_n_m,
-        sauce.contact_angle_deg,
-        sauce.yield_stress_pa,
-        sauce.consistency_pa_sn,
-        sauce.flow_index,
-    )
+    liquid = BeadLiquid.of_row(sauce)
     return stacking_ml_cm(world, liquid, age_s, STACKING_WIDTHS_MM)
 
 

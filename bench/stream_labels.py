@@ -44,14 +44,7 @@ def label_excess_ml(world_name: str, data_dir: Path) -> dict[str, np.ndarray]:
         if liquid.split != "train" or liquid.stacking is None or name not in shelf:
             continue
         s = shelf[name]
-        bead = BeadLiquid(
-            s.density_g_ml,
-            s.surface_tension_n_m,
-            s.contact_angle_deg,
-            s.yield_stress_pa,
-            s.consistency_pa_sn,
-            s.flow_index,
-        )
+        bead = BeadLiquid.of_row(s)
         st = liquid.stacking
         truth = stacking_ml_cm(world, bead, age_s, np.asarray(st.thickness_mm, float))
         out[name] = (np.asarray(st.volume_per_length_ml_cm, float) - truth) * STREAM_LENGTH_CM

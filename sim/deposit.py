@@ -16,8 +16,12 @@ than the grey-box stacking law of ``physics/bead.py``:
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sim.liquids import SauceRheology
 
 G_M_S2 = 9.81
 ML_CM_TO_MM2 = 100.0  # 1 ml/cm = 1000 mm³ / 10 mm
@@ -34,6 +38,19 @@ class BeadLiquid:
     yield_stress_pa: float
     consistency_pa_sn: float
     flow_index: float
+
+    @classmethod
+    def of_row(cls, sauce: SauceRheology) -> BeadLiquid:
+        """The nominal bead of a shelf row (``sim.liquids``): its own rheology, without a
+        batch's or a temperature's spread."""
+        return cls(
+            sauce.density_g_ml,
+            sauce.surface_tension_n_m,
+            sauce.contact_angle_deg,
+            sauce.yield_stress_pa,
+            sauce.consistency_pa_sn,
+            sauce.flow_index,
+        )
 
 
 @dataclasses.dataclass(frozen=True)

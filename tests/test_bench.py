@@ -425,9 +425,7 @@ def test_stream_labels_reads_each_train_streams_excess_over_the_true_curve(bench
     sl = bench("stream_labels")
     world = world_by_name("meniscus")
     s = next(r for r in world.train_sauces if r.name == "ketchup")
-    bead = BeadLiquid(
-        s.density_g_ml, s.surface_tension_n_m, s.contact_angle_deg, s.yield_stress_pa, s.consistency_pa_sn, s.flow_index
-    )
+    bead = BeadLiquid.of_row(s)
     widths = np.array([6.0, 9.0, 14.0])
     truth = stacking_ml_cm(world, bead, age_when_read_s(SIM_CELL.squeeze_profile, world), widths)
     stacking = SimpleNamespace(volume_per_length_ml_cm=truth + 0.05, thickness_mm=widths)

@@ -176,23 +176,14 @@ def test_yield_stress_stops_relevelling_short():
 def test_widths_grow_with_volume_per_length():
     area = np.linspace(5.0, 60.0, 40)
     for s in SAUCES:
-        bead = BeadLiquid(
-            s.density_g_ml,
-            s.surface_tension_n_m,
-            s.contact_angle_deg,
-            s.yield_stress_pa,
-            s.consistency_pa_sn,
-            s.flow_index,
-        )
+        bead = BeadLiquid.of_row(s)
         widths = bead_width_mm(area, 30.0, bead)
         assert np.all(np.diff(widths) > 0), s.name
 
 
 def test_slower_drawing_gives_a_wider_line():
     s = sauce("sriracha")
-    bead = BeadLiquid(
-        s.density_g_ml, s.surface_tension_n_m, s.contact_angle_deg, s.yield_stress_pa, s.consistency_pa_sn, s.flow_index
-    )
+    bead = BeadLiquid.of_row(s)
     t = np.linspace(0.0, 10.0, 1001)
     flow = np.full_like(t, 0.5)
     widths = []
