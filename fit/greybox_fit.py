@@ -246,6 +246,10 @@ class FitConfig:
     # (0.207 against 0.095 ml/s on that fold: tests/physics/test_nozzle.py's xfail); calibrated
     # on a squeeze (fold 0, commit ad1dd92) 16.3 / 28.7 / 20.3 against 18.6 / 25.8 / 31.6 %.
     stream_excess: bool = True
+    # The nozzle's kinetic (Bernoulli) loss in series with the tube law (physics.nozzle,
+    # learned from a loss coefficient of 1.5); off: the tube law alone, as models before it.
+    # MEASURED_KINETIC_LOSS
+    kinetic_loss: bool = True
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -1092,6 +1096,11 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     norm = Normaliser.fit(arrays.feature[~is_held])
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
+    if not cfg.kinetic_loss:
+        # Started where the loss's sigmoid is saturated: its gradient (~1e-13) is far below
+        # Adam's epsilon (1e-8), so the fit's steps leave it nil.
+        no_loss = jnp.asarray(nozzle.LEGACY_RAW["kinetic_loss"], params.nozzle.kinetic_loss.dtype)
+        params = dataclasses.replace(params, nozzle=params.nozzle.replace(kinetic_loss=no_loss))
 
     def batch_of(some: TrialArrays) -> Batch:
         return Batch.of(some, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
