@@ -248,8 +248,19 @@ class FitConfig:
     stream_excess: bool = True
     # The nozzle's kinetic (Bernoulli) loss in series with the tube law (physics.nozzle,
     # learned from a loss coefficient of 1.5); off: the tube law alone, as models before it.
-    # MEASURED_KINETIC_LOSS
-    kinetic_loss: bool = True
+    # Off: on the held-out train liquids of three folds (bench/worlds.py --validate --fold K,
+    # commit 84635e3; worlds_selection.json) the open-loop lines drew 52.7 / 37.9 / 66.5 % off
+    # against 40.0 / 35.6 / 40.1 % (reference / springback / meniscus), though the flow curves
+    # were as near the truth or nearer (0.084 / 0.085 / 0.085 against 0.083 / 0.119 / 0.086
+    # ml/s: springback's was one held-out squeeze blowing up without it) and the stacking
+    # curves 0.052 / 0.090 / 0.086 against 0.058 / 0.095 / 0.078 ml/cm. The thin liquids' lines
+    # went worst (held-out water 34.7 -> 91.4 % on the reference world): the fit read the
+    # labels' lag as the bottle's own (the air pocket discharging through the jet's
+    # resistance; loss coefficient 2.6, the scale lag 0.52 -> 0.08 s), so the outflow that
+    # lines are planned with is blurred where the true one spikes. With the spline
+    # observation too (fold 0) 54.9 / 51.8 / 52.8 %. Kept for that reason: a model whose
+    # outflow and scale lag could be told apart (a weighed cycle, a test line) may want it.
+    kinetic_loss: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -1100,7 +1111,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         # Started where the loss's sigmoid is saturated: its gradient (~1e-13) is far below
         # Adam's epsilon (1e-8), so the fit's steps leave it nil.
         no_loss = jnp.asarray(nozzle.LEGACY_RAW["kinetic_loss"], params.nozzle.kinetic_loss.dtype)
-        params = dataclasses.replace(params, nozzle=params.nozzle.replace(kinetic_loss=no_loss))
+        params = dataclasses.replace(params, nozzle=dataclasses.replace(params.nozzle, kinetic_loss=no_loss))
 
     def batch_of(some: TrialArrays) -> Batch:
         return Batch.of(some, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)

@@ -85,8 +85,9 @@ class NozzleCellPhysical:
 
 
 # Raw values of constants added after models were saved, giving the law those models had:
-# no kinetic loss (sigmoid(-30) * 8 = 7e-13, a loss of 1e-7 of water's head at 1 ml/s).
-LEGACY_RAW = {"kinetic_loss": -30.0}
+# no kinetic loss (sigmoid(-60) * 8 = 7e-26: the jet would pass ~1e12 times what the tube
+# does, so the combined flow is the tube law's to float32 precision).
+LEGACY_RAW = {"kinetic_loss": -60.0}
 
 
 def init_nozzle_cell(**physical: float) -> NozzleCell:
@@ -123,7 +124,7 @@ def _hb_log_flow(
     :func:`hb_tube_flow_m3_s` there (log m³/s; a finite placeholder where not flowing)."""
     n = flow_index
     tau_w = dp_pa * radius_m / (2.0 * length_m)
-    excess = tau_w - yield_stress_pa
+    excess = jnp.asarray(tau_w - yield_stress_pa)
     flowing = excess > 0.0
     tau_w_safe = jnp.where(flowing, tau_w, 1.0)
     x = jnp.where(flowing, jnp.maximum(excess, 1e-6 * tau_w_safe), 1.0)

@@ -82,16 +82,36 @@ def test_a_thin_strongly_shear_thinning_estimate_stays_finite_in_float32():
         assert all(np.all(np.isfinite(np.asarray(v))) for v in out.values())
 
 
-def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_float32():
+@pytest.mark.parametrize(
+    "kinetic_loss",
+    [
+        1.5,
+        pytest.param(
+            None,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="known defect of the tube law alone (FitConfig.kinetic_loss False): q + dq/dp dp "
+                "cancels in float32 where the law is steep",
+            ),
+        ),
+    ],
+)
+def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_float32(kinetic_loss):
     """One ensemble member read a held-out thin syrup as K 3.7e-3 Pa·s^n, n 0.19: a few Pa of
     drive past a stop made the tube law's flow ~1e5 m³/s for one step, and the implicit
     step's q + dq/dp·dp cancelled in float32 to a 12,000 ml/s spike that dispensed 240 ml in
     20 ms (the bottle squeezes ~20 ml in all). The jet's kinetic loss in series bounds the
-    flow whatever the rheology estimate, so the step no longer meets such a q."""
+    flow whatever the rheology estimate, so the step no longer meets such a q; without it
+    (None: a model fitted with no loss) the defect stands. A weighted-mean form of the step
+    (commit 9a9436f) fixed the forward but overflowed the gradient in fits, and was reverted."""
     with jax.enable_x64(False):
         f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
         syrup = Liquid(f32(0.00275), f32(0.00368), f32(0.191), f32(1.47), f32(410.9), f32(2.0))
         cell = nozzle.init_nozzle_cell(nozzle_length_m=0.012, gripper_lag_s=0.03)
+        if kinetic_loss is None:
+            cell = cell.replace(kinetic_loss=jnp.float32(nozzle.LEGACY_RAW["kinetic_loss"]))
+        else:
+            cell = cell.replace(kinetic_loss=nozzle.init_nozzle_cell(kinetic_loss=kinetic_loss).kinetic_loss)
         cmd = jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32)
         out = {k: np.asarray(v) for k, v in nozzle.simulate_flow(cell, syrup, GEOM, cmd).items()}
         c = nozzle.nozzle_cell_physical(cell)
