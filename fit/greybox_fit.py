@@ -244,7 +244,11 @@ class FitConfig:
     # 40.0 / 35.6 / 40.1 % off against 41.8 / 37.2 / 48.7 % (reference / springback /
     # meniscus), flow level but for one held-out springback trial whose squeeze blew up
     # (0.207 against 0.095 ml/s on that fold: tests/physics/test_nozzle.py's xfail); calibrated
-    # on a squeeze (fold 0, commit ad1dd92) 16.3 / 28.7 / 20.3 against 18.6 / 25.8 / 31.6 %.
+    # on a squeeze (fold 0 at commit ad1dd92, folds 1-2 at c17c756; means of the folds) 17.9 /
+    # 23.6 / 24.3 against 17.9 / 20.9 / 30.5 %, at another fill 20.6 / 24.2 / 29.1 against 17.7 /
+    # 24.7 / 35.3 %: better on meniscus, worse on springback (calibrated) and the reference
+    # world (at another fill). The same settings run again at another commit moved a fold's
+    # open-loop width by up to 4 points (meniscus fold 1: 34.3 at cdbfa9a, 38.4 at c17c756).
     stream_excess: bool = True
     # The nozzle's kinetic (Bernoulli) loss in series with the tube law (physics.nozzle,
     # learned from a loss coefficient of 1.5); off: the tube law alone, as models before it.

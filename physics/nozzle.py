@@ -11,7 +11,8 @@ q_m). With the squeezed volume S(d) and the total compliance C = V_air/(kappa p_
 where Q is the Herschel–Bulkley tube flow (Chhabra & Richardson, "Non-Newtonian Flow and
 Applied Rheology", §3.2; PHYSICS_NOTES §2) of an equivalent pipe of the bottle's orifice
 radius and a learned length, zero below the yield pressure 2 tau_y L / R, in series with
-the kinetic loss of the jet (:func:`nozzle_flow_m3_s`). The pressure
+the kinetic loss of the jet (:func:`nozzle_flow_m3_s`; nil in a model fitted without it,
+``fit.greybox_fit.FitConfig.kinetic_loss``, the default). The pressure
 equation is stiff for runny liquids (time constant R_h C of milliseconds), so each step
 is linearly implicit in p (Rosenbrock–Euler): stable for any stiffness at a 20 ms step.
 The scale that measures the flow responds with a learned first-order lag, applied to
@@ -67,9 +68,9 @@ class NozzleCellPhysical:
       scale_lag_s: time constant of the scale and its derivative's smoothing.
       neck_m: liquid column below the body.
       kinetic_loss: loss coefficient zeta of the jet's dynamic head, dp = zeta rho v²/2 at
-        the mean orifice velocity v (sharp-edged entrance 0.5 + exit 1: 1.5; a fresh fit's
-        start). A model saved before it existed loads with no loss
-        (:data:`LEGACY_RAW`), the law it had.
+        the mean orifice velocity v (sharp-edged entrance 0.5 + exit 1: 1.5, where a fit
+        that learns it starts). A fit without it, and a model saved before it existed,
+        have no loss (:data:`LEGACY_RAW`).
     """
 
     squeezed_length_m: Array = learned("squeezed_length", 0.005, 0.3, "m", log=True, default=0.05)
