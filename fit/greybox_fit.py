@@ -247,24 +247,10 @@ class FitConfig:
     # on a squeeze (fold 0 at commit ad1dd92, folds 1-2 at c17c756; means of the folds) 17.9 /
     # 23.6 / 24.3 against 17.9 / 20.9 / 30.5 %, at another fill 20.6 / 24.2 / 29.1 against 17.7 /
     # 24.7 / 35.3 %: better on meniscus, worse on springback (calibrated) and the reference
-    # world (at another fill). The same settings run again at another commit moved a fold's
-    # open-loop width by up to 4 points (meniscus fold 1: 34.3 at cdbfa9a, 38.4 at c17c756).
+    # world (at another fill). A fit whose arithmetic differs only in float rounding (c17c756,
+    # a nil kinetic loss, since reverted) moved a fold's open-loop width by up to 4 points
+    # (meniscus fold 1: 34.3 at cdbfa9a and 2e35d00, 38.4 at c17c756).
     stream_excess: bool = True
-    # The nozzle's kinetic (Bernoulli) loss in series with the tube law (physics.nozzle,
-    # learned from a loss coefficient of 1.5); off: the tube law alone, as models before it.
-    # Off: on the held-out train liquids of three folds (bench/worlds.py --validate --fold K,
-    # commit 84635e3; worlds_selection.json) the open-loop lines drew 52.7 / 37.9 / 66.5 % off
-    # against 40.0 / 35.6 / 40.1 % (reference / springback / meniscus), though the flow curves
-    # were as near the truth or nearer (0.084 / 0.085 / 0.085 against 0.083 / 0.119 / 0.086
-    # ml/s: springback's was one held-out squeeze blowing up without it) and the stacking
-    # curves 0.052 / 0.090 / 0.086 against 0.058 / 0.095 / 0.078 ml/cm. The thin liquids' lines
-    # went worst (held-out water 34.7 -> 91.4 % on the reference world): the fit read the
-    # labels' lag as the bottle's own (the air pocket discharging through the jet's
-    # resistance; loss coefficient 2.6, the scale lag 0.52 -> 0.08 s), so the outflow that
-    # lines are planned with is blurred where the true one spikes. With the spline
-    # observation too (fold 0) 54.9 / 51.8 / 52.8 %. Kept for that reason: a model whose
-    # outflow and scale lag could be told apart (a weighed cycle, a test line) may want it.
-    kinetic_loss: bool = False
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -1111,11 +1097,6 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     norm = Normaliser.fit(arrays.feature[~is_held])
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
-    if not cfg.kinetic_loss:
-        # Started where the loss's sigmoid is saturated: its gradient (~1e-13) is far below
-        # Adam's epsilon (1e-8), so the fit's steps leave it nil.
-        no_loss = jnp.asarray(nozzle.LEGACY_RAW["kinetic_loss"], params.nozzle.kinetic_loss.dtype)
-        params = dataclasses.replace(params, nozzle=dataclasses.replace(params.nozzle, kinetic_loss=no_loss))
 
     def batch_of(some: TrialArrays) -> Batch:
         return Batch.of(some, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)

@@ -1140,10 +1140,8 @@ def with_default_cell_constants(state: Any) -> Any:
     """A params.msgpack state dict with each cell constant it lacks (nozzle, slosh, bead) at
     its default raw value: a model saved before a constant existed loads, and predicts as it
     did, because a constant is only ever added with the default that gives the law it
-    generalises (``physics.bead``'s yield exponent 3/2: Liu & Mei's arrest), or, where a fit
-    starts elsewhere, with the raw value its module names for that law
-    (``physics.nozzle.LEGACY_RAW``: no kinetic loss). Anything else is left to the shape
-    check."""
+    generalises (``physics.bead``'s yield exponent 3/2: Liu & Mei's arrest). Anything else
+    is left to the shape check."""
     from flax import serialization
 
     from physics import bead, nozzle, slosh
@@ -1155,12 +1153,10 @@ def with_default_cell_constants(state: Any) -> Any:
         "slosh": slosh.init_slosh_cell(),
         "bead": bead.init_bead_cell(),
     }
-    legacy = {"nozzle": nozzle.LEGACY_RAW}
     out = dict(state)
     for name, cell in defaults.items():
         if isinstance(out.get(name), dict):
             filled = {k: np.asarray(v) for k, v in serialization.to_state_dict(cell).items()}
-            filled.update({k: np.asarray(v, dtype=filled[k].dtype) for k, v in legacy.get(name, {}).items()})
             out[name] = {**filled, **out[name]}
     return out
 

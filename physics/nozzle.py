@@ -1,7 +1,6 @@
 """Flow-rate curve under the fixed squeeze: finger separation -> bottle volume loss ->
 air-pocket pressure (ideal gas + wall compliance) + hydrostatic head -> Herschel–Bulkley
-pipe flow through the nozzle in series with a kinetic (Bernoulli) loss, integrated over the
-profile.
+pipe flow through the nozzle, integrated over the profile.
 
 The state is (gauge pressure p, dispensed volume V, finger separation d, measured flow
 q_m). With the squeezed volume S(d) and the total compliance C = V_air/(kappa p_abs) + C_w,
@@ -10,9 +9,7 @@ q_m). With the squeezed volume S(d) and the total compliance C = V_air/(kappa p_
 
 where Q is the Herschel–Bulkley tube flow (Chhabra & Richardson, "Non-Newtonian Flow and
 Applied Rheology", §3.2; PHYSICS_NOTES §2) of an equivalent pipe of the bottle's orifice
-radius and a learned length, zero below the yield pressure 2 tau_y L / R, in series with
-the kinetic loss of the jet (:func:`nozzle_flow_m3_s`; nil in a model fitted without it,
-``fit.greybox_fit.FitConfig.kinetic_loss``, the default). The pressure
+radius and a learned length, zero below the yield pressure 2 tau_y L / R. The pressure
 equation is stiff for runny liquids (time constant R_h C of milliseconds), so each step
 is linearly implicit in p (Rosenbrock–Euler): stable for any stiffness at a 20 ms step.
 The scale that measures the flow responds with a learned first-order lag, applied to
@@ -49,7 +46,6 @@ class NozzleCell:
     gripper_lag: Array
     scale_lag: Array
     neck: Array
-    kinetic_loss: Array
 
 
 @physical_params(raw=NozzleCell)
@@ -67,10 +63,6 @@ class NozzleCellPhysical:
       gripper_lag_s: time constant of the finger position loop.
       scale_lag_s: time constant of the scale and its derivative's smoothing.
       neck_m: liquid column below the body.
-      kinetic_loss: loss coefficient zeta of the jet's dynamic head, dp = zeta rho v²/2 at
-        the mean orifice velocity v (sharp-edged entrance 0.5 + exit 1: 1.5, where a fit
-        that learns it starts). A fit without it, and a model saved before it existed,
-        have no loss (:data:`LEGACY_RAW`).
     """
 
     squeezed_length_m: Array = learned("squeezed_length", 0.005, 0.3, "m", log=True, default=0.05)
@@ -82,13 +74,6 @@ class NozzleCellPhysical:
     gripper_lag_s: Array = learned("gripper_lag", 1e-3, 0.5, "s", log=True, default=0.06)
     scale_lag_s: Array = learned("scale_lag", 1e-2, 2.0, "s", log=True, default=0.3)
     neck_m: Array = learned("neck", 1e-3, 0.1, "m", log=True, default=0.025)
-    kinetic_loss: Array = learned("kinetic_loss", 0.0, 8.0, "-", default=1.5)
-
-
-# Raw values of constants added after models were saved, giving the law those models had:
-# no kinetic loss (sigmoid(-60) * 8 = 7e-26: the jet would pass ~1e12 times what the tube
-# does, so the combined flow is the tube law's to float32 precision).
-LEGACY_RAW = {"kinetic_loss": -60.0}
 
 
 def init_nozzle_cell(**physical: float) -> NozzleCell:
@@ -113,33 +98,6 @@ def _safe_pow(x: Array, p: Array) -> Array:
     return jnp.where(positive, safe**p, 0.0)
 
 
-def _hb_log_flow(
-    dp_pa: Array | float,
-    radius_m: Array | float,
-    length_m: Array | float,
-    yield_stress_pa: Array | float,
-    consistency_pa_sn: Array | float,
-    flow_index: Array | float,
-) -> tuple[Array, Array]:
-    """(flowing, log Q): whether the wall stress passes the yield stress, and the log of
-    :func:`hb_tube_flow_m3_s` there (log m³/s; a finite placeholder where not flowing)."""
-    n = flow_index
-    tau_w = dp_pa * radius_m / (2.0 * length_m)
-    excess = jnp.asarray(tau_w - yield_stress_pa)
-    flowing = excess > 0.0
-    tau_w_safe = jnp.where(flowing, tau_w, 1.0)
-    x = jnp.where(flowing, jnp.maximum(excess, 1e-6 * tau_w_safe), 1.0)
-    bracket = x**2 / (1.0 + 3.0 * n) + 2.0 * yield_stress_pa * x / (1.0 + 2.0 * n) + yield_stress_pa**2 / (1.0 + n)
-    log_q = (
-        jnp.log(jnp.pi * radius_m**3 * n)
-        - jnp.log(consistency_pa_sn) / n
-        - 3.0 * jnp.log(tau_w_safe)
-        + (1.0 + 1.0 / n) * jnp.log(x)
-        + jnp.log(bracket)
-    )
-    return flowing, log_q
-
-
 def hb_tube_flow_m3_s(
     dp_pa: Array | float,
     radius_m: Array | float,
@@ -162,37 +120,21 @@ def hb_tube_flow_m3_s(
     floored at 1e-6 tau_w (a flow 1e-12 of what tau_w alone would drive: no flow to
     speak of) so that the logarithm's derivative 1/x stays finite at the onset.
     """
-    flowing, log_q = _hb_log_flow(dp_pa, radius_m, length_m, yield_stress_pa, consistency_pa_sn, flow_index)
+    n = flow_index
+    tau_w = dp_pa * radius_m / (2.0 * length_m)
+    excess = tau_w - yield_stress_pa
+    flowing = excess > 0.0
+    tau_w_safe = jnp.where(flowing, tau_w, 1.0)
+    x = jnp.where(flowing, jnp.maximum(excess, 1e-6 * tau_w_safe), 1.0)
+    bracket = x**2 / (1.0 + 3.0 * n) + 2.0 * yield_stress_pa * x / (1.0 + 2.0 * n) + yield_stress_pa**2 / (1.0 + n)
+    log_q = (
+        jnp.log(jnp.pi * radius_m**3 * n)
+        - jnp.log(consistency_pa_sn) / n
+        - 3.0 * jnp.log(tau_w_safe)
+        + (1.0 + 1.0 / n) * jnp.log(x)
+        + jnp.log(bracket)
+    )
     return jnp.where(flowing, jnp.exp(log_q), 0.0)
-
-
-def nozzle_flow_m3_s(
-    dp_pa: Array | float,
-    radius_m: Array | float,
-    length_m: Array | float,
-    yield_stress_pa: Array | float,
-    consistency_pa_sn: Array | float,
-    flow_index: Array | float,
-    density_kg_m3: Array | float,
-    kinetic_loss: Array | float,
-) -> Array:
-    """Flow through the nozzle, m³/s: the Herschel–Bulkley tube law Q_v
-    (:func:`hb_tube_flow_m3_s`) in series with the jet's kinetic loss
-    dp = zeta rho v²/2, whose own flow at the whole drive is Q_k = pi R² sqrt(2 dp/(zeta rho)).
-
-    Two resistances in series are combined as 1/Q = 1/Q_v + 1/Q_k (exact for two linear
-    ones; here it keeps both limits: a thick sauce flows by its rheology, water at a few
-    hundred Pa by the Bernoulli law, Q ~ sqrt(dp), that a shear-thinning law could only
-    mimic with a false flow index). Besides, the jet bounds the flow for any rheology
-    estimate: a steep law just past its yield (K 4e-3 Pa·s^n, n 0.2) no longer evaluates to
-    1e5 m³/s, whose linearised squeeze step cancelled in float32. Written as
-    Q = exp(log Q_v - softplus(log(Q_v / Q_k))), finite in value and gradient wherever
-    the tube law is.
-    """
-    flowing, log_qv = _hb_log_flow(dp_pa, radius_m, length_m, yield_stress_pa, consistency_pa_sn, flow_index)
-    dp_safe = jnp.where(flowing, dp_pa, 1.0)  # flowing implies dp > 0
-    log_qk = jnp.log(jnp.pi * radius_m**2) + 0.5 * (jnp.log(2.0 * dp_safe) - jnp.log(kinetic_loss * density_kg_m3))
-    return jnp.where(flowing, jnp.exp(log_qv - jax.nn.softplus(log_qv - log_qk)), 0.0)
 
 
 def squeezed_volume_m3(
@@ -261,15 +203,8 @@ def simulate_flow(
 
     def flow(p: Array, dispensed: Array) -> Array:
         drive = p + rho * G_M_S2 * column_m(dispensed)
-        return nozzle_flow_m3_s(
-            drive,
-            r_noz,
-            c.nozzle_length_m,
-            liquid.yield_stress_pa,
-            liquid.consistency_pa_sn,
-            liquid.flow_index,
-            rho,
-            c.kinetic_loss,
+        return hb_tube_flow_m3_s(
+            drive, r_noz, c.nozzle_length_m, liquid.yield_stress_pa, liquid.consistency_pa_sn, liquid.flow_index
         )
 
     d0 = command_mm[0]
@@ -354,8 +289,6 @@ __all__ = [
     "init_nozzle_cell",
     "nozzle_cell_physical",
     "hb_tube_flow_m3_s",
-    "nozzle_flow_m3_s",
-    "LEGACY_RAW",
     "squeezed_volume_m3",
     "time_grid",
     "command_on_grid",

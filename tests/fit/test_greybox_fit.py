@@ -425,9 +425,6 @@ def test_reduced_fit_learns_and_round_trips(mini_dataset, tmp_path):
     assert a.flow_ml_s.shape == (18,) and a.stacking_ml_cm.shape == (10,)
     assert np.all(np.diff(a.stacking_ml_cm) > 0)  # wider lines need more sauce
     assert set(json.loads((out / "sysid.json").read_text())) == {"ketchup", "honey_bbq"}
-    # The kinetic loss is off by default (FitConfig.kinetic_loss): the fit leaves it nil.
-    for member in model.members:
-        assert float(nozzle.nozzle_cell_physical(member.params.nozzle).kinetic_loss) < 1e-20
 
     # fit.predict writes ka.predictions/1 for every trial.
     from fit.predict import main as predict_main

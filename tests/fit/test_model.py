@@ -29,7 +29,7 @@ from fit.model import (
 from ka.config import DEFAULT_BOTTLE, DEFAULT_SQUEEZE
 from ka.curves import FLOW_T_S
 from ka.features import FEATURE_DIM
-from physics import bead, greybox, nozzle
+from physics import bead, greybox
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
 # The shipped model's first member's predictions (the directory itself, loadable alone: the
@@ -196,17 +196,6 @@ def test_a_model_saved_before_a_cell_constant_existed_loads_at_its_default(model
     np.testing.assert_allclose(
         old.predict_features(x)[0].stacking_ml_cm, want.predict_features(x)[0].stacking_ml_cm, rtol=1e-6
     )
-
-
-def test_a_model_saved_before_the_kinetic_loss_loads_without_it(model_dir):
-    """params.msgpack without the nozzle's kinetic loss (as written before it existed) loads
-    with no loss, the law it was fitted with, not at a fresh fit's start of 1.5."""
-    state = serialization.msgpack_restore((model_dir / "params.msgpack").read_bytes())
-    state["nozzle"].pop("kinetic_loss", None)
-    (model_dir / "params.msgpack").write_bytes(serialization.msgpack_serialize(state))
-    old = load_model(model_dir).members[0]
-    assert float(nozzle.nozzle_cell_physical(old.params.nozzle).kinetic_loss) < 1e-9
-    assert float(nozzle.nozzle_cell_physical(nozzle.init_nozzle_cell()).kinetic_loss) == pytest.approx(1.5)
 
 
 @pytest.mark.parametrize("version", ["9.9.9", "0.3.0", "1.0.0"])

@@ -82,36 +82,26 @@ def test_a_thin_strongly_shear_thinning_estimate_stays_finite_in_float32():
         assert all(np.all(np.isfinite(np.asarray(v))) for v in out.values())
 
 
-@pytest.mark.parametrize(
-    "kinetic_loss",
-    [
-        1.5,
-        pytest.param(
-            None,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known defect of the tube law alone (FitConfig.kinetic_loss False): q + dq/dp dp "
-                "cancels in float32 where the law is steep",
-            ),
-        ),
-    ],
+@pytest.mark.xfail(
+    strict=True,
+    reason="known defect: q + dq/dp dp cancels in float32 where the law is steep; the weighted-mean "
+    "form fixed the forward but its gradient overflowed in fits (commit 9a9436f, reverted)",
 )
-def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_float32(kinetic_loss):
+def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_float32():
     """One ensemble member read a held-out thin syrup as K 3.7e-3 Pa·s^n, n 0.19: a few Pa of
-    drive past a stop made the tube law's flow ~1e5 m³/s for one step, and the implicit
-    step's q + dq/dp·dp cancelled in float32 to a 12,000 ml/s spike that dispensed 240 ml in
-    20 ms (the bottle squeezes ~20 ml in all). The jet's kinetic loss in series bounds the
-    flow whatever the rheology estimate, so the step no longer meets such a q; without it
-    (None: a model fitted with no loss) the defect stands. A weighted-mean form of the step
-    (commit 9a9436f) fixed the forward but overflowed the gradient in fits, and was reverted."""
+    drive past a stop make the law's flow ~1e5 m³/s for one step, and the implicit step's
+    q + dq/dp·dp cancels in float32 to a 12,000 ml/s spike that dispenses 240 ml in 20 ms
+    (the bottle squeezes ~20 ml in all). Written as the weighted mean of q and the squeeze's
+    supply (commit 9a9436f) the step kept the outflow within the squeeze, but its gradient
+    through the 850 steps overflowed to NaN for such estimates, and stage 3 of a fit skipped
+    up to 271 of its 300 steps; reverted until a step is found that is sound both ways. A
+    kinetic (Bernoulli) loss in series with the tube law bounds the flow and passes this test
+    (commit 84635e3), but the fits with it drew the held-out lines further off, and it was
+    reverted too (docs/model.md)."""
     with jax.enable_x64(False):
         f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
         syrup = Liquid(f32(0.00275), f32(0.00368), f32(0.191), f32(1.47), f32(410.9), f32(2.0))
         cell = nozzle.init_nozzle_cell(nozzle_length_m=0.012, gripper_lag_s=0.03)
-        if kinetic_loss is None:
-            cell = cell.replace(kinetic_loss=jnp.float32(nozzle.LEGACY_RAW["kinetic_loss"]))
-        else:
-            cell = cell.replace(kinetic_loss=nozzle.init_nozzle_cell(kinetic_loss=kinetic_loss).kinetic_loss)
         cmd = jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32)
         out = {k: np.asarray(v) for k, v in nozzle.simulate_flow(cell, syrup, GEOM, cmd).items()}
         c = nozzle.nozzle_cell_physical(cell)
@@ -120,43 +110,6 @@ def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_floa
         assert 0.0 < out["dispensed_ml"][-1] <= 1.05 * supply_ml
         assert np.max(out["flow_ml_s"]) < 30.0
         assert np.all(np.abs(np.diff(out["air_ml"])) < 5.0)  # no step empties the bottle into the air
-
-
-def test_the_squeeze_gradient_of_steep_estimates_is_finite_in_float32():
-    # A weighted-mean form of the step (commit 9a9436f, reverted) kept the forward right but
-    # overflowed the gradient through the 850 steps to NaN for such estimates (held-out water
-    # read as K 6.6e-4 Pa·s^n, n 0.26), and stage 3 of a fit skipped most of its steps.
-    with jax.enable_x64(False):
-        cmd = jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32)
-        cell = nozzle.init_nozzle_cell(nozzle_length_m=0.012, gripper_lag_s=0.03)
-        for tau, k, n in ((0.00275, 0.00368, 0.191), (0.006, 6.6e-4, 0.26)):
-
-            def curve_sum(log_k, n=n, tau=tau):
-                f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
-                sauce = Liquid(f32(tau), jnp.exp(log_k), f32(n), f32(1.2), f32(300.0), f32(2.0))
-                return jnp.sum(nozzle.simulate_flow(cell, sauce, GEOM, cmd)["measured_flow_ml_s"])
-
-            value, grad = jax.value_and_grad(curve_sum)(jnp.float32(np.log(k)))
-            assert np.isfinite(float(value)) and np.isfinite(float(grad))
-
-
-def test_the_kinetic_loss_bounds_a_thin_liquid_by_the_bernoulli_law():
-    # Water at 1 kPa through a 1.6 mm orifice: the tube law alone passes ~190 ml/s; the jet's
-    # dynamic head allows pi R² sqrt(2 dp / (zeta rho)) = 9.2 ml/s at zeta 1.5, and the
-    # series combination is the harmonic one of the two.
-    dp, rho, zeta = 1000.0, 998.0, 1.5
-    q_tube = float(nozzle.hb_tube_flow_m3_s(dp, R, L, 0.0, 1e-3, 1.0))
-    q_jet = np.pi * R**2 * np.sqrt(2.0 * dp / (zeta * rho))
-    q = float(nozzle.nozzle_flow_m3_s(dp, R, L, 0.0, 1e-3, 1.0, rho, zeta))
-    assert q_tube > 10 * q_jet
-    assert q == pytest.approx(1.0 / (1.0 / q_tube + 1.0 / q_jet), rel=1e-9)
-    # A thick sauce flows by its rheology; no loss gives the tube law; below yield nothing.
-    assert float(nozzle.nozzle_flow_m3_s(dp, R, L, 0.0, 5.0, 1.0, rho, zeta)) == pytest.approx(
-        float(nozzle.hb_tube_flow_m3_s(dp, R, L, 0.0, 5.0, 1.0)), rel=5e-3
-    )
-    assert float(nozzle.nozzle_flow_m3_s(dp, R, L, 0.0, 1e-3, 1.0, rho, 1e-14)) == pytest.approx(q_tube, rel=1e-5)
-    onset = 2.0 * 20.0 * L / R
-    assert float(nozzle.nozzle_flow_m3_s(0.99 * onset, R, L, 20.0, 5.0, 0.5, rho, zeta)) == 0.0
 
 
 def test_volume_balance_of_a_runny_liquid():

@@ -47,7 +47,6 @@ BEFORE = {
         "gripper_lag_s": ("gripper_lag", 1e-3, 0.5, True),
         "scale_lag_s": ("scale_lag", 1e-2, 2.0, True),
         "neck_m": ("neck", 1e-3, 0.1, True),
-        "kinetic_loss": ("kinetic_loss", 0.0, 8.0, False),
     },
     bead.BeadCellPhysical: {
         "read_time_s": ("read_time", 1.0, 600.0, True),
@@ -89,7 +88,6 @@ DEFAULTS_BEFORE = {
         gripper_lag_s=0.06,
         scale_lag_s=0.3,
         neck_m=0.025,
-        kinetic_loss=1.5,
     ),
     bead.BeadCellPhysical: dict(
         read_time_s=30.0,
