@@ -57,9 +57,7 @@ def onset_s(flow_ml_s: np.ndarray) -> float:
 
 def bead(name: str) -> BeadLiquid:
     s = next(s for s in (*WORLD.train_sauces, *WORLD.test_sauces) if s.name == name)
-    return BeadLiquid(
-        s.density_g_ml, s.surface_tension_n_m, s.contact_angle_deg, s.yield_stress_pa, s.consistency_pa_sn, s.flow_index
-    )
+    return BeadLiquid.of_row(s)
 
 
 # -- squeeze -----------------------------------------------------------------------------
