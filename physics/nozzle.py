@@ -230,7 +230,15 @@ def simulate_flow(
         # Linearly implicit (Rosenbrock–Euler) step in p: stable however stiff R_h C is.
         dp = dt_s * (source - q) / (compliance + dt_s * dq_dp)
         p_new = state.pressure_pa + dp
-        q_new = jnp.maximum(q + dq_dp * dp, 0.0)
+        # What leaves in the step cannot exceed what the squeeze supplies plus what the air
+        # pocket holds above the pressure at which the flow stops (mass balance: the flow
+        # stops there, so p cannot fall below it). For a law at least linear in the excess
+        # stress (HB, n <= 1) the linearised outflow is below this bound in exact
+        # arithmetic; where the law is steep (K 4e-3 Pa·s^n, n 0.19) q + dq/dp·dp cancels
+        # in float32, and the bound holds the step to the bottle's volume.
+        stop_pa = yield_dp - rho * G_M_S2 * column_m(state.dispensed_m3)
+        bound = jnp.maximum(source + compliance * (state.pressure_pa - stop_pa) / dt_s, 0.0)
+        q_new = jnp.clip(q + dq_dp * dp, 0.0, bound)
         dispensed = state.dispensed_m3 + dt_s * q_new
         measured = q_new + (state.measured_flow_m3_s - q_new) * scale_decay
         new = SqueezeState(p_new, dispensed, d_new, measured)

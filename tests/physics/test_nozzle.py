@@ -82,22 +82,15 @@ def test_a_thin_strongly_shear_thinning_estimate_stays_finite_in_float32():
         assert all(np.all(np.isfinite(np.asarray(v))) for v in out.values())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known defect: q + dq/dp dp cancels in float32 where the law is steep; the weighted-mean "
-    "form fixed the forward but its gradient overflowed in fits (commit 9a9436f, reverted)",
-)
 def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_float32():
     """One ensemble member read a held-out thin syrup as K 3.7e-3 Pa·s^n, n 0.19: a few Pa of
     drive past a stop make the law's flow ~1e5 m³/s for one step, and the implicit step's
-    q + dq/dp·dp cancels in float32 to a 12,000 ml/s spike that dispenses 240 ml in 20 ms
-    (the bottle squeezes ~20 ml in all). Written as the weighted mean of q and the squeeze's
-    supply (commit 9a9436f) the step kept the outflow within the squeeze, but its gradient
-    through the 850 steps overflowed to NaN for such estimates, and stage 3 of a fit skipped
-    up to 271 of its 300 steps; reverted until a step is found that is sound both ways. A
-    kinetic (Bernoulli) loss in series with the tube law bounds the flow and passes this test
-    (commit 84635e3), but the fits with it drew the held-out lines further off, and it was
-    reverted too (docs/model.md)."""
+    q + dq/dp·dp cancelled in float32 to a 12,000 ml/s spike that dispensed 240 ml in 20 ms
+    (the bottle squeezes ~20 ml in all). The step's outflow is now bounded by what the squeeze
+    supplies plus what the air pocket holds above the stop (mass balance). Earlier tries: the
+    weighted mean of q and the squeeze's supply (commit 9a9436f) kept the outflow within the
+    squeeze but its gradient overflowed in fits; a kinetic (Bernoulli) loss in series bounded
+    the flow (commit 84635e3) but drew the held-out lines further off (docs/model.md)."""
     with jax.enable_x64(False):
         f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
         syrup = Liquid(f32(0.00275), f32(0.00368), f32(0.191), f32(1.47), f32(410.9), f32(2.0))
@@ -110,6 +103,35 @@ def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_floa
         assert 0.0 < out["dispensed_ml"][-1] <= 1.05 * supply_ml
         assert np.max(out["flow_ml_s"]) < 30.0
         assert np.all(np.abs(np.diff(out["air_ml"])) < 5.0)  # no step empties the bottle into the air
+
+
+def test_no_estimate_in_the_parameter_box_dispenses_more_than_the_bottle_gives_in_float32():
+    """Thin, strongly shear-thinning estimates (the corner of the parameter box a fit's starts
+    and its encoder can visit) with nozzles from short to long: before the step's outflow was
+    bounded, about one in twenty-five of these dispensed thousands of ml/s (up to 7e11)."""
+    rng = np.random.default_rng(0)
+    count = 48
+    draw = lambda lo, hi: 10 ** rng.uniform(np.log10(lo), np.log10(hi), count)  # noqa: E731
+    tau, k, length = draw(1e-3, 10.0), draw(2e-4, 2e-2), draw(1e-3, 2e-2)
+    n, rho, fill = rng.uniform(0.15, 0.35, count), rng.uniform(0.85, 1.5, count), rng.uniform(130.0, 500.0, count)
+    raw_length = np.array([float(nozzle.init_nozzle_cell(nozzle_length_m=float(v)).nozzle_length) for v in length])
+    with jax.enable_x64(False):
+        cmd = jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32)
+
+        def squeeze(t, kk, nn, r, f, raw):
+            cell = nozzle.init_nozzle_cell().replace(nozzle_length=raw)
+            out = nozzle.simulate_flow(cell, Liquid(t, kk, nn, r, f, jnp.float32(2.0)), GEOM, cmd)
+            return out["dispensed_ml"][-1], jnp.max(out["flow_ml_s"])
+
+        f32 = [jnp.asarray(a, jnp.float32) for a in (tau, k, n, rho, fill, raw_length)]
+        dispensed_ml, peak_ml_s = (np.asarray(a) for a in jax.jit(jax.vmap(squeeze))(*f32))
+    c = nozzle.nozzle_cell_physical(CELL)
+    squeezed = lambda d: nozzle.squeezed_volume_m3(d, GEOM.radius_m, c.squeezed_length_m, c.spread_m_m, c.wall_mm)  # noqa: E731
+    supply_ml = float(squeezed(float(np.min(cmd))) - squeezed(float(cmd[0]))) * 1e6
+    assert np.all(np.isfinite(dispensed_ml)) and np.all(np.isfinite(peak_ml_s))
+    # the air pocket's expansion back to the atmosphere adds a little to the fingers' supply
+    assert np.max(dispensed_ml) <= 1.15 * supply_ml
+    assert np.max(peak_ml_s) < 30.0
 
 
 def test_volume_balance_of_a_runny_liquid():
