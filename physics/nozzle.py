@@ -18,6 +18,9 @@ the model's output so that the predicted curve is comparable with the measured o
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -173,6 +176,34 @@ class SqueezeState:
     measured_flow_m3_s: Array
 
 
+def _finite_gradient(f: Callable[..., dict[str, Array]]) -> Callable[..., dict[str, Array]]:
+    """``f`` with a gradient that is either all finite or all zero, per call (so per trial
+    under vmap): the same values forward, the same gradient wherever it is finite.
+
+    Why: for an estimate whose law is absurdly steep (a fit's start or its encoder at the
+    edge of the parameter box) the rollout's sensitivity grows through the 850 steps until it
+    overflows float32 (it is finite in float64), and one such trial's NaN made the fit skip its
+    whole minibatch; a springback fit had one member skip 255 of its 300 end-to-end steps.
+    Such a trial now gives no gradient through its squeeze for that step (its other terms,
+    the viscometer and the exploration, still move it), and the minibatch trains."""
+
+    @jax.custom_vjp
+    def guarded(*args: Any) -> dict[str, Array]:
+        return f(*args)
+
+    def forward(*args: Any) -> tuple[dict[str, Array], Callable]:
+        return jax.vjp(f, *args)
+
+    def backward(vjp: Callable, cotangent: dict[str, Array]) -> tuple[Any, ...]:
+        grads = vjp(cotangent)
+        leaves = jax.tree_util.tree_leaves(grads)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+        return jax.tree_util.tree_map(lambda g: jnp.where(finite, g, jnp.zeros_like(g)), grads)
+
+    guarded.defvjp(forward, backward)
+    return guarded
+
+
 def simulate_flow(
     cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: Array, dt_s: float = DT_S
 ) -> dict[str, Array]:
@@ -186,8 +217,14 @@ def simulate_flow(
       dt_s: the grid's step, s.
     Returns:
       dict of arrays on the grid [T]: ``flow_ml_s`` (true outflow), ``measured_flow_ml_s``
-      (through the scale lag), ``dispensed_ml``, ``pressure_pa``, ``air_ml``.
+      (through the scale lag), ``dispensed_ml``, ``pressure_pa``, ``air_ml``. Its gradient is
+      all finite or all zero (:func:`_finite_gradient`).
     """
+    return _finite_gradient(lambda c, l, cmd: _rollout(c, l, geom, cmd, dt_s))(cell, liquid, command_mm)
+
+
+def _rollout(cell: NozzleCell, liquid: Liquid, geom: Geometry, command_mm: Array, dt_s: float) -> dict[str, Array]:
+    """:func:`simulate_flow`'s integration, without the gradient guard."""
     c = nozzle_cell_physical(cell)
     radius = geom.radius_m
     rho = liquid.density_g_ml * 1000.0

@@ -134,6 +134,35 @@ def test_no_estimate_in_the_parameter_box_dispenses_more_than_the_bottle_gives_i
     assert np.max(peak_ml_s) < 30.0
 
 
+def test_a_squeeze_whose_sensitivity_overflows_float32_gives_a_zero_gradient_not_nan():
+    """An estimate at the edge of the box (K 1.1e-3 Pa·s^n, n 0.26, a short nozzle): the
+    rollout's gradient overflows float32 through the 850 steps (it is finite in float64),
+    and a NaN would make a fit skip the whole minibatch; the guard gives this trial none.
+    An ordinary sauce's gradient is the rollout's own."""
+
+    def loss(rollout, cell, liq, cmd):
+        return 1e-3 * jnp.sum(rollout(cell, liq, cmd)["flow_ml_s"] ** 2)
+
+    guarded = lambda c, l, cmd: nozzle.simulate_flow(c, l, GEOM, cmd)  # noqa: E731
+    bare = lambda c, l, cmd: nozzle._rollout(c, l, GEOM, cmd, nozzle.DT_S)  # noqa: E731
+    with jax.enable_x64(False):
+        f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
+        cmd = jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32)
+        steep = Liquid(f32(1.34), f32(1.06e-3), f32(0.258), f32(0.857), f32(319.0), f32(2.0))
+        cell = nozzle.init_nozzle_cell(nozzle_length_m=0.00183)
+        bare_grad = jax.grad(lambda l: loss(bare, cell, l, cmd))(steep)
+        assert not all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(bare_grad))
+        grad = jax.grad(lambda l: loss(guarded, cell, l, cmd))(steep)
+        assert all(np.all(np.asarray(g) == 0.0) for g in jax.tree_util.tree_leaves(grad))
+        ketchup = Liquid(f32(15.0), f32(6.0), f32(0.3), f32(1.15), f32(400.0), f32(2.0))
+        want = jax.grad(lambda l: loss(bare, CELL, l, cmd))(ketchup)
+        got = jax.grad(lambda l: loss(guarded, CELL, l, cmd))(ketchup)
+        assert float(want.consistency_pa_sn) != 0.0 and float(want.flow_index) != 0.0
+        for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want), strict=True):
+            assert np.isfinite(np.asarray(w)).all()
+            np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-4)
+
+
 def test_volume_balance_of_a_runny_liquid():
     # Water: the outflow is what the fingers squeezed, less what the air pocket and the
     # wall stored as pressure rose: V_out = dS - (C_air + C_w) dp (linearised gas law).
