@@ -243,7 +243,7 @@ class FitConfig:
     # 0.095 / 0.078 ml/cm off the truth against 0.061 / 0.114 / 0.101, the open-loop lines
     # 40.0 / 35.6 / 40.1 % off against 41.8 / 37.2 / 48.7 % (reference / springback /
     # meniscus), flow level but for one held-out springback trial whose squeeze blew up
-    # (0.207 against 0.095 ml/s on that fold: tests/physics/test_nozzle.py's xfail); calibrated
+    # (0.207 against 0.095 ml/s on that fold; bounded since ef7db6e, physics.nozzle); calibrated
     # on a squeeze (fold 0 at commit ad1dd92, folds 1-2 at c17c756; means of the folds) 17.9 /
     # 23.6 / 24.3 against 17.9 / 20.9 / 30.5 %, at another fill 20.6 / 24.2 / 29.1 against 17.7 /
     # 24.7 / 35.3 %: better on meniscus, worse on springback (calibrated) and the reference

@@ -11,7 +11,10 @@ where Q is the Herschel–Bulkley tube flow (Chhabra & Richardson, "Non-Newtonia
 Applied Rheology", §3.2; PHYSICS_NOTES §2) of an equivalent pipe of the bottle's orifice
 radius and a learned length, zero below the yield pressure 2 tau_y L / R. The pressure
 equation is stiff for runny liquids (time constant R_h C of milliseconds), so each step
-is linearly implicit in p (Rosenbrock–Euler): stable for any stiffness at a 20 ms step.
+is linearly implicit in p (Rosenbrock–Euler): stable for any stiffness at a 20 ms step;
+its outflow is bounded by the mass balance above the stop pressure, and the rollout's
+gradient is all finite or all zero per trial, for estimates at the edge of the parameter
+box whose law is steep enough to overflow float32 (docs/model.md, "Two guards").
 The scale that measures the flow responds with a learned first-order lag, applied to
 the model's output so that the predicted curve is comparable with the measured one.
 """
