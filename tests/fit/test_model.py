@@ -34,21 +34,21 @@ from physics import bead, greybox
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "models" / "greybox-sim"
 # The shipped model's first member's predictions (the directory itself, loadable alone: the
 # single fit the model was before it became an ensemble) for the feature at its normaliser's
-# mean, printed when it was refitted with the stream excess (FitConfig.stream_excess; float32
+# mean, printed when it was refitted with the squeeze step's two guards (commit ef7db6e; float32
 # programs: what another compilation of the same maths may move is ~1e-6).
 SHIPPED_FLOW_ML_S = np.array(
-    [-1.5489358e-02, 9.2281103e-01, 5.27599049e00, 1.67047083e00, 6.1852771e-01, 4.9594989e-01]
-    + [4.6467674e-01, 4.4626603e-01, 4.1949460e-01, 4.4286838e-01, 3.9718160e-01, 4.2009544e-01]
-    + [4.2689711e-01, 3.8508484e-01, 3.9534488e-01, 4.2400008e-01, 4.3031615e-01, 3.4654596e-01]
+    [-1.92265715e-02, 9.17379498e-01, 5.27843571e00, 1.66697562e00, 6.14155233e-01, 4.96229768e-01]
+    + [4.68349874e-01, 4.40957367e-01, 4.20320064e-01, 4.37343568e-01, 3.92790884e-01, 4.19356227e-01]
+    + [4.24356461e-01, 3.87362659e-01, 3.94577146e-01, 4.25597727e-01, 4.24153835e-01, 3.48779231e-01]
 )
 SHIPPED_STACKING_ML_CM = np.array(
-    [0.04896127, 0.09468164, 0.14414859, 0.20324945, 0.24514328, 0.29718402, 0.33433631, 0.36342296, 0.39932507]
-    + [0.44102126]
+    [0.04864498, 0.09390156, 0.14317326, 0.20191815, 0.24224925, 0.29473588, 0.33252525, 0.3600207, 0.39482921]
+    + [0.43497431]
 )
 # The fine grid (PLAN_FLOW_T_S) at 0, 0.5, 1, 1.5, 2, 5 and 17 s: the outflow (FitConfig.plan_outflow).
 SHIPPED_FINE_IDX = [0, 10, 20, 30, 40, 100, 340]
-SHIPPED_FINE_ML_S = np.array([-0.01548936, 0.23177337, 2.41083932, 5.18152368, 8.49725723, 0.46554446, 0.35099831])
-SHIPPED_FILL_ML = 348.7660827636719
+SHIPPED_FINE_ML_S = np.array([-0.01922657, 0.22334311, 2.41677147, 5.19356516, 8.51432562, 0.46554539, 0.35323098])
+SHIPPED_FILL_ML = 347.3975830078125
 FLOAT32_ML_S = 1e-5  # float32 rounding of an 850-step rollout, well below a 0.1 ml/s error
 
 
