@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.custom_derivatives import CustomVJPPrimal, SymbolicZero
 
 from physics.params import Geometry, Liquid, learned, physical_params, to_physical, to_raw
 
@@ -179,31 +180,53 @@ class SqueezeState:
     measured_flow_m3_s: Array
 
 
-def _finite_gradient(f: Callable[..., dict[str, Array]]) -> Callable[..., dict[str, Array]]:
-    """``f`` with a gradient that is either all finite or all zero, per call (so per trial
-    under vmap): the same values forward, the same gradient wherever it is finite.
+def _finite_gradient(f: Callable[[Any, Any, Any], dict[str, Array]]) -> Callable[[Any, Any, Any], dict[str, Array]]:
+    """``f(cell, liquid, command)`` with a gradient that is either all finite or all zero, per
+    call (so per trial under vmap): the same values forward, the same gradient wherever it is
+    finite.
 
     Why: for an estimate whose law is absurdly steep (a fit's start or its encoder at the
     edge of the parameter box) the rollout's sensitivity grows through the 850 steps until it
     overflows float32 (it is finite in float64), and one such trial's NaN made the fit skip its
     whole minibatch; a springback fit had one member skip 255 of its 300 end-to-end steps.
     Such a trial now gives no gradient through its squeeze for that step (its other terms,
-    the viscometer and the exploration, still move it), and the minibatch trains."""
+    the viscometer and the exploration, still move it), and the minibatch trains.
+
+    Where the cell is not differentiated (a sauce's calibration or refinement: only its
+    liquid is), the gradient is taken for the liquid alone, as plain differentiation would
+    prune it: a VJP for every input had made a calibration 60 % slower."""
 
     @jax.custom_vjp
-    def guarded(*args: Any) -> dict[str, Array]:
-        return f(*args)
+    def guarded(cell: Any, liquid: Any, command: Any) -> dict[str, Array]:
+        return f(cell, liquid, command)
 
-    def forward(*args: Any) -> tuple[dict[str, Array], Callable]:
-        return jax.vjp(f, *args)
+    def is_primal(leaf: Any) -> bool:
+        return isinstance(leaf, CustomVJPPrimal)
 
-    def backward(vjp: Callable, cotangent: dict[str, Array]) -> tuple[Any, ...]:
-        grads = vjp(cotangent)
+    def forward(cell: Any, liquid: Any, command: Any) -> tuple[dict[str, Array], tuple[Any, ...]]:
+        value = lambda tree: jax.tree_util.tree_map(lambda p: p.value, tree, is_leaf=is_primal)  # noqa: E731
+        c, l, cmd = value(cell), value(liquid), value(command)
+        if any(p.perturbed for p in jax.tree_util.tree_leaves(cell, is_leaf=is_primal)):
+            out, vjp = jax.vjp(f, c, l, cmd)
+            return out, (vjp,)
+        out, vjp = jax.vjp(lambda liq: f(c, liq, cmd), l)
+        return out, (vjp, jax.tree_util.tree_map(jnp.zeros_like, c), jnp.zeros_like(cmd))
+
+    def backward(residual: tuple[Any, ...], cotangent: dict[str, Array]) -> tuple[Any, ...]:
+        dense = jax.tree_util.tree_map(
+            lambda t: jnp.zeros(t.shape, t.dtype) if isinstance(t, SymbolicZero) else t,
+            cotangent,
+            is_leaf=lambda t: isinstance(t, SymbolicZero),
+        )
+        grads = residual[0](dense)
         leaves = jax.tree_util.tree_leaves(grads)
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
-        return jax.tree_util.tree_map(lambda g: jnp.where(finite, g, jnp.zeros_like(g)), grads)
+        grads = jax.tree_util.tree_map(lambda g: jnp.where(finite, g, jnp.zeros_like(g)), grads)
+        if len(residual) == 1:
+            return tuple(grads)
+        return residual[1], grads[0], residual[2]
 
-    guarded.defvjp(forward, backward)
+    guarded.defvjp(forward, backward, symbolic_zeros=True)
     return guarded
 
 
