@@ -192,8 +192,8 @@ def _finite_gradient(f: Callable[[Any, Any, Any], dict[str, Array]]) -> Callable
     Such a trial now gives no gradient through its squeeze for that step (its other terms,
     the viscometer and the exploration, still move it), and the minibatch trains.
 
-    Where the cell is not differentiated (a sauce's calibration or refinement: only its
-    liquid is), the gradient is taken for the liquid alone, as plain differentiation would
+    Where neither the cell nor the command is differentiated (a sauce's calibration or
+    refinement: only its liquid is), the gradient is taken for the liquid alone, as plain differentiation would
     prune it: a VJP for every input had made a calibration 60 % slower."""
 
     @jax.custom_vjp
@@ -206,7 +206,7 @@ def _finite_gradient(f: Callable[[Any, Any, Any], dict[str, Array]]) -> Callable
     def forward(cell: Any, liquid: Any, command: Any) -> tuple[dict[str, Array], tuple[Any, ...]]:
         value = lambda tree: jax.tree_util.tree_map(lambda p: p.value, tree, is_leaf=is_primal)  # noqa: E731
         c, l, cmd = value(cell), value(liquid), value(command)
-        if any(p.perturbed for p in jax.tree_util.tree_leaves(cell, is_leaf=is_primal)):
+        if any(p.perturbed for p in jax.tree_util.tree_leaves((cell, command), is_leaf=is_primal)):
             out, vjp = jax.vjp(f, c, l, cmd)
             return out, (vjp,)
         out, vjp = jax.vjp(lambda liq: f(c, liq, cmd), l)

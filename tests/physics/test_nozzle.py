@@ -82,6 +82,14 @@ def test_a_thin_strongly_shear_thinning_estimate_stays_finite_in_float32():
         assert all(np.all(np.isfinite(np.asarray(v))) for v in out.values())
 
 
+def squeeze_supply_ml(cell: nozzle.NozzleCell, cmd: jnp.ndarray) -> float:
+    """The volume the fingers take from the bottle over the profile ``cmd``, ml: from its
+    first separation to its narrowest."""
+    c = nozzle.nozzle_cell_physical(cell)
+    squeezed = lambda d: nozzle.squeezed_volume_m3(d, GEOM.radius_m, c.squeezed_length_m, c.spread_m_m, c.wall_mm)  # noqa: E731
+    return float(squeezed(float(np.min(cmd))) - squeezed(float(cmd[0]))) * 1e6
+
+
 def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_float32():
     """One ensemble member read a held-out thin syrup as K 3.7e-3 Pa·s^n, n 0.19: a few Pa of
     drive past a stop make the law's flow ~1e5 m³/s for one step, and the implicit step's
@@ -97,9 +105,7 @@ def test_a_steep_law_just_past_a_stop_dispenses_no_more_than_the_squeeze_in_floa
         cell = nozzle.init_nozzle_cell(nozzle_length_m=0.012, gripper_lag_s=0.03)
         cmd = jnp.asarray(nozzle.command_on_grid(GEOM), jnp.float32)
         out = {k: np.asarray(v) for k, v in nozzle.simulate_flow(cell, syrup, GEOM, cmd).items()}
-        c = nozzle.nozzle_cell_physical(cell)
-        squeezed = lambda d: nozzle.squeezed_volume_m3(d, GEOM.radius_m, c.squeezed_length_m, c.spread_m_m, c.wall_mm)  # noqa: E731
-        supply_ml = float(squeezed(float(np.min(cmd))) - squeezed(float(cmd[0]))) * 1e6
+        supply_ml = squeeze_supply_ml(cell, cmd)
         assert 0.0 < out["dispensed_ml"][-1] <= 1.05 * supply_ml
         assert np.max(out["flow_ml_s"]) < 30.0
         assert np.all(np.abs(np.diff(out["air_ml"])) < 5.0)  # no step empties the bottle into the air
@@ -125,9 +131,7 @@ def test_no_estimate_in_the_parameter_box_dispenses_more_than_the_bottle_gives_i
 
         f32 = [jnp.asarray(a, jnp.float32) for a in (tau, k, n, rho, fill, raw_length)]
         dispensed_ml, peak_ml_s = (np.asarray(a) for a in jax.jit(jax.vmap(squeeze))(*f32))
-    c = nozzle.nozzle_cell_physical(CELL)
-    squeezed = lambda d: nozzle.squeezed_volume_m3(d, GEOM.radius_m, c.squeezed_length_m, c.spread_m_m, c.wall_mm)  # noqa: E731
-    supply_ml = float(squeezed(float(np.min(cmd))) - squeezed(float(cmd[0]))) * 1e6
+    supply_ml = squeeze_supply_ml(CELL, cmd)
     assert np.all(np.isfinite(dispensed_ml)) and np.all(np.isfinite(peak_ml_s))
     # the air pocket's expansion back to the atmosphere adds a little to the fingers' supply
     assert np.max(dispensed_ml) <= 1.15 * supply_ml
