@@ -1226,7 +1226,10 @@ def refine_liquids(
     ``x``, ``mass_g``, ``angle``, ``feature`` [n, ...]; ``feature_std`` [F] the model's
     feature normaliser's std (the reconstruction's scale). Returns refined raw [n, 5]."""
     flow = jnp.zeros((x.shape[0], FLOW_T_S.size), jnp.float32)
-    return _refiner(physics, steps, lr, prior_weight, 0.0)(params, x, mass_g, angle, feature, flow, feature_std)
+    free_density = jnp.full(x.shape[0], jnp.nan, jnp.float32)
+    return _refiner(physics, steps, lr, prior_weight, 0.0)(
+        params, x, mass_g, angle, feature, flow, feature_std, free_density
+    )
 
 
 # Calibration on one squeeze over the scale (issue 15 §1): the measured flow curve weighs
@@ -1248,6 +1251,18 @@ CALIBRATE_PRIOR_WEIGHT = REFINE_PRIOR_WEIGHT
 # reference 0.040 / 0.034 / 0.045, springback 0.051 / 0.052 / 0.066, meniscus 0.058 / 0.055 /
 # 0.068 (the encoder alone 0.113 / 0.109 / 0.107; bench/results/calibration_selection.json).
 CALIBRATE_FLOW_CARRY = 0.5
+# Whether a calibration holds the sauce's density at the one its measured flow was computed
+# with (the known one, or the model's estimate where none is known): the squeeze's scale
+# mass over that density is the flow it fits, and the weighed liquid mass over it the fill.
+# Left free, the calibration moved the density to wherever the flow fitted best (meniscus's
+# thick caramel, 1.38 g/ml, read 1.04-1.27 at its four fills, so its 500 ml bottle was planned
+# as 537 ml in a 560 ml bottle and calibrated at 400 ml predicted 1.4 ml/s where 0.26 came
+# out). On held-out train liquids of three folds (bench/worlds.py --validate --calibrate) the
+# calibrated fill error fell from 3.1 / 7.3 / 5.9 % to 0 with the flow level (0.039 / 0.030 /
+# 0.043 ml/s either way) and the lines level: own squeeze 18.6 / 23.3 / 24.7 % against 18.7 /
+# 22.5 / 24.9 %, another fill 19.8 / 24.2 / 29.2 against 19.6 / 25.1 / 30.0 % (worlds_selection.json).
+CALIBRATE_PIN_DENSITY = True
+DENSITY_RAW_INDEX = [f.name for f in dataclasses.fields(LiquidRaw)].index("density")
 
 
 def calibrate_liquids(
@@ -1263,14 +1278,25 @@ def calibrate_liquids(
     lr: float = 0.05,
     prior_weight: float = CALIBRATE_PRIOR_WEIGHT,
     flow_weight: float = CALIBRATE_FLOW_WEIGHT,
+    density_g_ml: np.ndarray | None = None,
 ) -> jax.Array:
     """Calibration on a squeeze: :func:`refine_liquids` with the trial's measured flow curve
     ``flow_ml_s`` [n, 18] (ml/s at :data:`ka.curves.FLOW_T_S`; NaN where unmeasured) as a
     second term — the model's flow (physics and residuals) against it, scaled L1, weight
     ``flow_weight`` — so the sauce's parameters explain both its exploration and what came
-    out of the bottle. Returns calibrated raw [n, 5] (the fill follows each trial's mass)."""
+    out of the bottle. ``density_g_ml`` [n] (g/ml; NaN: free) holds a trial's density at the
+    one its flow was measured with (:data:`CALIBRATE_PIN_DENSITY`), so the fill, mass over
+    density, is that density's. Returns calibrated raw [n, 5] (the fill follows each
+    trial's mass)."""
+    n = x.shape[0]
+    pinned = jnp.full(n, jnp.nan, jnp.float32)
+    if density_g_ml is not None:
+        rho = np.asarray(density_g_ml, float)
+        known = np.isfinite(rho)
+        raw_rho = bounds_of(Liquid)["density_g_ml"].to_raw(np.where(known, rho, 1.0))
+        pinned = jnp.asarray(np.where(known, raw_rho, np.nan), jnp.float32)
     return _refiner(physics, steps, lr, prior_weight, flow_weight)(
-        params, x, mass_g, angle, feature, flow_ml_s, feature_std
+        params, x, mass_g, angle, feature, flow_ml_s, feature_std, pinned
     )
 
 
@@ -1292,8 +1318,13 @@ def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float, flow_
             value = value + flow_weight * jnp.sum(miss) / jnp.maximum(jnp.sum(seen), 1) / FLOW_SCALE_ML_S
         return value
 
-    def one(params, x, m, a, f, q_meas, std):
+    def one(params, x, m, a, f, q_meas, std, pinned_density_raw):
         raw_enc = greybox.encode(params, x)
+        # A pinned density (finite raw value) replaces the encoder's and is never moved: its
+        # gradient is zeroed, so Adam leaves it where it starts.
+        free = jnp.arange(raw_enc.shape[-1]) != DENSITY_RAW_INDEX
+        free = free | ~jnp.isfinite(pinned_density_raw)
+        raw_enc = jnp.where(free, raw_enc, jnp.nan_to_num(pinned_density_raw))
         args = (raw_enc, params, x, m, a, f, q_meas, std)
 
         # A step that lands where the physics gives no finite loss (a sauce pushed to an
@@ -1303,6 +1334,7 @@ def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float, flow_
         def step(carry, _):
             raw, s, good = carry
             value, g = jax.value_and_grad(loss)(raw, *args)
+            g = jnp.where(free, g, 0.0)
             ok = jnp.isfinite(value) & jnp.all(jnp.isfinite(g))
             good = jnp.where(ok, raw, good)
             u, s_next = opt.update(jnp.where(ok, g, 0.0), s, raw)
@@ -1314,4 +1346,4 @@ def _refiner(physics: Physics, steps: int, lr: float, prior_weight: float, flow_
 
     # The feature std is an argument, so models of one cell with other normalisers (an
     # ensemble's members, sharing this program) each refine with their own.
-    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0, 0, None)))
+    return jax.jit(jax.vmap(one, (None, 0, 0, 0, 0, 0, None, 0)))

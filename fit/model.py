@@ -657,11 +657,12 @@ class GreyBoxModel:
         """Calibrate each trial's sauce on its own exploration and squeeze over the scale
         (``fit.greybox_fit.calibrate_liquids``): the measured flow is d(scale mass)/dt over
         ``density_g_ml`` (g/ml, one per trial: the sauce's known density, or the model's
-        estimate). Returns one :class:`SauceCalibration` per trial; a squeeze record that
+        estimate), and the calibrated sauce has that density (``CALIBRATE_PIN_DENSITY``), so
+        its fill is the weighed liquid mass over it. Returns one :class:`SauceCalibration` per trial; a squeeze record that
         gives no flow curve is a ModelError naming the trial."""
         import jax.numpy as jnp
 
-        from fit.greybox_fit import CALIBRATE_FLOW_CARRY, CALIBRATE_STEPS, calibrate_liquids
+        from fit.greybox_fit import CALIBRATE_FLOW_CARRY, CALIBRATE_PIN_DENSITY, CALIBRATE_STEPS, calibrate_liquids
 
         flow = squeeze_flows(trials, density_g_ml)
         features, x, mass, angle = self._exploration_inputs(trials)
@@ -677,6 +678,7 @@ class GreyBoxModel:
                 jnp.asarray(flow, jnp.float32),
                 jnp.asarray(self.normaliser.std, jnp.float32),
                 steps=steps,
+                density_g_ml=np.asarray(density_g_ml, float) if CALIBRATE_PIN_DENSITY else None,
             )
         )
         before, after = self._predict(features, None), self._predict(features, raw)

@@ -93,6 +93,11 @@ def test_calibrated_predictions_follow_the_squeeze_and_the_contract(two_fills, t
         props = p_other.trials[tid].properties
         liquid_g = t.total_mass_g - ds.bottle.mass_empty_g
         assert props["fill_ml"] * props["density_g_ml"] == pytest.approx(liquid_g, rel=1e-4)
+        # ... and the density the squeeze's flow was measured with (the dataset's, known) is
+        # the calibrated sauce's, so that fill is the bottle's true one.
+        assert props["density_g_ml"] == pytest.approx(rho, rel=1e-5)
+        assert props["fill_ml"] == pytest.approx(t.fill_ml, rel=1e-3)
+        assert cal.before["density_g_ml"] != pytest.approx(rho, rel=1e-3)
         # No band: the bands are calibrated for the encoder's errors.
         assert p_own.trials[tid].flow_band is None and p_plain.trials[tid].flow_band is not None
     doc = json.loads(own.read_text())

@@ -725,6 +725,40 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
     for other in (0, 2):  # 180 and 460 ml: fills the calibration never saw
         assert flow_error_at(raw[0], other) < 0.05  # 0.027, 0.041 seen; refined 0.11, 0.23
         assert flow_error_at(raw[0], other) < 0.4 * flow_error_at(refined[0], other)
+    # With the density its flow was measured with, the calibrated sauce has that density (and
+    # so the fill that the weighed mass and it give) and calibrates the rest as well; a NaN
+    # density is free, as without one.
+    pinned = gf.calibrate_liquids(
+        params,
+        physics,
+        cal.x,
+        cal.mass_g,
+        cal.angle,
+        cal.feature,
+        cal.flow,
+        cal.feature_std[0],
+        steps=400,
+        density_g_ml=np.array([1.10]),
+    )
+    held = greybox.raw_to_liquid(pinned[0], cal.mass_g[0], GEOM)
+    assert float(held.density_g_ml) == pytest.approx(1.10, rel=1e-5)
+    assert float(held.fill_ml) == pytest.approx(320.0, rel=1e-4)
+    assert float(found.density_g_ml) != pytest.approx(1.10, rel=1e-3)  # free, it went elsewhere
+    for other in (0, 2):
+        assert flow_error_at(pinned[0], other) < 0.05
+    free = gf.calibrate_liquids(
+        params,
+        physics,
+        cal.x,
+        cal.mass_g,
+        cal.angle,
+        cal.feature,
+        cal.flow,
+        cal.feature_std[0],
+        steps=400,
+        density_g_ml=np.array([np.nan]),
+    )
+    np.testing.assert_array_equal(np.asarray(free), np.asarray(raw))
     # A measured curve with unmeasured (NaN) knots calibrates on the others.
     gaps = cal.flow.at[:, ::3].set(jnp.nan)
     raw_gaps = gf.calibrate_liquids(

@@ -457,9 +457,11 @@ def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stack
             marks=pytest.mark.xfail(
                 strict=True,
                 reason="known (issue 15 notes, 2026-12-25): with the test line too the line is off by more "
-                "than 20 %: 7.6 mm at 10 mm with the shipped model refitted at 31bdcce (cell seeds 12-14: 5.6, "
-                "7.2, 3.0 mm); the model before it passed at seed 11 only (9.0 mm; 6.5 and 3.6 at seeds 12 "
-                "and 14), and float rounding in the calibration's gradient alone moved that to 7.7 mm",
+                "than 20 %: 6.8 mm at 10 mm with the shipped model refitted at 31bdcce and the calibration "
+                "holding the known density (cell seeds 12-14: 6.4, 6.7, 2.9 mm; 7.6 / 5.6 / 7.2 / 3.0 mm at "
+                "seeds 11-14 with the density free); the model before it passed at seed 11 only (9.0 mm; 6.5 "
+                "and 3.6 at seeds 12 and 14), and float rounding in the calibration's gradient alone moved "
+                "that to 7.7 mm",
             ),
         ),
         pytest.param(
@@ -468,7 +470,7 @@ def test_calibration_makes_a_training_trial_and_its_test_line_corrects_the_stack
                 strict=True,
                 reason="known (issue 15 notes, 2026-12-24): the shipped model calibrates ketchup to a spike "
                 "that leads the cell's by ~0.25 s and peaks higher, and the line is laid in its rise; without "
-                "the test line it comes out 3.2 mm at 10 mm",
+                "the test line it comes out 4.0 mm at 10 mm (3.2 mm with the calibration's density free)",
             ),
         ),
     ],
