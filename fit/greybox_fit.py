@@ -251,6 +251,11 @@ class FitConfig:
     # a nil kinetic loss, since reverted) moved a fold's open-loop width by up to 4 points
     # (meniscus fold 1: 34.3 at cdbfa9a and 2e35d00, 38.4 at c17c756).
     stream_excess: bool = True
+    # Where each liquid's stream excess starts system identification, ml. The labels do not
+    # identify the excess's level (the bead law's own freedom takes the rest): one meniscus fit
+    # (ensemble_members=1, a scratch script) identified 0.42 ml (0.37-0.49) from 0 and 0.83 ml
+    # (0.78-0.89) from 1, against the 0.94 +- 0.51 ml its streams carry (bench/stream_labels.py).
+    stream_excess_start_ml: float = 0.0
 
     @property
     def bounds(self) -> greybox.ResidualBounds:
@@ -421,11 +426,12 @@ def stream_excess_ml(raw: jax.Array) -> jax.Array:
     return lo + (hi - lo) * jax.nn.sigmoid(raw)
 
 
-def with_stream_excess(raw: jax.Array) -> jax.Array:
+def with_stream_excess(raw: jax.Array, start_ml: float = 0.0) -> jax.Array:
     """The per-liquid table of system identification with a stream-excess column: raw
-    liquid parameters [L, 5] and, last, each liquid's raw excess at 0 ml. [L, 6]"""
+    liquid parameters [L, 5] and, last, each liquid's raw excess at ``start_ml`` ml. [L, 6]"""
     lo, hi = STREAM_EXCESS_ML
-    start = float(np.log(-lo / hi))  # sigmoid(start) = -lo / (hi - lo): an excess of 0 ml
+    # sigmoid(start) = (start_ml - lo) / (hi - lo)
+    start = float(np.log((start_ml - lo) / (hi - start_ml)))
     return jnp.concatenate([raw, jnp.full((raw.shape[0], 1), start, raw.dtype)], axis=1)
 
 
@@ -719,7 +725,7 @@ def system_identification(
         physics.geom, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight, cfg.volume_weight
     )
     if cfg.stream_excess:
-        raw0 = with_stream_excess(raw0)
+        raw0 = with_stream_excess(raw0, cfg.stream_excess_start_ml)
     run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
     (table, params), log = _optimise(
         trainer, (raw0, params), full, full.size, run, args=(Stage.for_system_identification(),)
