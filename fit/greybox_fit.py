@@ -255,6 +255,12 @@ class FitConfig:
     # identify the excess's level (the bead law's own freedom takes the rest): one meniscus fit
     # (ensemble_members=1, a scratch script) identified 0.42 ml (0.37-0.49) from 0 and 0.83 ml
     # (0.78-0.89) from 1, against the 0.94 +- 0.51 ml its streams carry (bench/stream_labels.py).
+    # On held-out train liquids of three folds (commit 84de804, worlds_selection.json), starts
+    # 0 / 0.5 / 1 ml: stacking vs truth 0.058 / 0.058 / 0.056, 0.094 / 0.088 / 0.085, 0.080 /
+    # 0.069 / 0.066 ml/cm (reference / springback / meniscus) and flow level, but the lines
+    # 41.4 / 39.1 / 39.9, 35.5 / 34.7 / 38.7, 39.7 / 47.6 / 42.0 %, and calibrated (fold 0, start 1
+    # against 0) 20.9 / 32.4 / 21.0 against 18.1 / 27.7 / 21.5 %: curves nearer the truth, lines
+    # not (a too-high stacking curve had been making up for a flow that runs early). Stays 0.
     stream_excess_start_ml: float = 0.0
 
     @property
