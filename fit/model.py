@@ -658,8 +658,8 @@ class GreyBoxModel:
         (``fit.greybox_fit.calibrate_liquids``): the measured flow is d(scale mass)/dt over
         ``density_g_ml`` (g/ml, one per trial: the sauce's known density, or the model's
         estimate), and the calibrated sauce has that density (``CALIBRATE_PIN_DENSITY``), so
-        its fill is the weighed liquid mass over it. Returns one :class:`SauceCalibration` per trial; a squeeze record that
-        gives no flow curve is a ModelError naming the trial."""
+        its fill is the weighed liquid mass over it. Returns one :class:`SauceCalibration` per
+        trial; a squeeze record that gives no flow curve is a ModelError naming the trial."""
         import jax.numpy as jnp
 
         from fit.greybox_fit import CALIBRATE_FLOW_CARRY, CALIBRATE_PIN_DENSITY, CALIBRATE_STEPS, calibrate_liquids

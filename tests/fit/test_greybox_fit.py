@@ -704,9 +704,23 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
     b = gf.Batch.of(arrays, norm)
     one = jnp.asarray([1])  # calibrate on the 320 ml trial only
     cal = b.take(one)
-    raw = gf.calibrate_liquids(
-        params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, cal.flow, cal.feature_std[0], steps=400
-    )
+
+    def calibrate(feature=cal.feature, flow=cal.flow, density_g_ml=None):
+        """The 320 ml trial calibrated (400 steps every time: one compiled program)."""
+        return gf.calibrate_liquids(
+            params,
+            physics,
+            cal.x,
+            cal.mass_g,
+            cal.angle,
+            feature,
+            flow,
+            cal.feature_std[0],
+            steps=400,
+            density_g_ml=density_g_ml,
+        )
+
+    raw = calibrate()
     refined = gf.refine_liquids(
         params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, cal.feature_std[0], steps=400
     )
@@ -728,57 +742,23 @@ def test_calibration_on_one_squeeze_recovers_a_known_sauce():
     # With the density its flow was measured with, the calibrated sauce has that density (and
     # so the fill that the weighed mass and it give) and calibrates the rest as well; a NaN
     # density is free, as without one.
-    pinned = gf.calibrate_liquids(
-        params,
-        physics,
-        cal.x,
-        cal.mass_g,
-        cal.angle,
-        cal.feature,
-        cal.flow,
-        cal.feature_std[0],
-        steps=400,
-        density_g_ml=np.array([1.10]),
-    )
+    pinned = calibrate(density_g_ml=np.array([1.10]))
     held = greybox.raw_to_liquid(pinned[0], cal.mass_g[0], GEOM)
     assert float(held.density_g_ml) == pytest.approx(1.10, rel=1e-5)
     assert float(held.fill_ml) == pytest.approx(320.0, rel=1e-4)
     assert float(found.density_g_ml) != pytest.approx(1.10, rel=1e-3)  # free, it went elsewhere
     for other in (0, 2):
         assert flow_error_at(pinned[0], other) < 0.05
-    free = gf.calibrate_liquids(
-        params,
-        physics,
-        cal.x,
-        cal.mass_g,
-        cal.angle,
-        cal.feature,
-        cal.flow,
-        cal.feature_std[0],
-        steps=400,
-        density_g_ml=np.array([np.nan]),
-    )
+    free = calibrate(density_g_ml=np.array([np.nan]))
     np.testing.assert_array_equal(np.asarray(free), np.asarray(raw))
     # A measured curve with unmeasured (NaN) knots calibrates on the others.
     gaps = cal.flow.at[:, ::3].set(jnp.nan)
-    raw_gaps = gf.calibrate_liquids(
-        params, physics, cal.x, cal.mass_g, cal.angle, cal.feature, gaps, cal.feature_std[0], steps=400
-    )
+    raw_gaps = calibrate(flow=gaps)
     assert np.all(np.isfinite(np.asarray(raw_gaps)))
     assert flow_error_at(raw_gaps[0], 0) < 0.05
     # A calibration whose loss cannot be computed (an exploration feature that is NaN) keeps
     # the last parameters it could score, the encoder's, instead of returning NaN.
-    poisoned = gf.calibrate_liquids(
-        params,
-        physics,
-        cal.x,
-        cal.mass_g,
-        cal.angle,
-        cal.feature.at[:, 0].set(jnp.nan),
-        cal.flow,
-        cal.feature_std[0],
-        steps=400,  # the steps of the calls above: the same compiled program
-    )
+    poisoned = calibrate(feature=cal.feature.at[:, 0].set(jnp.nan))
     encoded = jax.vmap(greybox.encode, (None, 0))(params, cal.x)
     np.testing.assert_allclose(np.asarray(poisoned), np.asarray(encoded), rtol=1e-5, atol=1e-6)
 
