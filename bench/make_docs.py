@@ -47,6 +47,7 @@ ORDER = (
     "adapt_bench-test-line-read-widths-seed10",
     "worlds_selection",
     "calibration_selection",
+    "band_selection",
     "jobs_bench",
     "quickstart_install",
     "plan_bench",

@@ -144,13 +144,18 @@ def score_world(result: dict, viscometer_cp: dict[str, float]) -> dict:
             if preds and preds[0].flow_band_ml_s is not None:
                 flow_band = np.array([p.flow_band_ml_s for p in preds])
                 stacking_band = np.array([p.stacking_band_ml_cm for p in preds])
+                flow_ratios = band_ratios(q, flow_band[:, 1] - q, true_q)
+                stacking_ratios = band_ratios(
+                    np.log(lam[has]), np.log(stacking_band[has, 1] / lam[has]), np.log(true_lam[has])
+                )
                 entry.update(
                     band_coverage_flow=coverage(flow_band, true_q),
                     band_coverage_stacking=coverage(stacking_band[has], true_lam[has]),
-                    band_scale_for_level_flow=scale_for_level(q, flow_band[:, 1] - q, true_q),
-                    band_scale_for_level_stacking=scale_for_level(
-                        np.log(lam[has]), np.log(stacking_band[has, 1] / lam[has]), np.log(true_lam[has])
-                    ),
+                    band_scale_for_level_flow=scale_for_level(flow_ratios),
+                    band_scale_for_level_stacking=scale_for_level(stacking_ratios),
+                    # Every point's, so that folds can be pooled (bench/band_selection.py).
+                    band_ratios_flow=[round(float(r), 4) for r in flow_ratios],
+                    band_ratios_stacking=[round(float(r), 4) for r in stacking_ratios],
                 )
             entry.update(
                 flow_truth_ml_s=_mean(flow_truth),
@@ -185,12 +190,18 @@ def width_band_scores(rows: list[dict]) -> dict[str, float]:
     return out
 
 
-def scale_for_level(pred: np.ndarray, half: np.ndarray, truth: np.ndarray, level: float = BAND_LEVEL) -> float:
-    """By how much the bands' half-widths ``half`` [n, k] around ``pred`` [n, k] would have to
-    be scaled to hold ``level`` of the true points [n, k] (> 1: the band is too narrow)."""
+def band_ratios(pred: np.ndarray, half: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Each true point's distance from the prediction in units of its band's half-width:
+    ``|truth − pred| / half`` over the finite points of [n, k] arrays, sorted [m] (≤ 1: inside
+    the band; a band scaled by c holds the points whose ratio is ≤ c)."""
     ratio = np.abs(np.asarray(truth) - np.asarray(pred)) / np.maximum(np.asarray(half), 1e-9)
-    ratio = ratio[np.isfinite(ratio)]
-    return float(np.quantile(ratio, level)) if ratio.size else float("nan")
+    return np.sort(ratio[np.isfinite(ratio)])
+
+
+def scale_for_level(ratios: np.ndarray, level: float = BAND_LEVEL) -> float:
+    """By how much the bands' half-widths would have to be scaled to hold ``level`` of the
+    points whose :func:`band_ratios` these are (> 1: the band is too narrow); NaN for none."""
+    return float(np.quantile(ratios, level)) if np.size(ratios) else float("nan")
 
 
 def score_refined(result: dict, ds: Dataset) -> dict:
@@ -256,6 +267,19 @@ def world_names(p: argparse.ArgumentParser, text: str) -> list[str]:
     if unknown:
         p.error(f"unknown world(s) {', '.join(unknown)}; known: {', '.join(WORLD_NAMES)}")
     return names
+
+
+def band_widen(overrides: dict[str, object]) -> dict[str, float]:
+    """The grey-box fit's band widening factors (``FitConfig.band_widen_flow`` and
+    ``band_widen_stacking``) under ``overrides``: what the run's bands were scaled by, so that
+    ``bench/band_selection.py`` can choose new ones from its band ratios."""
+    from fit.greybox_fit import FitConfig
+
+    defaults = FitConfig()
+    return {
+        curve: float(overrides.get(f"band_widen_{curve}", getattr(defaults, f"band_widen_{curve}")))  # type: ignore[arg-type]
+        for curve in ("flow", "stacking")
+    }
 
 
 def _override(text: str) -> tuple[str, object]:
@@ -642,6 +666,7 @@ def main(argv: list[str] | None = None) -> int:
             "seed": args.seed,
             "quick": args.quick,
             "greybox": dict(args.greybox),
+            "band_widen": band_widen(dict(args.greybox)),
             "calibrate": args.calibrate,
             "calibrate_steps": args.calibrate_steps,
             "test_line": list(args.test_line),

@@ -174,6 +174,10 @@ def test_worlds_benchmark_runs_end_to_end_on_a_quick_world(bench, tmp_path):
     # Calibrated on its own squeeze, the flow is nearer what that squeeze measured.
     assert scores["greybox-calibrated"]["flow_measured_ml_s"] < scores["greybox"]["flow_measured_ml_s"]
     assert 0.0 <= scores["greybox"]["band_coverage_flow"] <= 1.0
+    # Every point's band ratio is kept (bench/band_selection.py pools them over the folds).
+    ratios_flow = np.asarray(scores["greybox"]["band_ratios_flow"])
+    assert ratios_flow.size == 2 * 18 and np.all(np.diff(ratios_flow) >= 0)
+    assert scores["greybox"]["band_scale_for_level_flow"] == pytest.approx(np.quantile(ratios_flow, 0.8), rel=1e-3)
     assert scores["oracle"]["width_error_pct"] < scores["greybox"]["width_error_pct"] + 50
     ratios = doc["details"]["worlds"]["meniscus"]["ratios"]
     assert ratios["flow_truth_ml_s"] == pytest.approx(
@@ -469,3 +473,51 @@ def test_calibration_selection_predicts_wholly_from_each_members_own_parameters(
     swapped = [dataclasses.replace(c, raw=c.raw[::-1]) for c in cals]
     other = bench("calibration_selection").params_predictions(model, features, swapped)
     assert np.max(np.abs(other[0].stacking_ml_cm - want[0].stacking_ml_cm)) > 1e-4
+
+
+def test_band_selection_pools_the_folds_and_picks_the_factor_that_holds_the_level(bench, tmp_path, capsys):
+    import json
+
+    from fit.bands import BAND_LEVEL
+
+    rng = np.random.default_rng(0)
+
+    def run(fold: int, widen: dict, scale: float) -> dict:
+        # Unit ratios |error| / unwidened half-width: half-normal, so the factor for 80 % is
+        # scale · 1.2816; a run stores them over its widened half-width.
+        worlds = {}
+        for world in ("reference", "meniscus"):
+            unit = {c: np.abs(scale * rng.standard_normal(4000)) for c in ("flow", "stacking")}
+            scores = {f"band_ratios_{c}": (unit[c] / widen[c]).tolist() for c in unit}
+            worlds[world] = {"scores": {"greybox": scores}}
+        config = {"greybox": {}, "band_widen": widen, "fold": fold}
+        return {
+            "command": "python bench/worlds.py --validate --out x.json",
+            "details": {"config": config, "worlds": worlds},
+        }
+
+    widen = {"flow": 1.3, "stacking": 2.9}
+    paths = []
+    for fold in range(3):
+        paths.append(tmp_path / f"f{fold}.json")
+        paths[-1].write_text(json.dumps(run(fold, widen, 0.5)))
+    out = tmp_path / "band.json"
+    assert bench("band_selection").main([*map(str, paths), "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    for curve in ("flow", "stacking"):
+        assert doc["details"]["chosen"][curve] == pytest.approx(0.5 * 1.2816, abs=0.02)
+    rows = {(r[0], r[1]): r for r in doc["tables"][0]["rows"]}
+    assert rows[("all worlds", "flow")][2] == 6 * 4000  # three folds of two worlds pooled
+    # The runs' wide factors held nearly everything; the chosen one holds the level.
+    assert rows[("meniscus", "stacking")][3] > 0.99
+    assert rows[("meniscus", "stacking")][5] == pytest.approx(BAND_LEVEL, abs=0.02)
+    # Runs of other factors, or of a bench/worlds.py that stored no ratios, are refused.
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(run(1, {"flow": 1.0, "stacking": 2.9}, 0.5)))
+    assert bench("band_selection").main([str(paths[0]), str(other), "--out", str(out)]) == 2
+    assert "different band_widen factors" in capsys.readouterr().err
+    old = run(0, widen, 0.5)
+    del old["details"]["config"]["band_widen"]
+    other.write_text(json.dumps(old))
+    assert bench("band_selection").main([str(other), "--out", str(out)]) == 2
+    assert "rerun it with this commit's bench/worlds.py" in capsys.readouterr().err
