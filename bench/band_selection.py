@@ -8,9 +8,12 @@ setting (one file per fold; the folds' held-out liquids are disjoint). A band's 
 the fit's own held-out quantile times ``FitConfig.band_widen_flow`` (``band_widen_stacking``
 for the stacking band, in log units): scaling the factor by c scales every half-width by c,
 so a point whose |truth − prediction| is r half-widths lies inside the scaled band exactly
-when r ≤ c. Pooling every world's and fold's points, this finds the factor whose band holds
-:data:`fit.bands.BAND_LEVEL` of them, and what share each world's points the band would hold
-with it (exact: the curves do not change with the factor, only their bands). Writes
+when r ≤ c. Pooling each world's folds, this finds the factor whose band holds
+:data:`fit.bands.BAND_LEVEL` of that world's points, and chooses the largest of the worlds'
+(the issue asks for bands calibrated on every world, and one factor serves them all: the
+smallest with which no world's band holds less than the level), with what share each world's
+points the band would hold with it (exact: the curves do not change with the factor, only
+their bands). Writes
 ``bench/results/band_selection.json`` (rendered by ``python bench/make_docs.py``).
 """
 
@@ -96,14 +99,16 @@ def main(argv: list[str] | None = None) -> int:
     used = [d["details"]["config"]["band_widen"] for d in docs]
     pooled = pool(per_run)
     everything = {c: np.concatenate([pooled[w][c] for w in pooled]) for c in CURVES}
-    chosen = {c: round(factor_for_level(everything[c]), 2) for c in CURVES}
+    # Rounded up, so that no world's band holds less than the level with the rounded factor.
+    chosen = {c: float(np.ceil(100.0 * max(factor_for_level(pooled[w][c]) for w in pooled)) / 100.0) for c in CURVES}
     header = benchmeta.start(
         "band_selection",
         "The bands' widening factors, chosen on held-out train liquids of every world",
         f"Held-out train liquids of {len(docs)} validation run(s) (bench/worlds.py --validate, one per fold), "
-        "every world's and fold's curve points pooled: the factor whose band holds "
-        f"{BAND_LEVEL:.0%} of them (FitConfig.band_widen_flow / band_widen_stacking), and the share of each "
-        "world's points the bands held with the factors the runs used and would hold with the chosen ones. "
+        "each world's folds pooled: the factor whose band holds "
+        f"{BAND_LEVEL:.0%} of its curve points (FitConfig.band_widen_flow / band_widen_stacking); the chosen "
+        "factor is the largest of the worlds', so that no world's band holds less. The share of each world's "
+        "points the bands held with the factors the runs used and would hold with the chosen ones. "
         "The test sauces were not used.",
         argv=None if argv is None else ["bench/band_selection.py", *argv],
     )

@@ -484,10 +484,11 @@ def test_band_selection_pools_the_folds_and_picks_the_factor_that_holds_the_leve
 
     def run(fold: int, widen: dict, scale: float) -> dict:
         # Unit ratios |error| / unwidened half-width: half-normal, so the factor for 80 % is
-        # scale · 1.2816; a run stores them over its widened half-width.
+        # scale · 1.2816 (meniscus's errors twice the reference world's); a run stores them
+        # over its widened half-width.
         worlds = {}
-        for world in ("reference", "meniscus"):
-            unit = {c: np.abs(scale * rng.standard_normal(4000)) for c in ("flow", "stacking")}
+        for world, world_scale in (("reference", scale / 2.0), ("meniscus", scale)):
+            unit = {c: np.abs(world_scale * rng.standard_normal(4000)) for c in ("flow", "stacking")}
             scores = {f"band_ratios_{c}": (unit[c] / widen[c]).tolist() for c in unit}
             worlds[world] = {"scores": {"greybox": scores}}
         config = {"greybox": {}, "band_widen": widen, "fold": fold}
@@ -504,13 +505,16 @@ def test_band_selection_pools_the_folds_and_picks_the_factor_that_holds_the_leve
     out = tmp_path / "band.json"
     assert bench("band_selection").main([*map(str, paths), "--out", str(out)]) == 0
     doc = json.loads(out.read_text())
-    for curve in ("flow", "stacking"):
+    for curve in ("flow", "stacking"):  # the world that needs the wider band sets it
         assert doc["details"]["chosen"][curve] == pytest.approx(0.5 * 1.2816, abs=0.02)
     rows = {(r[0], r[1]): r for r in doc["tables"][0]["rows"]}
     assert rows[("all worlds", "flow")][2] == 6 * 4000  # three folds of two worlds pooled
-    # The runs' wide factors held nearly everything; the chosen one holds the level.
+    assert rows[("reference", "flow")][4] == pytest.approx(0.25 * 1.2816, abs=0.02)
+    # The runs' wide factors held nearly everything; the chosen one holds the level on the
+    # world that set it and more on the other.
     assert rows[("meniscus", "stacking")][3] > 0.99
     assert rows[("meniscus", "stacking")][5] == pytest.approx(BAND_LEVEL, abs=0.02)
+    assert rows[("meniscus", "stacking")][5] >= BAND_LEVEL and rows[("reference", "stacking")][5] > 0.95
     # Runs of other factors, or of a bench/worlds.py that stored no ratios, are refused.
     other = tmp_path / "other.json"
     other.write_text(json.dumps(run(1, {"flow": 1.0, "stacking": 2.9}, 0.5)))
