@@ -125,9 +125,15 @@ class FitConfig:
     # and the weight of their loss beside the real trials'.
     synthetic_liquids: int = 0
     synthetic_weight: float = 1.0
-    # The uncertainty bands' half-widths over the held-out liquids' error quantiles (fit.bands).
-    band_widen_flow: float = 1.3
-    band_widen_stacking: float = 2.9
+    # The uncertainty bands' half-widths over the held-out liquids' error quantiles (fit.bands):
+    # the smallest factors with which every world's bands hold 80 % of its held-out train
+    # liquids' curve points (three folds pooled; python bench/band_selection.py,
+    # bench/results/band_selection.json). With 1.3 / 2.9 (chosen at d0d14b7, on a model much
+    # changed since) they held 0.83 / 0.89 / 0.91 of the flow points and 0.95 / 0.98 / 0.99 of
+    # the stacking points (reference / springback / meniscus; commit 388aefb); with these
+    # 0.80 / 0.85 / 0.88 and 0.80 / 0.80 / 0.86.
+    band_widen_flow: float = 1.11
+    band_widen_stacking: float = 1.71
     # The residuals' bounds (physics.greybox.ResidualBounds): wide enough to correct blocks
     # that do not describe a world's physics.
     flow_residual_ml_s: float = 1.0
