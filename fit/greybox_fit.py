@@ -131,9 +131,9 @@ class FitConfig:
     # bench/results/band_selection.json). With 1.3 / 2.9 (chosen at d0d14b7, on a model much
     # changed since) they held 0.83 / 0.89 / 0.91 of the flow points and 0.95 / 0.98 / 0.99 of
     # the stacking points (reference / springback / meniscus; commit 388aefb); with these
-    # 0.80 / 0.85 / 0.88 and 0.80 / 0.80 / 0.86.
+    # 0.80 / 0.85 / 0.88 and 0.80 / 0.80 / 0.87.
     band_widen_flow: float = 1.11
-    band_widen_stacking: float = 1.71
+    band_widen_stacking: float = 1.73
     # The residuals' bounds (physics.greybox.ResidualBounds): wide enough to correct blocks
     # that do not describe a world's physics.
     flow_residual_ml_s: float = 1.0
