@@ -122,9 +122,11 @@ def main(argv: list[str] | None = None) -> int:
                     world,
                     c,
                     int(r.size),
-                    round(held(r, factor_used), 2),
+                    # Three digits: the chosen factor's share is at the level, and two would
+                    # not show on which side of it the runs' share fell.
+                    round(held(r, factor_used), 3),
                     round(factor_for_level(r), 2),
-                    round(held(r, chosen[c]), 2),
+                    round(held(r, chosen[c]), 3),
                 ]
             )
     table = benchmeta.table(
