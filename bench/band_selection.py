@@ -26,6 +26,7 @@ from pathlib import Path
 
 import benchmeta
 import numpy as np
+from worlds import scale_for_level  # the factor whose band holds BAND_LEVEL of unit ratios
 
 from fit.bands import BAND_LEVEL
 
@@ -65,11 +66,6 @@ def pool(runs: list[dict[str, dict[str, np.ndarray]]]) -> dict[str, dict[str, np
     return {w: {c: np.concatenate([run[w][c] for run in runs if w in run]) for c in CURVES} for w in worlds}
 
 
-def factor_for_level(ratios: np.ndarray, level: float = BAND_LEVEL) -> float:
-    """The widening factor whose band holds ``level`` of the points with these unit ratios."""
-    return float(np.quantile(ratios, level))
-
-
 def held(ratios: np.ndarray, factor: float) -> float:
     """The share of the points a band widened by ``factor`` holds."""
     return float(np.mean(ratios <= factor))
@@ -100,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     pooled = pool(per_run)
     everything = {c: np.concatenate([pooled[w][c] for w in pooled]) for c in CURVES}
     # Rounded up, so that no world's band holds less than the level with the rounded factor.
-    chosen = {c: float(np.ceil(100.0 * max(factor_for_level(pooled[w][c]) for w in pooled)) / 100.0) for c in CURVES}
+    chosen = {c: float(np.ceil(100.0 * max(scale_for_level(pooled[w][c]) for w in pooled)) / 100.0) for c in CURVES}
     header = benchmeta.start(
         "band_selection",
         "The bands' widening factors, chosen on held-out train liquids of every world",
@@ -125,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                     # Three digits: the chosen factor's share is at the level, and two would
                     # not show on which side of it the runs' share fell.
                     round(held(r, factor_used), 3),
-                    round(factor_for_level(r), 2),
+                    round(scale_for_level(r), 2),
                     round(held(r, chosen[c]), 3),
                 ]
             )
