@@ -438,6 +438,7 @@ def physics_flow_at(
     dt_s: float,
     outflow_grid_ml_s: np.ndarray | None = None,
     blur_s: float = 0.0,
+    lag_s: float = 0.0,
 ) -> np.ndarray:
     """The grey-box flow at times ``flow_t_s`` (s) [T]: the physics' measured flow on its
     integration grid (step ``dt_s``) [n, G] plus the residual correction, learned at the
@@ -448,12 +449,19 @@ def physics_flow_at(
     (the flow that leaves the nozzle, not the scale's lagged reading of it). With ``blur_s``
     > 0 the physics' flow is first averaged over a Gaussian of that standard deviation in
     time, s (nothing flows before the squeeze; :class:`fit.greybox_fit.FitConfig`'s ``plan_flow_blur_s`` says why).
+    With ``lag_s`` > 0 it first passes through a first-order lag of that time constant, s,
+    discretised as the physics' scale lag is (``FitConfig.plan_lag_share``).
     ml/s, [n, T]."""
     from physics.nozzle import grid_index
 
     grid = np.asarray(physics_grid_ml_s, dtype=float)
     residual = np.asarray(knots_ml_s, dtype=float) - grid[:, grid_index(FLOW_T_S, grid.shape[1], dt_s)]
     base = grid if outflow_grid_ml_s is None else np.asarray(outflow_grid_ml_s, dtype=float)
+    if lag_s > 0:
+        from scipy.signal import lfilter
+
+        decay = np.exp(-dt_s / lag_s)  # y_k = q_k + (y_(k-1) - q_k) decay, from y = 0
+        base = lfilter([1.0 - decay], [1.0, -decay], base, axis=1)
     if blur_s > 0:
         from scipy.ndimage import gaussian_filter1d
 
@@ -503,6 +511,10 @@ class GreyBoxModel:
         # FitConfig.plan_outflow; a model fitted before the option plans as it did.
         self.plans_outflow = bool(fit_doc.get("plan_outflow", False))
         self.plan_blur_s = float(fit_doc.get("plan_flow_blur_s", 0.0))  # FitConfig.plan_flow_blur_s
+        # FitConfig.plan_lag_share of this model's learned scale lag, s.
+        self.plan_lag_s = float(fit_doc.get("plan_lag_share", 0.0) if self.plans_outflow else 0.0) * float(
+            nozzle.nozzle_cell_physical(params.nozzle).scale_lag_s
+        )
         self.predicts_outflow = bool(fit_doc.get("predict_outflow", False))
 
         def one(p: greybox.GreyBoxParams, x: jax.Array, mass_g: jax.Array, command: jax.Array, raw=None) -> tuple:
@@ -580,6 +592,7 @@ class GreyBoxModel:
             DT_S,
             np.asarray(outflow) if self.plans_outflow else None,
             self.plan_blur_s,
+            self.plan_lag_s,
         )
         return _predictions(fine, lam, props, flow_t_s=grid)
 

@@ -332,6 +332,35 @@ def test_the_planning_flow_can_be_averaged_over_an_uncertain_delay(shipped):
     )
 
 
+def test_the_planning_flow_can_take_a_share_of_the_scale_lag(shipped):
+    """``plan_lag_share``: the outflow through that share of the learned scale lag. All of it
+    is the scale's reading (``plan_outflow`` off, the physics' own lag); half of it starts
+    between the two and lays the same volume by the squeeze's end; the knots stay."""
+    from fit.model import PLAN_FLOW_T_S, GreyBoxModel
+
+    member = shipped.members[0] if hasattr(shipped, "members") else shipped
+    doc = dict(member.config.document)
+    models = {}
+    for name, fields in {
+        "outflow": {"plan_outflow": True, "plan_lag_share": 0.0},
+        "half": {"plan_outflow": True, "plan_lag_share": 0.5},
+        "all": {"plan_outflow": True, "plan_lag_share": 1.0},
+        "measured": {"plan_outflow": False, "plan_lag_share": 0.0},
+    }.items():
+        doc["fit"] = {**doc["fit"], **fields}
+        models[name] = GreyBoxModel(member.params, ModelConfig.from_document(doc, "test"))
+    x = member.normaliser.mean[None]
+    fine = {k: m.predict_features(x, flow_t_s=PLAN_FLOW_T_S)[0].flow_ml_s for k, m in models.items()}
+    np.testing.assert_allclose(fine["all"], fine["measured"], atol=2e-3)
+    by_2s = {k: q[PLAN_FLOW_T_S <= 2.0].sum() for k, q in fine.items()}
+    assert by_2s["measured"] < by_2s["half"] < by_2s["outflow"]
+    dt = float(PLAN_FLOW_T_S[1] - PLAN_FLOW_T_S[0])
+    assert fine["half"].sum() * dt == pytest.approx(fine["outflow"].sum() * dt, rel=0.03)
+    np.testing.assert_array_equal(
+        models["half"].predict_features(x)[0].flow_ml_s, models["outflow"].predict_features(x)[0].flow_ml_s
+    )
+
+
 def test_a_prediction_scaled_by_a_test_line_scales_its_stacking_curve_and_band_only():
     widths = np.linspace(5.0, 20.0, 10)
     lam = np.linspace(0.05, 0.5, 10)
