@@ -221,7 +221,10 @@ class FitConfig:
     # (plan_outflow), 1: the scale's reading of it, as plan_outflow off. The learned lag stands
     # for the scale's and for any slowness of the bottle the model lacks (springback's pads and
     # slip layer: docs/model.md), and the data cannot tell the two apart; a share between
-    # plans as if part of it were the bottle's.
+    # plans as if part of it were the bottle's. Off: on the held-out train liquids (three
+    # folds, worlds_selection.json) 0.25 drew the calibrated lines with a test line 12.3 / 14.3
+    # / 19.9 % off against 14.3 / 16.5 / 17.1 %, open loop 42.5 / 34.8 / 46.2 against 41.4 /
+    # 35.5 / 39.8 %; 0.5 worse still on meniscus (docs/model.md "Calibration on one squeeze").
     plan_lag_share: float = 0.0
     # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
     # residual correction there. Off: on the held-out train liquids the flow curves were
