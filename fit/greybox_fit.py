@@ -226,6 +226,11 @@ class FitConfig:
     # / 19.9 % off against 14.3 / 16.5 / 17.1 %, open loop 42.5 / 34.8 / 46.2 against 41.4 /
     # 35.5 / 39.8 %; 0.5 worse still on meniscus (docs/model.md "Calibration on one squeeze").
     plan_lag_share: float = 0.0
+    # The scale's time constant, s, held at this value instead of learned (0: learned). The
+    # learned lag stands for the scale's and for any slowness of the bottle the model lacks,
+    # and the outflow the planner reads starts too early where the bottle is slow; held at
+    # what the scale itself takes, the rest has to come from the bottle's own physics.
+    scale_lag_s: float = 0.0
     # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
     # residual correction there. Off: on the held-out train liquids the flow curves were
     # 0.098 / 0.108 / 0.102 against 0.110 / 0.100 / 0.104 ml/s off the truth, worse on
@@ -624,6 +629,7 @@ def stage_loss(
     viscometer_weight: float = 0.0,
     density_weight: float = 0.0,
     volume_weight: float = 0.0,
+    fixed_scale_lag: bool = False,
 ) -> Callable:
     """``loss_fn((table, model), data, idx, stage)`` of stages 1 and 3 on the trials ``idx``
     of the :class:`Batch` ``data``: scaled flow and stacking losses, the feature
@@ -633,11 +639,15 @@ def stage_loss(
     ``table`` [L, 5] and the residuals' size; a table with a stream-excess column [L, 6]
     (:func:`with_stream_excess`) also reads each liquid's stacking labels as its curve plus
     its excess over the stream's length. With ``fit_cells`` False the cells get no
-    gradient."""
+    gradient; with ``fixed_scale_lag`` the nozzle cell's scale lag gets none
+    (``FitConfig.scale_lag_s``)."""
 
     def loss_fn(p, data, idx, stage: Stage):
         table, model = p
         model = model if fit_cells else jax.lax.stop_gradient(model)
+        if fixed_scale_lag:
+            lag = jax.lax.stop_gradient(model.nozzle.scale_lag)
+            model = dataclasses.replace(model, nozzle=dataclasses.replace(model.nozzle, scale_lag=lag))
         b = data.take(idx)
         table_raw, stack_offset = split_table(table[b.liquid_index])
         raw = jnp.where(stage.use_encoder, jax.vmap(lambda x: greybox.encode(model, x))(b.x), table_raw)
@@ -700,6 +710,12 @@ class shared_program(Generic[_P]):
             self._cached.cache_clear()
 
 
+def with_scale_lag(cell: nozzle.NozzleCell, scale_lag_s: float) -> nozzle.NozzleCell:
+    """``cell`` with its scale lag at ``scale_lag_s``, s (within the field's bounds)."""
+    raw = bounds_of(nozzle.NozzleCellPhysical)["scale_lag_s"].to_raw(scale_lag_s)
+    return dataclasses.replace(cell, scale_lag=jnp.asarray(raw, jnp.asarray(cell.scale_lag).dtype))
+
+
 @shared_program
 def stage_trainer(
     geom: Geometry,
@@ -708,6 +724,7 @@ def stage_trainer(
     viscometer_weight: float = 0.0,
     density_weight: float = 0.0,
     volume_weight: float = 0.0,
+    fixed_scale_lag: bool = False,
 ) -> tuple[optax.GradientTransformation, Callable]:
     """The :func:`train_step` of :func:`stage_loss` for the cell ``geom`` and these loss
     weights, built once per process: every fit of that cell with them (an ensemble's
@@ -716,7 +733,11 @@ def stage_trainer(
     the fit's feature normaliser (``test_the_compiled_loss_does_not_depend_on_the_normaliser``),
     so one program serves every fit."""
     physics = Physics(geom, _NO_NORMALISER)
-    return train_step(stage_loss(physics, feature_weight, fit_cells, viscometer_weight, density_weight, volume_weight))
+    return train_step(
+        stage_loss(
+            physics, feature_weight, fit_cells, viscometer_weight, density_weight, volume_weight, fixed_scale_lag
+        )
+    )
 
 
 def system_identification(
@@ -744,7 +765,13 @@ def system_identification(
         cfg.volume_weight,
     )
     trainer = trainer or stage_trainer(
-        physics.geom, cfg.feature_weight, fit_cells, cfg.viscometer_weight, cfg.density_weight, cfg.volume_weight
+        physics.geom,
+        cfg.feature_weight,
+        fit_cells,
+        cfg.viscometer_weight,
+        cfg.density_weight,
+        cfg.volume_weight,
+        cfg.scale_lag_s > 0,
     )
     if cfg.stream_excess:
         raw0 = with_stream_excess(raw0, cfg.stream_excess_start_ml)
@@ -1125,6 +1152,8 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
     norm = Normaliser.fit(arrays.feature[~is_held])
     physics = Physics(geom, norm)
     params = greybox.init_params(jax.random.PRNGKey(cfg.seed), arrays.feature.shape[1], bounds=cfg.bounds)
+    if cfg.scale_lag_s > 0:  # held there: the stages give it no gradient
+        params = dataclasses.replace(params, nozzle=with_scale_lag(params.nozzle, cfg.scale_lag_s))
 
     def batch_of(some: TrialArrays) -> Batch:
         return Batch.of(some, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
@@ -1136,6 +1165,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         viscometer_weight=cfg.viscometer_weight,
         density_weight=cfg.density_weight,
         volume_weight=cfg.volume_weight,
+        fixed_scale_lag=cfg.scale_lag_s > 0,
     )
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.

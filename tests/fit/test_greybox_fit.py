@@ -115,6 +115,30 @@ def test_stages_share_one_loss_and_train_what_they_say():
         assert all(norms[k] == 0.0 for k in still), (stage, norms)
 
 
+def test_a_held_scale_lag_gets_no_gradient_and_keeps_its_value():
+    """``FitConfig.scale_lag_s``: the stages give the held scale lag no gradient (the other
+    nozzle constants still get theirs), so it stays at the value ``with_scale_lag`` set."""
+    from physics.nozzle import nozzle_cell_physical
+
+    arrays = _synthetic_arrays([Liquid(*(jnp.asarray(v, jnp.float32) for v in (5.0, 3.0, 0.5, 1.1, 0.0, 2.0)))])
+    norm = Normaliser.fit(arrays.feature)
+    physics = gf.Physics(GEOM, norm)
+    params = greybox.init_params(jax.random.PRNGKey(0), FEATURE_DIM)
+    params = params.replace(nozzle=gf.with_scale_lag(params.nozzle, 0.25))
+    assert float(nozzle_cell_physical(params.nozzle).scale_lag_s) == pytest.approx(0.25, rel=1e-5)
+    batch = gf.Batch.of(arrays, norm)
+    table = jnp.asarray(gf._initial_raw()[None], jnp.float32)
+    idx = jnp.arange(batch.size)
+    grads = {}
+    for held in (False, True):
+        grad = jax.jit(jax.grad(gf.stage_loss(physics, 0.3, fixed_scale_lag=held), has_aux=True))
+        (_, g_model), _ = grad((table, params), batch, idx, gf.Stage.for_system_identification())
+        grads[held] = g_model.nozzle
+    assert float(jnp.abs(grads[False].scale_lag)) > 0.0
+    assert float(grads[True].scale_lag) == 0.0
+    assert float(jnp.abs(grads[True].gripper_lag)) > 0.0
+
+
 def test_known_densities_and_viscometer_readings_pull_the_identified_liquid():
     """The labels of a train liquid (DATA_FORMAT §1: its known density, its viscometer
     reading) cost nothing at their values, grow with the miss, and their gradient moves the
