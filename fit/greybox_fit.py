@@ -229,7 +229,10 @@ class FitConfig:
     # The scale's time constant, s, held at this value instead of learned (0: learned). The
     # learned lag stands for the scale's and for any slowness of the bottle the model lacks,
     # and the outflow the planner reads starts too early where the bottle is slow; held at
-    # what the scale itself takes, the rest has to come from the bottle's own physics.
+    # what the scale itself takes, the rest has to come from the bottle's own physics. Off: at
+    # 0.25 s (what each world's scale takes) the held-out lines were worse open loop on every
+    # world (44.2 / 36.8 / 42.0 against 41.4 / 35.5 / 39.8 %) and mixed calibrated
+    # (worlds_selection.json, docs/model.md "Calibration on one squeeze").
     scale_lag_s: float = 0.0
     # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
     # residual correction there. Off: on the held-out train liquids the flow curves were
