@@ -216,6 +216,11 @@ class FitConfig:
     # 21.8), 0.2 s 15.1 / 20.2 / 16.3 (18.2 / 19.8 / 20.7); open loop 48.4 / 42.2 / 46.9 and
     # 48.3 / 43.2 / 46.4 against 48.3 / 41.3 / 46.7 %: within a third of a point on the mean.
     plan_flow_blur_s: float = 0.0
+    # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
+    # residual correction there. Off: on the held-out train liquids the flow curves were
+    # 0.098 / 0.108 / 0.102 against 0.110 / 0.100 / 0.104 ml/s off the truth, worse on
+    # springback for the same reason (worlds_selection.json).
+    predict_outflow: bool = False
     # The planning flow (not the contract's knots) passed through this share of the model's
     # learned scale lag (a first-order lag of share × scale_lag_s); 0: the outflow itself
     # (plan_outflow), 1: the scale's reading of it, as plan_outflow off. The learned lag stands
@@ -234,11 +239,6 @@ class FitConfig:
     # world (44.2 / 36.8 / 42.0 against 41.4 / 35.5 / 39.8 %) and mixed calibrated
     # (worlds_selection.json, docs/model.md "Calibration on one squeeze").
     scale_lag_s: float = 0.0
-    # ... and the contract's 1 s knots too (fit.predict's flow curve): the outflow plus the
-    # residual correction there. Off: on the held-out train liquids the flow curves were
-    # 0.098 / 0.108 / 0.102 against 0.110 / 0.100 / 0.104 ml/s off the truth, worse on
-    # springback for the same reason (worlds_selection.json).
-    predict_outflow: bool = False
     # Compare the model's flow with each train trial's label through that trial's own
     # smoothing spline (fit.data.flow_grid_operator: the measured flow summed into the
     # scale's volume, read at the record's sample times and differentiated as the label
