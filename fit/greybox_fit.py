@@ -743,6 +743,21 @@ def stage_trainer(
     )
 
 
+def stage_trainer_of(
+    geom: Geometry, cfg: FitConfig, fit_cells: bool = True
+) -> tuple[optax.GradientTransformation, Callable]:
+    """:func:`stage_trainer` with the loss weights (and the held scale lag) of ``cfg``."""
+    return stage_trainer(
+        geom,
+        cfg.feature_weight,
+        fit_cells,
+        cfg.viscometer_weight,
+        cfg.density_weight,
+        cfg.volume_weight,
+        cfg.scale_lag_s > 0,
+    )
+
+
 def system_identification(
     physics: Physics,
     full: Batch,
@@ -767,15 +782,7 @@ def system_identification(
         cfg.start_at_viscometer,
         cfg.volume_weight,
     )
-    trainer = trainer or stage_trainer(
-        physics.geom,
-        cfg.feature_weight,
-        fit_cells,
-        cfg.viscometer_weight,
-        cfg.density_weight,
-        cfg.volume_weight,
-        cfg.scale_lag_s > 0,
-    )
+    trainer = trainer or stage_trainer_of(physics.geom, cfg, fit_cells)
     if cfg.stream_excess:
         raw0 = with_stream_excess(raw0, cfg.stream_excess_start_ml)
     run = OptimiseConfig(cfg.sysid_steps, cfg.sysid_lr, cfg.batch_size, cfg.seed, "system id")
@@ -1162,14 +1169,7 @@ def fit_greybox(arrays: TrialArrays, geom: Geometry, cfg: FitConfig, identified:
         return Batch.of(some, norm, cfg.stacking_extrapolated_weight, cfg.early_flow_weight, cfg.spline_observation)
 
     full = batch_of(arrays)
-    trainer = stage_trainer(
-        geom,
-        cfg.feature_weight,
-        viscometer_weight=cfg.viscometer_weight,
-        density_weight=cfg.density_weight,
-        volume_weight=cfg.volume_weight,
-        fixed_scale_lag=cfg.scale_lag_s > 0,
-    )
+    trainer = stage_trainer_of(geom, cfg)
     # System identification uses every train liquid (it is also the per-liquid report);
     # the held-out ones then only judge the encoder, which never sees them.
     if identified is None:

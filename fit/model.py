@@ -512,8 +512,9 @@ class GreyBoxModel:
         self.plans_outflow = bool(fit_doc.get("plan_outflow", False))
         self.plan_blur_s = float(fit_doc.get("plan_flow_blur_s", 0.0))  # FitConfig.plan_flow_blur_s
         # FitConfig.plan_lag_share of this model's learned scale lag, s.
-        self.plan_lag_s = float(fit_doc.get("plan_lag_share", 0.0) if self.plans_outflow else 0.0) * float(
-            nozzle.nozzle_cell_physical(params.nozzle).scale_lag_s
+        lag_share = float(fit_doc.get("plan_lag_share", 0.0)) if self.plans_outflow else 0.0
+        self.plan_lag_s = (
+            lag_share * float(nozzle.nozzle_cell_physical(params.nozzle).scale_lag_s) if lag_share else 0.0
         )
         self.predicts_outflow = bool(fit_doc.get("predict_outflow", False))
 
